@@ -1,0 +1,56 @@
+"""Per-period metrics (Section 5.1, Eq. 21) from any Trajectory: used by both engines."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from analytic.trajectory import CycleMetrics, Trajectory
+
+
+def slip_fractions(traj: Trajectory) -> np.ndarray:
+    """Fraction of the window's duration each wheel slips (left-point rule on the flags).
+
+    Exact for piecewise-constant flags when every switch time is sampled, as the analytic
+    engine does; for fixed-step engines it is exact to one time step.
+    """
+    dt = np.diff(traj.t)
+    total = traj.t[-1] - traj.t[0]
+    if total <= 0:
+        raise ValueError("slip_fractions needs a window of positive duration")
+    return (traj.slipping[:-1] * dt[:, None]).sum(axis=0) / total
+
+
+def mean_heading(traj: Trajectory) -> float:
+    """theta_bar = (1/t_p) integral theta dt over the window (Eq. 21), by the trapezoid rule."""
+    t, th = traj.t, traj.q[:, 2]
+    return float(np.sum(0.5 * (th[1:] + th[:-1]) * np.diff(t)) / (t[-1] - t[0]))
+
+
+def cycle_metrics(traj: Trajectory, t0: float, l: float) -> CycleMetrics:  # noqa: E741
+    """Metrics of the period [t0, t0 + T] of ``traj`` (T = traj.period); l is the side half-length."""
+    T = traj.period
+    w = traj.window(t0, t0 + T)
+    if len(w.t) < 3:
+        raise ValueError(f"trajectory has fewer than 3 samples in [{t0}, {t0 + T}]")
+    span = w.t[-1] - w.t[0]
+    if abs(span - T) > 1e-9 * T + 1e-12:
+        raise ValueError(f"trajectory does not cover the period [{t0}, {t0 + T}] (covers {span:.6g} s)")
+    dr = w.q[-1, :2] - w.q[0, :2]
+    dd = float(np.hypot(*dr))
+    dth = float(w.q[-1, 2] - w.q[0, 2])
+    th_bar = mean_heading(w)
+    dp = float(dr @ np.array([math.cos(th_bar), math.sin(th_bar)]))
+    gamma = math.acos(max(-1.0, min(1.0, dp / dd))) if dd > 0 else float("nan")
+    kappa = l * dth / dd if dd > 0 else float("nan")
+    slip = 100.0 * slip_fractions(w)
+    return CycleMetrics(
+        delta_d_over_l=dd / l,
+        delta_theta=dth,
+        slip_percent=(float(slip[0]), float(slip[1]), float(slip[2])),
+        d_p_over_l=dp / l,
+        gamma=gamma,
+        kappa=kappa,
+        mean_speed=dd / T,
+    )

@@ -1,0 +1,114 @@
+"""The Trajectory and CycleMetrics result types, shared by the analytic and MuJoCo engines."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class Trajectory:
+    """A sampled run of the robot, in the paper's coordinates and sign conventions.
+
+    t: (N,) times [s], non-decreasing. An event time may appear twice: the sample just before
+       the mode switch and the one just after it (so piecewise-constant quantities are exact).
+    q: (N, 5) generalized coordinates (x, y, theta, phi1, phi2) (Section 2).
+    qd: (N, 5) their time derivatives.
+    lam: (N, 3) lateral wheel forces lambda_i [N]: the ground's force on wheel i along u_i
+         (Eq. 2), so that they enter the dynamics as W(q)^T Lambda (Eq. 13).
+    slip_velocity: (N, 3) v_i = w_i(q) . qdot [m/s] (Eq. 3).
+    slipping: (N, 3) bool; sample k's flag holds on [t_k, t_{k+1}).
+    period: the gait period T = 2 pi / omega [s].
+    tau: (N, 2) joint torques (tau1, tau2) [N m], or None if the engine does not report them.
+    engine: "analytic" or "mujoco".
+    info: free-form engine details (event log, solver statistics).
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    lam: np.ndarray
+    slip_velocity: np.ndarray
+    slipping: np.ndarray
+    period: float
+    tau: np.ndarray | None = None
+    engine: str = "analytic"
+    info: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        n = len(self.t)
+        for name, cols in (("q", 5), ("qd", 5), ("lam", 3), ("slip_velocity", 3), ("slipping", 3)):
+            a = getattr(self, name)
+            if a.shape != (n, cols):
+                raise ValueError(f"Trajectory.{name} has shape {a.shape}, expected ({n}, {cols})")
+        if n and np.any(np.diff(self.t) < 0):
+            raise ValueError("Trajectory.t must be non-decreasing")
+
+    def window(self, t0: float, t1: float) -> Trajectory:
+        """The samples with t0 <= t <= t1 (inclusive, with a relative tolerance on the ends)."""
+        eps = 1e-12 * max(1.0, abs(t1))
+        m = (self.t >= t0 - eps) & (self.t <= t1 + eps)
+        return Trajectory(self.t[m], self.q[m], self.qd[m], self.lam[m], self.slip_velocity[m],
+                          self.slipping[m], self.period,
+                          None if self.tau is None else self.tau[m], self.engine, dict(self.info))
+
+
+@dataclass(frozen=True)
+class CycleMetrics:
+    """Per-period quantities of Section 5.1 (all on one period [t0, t0 + T]).
+
+    delta_d_over_l: |Delta r0| / l, net displacement of the middle link's centre per period.
+    delta_theta: theta(t0+T) - theta(t0) [rad], counter-clockwise positive.
+    slip_percent: percentage of the period each wheel (0, 1, 2) spends slipping (Fig. 9a).
+    d_p_over_l: Delta r0 . e_bar / l, signed projection on the mean heading (Eq. 21).
+    gamma: angle between Delta r0 and e_bar [rad], in [0, pi] (Eq. 21).
+    kappa: normalized curvature l Delta theta / Delta d (Fig. 9d).
+    mean_speed: Delta d / T [m/s] (= Delta d omega / 2 pi, Section 5.1).
+    """
+
+    delta_d_over_l: float
+    delta_theta: float
+    slip_percent: tuple[float, float, float]
+    d_p_over_l: float
+    gamma: float
+    kappa: float
+    mean_speed: float
+
+    def as_dict(self) -> dict:
+        d = asdict(self)
+        d["slip_percent"] = list(self.slip_percent)
+        return d
+
+
+@dataclass
+class PeriodicResult:
+    """A periodic steady state found by an engine, with the metrics of its measured period.
+
+    metrics: CycleMetrics of the last simulated period.
+    periods: number of periods simulated (transient included).
+    converged: whether the engine's periodicity criterion was met within its cap.
+    trajectory: the measured (last) period.
+    engine, omega: which engine, at which gait frequency.
+    wall_s: wall-clock seconds spent.
+    info: engine-specific details (criterion, residual, method ...), JSON-serialisable.
+    """
+
+    metrics: CycleMetrics
+    periods: int
+    converged: bool
+    trajectory: Trajectory
+    engine: str
+    omega: float
+    wall_s: float = 0.0
+    info: dict = field(default_factory=dict)
+
+    def as_json(self) -> dict:
+        """The `snake periodic --json` object (DESIGN.md key names)."""
+        out = {"engine": self.engine, "omega": self.omega}
+        out.update(self.metrics.as_dict())
+        out.update({"periods": self.periods, "converged": bool(self.converged), "wall_s": self.wall_s})
+        for k in ("floquet", "stable"):
+            if k in self.info:
+                out[k] = self.info[k]
+        return out

@@ -1,0 +1,1 @@
+"""The MuJoCo engine of the three-link snake and everything that needs both engines."""

@@ -1,0 +1,125 @@
+"""The `snake` command (DESIGN.md contract): periodic, sweep, compare, render, report, reproduce."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from analytic.gaits import PRESETS, Gait, preset_gait
+from analytic.robot import RobotParams
+from snake_mj.engines import ENGINES, PeriodicPoint, run_periodic
+
+
+def add_robot_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("robot (SI units; defaults: the paper's robot)")
+    for name, default in (("h", 0.1), ("l", 0.1), ("m0", 0.17), ("m1", 0.17), ("m2", 0.17), ("g", 9.81)):
+        g.add_argument(f"--{name}", type=float, default=default)
+    g.add_argument("--mu", type=float, default=0.2, help="friction coefficient of all three wheels")
+    for i in range(3):
+        g.add_argument(f"--mu{i}", type=float, default=None, help=f"friction coefficient of wheel {i}")
+
+
+def add_gait_args(p: argparse.ArgumentParser, omega: bool = True) -> None:
+    g = p.add_argument_group("gait (Eq. 9; radians, rad/s)")
+    g.add_argument("--gait", default="shifted-circle", choices=PRESETS)
+    for name in ("alpha1", "alpha2", "beta1", "beta2"):
+        g.add_argument(f"--{name}", type=float, default=None, help="overrides the preset")
+    g.add_argument("--beta", type=float, default=None, help="amplitude of the amplitude-* presets")
+    if omega:
+        g.add_argument("--omega", type=float, required=True)
+
+
+def robot_from_args(a: argparse.Namespace) -> RobotParams:
+    mus = [a.mu if getattr(a, f"mu{i}") is None else getattr(a, f"mu{i}") for i in range(3)]
+    return RobotParams(h=a.h, l=a.l, m0=a.m0, m1=a.m1, m2=a.m2, mu0=mus[0], mu1=mus[1], mu2=mus[2], g=a.g)
+
+
+def gait_from_args(a: argparse.Namespace, omega: float) -> Gait:
+    base = preset_gait(a.gait, omega, beta=a.beta)
+    over = {k: getattr(a, k) for k in ("alpha1", "alpha2", "beta1", "beta2") if getattr(a, k) is not None}
+    if not over:
+        return base
+    vals = dict(alpha1=base.alpha1, alpha2=base.alpha2, beta1=base.beta1, beta2=base.beta2)
+    vals.update(over)
+    return Gait(omega=omega, name="custom", **vals)
+
+
+def cmd_periodic(a: argparse.Namespace) -> int:
+    robot = robot_from_args(a)
+    gait = gait_from_args(a, a.omega)
+    res = run_periodic(a.engine, robot, gait)
+    out = res.as_json()
+    if a.json:
+        print(json.dumps(out))
+    else:
+        for k, v in out.items():
+            print(f"{k:>16}: {v}")
+    if not res.converged:
+        print(f"not converged after {res.periods} periods (residual {res.info.get('residual')})",
+              file=sys.stderr)
+        return 3
+    return 0
+
+
+def cmd_sweep(a: argparse.Namespace) -> int:
+    from analytic.sweep import frange, run_sweep
+
+    robot = robot_from_args(a)
+    gait = gait_from_args(a, a.omega_min)
+    omegas = frange(a.omega_min, a.omega_max, a.omega_step)
+    fn = PeriodicPoint(a.engine, robot, gait)
+    rows = run_sweep(fn, omegas, Path(a.out), jobs=a.jobs, label=f"{a.engine} {a.gait}")
+    bad = [r for r in rows if str(r["converged"]).lower() != "true" or r["error"]]
+    print(f"wrote {a.out}: {len(rows)} points, {len(bad)} failed or not converged", file=sys.stderr)
+    for r in bad:
+        print(f"  omega = {r['omega']}: {r['error']}", file=sys.stderr)
+    return 0 if not bad else 3
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="snake", description="Wheeled three-link snake with Coulomb stick-slip "
+                                "(Yona & Or): the paper's hybrid model and a MuJoCo physics model.")
+    sub = p.add_subparsers(dest="cmd", required=True)
+
+    sp = sub.add_parser("periodic", help="periodic steady state of one gait and its metrics")
+    sp.add_argument("--engine", choices=ENGINES, default="analytic")
+    add_gait_args(sp)
+    add_robot_args(sp)
+    sp.add_argument("--json", action="store_true", help="print one JSON object")
+    sp.set_defaults(fn=cmd_periodic)
+
+    sw = sub.add_parser("sweep", help="frequency sweep to CSV (written as it goes; resumes)")
+    sw.add_argument("--engine", choices=ENGINES, default="analytic")
+    add_gait_args(sw, omega=False)
+    add_robot_args(sw)
+    sw.add_argument("--omega-min", type=float, default=2.0)
+    sw.add_argument("--omega-max", type=float, default=10.0)
+    sw.add_argument("--omega-step", type=float, default=0.1)
+    sw.add_argument("--jobs", type=int, default=1)
+    sw.add_argument("--out", required=True)
+    sw.set_defaults(fn=cmd_sweep)
+
+    try:
+        from snake_mj import cli_report
+
+        cli_report.add_commands(sub, add_robot_args, add_gait_args)
+    except ImportError as exc:  # pragma: no cover - only while the report layer is absent
+        if "cli_report" not in str(exc):
+            raise
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.fn(args) or 0)
+    except ValueError as exc:
+        print(f"snake: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
+
