@@ -38,7 +38,8 @@ class HybridSimulationError(RuntimeError):
     """The hybrid integration failed; carries the time, state and mode where it did."""
 
     def __init__(self, message: str, t: float, y: np.ndarray, mode: Mode) -> None:
-        super().__init__(f"{message} (t = {t:.12g} s, mode = {mode}, state = {np.array2string(np.asarray(y), precision=6)})")
+        state = np.array2string(np.asarray(y), precision=6)
+        super().__init__(f"{message} (t = {t:.12g} s, mode = {mode}, state = {state})")
         self.t, self.y, self.mode = t, np.asarray(y).copy(), mode
 
 
@@ -250,7 +251,8 @@ def simulate(robot: RobotParams, gait: Gait, t0: float, t1: float, y0: np.ndarra
             # event, its pre-event side: flags are then exact under the left-point rule.
             inside = grid[(grid > t) & (grid < te)]
             rec_t.append(np.r_[t, inside, te] if sol.status == 1 else np.r_[t, inside])
-            pts = [y[None, :], sol.sol(inside).T if len(inside) else np.empty((0, 6))] + ([ye[None, :]] if sol.status == 1 else [])
+            mid = sol.sol(inside).T if len(inside) else np.empty((0, 6))
+            pts = [y[None, :], mid] + ([ye[None, :]] if sol.status == 1 else [])
             rec_y.append(np.vstack(pts))
             rec_m.append(np.tile(mode, (len(rec_t[-1]), 1)))
         if sol.status == 0:

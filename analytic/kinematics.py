@@ -54,8 +54,12 @@ def constraint_matrix(q: np.ndarray, robot: RobotParams) -> np.ndarray:
 
 
 def det_wb(phi1: float | np.ndarray, phi2: float | np.ndarray, robot: RobotParams) -> float | np.ndarray:
-    """det W_b = h sin(phi2 - phi1) + l (sin phi2 - sin phi1) (Eq. 7); zero at singular shapes."""
-    return robot.h * np.sin(phi2 - phi1) + robot.l * (np.sin(phi2) - np.sin(phi1))
+    """det W_b of Eq. 4's body block: h sin(phi1 - phi2) + l (sin phi1 - sin phi2); zero at singular shapes.
+
+    Eq. 7 prints the negative of this (a sign slip; with W as printed in Eq. 4 the determinant is
+    this one). The singular set and Eq. 17, det A = det(W_b)^2, are unaffected.
+    """
+    return robot.h * np.sin(phi1 - phi2) + robot.l * (np.sin(phi1) - np.sin(phi2))
 
 
 def singular_curves(eta: float, n: int = 721) -> list[tuple[np.ndarray, np.ndarray]]:

@@ -25,13 +25,20 @@
 <mujoco model="three_link_snake">
   <compiler angle="radian" autolimits="true"/>
 
-  <!-- implicitfast: the servos' velocity feedback is integrated implicitly (stable at kv = 3).
+  <!-- discrete: the constraint solve and the implicit update share one effective inertia
+         M + h D + h^2 K, which includes the servos' kp and kv. With implicitfast the noslip pass
+         works in M alone and the servo damping leaves a creep that grows with kv (measured:
+         2.5e-5 m/s at kv = 3, 6e-4 m/s at kv = 120), and stiff servos would be unstable.
        elliptic cone: the friction force is bounded by the true Coulomb disc |f_t| <= mu f_n.
-       noslip: a post-solve that removes the soft-contact creep of sticking wheels.
+       impratio = 1e-4: the main solver's friction rows are made ~10^4 times softer than the
+         normal rows, so the main solve is in effect frictionless and cannot inflate the normal
+         force of a sliding wheel (at impratio = 1 a sliding wheel's N_i swings 0-7 m_i g).
+       noslip: then re-solves the friction alone, with R = 0 and the normal forces held fixed: a
+         time-stepping Coulomb law (stick if |f_t| < mu N is enough, else slide on the cone).
        The timestep here is nominal: snake_mj/sim.py sets dt = T / n so a gait period T is an
        integer number n of steps. -->
-  <option timestep="2e-4" integrator="implicitfast" cone="elliptic" impratio="1"
-          iterations="100" tolerance="1e-10" noslip_iterations="10" noslip_tolerance="1e-12"
+  <option timestep="2e-4" integrator="discrete" cone="elliptic" impratio="1e-4"
+          iterations="100" tolerance="1e-10" noslip_iterations="50" noslip_tolerance="1e-12"
           gravity="0 0 -9.81"/>
 
   <size memory="1M"/>
@@ -66,13 +73,15 @@
       </default>
       <!-- Servo: position feedback kp [N m/rad] on the gait angle phi_i(t) ... -->
       <default class="servo">
-        <position kp="1000"/>
+        <position kp="40000"/>
       </default>
       <!-- ... plus velocity feedback kv [N m s/rad] on the gait rate phidot_i(t) (a feed-forward
-           of the desired velocity, not plain damping): together a PD tracker with
-           zeta ~ 1 on the side link's inertia. -->
+           of the desired velocity, not plain damping). On the side link's joint inertia
+           4 m l^2/3 = 2.3e-3 kg m^2 this is a stiff, overdamped tracker (4200 rad/s, zeta ~ 6):
+           the paper prescribes the shape exactly, and Delta d converges as kp grows
+           (+0.9% at kp = 1e3, +0.1% at 1e4, +0.01% at 4e4 against the hybrid model, omega = 3.6). -->
       <default class="rate">
-        <velocity kv="3"/>
+        <velocity kv="120"/>
       </default>
     </default>
   </default>
@@ -134,15 +143,17 @@
 
   <!-- One contact per wheel with its own Coulomb coefficient mu_i (isotropic: the wheel's axle makes
        rolling free, so the only friction that acts is the lateral one). condim 3 = normal + two
-       tangential directions, no torsional or rolling friction. Stiff, critically damped contacts
-       (timeconst 2 ms = 10 steps); noslip makes the sticking friction hard. -->
+       tangential directions, no torsional or rolling friction.
+       solref: the normal rows, critically damped, timeconst 2 ms = 10 steps.
+       solreffriction: timeconst 2 dt / dmax (dmax = 0.95, the default solimp): the noslip pass
+       then aims at zero slip velocity at the end of the step (deadbeat), not a decay. -->
   <contact>
     <pair name="wheel0" geom1="floor" geom2="wheel0" condim="3" friction="0.2 0.2 0 0 0"
-          solref="0.002 1" solreffriction="0.002 1"/>
+          solref="0.002 1" solreffriction="0.00042 1"/>
     <pair name="wheel1" geom1="floor" geom2="wheel1" condim="3" friction="0.2 0.2 0 0 0"
-          solref="0.002 1" solreffriction="0.002 1"/>
+          solref="0.002 1" solreffriction="0.00042 1"/>
     <pair name="wheel2" geom1="floor" geom2="wheel2" condim="3" friction="0.2 0.2 0 0 0"
-          solref="0.002 1" solreffriction="0.002 1"/>
+          solref="0.002 1" solreffriction="0.00042 1"/>
   </contact>
 
   <!-- Each joint's servo pair: ctrl of the position actuator = phi_i(t), of the velocity actuator =

@@ -1,0 +1,308 @@
+"""Run a Gait on the MuJoCo snake and record it as an analytic.trajectory.Trajectory.
+
+The shape q_s(t) of Eq. 9 is open-loop (the servos track it), so a whole stretch of controls is
+known in advance and stepped in C by ``mujoco.rollout``; recording and post-processing are
+vectorised numpy. Every physics step is recorded. The timestep is dt = T / n (n integer), so the
+samples t = kT of period boundaries are exact.
+
+Quantities recorded, in the paper's coordinates and sign conventions (Section 2, Eq. 1-4):
+  q = (x, y, theta, phi1, phi2) and qd: the joints' qpos/qvel (models/snake.xml maps them 1:1).
+  lam_i = F_i . u_i: the ground's horizontal force on wheel i (contact sensor, world frame)
+          projected on the lateral direction u_i of Eq. 2.
+  v_i = w_i(q) . qd (Eq. 3): the lateral velocity of wheel i.
+  slipping_i: the friction force has reached the Coulomb cone (see :func:`slip_flags`).
+  tau = (tau1, tau2): the servos' total joint torques (Eq. 13).
+Sensor values of step k are evaluated at the state of t_k (before the step), so sample k's force
+and slip flag hold on [t_k, t_k+1), the Trajectory convention.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+from mujoco import rollout
+
+from analytic.gaits import Gait
+from analytic.kinematics import kinematic_body_velocity
+from analytic.metrics import cycle_metrics
+from analytic.robot import RobotParams
+from analytic.trajectory import CycleMetrics, PeriodicResult, Trajectory
+from analytic.validation import require_positive
+from snake_mj.model import ModelOptions, SnakeIndex, build_model, steps_per_period
+
+_STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    """Settings of the MuJoCo runner.
+
+    dt_max: largest physics timestep [s]; the actual dt = T / ceil(T / dt_max).
+    slip_eps: a wheel is "slipping" while its friction force is within a fraction slip_eps of the
+        Coulomb bound, |F_t,i| >= (1 - slip_eps) mu_i N_i (N_i the measured normal force).
+    settle_steps: steps of the static initial pose used to find the contacts' rest penetration.
+    model: solver/contact overrides passed to build_model.
+    """
+
+    dt_max: float = 2e-4
+    slip_eps: float = 1e-3
+    settle_steps: int = 400
+    model: ModelOptions | None = None
+
+    def __post_init__(self) -> None:
+        require_positive("dt_max", self.dt_max)
+        if not (0.0 < self.slip_eps < 1.0):
+            raise ValueError(f"slip_eps must be in (0, 1), got {self.slip_eps!r}")
+        if not isinstance(self.settle_steps, int) or self.settle_steps < 0:
+            raise ValueError(f"settle_steps must be an integer >= 0, got {self.settle_steps!r}")
+
+
+def lateral_velocities(q: np.ndarray, qd: np.ndarray, robot: RobotParams) -> np.ndarray:
+    """v = W(q) qdot (Eq. 3-4) for samples q, qd of shape (N, 5); returns (N, 3)."""
+    th, p1, p2 = q[:, 2], q[:, 3], q[:, 4]
+    xd, yd, thd, p1d, p2d = qd.T
+    h, l = robot.h, robot.l  # noqa: E741
+    v0 = -np.sin(th) * xd + np.cos(th) * yd
+    v1 = np.sin(p1 - th) * xd + np.cos(p1 - th) * yd + (h * np.cos(p1) + l) * thd - l * p1d
+    v2 = -np.sin(p2 + th) * xd + np.cos(p2 + th) * yd - (h * np.cos(p2) + l) * thd - l * p2d
+    return np.stack([v0, v1, v2], axis=1)
+
+
+def lateral_unit_vectors(q: np.ndarray) -> np.ndarray:
+    """u_i of Eq. 2 for samples q (N, 5): shape (N, 3, 2)."""
+    psi = np.stack([q[:, 2], q[:, 2] - q[:, 3], q[:, 2] + q[:, 4]], axis=1)
+    return np.stack([-np.sin(psi), np.cos(psi)], axis=2)
+
+
+def slip_flags(friction: np.ndarray, normal: np.ndarray, mus: np.ndarray, eps: float) -> np.ndarray:
+    """Coulomb slip rule: |F_t,i| >= (1 - eps) mu_i N_i (Eq. 18-19 with a relative slack eps).
+
+    A sticking wheel's force lies strictly inside the cone; a sliding one's sits on it (up to the
+    solver's tolerance). friction: (N, 3) tangential force magnitudes, normal: (N, 3).
+    """
+    return friction >= (1.0 - eps) * mus[None, :] * normal
+
+
+@dataclass
+class _Raw:
+    """Per-sample arrays of one stretch: samples at steps k0 .. k0 + n (both ends included)."""
+
+    k: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    force: np.ndarray       # (N, 3, 3) world-frame ground force on each wheel
+    found: np.ndarray       # (N, 3) number of matched contacts per wheel
+    tau: np.ndarray         # (N, 2)
+    lift: np.ndarray        # (N, 3) vertical slide positions
+
+
+@dataclass
+class Runner:
+    """One compiled model, its data and the rollout bookkeeping for one (robot, gait) pair."""
+
+    robot: RobotParams
+    gait: Gait
+    options: SimOptions = field(default_factory=SimOptions)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.robot, RobotParams):
+            raise TypeError(f"robot must be a RobotParams, got {type(self.robot).__name__}")
+        if not isinstance(self.gait, Gait):
+            raise TypeError(f"gait must be a Gait, got {type(self.gait).__name__}")
+        self.model = build_model(self.robot, self.options.model)
+        self.n = steps_per_period(self.gait.period, self.options.dt_max)
+        self.dt = self.gait.period / self.n
+        self.model.opt.timestep = self.dt
+        self.data = mujoco.MjData(self.model)
+        self.ix = SnakeIndex.of(self.model)
+        self.nstate = mujoco.mj_stateSize(self.model, _STATE)
+        q = self.ix
+        # Column slices of the full-physics state (time, qpos, qvel, ...).
+        self._qpos = 1 + q.q_qpos
+        self._qvel = 1 + self.model.nq + q.q_dof
+        self._lift = 1 + q.lift_qpos
+        self._force = (q.force_adr[:, None] + np.arange(1, 4)[None, :])
+        self._found = q.force_adr
+        self._tau = q.tau_adr
+
+    # -- controls and initial state -------------------------------------------------------------
+
+    def times(self, k: np.ndarray) -> np.ndarray:
+        """t_k = k T / n: exact multiples of T at period boundaries."""
+        return self.gait.period * (np.asarray(k, dtype=float) / self.n)
+
+    def controls(self, k0: int, nstep: int) -> np.ndarray:
+        """ctrl rows for steps k0 .. k0+nstep-1: (phi_i, phidot_i) of Eq. 9 at the time the servo acts.
+
+        The discrete integrator evaluates the servo at the end-of-step state (implicit in position
+        and velocity), so step k gets the gait at t_k+1; the other integrators use t_k.
+        """
+        lead = 1 if self.model.opt.integrator == mujoco.mjtIntegrator.mjINT_DISCRETE else 0
+        qs, qds, _ = self.gait.shape(self.times(np.arange(k0, k0 + nstep) + lead))
+        ctrl = np.zeros((nstep, self.model.nu))
+        ctrl[:, self.ix.ctrl_pos] = qs.T
+        ctrl[:, self.ix.ctrl_vel] = qds.T
+        return ctrl
+
+    def initial_state(self) -> np.ndarray:
+        """The paper's initial condition (Section 3) as a MuJoCo full-physics state at t = 0.
+
+        q_b(0) = 0, the shape and its rate from the gait, qdot_b from the no-slip constraints
+        (Eq. 6), wheels rolling without longitudinal slip, each link resting at its contact's
+        static penetration (found by holding the initial pose still for settle_steps).
+        """
+        m, d, ix = self.model, self.data, self.ix
+        qs, qds, _ = self.gait.shape(0.0)
+        mujoco.mj_resetData(m, d)
+        d.qpos[ix.q_qpos[3:]] = qs
+        d.ctrl[ix.ctrl_pos] = qs
+        for _ in range(self.options.settle_steps):
+            mujoco.mj_step(m, d)
+        lift = d.qpos[ix.lift_qpos].copy()
+        mujoco.mj_resetData(m, d)
+        d.qpos[ix.q_qpos[3:]] = qs
+        d.qpos[ix.lift_qpos] = lift
+        d.qvel[ix.q_dof[3:]] = qds
+        d.qvel[ix.q_dof[:3]] = kinematic_body_velocity(np.r_[0.0, 0.0, 0.0, qs], qds, self.robot)
+        mujoco.mj_forward(m, d)
+        for i, link in enumerate(("link0", "link1", "link2")):
+            # Rolling: wheel spin s = (v_centre . x_link) / r (axle along the link's local y).
+            vel = np.zeros(6)
+            mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_BODY, int(ix.wheel_body[i]), vel, 0)
+            x_axis = d.body(link).xmat.reshape(3, 3)[:, 0]
+            d.qvel[ix.spin_dof[i]] = vel[3:] @ x_axis / ix.wheel_radius[i]
+        d.time = 0.0
+        mujoco.mj_forward(m, d)
+        state = np.empty(self.nstate)
+        mujoco.mj_getState(m, d, state, _STATE)
+        return state
+
+    # -- stepping -------------------------------------------------------------------------------
+
+    def run(self, state: np.ndarray, warmstart: np.ndarray | None, k0: int, nstep: int
+            ) -> tuple[_Raw, np.ndarray, np.ndarray]:
+        """Step nstep steps from ``state`` at step index k0.
+
+        Returns the samples at k0 .. k0+nstep, the end state and the end warm-start (pass both to
+        the next call to continue exactly as one long rollout would).
+        """
+        m, d = self.model, self.data
+        ctrl = self.controls(k0, nstep)
+        st, sd = rollout.rollout(m, d, state[None, :], ctrl[None], nstep=nstep,
+                                 initial_warmstart=None if warmstart is None else warmstart[None, :])
+        st, sd = st[0], sd[0]
+        end = st[-1].copy()
+        # The end sample's forces: forward dynamics at the end state with the rollout's warm start,
+        # exactly what the next step will compute first.
+        ws = d.qacc_warmstart.copy()
+        mujoco.mj_setState(m, d, end, _STATE)
+        d.qacc_warmstart[:] = ws
+        d.ctrl[:] = self.controls(k0 + nstep, 1)[0]  # the next step's servo targets
+        mujoco.mj_forward(m, d)
+        states = np.vstack([state[None, :], st])
+        sens = np.vstack([sd, d.sensordata[None, :]])
+        raw = _Raw(
+            k=np.arange(k0, k0 + nstep + 1),
+            q=states[:, self._qpos], qd=states[:, self._qvel],
+            force=sens[:, self._force], found=sens[:, self._found], tau=sens[:, self._tau],
+            lift=states[:, self._lift],
+        )
+        return raw, end, ws
+
+    def warnings(self) -> dict[str, int]:
+        """MuJoCo warning counters of the data (non-zero ones only)."""
+        out = {}
+        for i, w in enumerate(self.data.warning):
+            if w.number:
+                out[mujoco.mjtWarning(i).name] = int(w.number)
+        return out
+
+    # -- recording ------------------------------------------------------------------------------
+
+    def trajectory(self, raw: _Raw, slip_eps: float | None = None) -> Trajectory:
+        """The Trajectory of a stretch of samples (paper's coordinates, Section 2)."""
+        eps = self.options.slip_eps if slip_eps is None else slip_eps
+        if np.any(raw.found < 1):
+            k = int(raw.k[np.argmax(np.any(raw.found < 1, axis=1))])
+            raise RuntimeError(f"a wheel lost contact with the floor at t = {self.times(k):.6g} s")
+        u = lateral_unit_vectors(raw.q)
+        fxy = raw.force[:, :, :2]
+        lam = np.einsum("nij,nij->ni", fxy, u)
+        normal = raw.force[:, :, 2]
+        friction = np.linalg.norm(fxy, axis=2)
+        slipping = slip_flags(friction, normal, self.robot.mus, eps)
+        return Trajectory(
+            t=self.times(raw.k), q=raw.q, qd=raw.qd, lam=lam,
+            slip_velocity=lateral_velocities(raw.q, raw.qd, self.robot), slipping=slipping,
+            period=self.gait.period, tau=raw.tau, engine="mujoco",
+            info={"dt": self.dt, "steps_per_period": self.n, "slip_eps": eps,
+                  "slip_rule": "|F_t,i| >= (1 - slip_eps) mu_i N_i"},
+        )
+
+
+def simulate(robot: RobotParams, gait: Gait, periods: float, *, options: SimOptions | None = None) -> Trajectory:
+    """Run ``gait`` for ``periods`` periods from the paper's initial condition; every step recorded.
+
+    The run has round(periods * n) steps of dt = T / n, so whole periods end exactly at t = kT.
+    """
+    periods = require_positive("periods", periods)
+    runner = Runner(robot, gait, options or SimOptions())
+    nstep = max(1, round(periods * runner.n))
+    raw, _, _ = runner.run(runner.initial_state(), None, 0, nstep)
+    traj = runner.trajectory(raw)
+    traj.info["warnings"] = runner.warnings()
+    return traj
+
+
+def periodic(robot: RobotParams, gait: Gait, *, tol: float = 1e-3, max_periods: int = 60,
+             min_periods: int = 3, options: SimOptions | None = None) -> PeriodicResult:
+    """Periodic steady state: run period after period until the per-period metrics repeat.
+
+    Converged when two consecutive periods agree: |change of Delta d / l|, |change of Delta theta|
+    [rad] and |change of slip %| / 100 all below ``tol``, after at least ``min_periods`` periods.
+    The metrics reported are those of the last period simulated; if ``max_periods`` runs out first,
+    ``converged`` is False and info["residual"] says how far the last two periods disagree.
+    """
+    tol = require_positive("tol", tol)
+    if not isinstance(max_periods, int) or not isinstance(min_periods, int):
+        raise TypeError("max_periods and min_periods must be integers")
+    if min_periods < 2 or max_periods < min_periods:
+        raise ValueError(f"need 2 <= min_periods <= max_periods, got {min_periods}, {max_periods}")
+    start = time.perf_counter()
+    runner = Runner(robot, gait, options or SimOptions())
+    state, ws = runner.initial_state(), None
+    prev: CycleMetrics | None = None
+    history: list[dict] = []
+    residual, converged, k = math.inf, False, 0
+    while k < max_periods:
+        raw, state, ws = runner.run(state, ws, k * runner.n, runner.n)
+        traj = runner.trajectory(raw)
+        cur = cycle_metrics(traj, traj.t[0], robot.l)
+        k += 1
+        history.append({"delta_d_over_l": cur.delta_d_over_l, "delta_theta": cur.delta_theta,
+                        "slip_percent": list(cur.slip_percent)})
+        if prev is not None:
+            residual = metric_change(prev, cur)
+            if k >= min_periods and residual < tol:
+                converged = True
+                break
+        prev = cur
+    traj.info["warnings"] = runner.warnings()
+    return PeriodicResult(
+        metrics=cur, periods=k, converged=converged, trajectory=traj, engine="mujoco",
+        omega=gait.omega, wall_s=time.perf_counter() - start,
+        info={"residual": residual, "tol": tol, "method": "transient",
+              "criterion": "max(|d(delta_d/l)|, |d(delta_theta)|, |d(slip %)|/100) between periods",
+              "dt": runner.dt, "steps_per_period": runner.n, "slip_eps": runner.options.slip_eps,
+              "history": history, "warnings": runner.warnings()},
+    )
+
+
+def metric_change(a: CycleMetrics, b: CycleMetrics) -> float:
+    """max(|d(Delta d / l)|, |d(Delta theta)|, max_i |d(slip_i %)| / 100) between two periods."""
+    ds = max(abs(x - y) for x, y in zip(a.slip_percent, b.slip_percent)) / 100.0
+    return max(abs(a.delta_d_over_l - b.delta_d_over_l), abs(a.delta_theta - b.delta_theta), ds)

@@ -1,0 +1,109 @@
+"""Periodic solutions (Section 5.1) and the per-period metrics shared by both engines."""
+
+import math
+
+import numpy as np
+import pytest
+
+from analytic import RobotParams, preset_gait
+from analytic.metrics import cycle_metrics, slip_fractions
+from analytic.periodic import body_frame_velocity, periodic_solution
+from analytic.trajectory import Trajectory
+from tests.conftest import cached_periodic
+
+
+def test_converged_orbit_repeats(robot):
+    """At convergence one more period from the final state reproduces the section velocity to tol."""
+    res = cached_periodic("shifted-circle", 10.0)
+    assert res.converged and res.info["residual"] < 1e-8
+    assert res.periods > 3  # a real transient: the paper's Fig. 7 run needed ~3 periods
+
+
+def test_period_cap_reports_non_convergence(robot):
+    """Running out of periods is reported (converged = False), never hidden."""
+    res = periodic_solution(robot, preset_gait("shifted-circle", 10.0), max_periods=2)
+    assert not res.converged and res.periods == 2
+    assert res.as_json()["converged"] is False
+
+
+def test_bad_tolerance_refused(robot):
+    with pytest.raises(ValueError, match="tol"):
+        periodic_solution(robot, preset_gait("shifted-circle", 2.0), tol=math.nan)
+
+
+def test_json_keys_are_the_cli_contract():
+    """`snake periodic --json` keys of DESIGN.md, exactly."""
+    keys = set(cached_periodic("shifted-circle", 3.6).as_json())
+    assert keys == {"engine", "omega", "delta_d_over_l", "delta_theta", "slip_percent", "d_p_over_l", "gamma",
+                    "kappa", "mean_speed", "periods", "converged", "wall_s"}
+
+
+def test_ellipse_symmetry_zero_rotation():
+    """Section 5.2: the ellipse gait is symmetric about zero, so Delta theta = 0 even with slip."""
+    m = cached_periodic("ellipse", 4.8).metrics
+    assert min(m.slip_percent) > 0
+    assert abs(m.delta_theta) < 1e-8
+    assert m.d_p_over_l < 0  # "moves in the opposite direction" to the low-frequency shifted circle
+
+
+def test_body_frame_velocity_rotation_invariant(robot):
+    y = np.array([0.1, 0.2, 0.3, 0.4, -0.5, 0.6])
+    a = 1.1
+    R = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+    yr = np.r_[y[:2], y[2] + a, R @ y[3:5], y[5]]
+    np.testing.assert_allclose(body_frame_velocity(yr, robot, 2.0), body_frame_velocity(y, robot, 2.0))
+
+
+def _straight_line_trajectory(n=101, theta=0.3, speed=0.02, T=2.0):
+    t = np.linspace(0, T, n)
+    q = np.zeros((n, 5))
+    q[:, 0] = speed * t * math.cos(theta)
+    q[:, 1] = speed * t * math.sin(theta)
+    q[:, 2] = theta
+    slipping = np.zeros((n, 3), bool)
+    slipping[: n // 4, 0] = True
+    z3 = np.zeros((n, 3))
+    return Trajectory(t, q, np.zeros((n, 5)), z3, z3, slipping, T)
+
+
+def test_metrics_on_a_known_trajectory():
+    """Eq. 21 on a hand-made trajectory: straight motion along the heading gives gamma = 0,
+    d_p = Delta d, kappa = 0, slip % = the flagged share of the period."""
+    tr = _straight_line_trajectory()
+    m = cycle_metrics(tr, 0.0, l=0.1)
+    assert m.delta_d_over_l == pytest.approx(0.4)
+    assert m.d_p_over_l == pytest.approx(0.4)
+    assert m.gamma == pytest.approx(0.0, abs=1e-7)
+    assert m.kappa == 0.0 and m.delta_theta == 0.0
+    assert m.mean_speed == pytest.approx(0.02)
+    assert m.slip_percent[0] == pytest.approx(25.0) and m.slip_percent[1] == 0.0
+    assert slip_fractions(tr)[0] == pytest.approx(0.25)
+
+
+def test_metrics_reversed_motion_is_negative_dp():
+    """d_p is signed: motion against the mean heading gives d_p = -Delta d, gamma = pi."""
+    tr = _straight_line_trajectory(speed=-0.02)
+    m = cycle_metrics(tr, 0.0, l=0.1)
+    assert m.d_p_over_l == pytest.approx(-0.4) and m.gamma == pytest.approx(math.pi)
+
+
+def test_metrics_refuse_a_short_window():
+    tr = _straight_line_trajectory()
+    with pytest.raises(ValueError, match="cover"):
+        cycle_metrics(tr, 0.5, l=0.1)
+
+
+def test_trajectory_shape_checked():
+    with pytest.raises(ValueError, match="shape"):
+        Trajectory(np.zeros(3), np.zeros((3, 4)), np.zeros((3, 5)), np.zeros((3, 3)), np.zeros((3, 3)),
+                   np.zeros((3, 3), bool), 1.0)
+
+
+def test_g_is_a_frequency_scale():
+    """With N_i = m_i g the dynamics depend on omega only through omega^2 l / (mu g): scaling g by s
+    and omega by sqrt(s) leaves every dimensionless metric unchanged."""
+    a = periodic_solution(RobotParams(), preset_gait("shifted-circle", 5.0)).metrics
+    b = periodic_solution(RobotParams(g=9.81 * 1.21), preset_gait("shifted-circle", 5.5)).metrics
+    assert b.delta_d_over_l == pytest.approx(a.delta_d_over_l, abs=1e-7)
+    assert b.delta_theta == pytest.approx(a.delta_theta, abs=1e-7)
+    np.testing.assert_allclose(b.slip_percent, a.slip_percent, atol=1e-5)
