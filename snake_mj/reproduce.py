@@ -418,8 +418,8 @@ def paper_rows(robot, robot10, sc_freq, c_rows, e_rows, t_s, amp_c, amp_e) -> li
     g10 = "with g = 10 m/s^2"
     return [
         Row("Delta d / l, shifted circle, omega = 2 (no slip; Sec. 3)", "0.52", m2.delta_d_over_l,
-            None, AUTO, "exact kinematic value (Eq. 6, independent of omega and g) is 0.5118: the printed 0.52 is 1.6% high "
-            "(rounded up?); an independent MuJoCo probe gave 0.5119"),
+            None, AUTO, "exact kinematic value (Eq. 6, independent of omega and g) is 0.5118: the printed 0.52 "
+            "is 1.6% high (rounded up?); the MuJoCo engine gives 0.5118 too"),
         Row("Delta d / l, shifted circle, omega = 3.6", "0.54", m36.delta_d_over_l, m36g.delta_d_over_l, AUTO, ""),
         Row("Delta theta [rad], omega = 3.6", "0.0273", m36.delta_theta, m36g.delta_theta, AUTO,
             f"+5% off with g = 9.81; {g10} it matches to the printed digit, as at omega = 10: "

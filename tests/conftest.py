@@ -16,6 +16,6 @@ def robot() -> RobotParams:
     return RobotParams()
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def cached_periodic(gait: str, omega: float, g: float = 9.81):
     return periodic_solution(RobotParams(g=g), preset_gait(gait, omega))

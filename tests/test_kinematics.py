@@ -82,7 +82,7 @@ def test_crossing_condition_circle_vs_ellipse():
         g = preset_gait(name, 1.0)
         from scipy.optimize import brentq
 
-        ts = brentq(lambda t: np.subtract(*g.shape(t)[0]), 0.1, 1.5)
+        ts = brentq(lambda t, g=g: np.subtract(*g.shape(t)[0]), 0.1, 1.5)
         (p1, p2), (d1, d2), _ = g.shape(ts)
         c = crossing_condition(p1, p2, d1, d2)
         assert (abs(c) < 1e-9) == expect_zero

@@ -1,0 +1,163 @@
+"""The same gaits through both engines -> an agreement table (Section 5 quantities, both engines).
+
+Each engine's sweep is a resumable CSV (analytic.sweep); characteristic frequencies are located on
+each engine by root-finding (analytic.frequencies), with every refinement evaluation cached on
+disk too, so re-running with the same arguments reuses all finished work.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import statistics
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from analytic.frequencies import FREQUENCY_KEYS, characteristic_frequencies
+from analytic.gaits import preset_gait
+from analytic.robot import RobotParams
+from analytic.sweep import frange, run_sweep
+from snake_mj.engines import PeriodicPoint
+
+ENGINE_PAIR = ("analytic", "mujoco")
+COMPARED = ("delta_d_over_l", "delta_theta", "d_p_over_l")
+
+
+@dataclass(frozen=True)
+class SweepPlan:
+    """What `snake compare` sweeps for a gait: the parameter, its grid (default / --full), and omega for beta sweeps."""
+
+    param: str
+    default: tuple[float, ...]
+    full: tuple[float, ...]
+    omega: float | None = None
+
+
+_BETAS_FULL = tuple(round(0.003 * (0.5 * math.pi / 0.003) ** (k / 13), 6) for k in range(14))
+PLANS = {
+    "shifted-circle": SweepPlan("omega", tuple(frange(2.0, 10.0, 0.5)), tuple(frange(2.0, 10.0, 0.1))),
+    "ellipse": SweepPlan("omega", tuple(frange(3.0, 5.2, 0.2)), tuple(frange(3.0, 5.2, 0.05))),
+    "circle": SweepPlan("omega", tuple(frange(1.0, 5.0, 0.5)), tuple(frange(1.0, 5.0, 0.1))),
+    "amplitude-shifted-circle": SweepPlan("beta", _BETAS_FULL[1::3], _BETAS_FULL, omega=0.3),
+    "amplitude-ellipse": SweepPlan("beta", _BETAS_FULL[1::3], _BETAS_FULL, omega=0.3),
+}
+
+
+def row_to_result(row: dict, key: str) -> dict:
+    """A sweep CSV row back to the `periodic --json` form (plus ``error``)."""
+
+    def num(v):
+        try:
+            return float(v)
+        except (TypeError, ValueError):
+            return None
+
+    out = {key: num(row[key])}
+    for k in ("delta_d_over_l", "delta_theta", "d_p_over_l", "gamma", "kappa", "mean_speed", "wall_s"):
+        out[k] = num(row.get(k))
+    out["slip_percent"] = [num(row.get(f"slip_percent_{i}")) for i in range(3)]
+    p = num(row.get("periods"))
+    out["periods"] = int(p) if p is not None else None
+    out["converged"] = str(row.get("converged")).lower() == "true"
+    out["error"] = row.get("error") or ""
+    return out
+
+
+def difference(a: dict, m: dict) -> dict:
+    """mujoco - analytic for the compared metrics: absolute, and relative to |analytic| (Delta d, d_p)."""
+    d: dict = {}
+    if a.get("error") or m.get("error") or None in (a.get("delta_d_over_l"), m.get("delta_d_over_l")):
+        return {"error": a.get("error") or m.get("error") or "missing"}
+    for k in COMPARED:
+        d[k] = m[k] - a[k]
+    d["delta_d_rel"] = (m["delta_d_over_l"] - a["delta_d_over_l"]) / abs(a["delta_d_over_l"])
+    d["slip_percent"] = [ms - as_ for ms, as_ in zip(m["slip_percent"], a["slip_percent"])]
+    return d
+
+
+class CachedEvaluate:
+    """An engine's omega -> result, memoised in a JSON-lines file (root-finding reuses old runs)."""
+
+    def __init__(self, fn: PeriodicPoint, path: Path) -> None:
+        self.fn, self.path = fn, path
+        self.cache: dict[float, dict] = {}
+        if path.exists():
+            for line in path.read_text().splitlines():
+                if line.strip():
+                    rec = json.loads(line)
+                    self.cache[round(rec["x"], 12)] = rec["result"]
+
+    def __call__(self, x: float) -> dict:
+        k = round(x, 12)
+        if k not in self.cache:
+            self.cache[k] = self.fn(x)
+            with self.path.open("a") as f:
+                f.write(json.dumps({"x": x, "result": self.cache[k]}) + "\n")
+        return self.cache[k]
+
+
+def _atomic_json(path: Path, obj: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        json.dump(obj, f, indent=1)
+    os.replace(tmp, path)
+
+
+def summarize(points: Sequence[dict], frequencies: dict | None) -> dict:
+    """Headline agreement numbers: max / median |Delta d| difference, max slip % difference, frequency gaps."""
+    good = [p["difference"] for p in points if "error" not in p["difference"]]
+    out: dict = {"points": len(points), "compared": len(good), "failed": len(points) - len(good)}
+    if good:
+        rel = [abs(d["delta_d_rel"]) for d in good]
+        out["delta_d_rel_max"] = max(rel)
+        out["delta_d_rel_median"] = statistics.median(rel)
+        out["delta_d_abs_max"] = max(abs(d["delta_d_over_l"]) for d in good)
+        out["delta_theta_abs_max"] = max(abs(d["delta_theta"]) for d in good)
+        out["slip_percent_abs_max"] = max(abs(s) for d in good for s in d["slip_percent"])
+    if frequencies:
+        a, m = frequencies.get("analytic", {}), frequencies.get("mujoco", {})
+        out["frequency_difference"] = {k: (m[k] - a[k]) if a.get(k) is not None and m.get(k) is not None else None
+                                       for k in FREQUENCY_KEYS}
+    return out
+
+
+def compare(gait: str, out: Path, *, robot: RobotParams | None = None, values: Sequence[float] | None = None,
+            full: bool = False, jobs: int = 2, xtol: float = 2e-3, engines: tuple[str, str] = ENGINE_PAIR,
+            progress: bool = True) -> dict:
+    """Run ``gait`` through both engines over its sweep plan; write and return OUT/agreement.json."""
+    if gait not in PLANS:
+        raise ValueError(f"no comparison plan for gait {gait!r}; choose one of {', '.join(PLANS)}")
+    plan = PLANS[gait]
+    robot = robot or RobotParams()
+    grid = list(values) if values is not None else list(plan.full if full else plan.default)
+    if plan.param == "omega":
+        base = preset_gait(gait, grid[0])
+    else:
+        base = preset_gait(gait, plan.omega, beta=grid[0])
+    out = Path(out)
+    rows: dict[str, list[dict]] = {}
+    fns: dict[str, PeriodicPoint] = {}
+    for eng in engines:
+        fns[eng] = PeriodicPoint(eng, robot, base, param=plan.param)
+        raw = run_sweep(fns[eng], grid, out / f"{eng}.csv", key=plan.param, jobs=jobs,
+                        label=f"{eng} {gait}", progress=progress)
+        rows[eng] = [row_to_result(r, plan.param) for r in raw]
+    a_eng, m_eng = engines
+    points = [{plan.param: x, "analytic": a, "mujoco": m, "difference": difference(a, m)}
+              for x, a, m in zip(grid, rows[a_eng], rows[m_eng])]
+    frequencies = None
+    if plan.param == "omega":
+        frequencies = {}
+        for eng, label in zip(engines, ("analytic", "mujoco")):
+            ev = CachedEvaluate(fns[eng], out / f"{eng}_refine.jsonl")
+            pts = [dict(r, omega=r["omega"]) for r in rows[eng]]
+            frequencies[label] = characteristic_frequencies(ev, pts, xtol=xtol)
+    result = {"gait": gait, "param": plan.param, "omega": plan.omega, "robot": robot.__dict__,
+              "engines": list(engines), "points": points, "frequencies": frequencies,
+              "summary": summarize(points, frequencies)}
+    _atomic_json(out / "agreement.json", result)
+    return result
