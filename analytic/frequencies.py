@@ -46,7 +46,7 @@ def _first_switch(omegas: Sequence[float], flags: Sequence[bool]) -> tuple[float
 
 
 def characteristic_frequencies(evaluate: Evaluate, points: Sequence[dict], xtol: float = 1e-4,
-                               slip_eps: float = 1e-6) -> dict[str, float | None]:
+                               slip_eps: float = 1e-6, flat_tol: float = 1e-6) -> dict[str, float | None]:
     """Frequencies of a sweep (each point a dict with "omega" and the periodic --json keys).
 
     slip_onset: lowest omega where some wheel slips (slip % > slip_eps).
@@ -54,7 +54,7 @@ def characteristic_frequencies(evaluate: Evaluate, points: Sequence[dict], xtol:
     center_full_slip: lowest omega where wheel 0 slips the whole period.
     reversal: omega where d_p changes sign (the first sign change on the grid).
     max_delta_d, max_kappa: where Delta d / l and kappa peak (interior grid maximum, refined).
-    None where the sweep range holds no such frequency.
+    None where the sweep range holds no such frequency (or the curve is flat to within flat_tol).
     """
     pts = sorted((p for p in points if _ok(p)), key=lambda p: p["omega"])
     om = [float(p["omega"]) for p in pts]
@@ -90,6 +90,8 @@ def characteristic_frequencies(evaluate: Evaluate, points: Sequence[dict], xtol:
             break
     for key, col in (("max_delta_d", "delta_d_over_l"), ("max_kappa", "kappa")):
         vals = [float(p[col]) for p in pts]
+        if max((abs(v) for v in vals if math.isfinite(v)), default=0.0) < flat_tol:
+            continue  # e.g. kappa of a symmetric gait: zero up to noise, no maximum to locate
         finite = [v if math.isfinite(v) else -math.inf for v in vals]
         i = max(range(len(finite)), key=finite.__getitem__)
         if 0 < i < len(pts) - 1 and math.isfinite(finite[i]):

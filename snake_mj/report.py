@@ -37,17 +37,6 @@ def _dense(paper_dir: Path, gait: str, key: str) -> list[dict]:
         return [row_to_result(r, key) for r in csv.DictReader(f)]
 
 
-def _xy(points, side, key, col):
-    xs, ys = [], []
-    for p in points:
-        r = p[side]
-        v = r[col][int(key)] if col == "slip_percent" else r.get(col)
-        if v is not None and not r.get("error"):
-            xs.append(p[key if col != "slip_percent" else "x"] if False else p[_param(p)])
-            ys.append(v)
-    return xs, ys
-
-
 def _param(p: dict) -> str:
     return "omega" if "omega" in p else "beta"
 
@@ -150,8 +139,31 @@ def _regime(a: dict) -> str:
     return "partial slip"
 
 
-def disagreement_section(doc: Document, cmps: dict[str, dict]) -> list[str]:
+def _equivalent_shift(point: dict, dense: list[dict], param: str) -> float | None:
+    """The parameter shift over which the dense analytic Delta d curve changes by the point's gap."""
+    pts = [r for r in dense if r.get("delta_d_over_l") is not None and not r.get("error")]
+    if len(pts) < 3:
+        return None
+    x = np.array([r[param] for r in pts])
+    y = np.array([r["delta_d_over_l"] for r in pts])
+    slope = float(np.interp(point[param], x, np.gradient(y, x)))
+    if abs(slope) < 1e-9:
+        return None
+    return point["difference"]["delta_d_over_l"] / slope
+
+
+def _shift_verdict(shift: float, cmp: dict) -> str:
+    fd = [abs(v) for v in (cmp["summary"].get("frequency_difference") or {}).values() if v is not None]
+    if fd and abs(shift) <= 2 * max(fd):
+        return (", no more than the characteristic-frequency differences: MuJoCo's curve is the hybrid model's "
+                "slightly displaced in frequency, not a different shape.")
+    return "."
+
+
+def disagreement_section(doc: Document, cmps: dict[str, dict],
+                         dense_by_gait: dict[str, list[dict]] | None = None) -> list[str]:
     """Bullets written from the numbers: worst points per regime, slip and frequency gaps."""
+    dense_by_gait = dense_by_gait or {}
     notes = []
     for gait, cmp in cmps.items():
         param = cmp["param"]
@@ -171,6 +183,14 @@ def disagreement_section(doc: Document, cmps: dict[str, dict]) -> list[str]:
                 f"at most {max(rel):.2f}% (at {param} = {worst[param]:g}: analytic "
                 f"{worst['analytic']['delta_d_over_l']:.4f} l, MuJoCo {worst['mujoco']['delta_d_over_l']:.4f} l); "
                 f"slip time differs by at most {slip:.1f} points.")
+        worst = max(good, key=lambda p: abs(p["difference"]["delta_d_rel"]))
+        shift = _equivalent_shift(worst, dense_by_gait.get(gait, []), param)
+        if shift is not None:
+            notes.append(
+                f"**{gait}**: the largest relative gap ({100 * worst['difference']['delta_d_rel']:+.2f}% at "
+                f"{param} = {worst[param]:g}) is {worst['difference']['delta_d_over_l']:+.5f} l in absolute terms, "
+                f"where Delta d is {worst['analytic']['delta_d_over_l']:.3f} l; the analytic curve changes that much "
+                f"over a {param} shift of {shift:+.4f}" + _shift_verdict(shift, cmp))
         failed = [p for p in cmp["points"] if "error" in p["difference"]]
         if failed:
             notes.append(f"**{gait}**: {len(failed)} point(s) failed in one engine: "
@@ -298,7 +318,8 @@ def _write_doc(doc, out, paper, cmps, figs, vids, vid_problems, creep, full):
     for msg in vid_problems:
         doc.para(msg)
     doc.heading("Where the engines disagree and why")
-    doc.bullets(disagreement_section(doc, cmps))
+    dense = {g: _dense(out / "paper", g, c["param"]) for g, c in cmps.items()}
+    doc.bullets(disagreement_section(doc, cmps, dense))
     doc.para("Evidence from the MuJoCo runs (soft contacts never hold a wheel exactly still):")
     doc.bullets(creep)
     doc.para(WHY_TEXT)

@@ -1,0 +1,378 @@
+"""Periodic orbits as fixed points of the stroboscopic Poincare map, and their Floquet multipliers.
+
+The shape q_s(t) is prescribed (Eq. 9) and T-periodic, and the dynamics is SE(2)-invariant, so the
+state at the section t = kT is the normalised body-frame velocity
+    xi = (R(-theta) (xdot, ydot) / (l omega), thetadot / omega)
+plus the stick/slip mode there; positions follow by a rigid motion. The period map
+P: (xi, mode) at t = 0 -> (xi, mode) at t = T is integrated from q_b = 0, so P(xi) = xi is a
+periodic orbit up to a rigid motion: the paper's periodic solution (Section 5.1).
+
+Admissible states: a wheel that sticks at the section has v_i = 0, which pins xi to an affine
+manifold A xi = c (k sticking wheels, k rows of W_b). P maps that manifold of the section mode
+into itself, so only its 3 - k directions are physical; dP restricted to them carries the
+non-trivial multipliers and the k pinned directions contribute multipliers 0. With all wheels
+sticking (k = 3) the section state is forced by the shape (Eq. 6): the orbit is found exactly
+and dP = 0.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Literal, NamedTuple
+
+import numpy as np
+
+from analytic.body_dynamics import BodyDynamics
+from analytic.gaits import Gait
+from analytic.hybrid import ALL_STICK, HybridOptions, HybridRun, HybridSimulationError, Mode, initial_state, simulate
+from analytic.metrics import cycle_metrics
+from analytic.periodic import body_frame_velocity
+from analytic.robot import RobotParams
+from analytic.trajectory import PeriodicResult
+
+Kernel = Literal["auto", "fast", "reference"]
+
+
+def _simulator(kernel: Kernel):
+    """The hybrid integrator: the compiled kernel ("fast"), hybrid.simulate ("reference"), or the
+    compiled one when numba is importable ("auto")."""
+    if kernel == "reference":
+        return simulate
+    if kernel in ("fast", "auto"):
+        try:
+            from analytic.fast_kernel import simulate_fast
+        except ImportError:
+            if kernel == "fast":
+                raise
+            return simulate
+        return simulate_fast
+    raise ValueError(f"unknown kernel {kernel!r}; choose auto, fast or reference")
+
+
+def state_from_section(xi: np.ndarray, robot: RobotParams, omega: float) -> np.ndarray:
+    """y at the section with q_b = 0 for the normalised body-frame velocity xi (inverse of
+    periodic.body_frame_velocity at theta = 0)."""
+    lw = robot.l * omega
+    return np.array([0.0, 0.0, 0.0, lw * xi[0], lw * xi[1], omega * xi[2]])
+
+
+class MapValue(NamedTuple):
+    """P(xi, mode): the section state and mode one period later, and the run that produced them."""
+
+    xi: np.ndarray
+    mode: Mode
+    run: HybridRun
+
+
+def poincare_map(robot: RobotParams, gait: Gait, xi: np.ndarray, mode: Mode | None = None,
+                 options: HybridOptions | None = None, kernel: Kernel = "auto", record: bool = False) -> MapValue:
+    """The period map P: (xi, mode) at t = 0 -> (xi, mode) at t = T (mode None: a consistent one).
+
+    A sticking wheel's v_i = 0 is enforced on the start (the integrator's M_bb-orthogonal
+    projection); the returned mode is the one in force just before the section, which is the one
+    the next period starts in.
+    """
+    xi = np.asarray(xi, dtype=float)
+    if xi.shape != (3,) or not np.all(np.isfinite(xi)):
+        raise ValueError(f"xi must be 3 finite numbers, got {xi!r}")
+    run = _simulator(kernel)(robot, gait, 0.0, gait.period, state_from_section(xi, robot, gait.omega),
+                             mode, options, record=record)
+    return MapValue(body_frame_velocity(run.y_end, robot, gait.omega), run.mode_end, run)
+
+
+def admissible_section(robot: RobotParams, gait: Gait, mode: Mode) -> tuple[np.ndarray, np.ndarray]:
+    """(xi_p, N): the section states compatible with ``mode`` are xi_p + N z.
+
+    Sticking wheel i needs v_i = w_b,i . qdot_b + w_s,i . qdot_s = 0 at t = 0 (Eq. 3-4); in the
+    normalised coordinates that is A xi = c. N is an orthonormal basis of null(A) (3 x (3 - k)),
+    xi_p the least-norm solution.
+    """
+    stick = [i for i in range(3) if mode[i] == 0]
+    if not stick:
+        return np.zeros(3), np.eye(3)
+    wb, wsqd, _ = BodyDynamics(robot, gait).constraint_rows(0.0, np.zeros(6))
+    lw, w = robot.l * gait.omega, gait.omega
+    A = wb[stick] * np.array([lw, lw, w])
+    c = -wsqd[stick]
+    xi_p = np.linalg.lstsq(A, c, rcond=None)[0]
+    _, sv, vt = np.linalg.svd(A)
+    rank = int(np.sum(sv > 1e-12 * max(1.0, sv[0])))
+    return xi_p, vt[rank:].T
+
+
+def _multipliers_json(mu: np.ndarray) -> list:
+    """Floquet multipliers as JSON: a real number, or [re, im] for a complex one; largest |mu| first."""
+    out: list = []
+    for m in sorted(mu, key=lambda z: (-abs(z), -z.real, -z.imag)):
+        if abs(m.imag) <= 1e-12 * max(1.0, abs(m)):
+            out.append(float(m.real))
+        else:
+            out.append([float(m.real), float(m.imag)])
+    return out
+
+
+class _Counter:
+    """Period maps with a call count (the solver's cost in periods integrated)."""
+
+    def __init__(self, robot: RobotParams, gait: Gait, options: HybridOptions, kernel: Kernel) -> None:
+        self.robot, self.gait, self.options = robot, gait, options
+        self.sim = _simulator(kernel)
+        self.kernel = "reference" if self.sim is simulate else "fast"
+        self.calls = 0
+
+    def __call__(self, xi: np.ndarray, mode: Mode | None, record: bool = False,
+                 options: HybridOptions | None = None) -> MapValue:
+        self.calls += 1
+        g = self.gait
+        run = self.sim(self.robot, g, 0.0, g.period, state_from_section(xi, self.robot, g.omega), mode,
+                       options or self.options, record=record)
+        return MapValue(body_frame_velocity(run.y_end, self.robot, g.omega), run.mode_end, run)
+
+
+def _jacobian(P: _Counter, xi: np.ndarray, mode: Mode, N: np.ndarray, step: float, central: bool,
+              options: HybridOptions | None = None, base: np.ndarray | None = None) -> np.ndarray | None:
+    """N^T dP N by finite differences along the admissible directions (columns of N).
+
+    Event times move with the perturbation, so the differences include the saltation of every
+    transition in the period. None if a perturbed run ends in another mode (P is not smooth here).
+    """
+    n = N.shape[1]
+    J = np.empty((n, n))
+    if not central and base is None:
+        f0 = P(xi, mode, options=options)
+        if f0.mode != mode:
+            return None
+        base = f0.xi
+    for j in range(n):
+        fp = P(xi + step * N[:, j], mode, options=options)
+        if fp.mode != mode:
+            return None
+        if central:
+            fm = P(xi - step * N[:, j], mode, options=options)
+            if fm.mode != mode:
+                return None
+            J[:, j] = N.T @ (fp.xi - fm.xi) / (2 * step)
+        else:
+            J[:, j] = N.T @ (fp.xi - base) / step
+    return J
+
+
+def floquet_multipliers(robot: RobotParams, gait: Gait, xi: np.ndarray, mode: Mode,
+                        options: HybridOptions | None = None, kernel: Kernel = "auto",
+                        step: float = 1e-5) -> np.ndarray | None:
+    """Eigenvalues of dP at a fixed point (xi, mode), hybrid transitions included (3 values).
+
+    dP is taken on the 3 - k admissible directions by central differences with a tighter
+    integration (rtol 1e-12) so that the finite-difference noise stays ~1e-7; the k directions
+    pinned by sticking wheels give multipliers 0. None where P is not smooth at the point.
+    """
+    return _floquet(_Counter(robot, gait, _tight(options or HybridOptions()), kernel), xi, mode, step)
+
+
+def _tight(opts: HybridOptions) -> HybridOptions:
+    """The integration used for the multipliers: rtol <= 1e-12, atol <= 1e-14."""
+    return HybridOptions(**{**opts.__dict__, "rtol": min(opts.rtol, 1e-12), "atol": min(opts.atol, 1e-14)})
+
+
+def _floquet(P: _Counter, xi: np.ndarray, mode: Mode, step: float) -> np.ndarray | None:
+    robot, gait = P.robot, P.gait
+    xi_p, N = admissible_section(robot, gait, mode)
+    k = 3 - N.shape[1]
+    if N.shape[1] == 0:
+        return np.zeros(3, dtype=complex)
+    xi = xi_p + N @ (N.T @ (np.asarray(xi) - xi_p))
+    J = _jacobian(P, xi, mode, N, step, central=True)
+    if J is None:
+        return None
+    return np.concatenate([np.linalg.eigvals(J).astype(complex), np.zeros(k, dtype=complex)])
+
+
+def _section_ok(robot: RobotParams, gait: Gait, xi: np.ndarray, mode: Mode) -> bool:
+    """Whether every slipping wheel of ``mode`` still slips its way (sgn v_i = mode_i) at xi."""
+    v = BodyDynamics(robot, gait).evaluate(0.0, state_from_section(xi, robot, gait.omega), mode)[2]
+    return all(mode[i] == 0 or mode[i] * v[i] > 0 for i in range(3))
+
+
+def periodic_fixed_point(robot: RobotParams, gait: Gait, tol: float = 1e-8,
+                         options: HybridOptions | None = None, *, kernel: Kernel = "auto",
+                         xi0: np.ndarray | None = None, mode0: Mode | None = None,
+                         transient_periods: int = 2, max_newton: int = 12, max_periods: int = 200,
+                         fd_step: float = 1e-6, floquet: bool = True) -> PeriodicResult:
+    """The periodic orbit as a fixed point of P, its measured period, and its Floquet multipliers.
+
+    Start: a short transient (``transient_periods`` periods) from the paper's initial condition,
+    or from (xi0, mode0). Then:
+      * all wheels stick at the section: the state there is forced by the shape (Eq. 6), so the
+        fixed point is exact if one period from it ends all-sticking ("exact-all-stick");
+      * otherwise Newton on the admissible coordinates z of the section mode, with dP by forward
+        differences, halving steps that do not lower the residual ("fixed-point-newton");
+      * if Newton fails (the section mode keeps changing, P not smooth, no progress), plain
+        iteration of P from the best point ("fixed-point-iteration"), up to ``max_periods``.
+    Convergence: max |P(xi) - xi| < tol with the same section mode (periodic.py's criterion).
+    The metrics are those of the period from the fixed point, recorded once more.
+
+    info: method, residual, tol, newton_iterations, section_mode, section_state, map_evaluations,
+    kernel, floquet (JSON list: reals or [re, im]), stable (max |multiplier| < 1).
+    ``periods`` counts every period integrated (transient, Newton, differences, recording).
+    """
+    if not (math.isfinite(tol) and tol > 0):
+        raise ValueError(f"tol must be finite and > 0, got {tol!r}")
+    start = time.perf_counter()
+    opts = options or HybridOptions()
+    P = _Counter(robot, gait, opts, kernel)
+    if xi0 is None:
+        xi = body_frame_velocity(initial_state(robot, gait), robot, gait.omega)
+    else:
+        xi = np.asarray(xi0, dtype=float)
+    mode = mode0
+    for _ in range(max(1, transient_periods)):
+        xi, mode, _ = P(xi, mode)
+        if mode == ALL_STICK:
+            break
+    method, fixed, run, residual, newton_iterations = "", None, None, math.inf, 0
+    if mode == ALL_STICK:
+        xi_k = admissible_section(robot, gait, ALL_STICK)[0]  # the kinematic state, Eq. 6
+        f = P(xi_k, ALL_STICK, record=True)
+        if f.mode == ALL_STICK:
+            method, fixed, run, residual = "exact-all-stick", xi_k, f.run, float(np.max(np.abs(f.xi - xi_k)))
+        else:
+            xi, mode = f.xi, f.mode
+    if fixed is None:
+        out = _newton(P, xi, mode, tol, max_newton, fd_step)
+        newton_iterations = out["iterations"]
+        if out["converged"]:
+            method, fixed, mode, run, residual = "fixed-point-newton", out["xi"], out["mode"], out["run"], out["res"]
+        else:
+            xi, mode = out["xi"], out["mode"]
+    converged = fixed is not None
+    if not converged:
+        method = "fixed-point-iteration"
+        for _ in range(max_periods):
+            f = P(xi, mode, record=True)
+            residual = float(np.max(np.abs(f.xi - xi)))
+            if residual < tol and f.mode == mode:
+                fixed, run, converged = xi, f.run, True
+                break
+            xi, mode, run = f.xi, f.mode, f.run
+        if fixed is None:
+            fixed = xi
+    traj = run.trajectory
+    metrics = cycle_metrics(traj, 0.0, robot.l)
+    info = {"method": method, "residual": residual, "tol": tol, "newton_iterations": newton_iterations,
+            "section_mode": list(mode), "section_state": [float(c) for c in fixed],
+            "kernel": P.kernel, "events_last_period": len(run.events)}
+    if floquet:
+        Pt = _Counter(robot, gait, _tight(opts), kernel)
+        mu = _floquet(Pt, fixed, mode, 1e-5) if converged else None
+        P.calls += Pt.calls
+        info["floquet"] = None if mu is None else _multipliers_json(mu)
+        info["stable"] = bool(mu is not None and np.max(np.abs(mu)) < 1.0)
+    info["map_evaluations"] = P.calls
+    return PeriodicResult(metrics=metrics, periods=P.calls, converged=converged, trajectory=traj,
+                          engine="analytic", omega=gait.omega, wall_s=time.perf_counter() - start, info=info)
+
+
+def _newton(P: _Counter, xi: np.ndarray, mode: Mode, tol: float, max_iter: int, step: float) -> dict:
+    """Newton on z (xi = xi_p + N z) for N^T (P(xi) - xi) = 0 in the section mode.
+
+    Iterates to max(tol / 1000, 1e-12); converged if the best residual reached is below tol.
+    A change of the section mode under an iterate is taken as a plain step of P and the
+    coordinates rebuilt (at most 4 times). Returns the best point and whether it converged.
+    """
+    robot, gait = P.robot, P.gait
+    # Newton is quadratic: going 1000x below tol costs about one more step and makes the section
+    # state (and the metrics) accurate to ~tol/1000 instead of tol/(1 - rho).
+    target = max(tol * 1e-3, 1e-12)
+    best = {"xi": xi, "mode": mode, "res": math.inf, "converged": False, "iterations": 0, "run": None}
+    switches = 0
+    f = None
+    it = 0
+    while it < max_iter:
+        xi_p, N = admissible_section(robot, gait, mode)
+        xi = xi_p + N @ (N.T @ (xi - xi_p))
+        if f is None:
+            f = P(xi, mode, record=True)
+        if f.mode != mode:
+            switches += 1
+            if switches > 4:
+                break
+            xi, mode, f = f.xi, f.mode, None
+            continue
+        r = f.xi - xi
+        res = float(np.max(np.abs(r)))
+        if res < best["res"]:
+            best.update(xi=xi, mode=mode, res=res, run=f.run)
+        if res < target:
+            best.update(converged=True, iterations=it)
+            return best
+        if N.shape[1] == 0:  # forced state that does not repeat: no free coordinate to solve for
+            break
+        it += 1
+        J = _jacobian(P, xi, mode, N, step, central=False, base=f.xi)
+        if J is None:
+            break
+        try:
+            dz = np.linalg.solve(J - np.eye(J.shape[0]), -(N.T @ r))
+        except np.linalg.LinAlgError:
+            break
+        # Halve a step that leaves the section mode, turns a slip sign, or raises the residual.
+        for _ in range(6):
+            cand = xi + N @ dz
+            if _section_ok(robot, gait, cand, mode):
+                fc = P(cand, mode, record=True)
+                if fc.mode == mode and np.max(np.abs(fc.xi - cand)) < max(res, 10 * tol):
+                    xi, f = cand, fc
+                    break
+            dz = dz / 2
+        else:
+            break
+    best.update(iterations=it, converged=best["res"] < tol)
+    return best
+
+
+def find_orbits(robot: RobotParams, gait: Gait, starts: list[tuple[np.ndarray, Mode | None]],
+                tol: float = 1e-8, kernel: Kernel = "auto", same: float = 1e-6) -> list[PeriodicResult]:
+    """Distinct periodic orbits reached from several section states (xi0, mode0): coexistence check.
+
+    Two results are the same orbit when their section modes agree and their section states are
+    within ``same``. Non-converged starts are dropped.
+    """
+    found: list[PeriodicResult] = []
+    for xi0, mode0 in starts:
+        try:
+            res = periodic_fixed_point(robot, gait, tol, kernel=kernel, xi0=xi0, mode0=mode0, transient_periods=1)
+        except HybridSimulationError:
+            continue
+        if not res.converged:
+            continue
+        s = np.array(res.info["section_state"])
+        if not any(r.info["section_mode"] == res.info["section_mode"]
+                   and np.max(np.abs(np.array(r.info["section_state"]) - s)) < same for r in found):
+            found.append(res)
+    return found
+
+
+def plot_floquet(ax, rows: list[dict], key: str = "omega") -> None:
+    """|Floquet multipliers| against ``key`` on a matplotlib axes, from sweep rows.
+
+    Each row needs ``key`` and ``floquet`` (a list as in PeriodicResult.info, or its JSON text);
+    rows without multipliers are skipped. The unit circle |mu| = 1 is drawn as the stability border.
+    """
+    import json
+
+    xs, ys = [], []
+    for r in rows:
+        mu = r.get("floquet")
+        if isinstance(mu, str):
+            mu = json.loads(mu) if mu.strip() else None
+        if not mu:
+            continue
+        for m in mu:
+            xs.append(float(r[key]))
+            ys.append(math.hypot(*m) if isinstance(m, list) else abs(m))
+    ax.plot(xs, ys, ".", ms=3, color="C0", label=r"$|\mu_j|$")
+    ax.axhline(1.0, color="k", lw=0.8, ls="--", label="stability border")
+    ax.set_xlabel(r"$\omega$ [rad/s]" if key == "omega" else key)
+    ax.set_ylabel(r"$|\mu|$ (Floquet multipliers)")
+    ax.set_ylim(bottom=0.0)

@@ -1,0 +1,523 @@
+"""Offscreen MP4 video of the three-link snake: MuJoCo physics, analytic playback, or both side by side.
+
+Every pane is a kinematic replay of a Trajectory in models/snake.xml: the joints x, y, theta,
+phi1, phi2 take the sampled q (paper coordinates, Section 2), mj_forward places the bodies, and
+MuJoCo's OpenGL renderer draws them. So the "MuJoCo physics" pane shows a recorded
+snake_mj.sim run and the "analytic" pane the hybrid model's solution (Sections 4-5), on one
+scene, one camera and one clock: the two robots move together or visibly apart.
+
+Overlays:
+  - the path of r0 (the middle link's centre) up to the frame time, a dark line on the floor;
+  - an arrow at each wheel while it slips (Eq. 18-19), along sign(v_i) u_i (v_i of Eq. 3, u_i of
+    Eq. 2); wheel 0 red, wheel 1 blue, wheel 2 green;
+  - a floor grid (0.1 m) and a text box: pane label, time, omega.
+The path, arrows and grid are MuJoCo user geoms in the scene (mjv_initGeom / mjv_connector), not
+image-space drawing: they are projected by the same camera, occluded by the robot where they
+should be, and need no camera maths here. Text is drawn with MuJoCo's own font (mjr_overlay)
+into the same framebuffer before it is read back: no extra dependency, no per-pixel Python.
+
+GL backend: MUJOCO_GL is read once, when ``mujoco`` is first imported
+(mujoco/rendering/classic/gl_context.py), and the model code imports mujoco long before a video
+is asked for. So instead of ``mujoco.Renderer`` (whose context class is frozen at import time),
+this module picks a backend with :func:`choose_gl_backend` and creates that backend's GLContext
+(mujoco.egl / mujoco.osmesa / mujoco.glfw) and an MjrContext itself. That also lets one
+framebuffer hold two viewports (side-by-side mode) and carry the text overlay.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from analytic.gaits import Gait
+from analytic.kinematics import lateral_directions, wheel_positions
+from analytic.robot import RobotParams
+from analytic.trajectory import Trajectory
+from analytic.validation import require_positive
+
+MODES = ("mujoco", "analytic", "side-by-side")
+#: Slip-arrow colour of wheel i (RGBA): wheel 0 red, wheel 1 blue, wheel 2 green.
+WHEEL_RGBA = ((0.9, 0.1, 0.1, 1.0), (0.1, 0.3, 0.95, 1.0), (0.1, 0.7, 0.2, 1.0))
+PANE_LABELS = {"mujoco": "MuJoCo physics", "analytic": "analytic (hybrid model)"}
+
+#: Backends tried in order when MUJOCO_GL is not set: GPU/EGL (Mesa llvmpipe without a GPU), then OSMesa.
+PROBE_ORDER = ("egl", "osmesa")
+_KNOWN_GL = ("egl", "osmesa", "glfw", "glx")
+_INSTALL_HINT = ("on Debian/Ubuntu: apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6 "
+                 "(Mesa's EGL and OSMesa software rasterisers), or set MUJOCO_GL to a working backend")
+# A probe renders one tiny frame with mujoco.Renderer in a fresh interpreter: a failed GL init
+# (missing libEGL, no device) can abort or poison the process that tried it.
+_PROBE_CODE = ("import mujoco; m = mujoco.MjModel.from_xml_string('<mujoco/>'); "
+               "r = mujoco.Renderer(m, 16, 16); r.update_scene(mujoco.MjData(m)); r.render(); r.close()")
+
+_TRACE_Z = 0.002       # path and grid height above the floor [m] (no z-fighting with the plane)
+_ARROW_Z = 0.03        # slip arrows float above the links [m]
+_GRID_STEP = 0.1       # floor grid spacing [m]
+_MAX_TRACE = 1500      # path segments per pane at most (decimated beyond)
+_MAX_GRID = 120        # grid lines at most
+_V_EPS = 1e-6          # |v_i| [m/s] below which the slip direction comes from the friction force
+
+
+class RenderBackendError(RuntimeError):
+    """No OpenGL backend could be initialised for offscreen rendering."""
+
+
+# -- backend selection ------------------------------------------------------------------------------
+
+
+def probe_gl_backend(backend: str, timeout: float = 60.0) -> tuple[bool, str]:
+    """Try ``MUJOCO_GL=backend`` in a subprocess; returns (works, why not)."""
+    env = dict(os.environ, MUJOCO_GL=backend, PYOPENGL_PLATFORM=backend)
+    try:
+        res = subprocess.run([sys.executable, "-c", _PROBE_CODE], env=env, capture_output=True,
+                             text=True, timeout=timeout)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        return False, f"{type(exc).__name__}: {exc}"
+    if res.returncode == 0:
+        return True, ""
+    lines = (res.stderr or res.stdout).strip().splitlines()
+    return False, lines[-1] if lines else f"exit status {res.returncode}"
+
+
+def choose_gl_backend(candidates: Sequence[str] = PROBE_ORDER, probe=probe_gl_backend) -> str:
+    """The OpenGL backend for offscreen frames; sets os.environ["MUJOCO_GL"] to it.
+
+    A MUJOCO_GL set by the user is respected (not probed). Otherwise each candidate is probed in
+    a subprocess, in order (EGL first: hardware where a GPU exposes an EGL device, Mesa llvmpipe
+    otherwise; then OSMesa), and the first that renders is chosen. Once set, the environment
+    variable makes later calls return at once, and child processes inherit the choice.
+    Raises RenderBackendError, naming each backend's failure and the packages to install.
+    """
+    user = os.environ.get("MUJOCO_GL", "").strip().lower()
+    if user:
+        if user not in _KNOWN_GL:
+            raise RenderBackendError(f"MUJOCO_GL={user!r} cannot render offscreen frames; "
+                                     f"use one of {', '.join(_KNOWN_GL)} (or unset it to auto-detect)")
+        return user
+    failures = []
+    for backend in candidates:
+        ok, why = probe(backend)
+        if ok:
+            os.environ["MUJOCO_GL"] = backend
+            return backend
+        failures.append(f"  MUJOCO_GL={backend}: {why}")
+    raise RenderBackendError("no OpenGL backend works for offscreen rendering:\n" + "\n".join(failures)
+                             + f"\n{_INSTALL_HINT}")
+
+
+def _gl_context_class(backend: str):
+    """The GLContext class of a backend (imported only now: each sets PYOPENGL_PLATFORM on import)."""
+    if backend == "egl":
+        from mujoco.egl import GLContext
+    elif backend == "osmesa":
+        from mujoco.osmesa import GLContext
+    else:  # glfw, glx: a hidden GLFW window (needs a display)
+        from mujoco.glfw import GLContext
+    return GLContext
+
+
+# -- pure helpers: time grid, sampling, slip arrows, camera -----------------------------------------
+
+
+def frame_times(t0: float, t1: float, fps: float) -> np.ndarray:
+    """Real-time frame clock: t0, t0 + 1/fps, ... up to t1 (inclusive within a tolerance)."""
+    require_positive("fps", fps)
+    if not t1 >= t0:
+        raise ValueError(f"need t1 >= t0, got [{t0}, {t1}]")
+    n = int(math.floor((t1 - t0) * fps + 1e-9)) + 1
+    return t0 + np.arange(n) / fps
+
+
+@dataclass(frozen=True)
+class Samples:
+    """A Trajectory at frame times: q interpolated; slip data from the sample whose interval holds t.
+
+    q: (F, 5); slipping: (F, 3) bool; slip_velocity, lam: (F, 3).
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    slipping: np.ndarray
+    slip_velocity: np.ndarray
+    lam: np.ndarray
+
+
+def sample_trajectory(traj: Trajectory, times: np.ndarray) -> Samples:
+    """Sample ``traj`` at ``times`` (clamped to its span).
+
+    q is linearly interpolated (continuous). Flags are piecewise constant with sample k's value on
+    [t_k, t_k+1) (the Trajectory convention), so the sample taken is the last with t_k <= t: at a
+    duplicated event time that is the post-event side.
+    """
+    times = np.asarray(times, dtype=float)
+    q = np.column_stack([np.interp(times, traj.t, traj.q[:, j]) for j in range(5)])
+    k = np.clip(np.searchsorted(traj.t, times, side="right") - 1, 0, len(traj.t) - 1)
+    return Samples(times, q, traj.slipping[k].astype(bool), traj.slip_velocity[k], traj.lam[k])
+
+
+@dataclass(frozen=True)
+class SlipArrow:
+    """An arrow at a slipping wheel: its index, its position r_i (2,) and unit slip direction (2,)."""
+
+    wheel: int
+    start: np.ndarray
+    direction: np.ndarray
+
+
+def slip_arrows(q: np.ndarray, slipping: np.ndarray, slip_velocity: np.ndarray, lam: np.ndarray,
+                robot: RobotParams) -> list[SlipArrow]:
+    """Arrows for the wheels that slip at one sample: direction sign(v_i) u_i (Eq. 2-3).
+
+    Right at a slip onset v_i is still ~0; kinetic friction then opposes the coming slip, so the
+    direction is -sign(lambda_i) u_i. A slipping wheel with neither sign defined gets no arrow.
+    """
+    pos, u = wheel_positions(q, robot), lateral_directions(q)
+    out = []
+    for i in range(3):
+        if not slipping[i]:
+            continue
+        s = np.sign(slip_velocity[i]) if abs(slip_velocity[i]) > _V_EPS else -np.sign(lam[i])
+        if s != 0:
+            out.append(SlipArrow(i, pos[i], s * u[i]))
+    return out
+
+
+@dataclass(frozen=True)
+class CameraPose:
+    """A free camera: look-at point (3,), distance [m], azimuth and elevation [deg]."""
+
+    lookat: np.ndarray
+    distance: float
+    azimuth: float = 90.0     # looking along +y: world x to the right of the image
+    elevation: float = -60.0  # from above, at an angle
+
+
+def _fit_distance(radius: float, aspect: float, fovy_deg: float) -> float:
+    """Distance at which a sphere of ``radius`` fills the narrower field of view."""
+    half_y = math.radians(fovy_deg) / 2.0
+    half = min(half_y, math.atan(math.tan(half_y) * aspect))
+    return radius / math.sin(half)
+
+
+def camera_poses(points: np.ndarray, aspect: float, fovy_deg: float, *, mode: str = "fit",
+                 follow: np.ndarray | None = None, span: float = 0.0) -> list[CameraPose] | CameraPose:
+    """Camera(s) that show the robot.
+
+    fit: one fixed camera on the bounding box of ``points`` (M, 2): every wheel position of the run,
+         so the whole path and the robot stay in view.
+    follow: one camera per row of ``follow`` (F, 2): look-at points (the period-averaged r0, so the
+         view does not shake at the gait frequency), framing a disc of diameter ``span`` (the robot).
+    """
+    if mode == "fit":
+        lo, hi = points.min(axis=0), points.max(axis=0)
+        centre = np.r_[(lo + hi) / 2.0, 0.0]
+        radius = 0.5 * float(np.hypot(*(hi - lo))) + 0.05
+        return CameraPose(centre, _fit_distance(radius, aspect, fovy_deg))
+    if mode == "follow":
+        if follow is None:
+            raise ValueError("camera mode 'follow' needs look-at points")
+        d = _fit_distance(0.5 * span + 0.1, aspect, fovy_deg)
+        return [CameraPose(np.r_[p, 0.0], d) for p in follow]
+    raise ValueError(f"unknown camera mode {mode!r}; choose 'fit' or 'follow'")
+
+
+def _moving_average(x: np.ndarray, window: int) -> np.ndarray:
+    """Centred moving average along axis 0, edges held (for a steady follow camera)."""
+    if window <= 1:
+        return x
+    from scipy.ndimage import uniform_filter1d
+
+    return uniform_filter1d(x, size=window, axis=0, mode="nearest")
+
+
+def _trace_points(traj: Trajectory, t0: float, t1: float, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
+    """r0 on a grid ~4 points per frame (capped): the path drawn so far, finer than the frame clock."""
+    n = int(min(_MAX_TRACE, max(2, 4 * n_frames)))
+    t = np.linspace(t0, t1, n)
+    return t, np.column_stack([np.interp(t, traj.t, traj.q[:, j]) for j in (0, 1)])
+
+
+# -- the GL side ------------------------------------------------------------------------------------
+
+
+class OffscreenScene:
+    """One GL context, MjrContext and MjvScene over a row of ``panes`` viewports of width x height."""
+
+    def __init__(self, model, width: int, height: int, panes: int, backend: str, shadows: bool = False) -> None:
+        import mujoco
+
+        self.mj, self.model = mujoco, model
+        self.width, self.height, self.panes = width, height, panes
+        total = width * panes
+        # The framebuffer must hold every pane; our own compiled copy of the model may be widened.
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, total)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, height)
+        try:
+            self.gl = _gl_context_class(backend)(total, height)
+            self.gl.make_current()
+        except Exception as exc:  # any GL failure (missing library, no device) gets one clear message
+            raise RenderBackendError(f"MUJOCO_GL={backend}: cannot create an OpenGL context ({exc}); "
+                                     f"{_INSTALL_HINT}") from exc
+        scale = (mujoco.mjtFontScale.mjFONTSCALE_50 if height < 240 else
+                 mujoco.mjtFontScale.mjFONTSCALE_100 if height < 600 else mujoco.mjtFontScale.mjFONTSCALE_150)
+        self.con = mujoco.MjrContext(model, scale)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self.con)
+        self.scene = mujoco.MjvScene(model, maxgeom=model.ngeom + 2 * _MAX_GRID + 2 * _MAX_TRACE + 64)
+        # Shadow maps cost ~5x the frame time on a software rasteriser (llvmpipe: 15 vs 85 fps at 640x480).
+        self.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = shadows
+        self.option = mujoco.MjvOption()
+        self.camera = mujoco.MjvCamera()
+        self.camera.type = mujoco.mjtCamera.mjCAMERA_FREE
+        self.full = mujoco.MjrRect(0, 0, total, height)
+        self._rgb = np.empty((height, total, 3), dtype=np.uint8)
+
+    def close(self) -> None:
+        """Free the MjrContext, then the GL context (in that order, with the context current)."""
+        if getattr(self, "con", None) is not None:
+            self.gl.make_current()
+            self.con.free()
+            self.con = None
+        if getattr(self, "gl", None) is not None:
+            self.gl.free()
+            self.gl = None
+
+    def __enter__(self) -> OffscreenScene:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # Scene building.
+
+    def _add(self, kind, rgba, width: float, a: np.ndarray, b: np.ndarray) -> None:
+        scn = self.scene
+        if scn.ngeom >= scn.maxgeom:
+            return  # full: drop decorations rather than fail a video
+        g = scn.geoms[scn.ngeom]
+        self.mj.mjv_initGeom(g, kind, np.zeros(3), np.zeros(3), np.eye(3).ravel(),
+                             np.asarray(rgba, dtype=np.float32))
+        self.mj.mjv_connector(g, kind, width, np.asarray(a, float), np.asarray(b, float))
+        scn.ngeom += 1
+
+    def add_polyline(self, xy: np.ndarray, rgba, px: float, z: float = _TRACE_Z) -> None:
+        """A line through the points xy (N, 2) at height z; px is its width in pixels."""
+        line = self.mj.mjtGeom.mjGEOM_LINE
+        for a, b in zip(xy[:-1], xy[1:]):
+            self._add(line, rgba, px, np.r_[a, z], np.r_[b, z])
+
+    def add_arrow(self, start: np.ndarray, direction: np.ndarray, length: float, rgba) -> None:
+        a = np.r_[start, _ARROW_Z]
+        self._add(self.mj.mjtGeom.mjGEOM_ARROW, rgba, 0.008, a, a + np.r_[direction, 0.0] * length)
+
+    def render_pane(self, index: int, data, pose: CameraPose, decorate, text: tuple[str, str],
+                    legend: str = "") -> None:
+        """Draw one pane: the model in ``data``, then ``decorate(self)``'s user geoms, then text."""
+        mj, cam = self.mj, self.camera
+        cam.lookat[:] = pose.lookat
+        cam.distance, cam.azimuth, cam.elevation = pose.distance, pose.azimuth, pose.elevation
+        mj.mjv_updateScene(self.model, data, self.option, None, cam, mj.mjtCatBit.mjCAT_ALL, self.scene)
+        decorate(self)
+        rect = mj.MjrRect(index * self.width, 0, self.width, self.height)
+        mj.mjr_render(rect, self.scene, self.con)
+        mj.mjr_overlay(mj.mjtFont.mjFONT_NORMAL, mj.mjtGridPos.mjGRID_TOPLEFT, rect, text[0], text[1], self.con)
+        if legend:
+            mj.mjr_overlay(mj.mjtFont.mjFONT_NORMAL, mj.mjtGridPos.mjGRID_BOTTOMLEFT, rect, legend, "", self.con)
+
+    def read(self) -> np.ndarray:
+        """The framebuffer as an (H, W, 3) uint8 image, top row first (a new array)."""
+        self.mj.mjr_readPixels(self._rgb, None, self.full, self.con)
+        return np.flipud(self._rgb).copy()
+
+
+def _grid_lines(lo: np.ndarray, hi: np.ndarray) -> list[np.ndarray]:
+    """Floor grid segments covering [lo, hi] (2,) on multiples of the grid step (coarsened if many)."""
+    step = _GRID_STEP
+    while (hi - lo).sum() / step > _MAX_GRID:
+        step *= 2
+    xs = np.arange(math.floor(lo[0] / step), math.ceil(hi[0] / step) + 1) * step
+    ys = np.arange(math.floor(lo[1] / step), math.ceil(hi[1] / step) + 1) * step
+    return ([np.array([[x, ys[0]], [x, ys[-1]]]) for x in xs]
+            + [np.array([[xs[0], y], [xs[-1], y]]) for y in ys])
+
+
+# -- frames and video -------------------------------------------------------------------------------
+
+
+def render_frames(robot: RobotParams, panes: Sequence[tuple[str, Trajectory]], *, fps: float = 30.0,
+                  width: int = 640, height: int = 480, t0: float | None = None, t1: float | None = None,
+                  camera: str = "fit", backend: str | None = None, shadows: bool = False) -> Iterator[np.ndarray]:
+    """Frames (H, W * len(panes), 3) uint8 of one or more trajectories replayed side by side, in real time.
+
+    panes: (label, Trajectory) pairs, drawn left to right with one shared camera and clock.
+    t0, t1: the time span (default: where all trajectories overlap); frames at t0 + k / fps.
+    camera: "fit" (fixed, the whole path in view) or "follow" (tracks the period-averaged r0).
+    backend: a MUJOCO_GL value (default: :func:`choose_gl_backend`). shadows: draw shadow maps (slow without a GPU).
+    A generator: the GL context lives while it is iterated and is freed when it finishes or is closed.
+    """
+    import mujoco
+
+    from snake_mj.model import build_model
+
+    if not panes:
+        raise ValueError("render_frames needs at least one (label, Trajectory) pane")
+    _check_size(width, height)
+    start = max(float(tr.t[0]) for _, tr in panes) if t0 is None else float(t0)
+    end = min(float(tr.t[-1]) for _, tr in panes) if t1 is None else float(t1)
+    times = frame_times(start, end, fps)
+    samples = [sample_trajectory(tr, times) for _, tr in panes]
+    traces = [_trace_points(tr, start, end, len(times)) for _, tr in panes]
+    wheels = np.concatenate([np.concatenate([wheel_positions(q, robot) for q in s.q]) for s in samples])
+    span = 2.0 * (robot.h + robot.l)
+    r0_avg = np.mean([s.q[:, :2] for s in samples], axis=0)
+    period = panes[0][1].period
+    follow = _moving_average(r0_avg, round(period * fps)) if camera == "follow" else None
+    poses = camera_poses(wheels[:, :2], width / height, 45.0, mode=camera, follow=follow, span=span)
+    pad = 3.0 * span if camera == "follow" else 0.3  # the grid must reach past the view's far edge
+    grid = _grid_lines(wheels.min(axis=0) - pad, wheels.max(axis=0) + pad)
+    omega = 2.0 * math.pi / period
+    arrow_len = 0.8 * robot.l
+
+    backend = backend or choose_gl_backend()
+    model = build_model(robot)
+    floor = model.geom("floor").id
+    model.geom_rgba[floor] = (0.55, 0.6, 0.65, 1.0)  # mid-tone floor: light lines and arrows stand out
+    qadr = np.array([model.joint(n).qposadr[0] for n in ("x", "y", "theta", "phi1", "phi2")])
+    datas = [mujoco.MjData(model) for _ in panes]
+    with OffscreenScene(model, width, height, len(panes), backend, shadows) as scene:
+        for f, t in enumerate(times):
+            pose = poses[f] if isinstance(poses, list) else poses
+            for p, ((label, _), s, (tt, xy), data) in enumerate(zip(panes, samples, traces, datas)):
+                data.qpos[qadr] = s.q[f]
+                mujoco.mj_forward(model, data)
+                path = np.vstack([xy[tt < t], s.q[f, :2]])
+                arrows = slip_arrows(s.q[f], s.slipping[f], s.slip_velocity[f], s.lam[f], robot)
+
+                def decorate(sc: OffscreenScene, path=path, arrows=arrows) -> None:
+                    for seg in grid:
+                        sc.add_polyline(seg, (0.8, 0.83, 0.86, 1.0), 1.0, z=_TRACE_Z / 2)
+                    sc.add_polyline(path, (0.05, 0.05, 0.05, 1.0), 2.0)
+                    for a in arrows:
+                        sc.add_arrow(a.start, a.direction, arrow_len, WHEEL_RGBA[a.wheel])
+
+                text = (f"{label}\nt\nomega", f"\n{t:.2f} s\n{omega:.3g} rad/s")
+                legend = "slip: wheel 0 red, 1 blue, 2 green" if p == 0 else ""
+                scene.render_pane(p, data, pose, decorate, text, legend)
+            yield scene.read()
+
+
+def _check_size(width: int, height: int) -> None:
+    # H.264 in yuv420p needs even sizes; refusing odd ones beats ffmpeg silently rescaling.
+    for name, v in (("width", width), ("height", height)):
+        if not isinstance(v, int) or v < 16 or v % 2:
+            raise ValueError(f"{name} must be an even integer >= 16, got {v!r}")
+
+
+def default_trajectory(engine: str, robot: RobotParams, gait: Gait, periods: float) -> Trajectory:
+    """``periods`` periods of ``gait`` from the paper's initial condition (Section 3), by either engine."""
+    if engine == "mujoco":
+        from snake_mj.sim import simulate
+
+        return simulate(robot, gait, periods)
+    if engine == "analytic":
+        from analytic.hybrid import initial_state, simulate
+
+        return simulate(robot, gait, 0.0, periods * gait.period, initial_state(robot, gait)).trajectory
+    raise ValueError(f"unknown engine {engine!r}; choose 'mujoco' or 'analytic'")
+
+
+def render_video(robot: RobotParams, gait: Gait, periods: float, out_path: str | Path, *, mode: str = "mujoco",
+                 fps: float = 30.0, width: int = 640, height: int = 480, mujoco_traj: Trajectory | None = None,
+                 analytic_traj: Trajectory | None = None, camera: str = "fit", shadows: bool = False) -> dict:
+    """Write an H.264 MP4 of ``gait`` on ``robot`` for ``periods`` periods, played in real time.
+
+    mode: "mujoco" (the physics run), "analytic" (the hybrid model replayed kinematically) or
+        "side-by-side" (left MuJoCo, right analytic; the frame is 2 * width wide).
+    width, height: size of one pane [px], even. fps: frames per second of video and of sim time.
+    mujoco_traj, analytic_traj: precomputed runs to show (default: simulated here, from the
+        paper's initial condition at t = 0); frames cover their overlap, at most ``periods`` periods.
+    camera: "fit" or "follow", shadows: shadow maps on (see :func:`render_frames`).
+    Returns {"path", "frames", "width", "height", "fps", "mode", "backend", "t0", "t1", "wall_s"}.
+    """
+    import imageio_ffmpeg
+
+    if mode not in MODES:
+        raise ValueError(f"unknown render mode {mode!r}; choose one of {', '.join(MODES)}")
+    periods = require_positive("periods", periods)
+    fps = require_positive("fps", fps)
+    _check_size(width, height)
+    start = time.perf_counter()
+    engines = {"mujoco": ["mujoco"], "analytic": ["analytic"], "side-by-side": ["mujoco", "analytic"]}[mode]
+    given = {"mujoco": mujoco_traj, "analytic": analytic_traj}
+    trajs = [given[e] if given[e] is not None else default_trajectory(e, robot, gait, periods) for e in engines]
+    panes = [(PANE_LABELS[e], tr) for e, tr in zip(engines, trajs)]
+    t0 = max(float(tr.t[0]) for tr in trajs)
+    t1 = min(min(float(tr.t[-1]) for tr in trajs), t0 + periods * gait.period)
+    if t1 < t0:
+        raise ValueError("the trajectories to show do not overlap in time")
+    backend = choose_gl_backend()
+    out_path = Path(out_path)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    size = (width * len(panes), height)
+    writer = imageio_ffmpeg.write_frames(str(out_path), size, fps=fps, codec="libx264", pix_fmt_out="yuv420p",
+                                         macro_block_size=2, quality=7, output_params=["-movflags", "+faststart"])
+    writer.send(None)  # start ffmpeg
+    n = 0
+    frames = render_frames(robot, panes, fps=fps, width=width, height=height, t0=t0, t1=t1, camera=camera,
+                           backend=backend, shadows=shadows)
+    try:
+        for frame in frames:
+            writer.send(frame)
+            n += 1
+    finally:
+        frames.close()
+        writer.close()
+    return {"path": str(out_path), "frames": n, "width": size[0], "height": size[1], "fps": fps, "mode": mode,
+            "backend": backend, "t0": t0, "t1": t1, "wall_s": time.perf_counter() - start}
+
+
+# -- the `snake render` command ---------------------------------------------------------------------
+
+_ENGINE_MODES = {"mujoco": "mujoco", "analytic": "analytic", "both": "side-by-side"}
+
+
+def add_render_command(subparsers, add_robot_args, add_gait_args) -> argparse.ArgumentParser:
+    """Register ``snake render`` on the cli's subparsers (robot/gait options from the cli's helpers)."""
+    p = subparsers.add_parser("render", help="offscreen MP4 of a gait (MuJoCo, analytic, or both side by side)")
+    p.add_argument("--engine", choices=tuple(_ENGINE_MODES), default="mujoco",
+                   help="both = side by side: left MuJoCo physics, right analytic playback")
+    add_gait_args(p)
+    add_robot_args(p)
+    p.add_argument("--periods", type=float, default=3.0, help="gait periods to show (from t = 0)")
+    p.add_argument("--out", required=True, help="output file, .mp4")
+    p.add_argument("--fps", type=float, default=30.0)
+    p.add_argument("--width", type=int, default=640, help="width of one pane [px], even")
+    p.add_argument("--height", type=int, default=480, help="height [px], even")
+    p.add_argument("--camera", choices=("fit", "follow"), default="fit")
+    p.add_argument("--shadows", action="store_true", help="draw shadows (about 5x slower without a GPU)")
+    p.set_defaults(fn=cmd_render)
+    return p
+
+
+def cmd_render(a: argparse.Namespace) -> int:
+    """Handler of ``snake render``: writes the MP4 and prints the result as one JSON object."""
+    from snake_mj.cli import gait_from_args, robot_from_args
+
+    try:
+        info = render_video(robot_from_args(a), gait_from_args(a, a.omega), a.periods, a.out,
+                            mode=_ENGINE_MODES[a.engine], fps=a.fps, width=a.width, height=a.height,
+                            camera=a.camera, shadows=a.shadows)
+    except RenderBackendError as exc:
+        print(f"snake render: {exc}", file=sys.stderr)
+        return 4
+    print(json.dumps(info))
+    return 0
