@@ -31,7 +31,8 @@ _B = np.ascontiguousarray(_dop.B)
 _C = np.ascontiguousarray(_dop.C[:_NS])
 _E3 = np.ascontiguousarray(_dop.E3)
 _E5 = np.ascontiguousarray(_dop.E5)
-_ORDER = np.argsort(_C[1:], kind="stable") + 1  # stage points inside a step, earliest first
+# Stage points of a step in time order, then its end (index _NS: the FSAL evaluation at t + h).
+_SCAN = np.append(np.argsort(_C[1:], kind="stable") + 1, _NS)
 
 #: Status codes of ``simulate_kernel``.
 OK, STEP_TOO_SMALL, NON_FINITE, NO_CONSISTENT_MODE, CHATTERING, CAPACITY = 0, 1, 2, 3, 4, 5
@@ -261,11 +262,12 @@ def _g_at(prm, mode, t, y, f, s, Ks, yk, tmp, out, wk, gst, i):
 
 
 @njit(cache=True)
-def _root(prm, mode, t, y, f, h, g0, g1, i, Ks, yk, tmp, out, wk, gst):
-    """Root s in [0, h] of event i (g0 >= 0 >= g1) by Illinois regula falsi with bisection safeguard."""
-    a, b, ga, gb = 0.0, h, g0, g1
+def _root(prm, mode, t, y, f, lo, hi, glo, ghi, i, Ks, yk, tmp, out, wk, gst):
+    """Root s in [lo, hi] of event i (glo >= 0 >= ghi), s measured from t: Illinois regula falsi
+    with a bisection safeguard, to 4 eps relative (scipy's brentq tolerance for events)."""
+    a, b, ga, gb = lo, hi, glo, ghi
     side = 0
-    tolx = 4.0 * 2.220446049250313e-16 * max(abs(t), abs(t + h))
+    tolx = 4.0 * 2.220446049250313e-16 * max(abs(t), abs(t + hi))
     for _ in range(200):
         if b - a <= tolx:
             break
@@ -290,21 +292,28 @@ def _root(prm, mode, t, y, f, h, g0, g1, i, Ks, yk, tmp, out, wk, gst):
 
 @njit(cache=True)
 def _crossing(prm, mode, t, y, f, h, i, g0, Gs, Kr, yk, tmp, out, wk, Gr):
-    """First downward zero (direction -1, as the reference's terminal events) of event i in the
-    accepted step [t, t + h], or inf.
+    """First downward zero (direction -1, the reference's terminal events) of event i in the
+    accepted step [t, t + h], as an offset from t, or inf.
 
-    The step end (g_new <= 0, scipy's rule) brackets [0, h]; otherwise the earliest stage point
-    with g < 0, confirmed on the step re-taken to it, brackets [0, C[s] h].
+    The event function is scanned at the step's stage points in time order, then at its end:
+    the first pair (g >= 0, then g <= 0) brackets the zero, once confirmed on the step re-taken
+    to both ends (stage values are lower-order approximations). Besides scipy's end-point rule
+    this catches a force that touches the Coulomb bound and recedes within one step, and a wheel
+    that starts slipping from rest (g(t) ~ 0, possibly -1e-11 from drift) and whose slip
+    velocity returns to zero within the first step.
     """
-    g1 = Gs[_NS, i]
-    if g1 <= 0.0:
-        return _root(prm, mode, t, y, f, h, g0, g1, i, Kr, yk, tmp, out, wk, Gr)
-    for s in _ORDER:
-        if Gs[s, i] < 0.0:
-            hs = _C[s] * h
-            gs = _g_at(prm, mode, t, y, f, hs, Kr, yk, tmp, out, wk, Gr, i)
-            if gs <= 0.0:
-                return _root(prm, mode, t, y, f, hs, g0, gs, i, Kr, yk, tmp, out, wk, Gr)
+    pc, pg = 0.0, g0
+    for s in _SCAN:
+        c = 1.0 if s == _NS else _C[s]
+        gs = Gs[s, i]
+        if pg >= 0.0 and gs <= 0.0 and not (pg == 0.0 and gs == 0.0):
+            hi = c * h
+            ghi = gs if s == _NS else _g_at(prm, mode, t, y, f, hi, Kr, yk, tmp, out, wk, Gr, i)
+            lo = pc * h
+            glo = g0 if pc == 0.0 else _g_at(prm, mode, t, y, f, lo, Kr, yk, tmp, out, wk, Gr, i)
+            if glo >= 0.0 and ghi <= 0.0:
+                return _root(prm, mode, t, y, f, lo, hi, glo, ghi, i, Kr, yk, tmp, out, wk, Gr)
+        pc, pg = c, gs
     return math.inf
 
 
@@ -399,7 +408,7 @@ def _rk4(prm, mode, t, y, dt, out, wk):
 
 
 @njit(cache=True)
-def select_mode(prm, opt, t, y, prev, out, wk):
+def select_mode(prm, opt, t, y, prev, out, wk, scale=1.0):
     """hybrid.select_mode: the least-violating Coulomb-consistent mode at (t, y) and its violation.
 
     prev[0] == NO_MODE means no previous mode. Candidates are enumerated in the same order as
@@ -423,7 +432,7 @@ def select_mode(prm, opt, t, y, prev, out, wk):
             k += 1
         else:
             forced[i] = 1 if vi >= 0 else -1
-    delta = opt[4] * 2.0 * math.pi / w
+    delta = opt[4] * scale * 2.0 * math.pi / w  # scale widens it for grazing contacts (hybrid.select_mode)
     vals = (0, 1, -1)
     best_bad, best_nstick, best_diff = math.inf, 0, True
     best = forced.copy()
@@ -548,8 +557,7 @@ def simulate_kernel(prm, opt, t0, t1, y0, mode0, grid, rec_t, rec_y, rec_m, ev_t
                 g_new[i] = Gs[_NS, i]  # the FSAL evaluation at (t + h, ynew)
             s_hit = math.inf
             for i in range(3):
-                if g_old[i] >= 0.0:
-                    s_hit = min(s_hit, _crossing(prm, mode, t, y, f, h, i, g_old[i], Gs, Kr, yk, tmp, out, wk, Gr))
+                s_hit = min(s_hit, _crossing(prm, mode, t, y, f, h, i, g_old[i], Gs, Kr, yk, tmp, out, wk, Gr))
             if s_hit < math.inf:
                 if s_hit == 0.0:
                     for c in range(6):
@@ -603,7 +611,7 @@ def simulate_kernel(prm, opt, t0, t1, y0, mode0, grid, rec_t, rec_y, rec_m, ev_t
         zero_len = zero_len + 1 if te - seg_t0 < 1e-12 * T else 0
         if zero_len > 50 or n_ev > max_events:
             return CHATTERING, te, ye, mode, n_rec, n_ev, slip, h_abs
-        new_mode, bad = select_mode(prm, opt, te, ye, mode, out, wk)
+        new_mode, bad = select_mode(prm, opt, te, ye, mode, out, wk, 100.0 ** min(zero_len, 3))
         if bad > 1e-6:
             return NO_CONSISTENT_MODE, te, ye, mode, n_rec, n_ev, slip, h_abs
         if n_ev < cap_ev:
@@ -725,3 +733,12 @@ def simulate_fast(robot: RobotParams, gait: Gait, t0: float, t1: float, y0: np.n
                                            for e in events], "kernel": "numba"})
     return HybridRun(trajectory=traj, y_end=np.asarray(y_end), mode_end=mode_end, events=events,
                      slip_time=np.asarray(slip))
+
+
+def warm() -> None:
+    """Load (or, on a cold cache, compile: ~20 s once) every compiled function now, e.g. in a sweep's
+    parent process before it forks its workers, so that each worker does not load it again (~0.4 s)."""
+    robot, gait = RobotParams(), Gait(-0.2 * math.pi, 0.2 * math.pi, 0.1 * math.pi, 0.1 * math.pi, 8.0)
+    from analytic.hybrid import initial_state
+
+    simulate_fast(robot, gait, 0.0, gait.period, initial_state(robot, gait), None, None, record=True)

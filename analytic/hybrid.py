@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.integrate import solve_ivp
+from scipy.optimize import brentq
 
 from analytic.body_dynamics import BodyDynamics
 from analytic.gaits import Gait
@@ -53,6 +54,11 @@ class HybridOptions:
     force_tol: relative slack on the Coulomb bound when checking a sticking wheel.
     lookahead: look-ahead after an event, as a fraction of the period T.
     max_events_per_period: guard against Zeno chattering.
+    max_step, first_step: DOP853 step limits as fractions of T. A small first step keeps a slip that
+        starts and stalls again within one step from being stepped over; max_step bounds how short
+        an excursion past a Coulomb bound can hide between event checks.
+    interior_checks: event functions are also checked at this many points inside every step
+        (``_first_hidden_event``), since solve_ivp only checks at step ends.
     """
 
     rtol: float = 1e-10
@@ -62,6 +68,9 @@ class HybridOptions:
     force_tol: float = 1e-9
     lookahead: float = 1e-8
     max_events_per_period: int = 2000
+    max_step: float = 1.0 / 64
+    first_step: float = 1e-4
+    interior_checks: int = 3
 
 
 @dataclass
@@ -162,19 +171,21 @@ def project_to_sticking(dyn: BodyDynamics, t: float, y: np.ndarray, mode: Mode) 
 
 
 def select_mode(dyn: BodyDynamics, t: float, y: np.ndarray, prev: Mode | None,
-                opts: HybridOptions) -> tuple[Mode, float]:
+                opts: HybridOptions, lookahead_scale: float = 1.0) -> tuple[Mode, float]:
     """The consistent mode at (t, y) and its residual violation (Section 4 transition rules).
 
     Wheels moving laterally keep slipping against their velocity. Each wheel at rest
     (|v_i| < rest_tol l omega) may stick, or slip either way; all 3^k combinations are checked
     at t and after a short look-ahead with the candidate's own dynamics, and the least-violating
-    one is taken (ties: more sticking wheels, then the previous mode).
+    one is taken (ties: more sticking wheels, then the previous mode). A grazing contact (force
+    touching its bound with zero rate) is invisible to a very short look-ahead; the caller widens
+    it (``lookahead_scale``) when the chosen mode fails at once.
     """
     w = dyn.gait.omega
     v = dyn.evaluate(t, y, prev or ALL_STICK)[2]
     rest = tuple(i for i in range(3) if abs(v[i]) < opts.rest_tol * dyn.robot.l * w)
     forced = [0 if i in rest else int(math.copysign(1, v[i])) for i in range(3)]
-    delta = opts.lookahead * dyn.gait.period
+    delta = opts.lookahead * lookahead_scale * dyn.gait.period
     best: tuple | None = None
     for choice in itertools.product((0, 1, -1), repeat=len(rest)):
         mode = list(forced)
@@ -192,6 +203,46 @@ def select_mode(dyn: BodyDynamics, t: float, y: np.ndarray, prev: Mode | None,
             best = (key, mode)
     assert best is not None
     return best[1], best[0][0]
+
+
+def _first_hidden_event(m: _Mode, sol, t: float, te: float, n_inner: int, v_scale: float,
+                        force_tol: float) -> float:
+    """The earliest event in (t, te) that solve_ivp's step-end sign test missed, else te.
+
+    solve_ivp only compares event functions at step ends, so a force that crosses its Coulomb
+    bound and returns within one step (a short dip), or a new slip that stalls again inside the
+    first step, goes unseen. Each step is sampled at n_inner interior points of the dense output;
+    an event function going negative there (beyond round-off) is root-found from the last sample
+    where it was non-negative.
+    """
+    if n_inner <= 0:
+        return te
+    steps = sol.t[(sol.t > t) & (sol.t <= te)]
+    edges = np.concatenate([[t], steps])
+    if edges[-1] < te:
+        edges = np.append(edges, te)
+    frac = np.arange(1, n_inner + 1) / (n_inner + 1)
+    pts = np.concatenate([a + (b - a) * frac for a, b in zip(edges[:-1], edges[1:])] + [[te]])
+    pts = pts[pts < te]
+    if not len(pts):
+        return te
+    bounds = m.dyn.robot.friction_bounds
+    # The same slack as mode selection's, so what selection accepted is not flagged here.
+    tol = [force_tol * bounds[i] if m.mode[i] == 0 else 1e-12 * v_scale for i in range(3)]
+    prev_t, prev_ok = t, [True] * 3
+    for tk in pts:
+        yk = sol.sol(tk)
+        for i, ev in enumerate(m.events):
+            g = ev(tk, yk)
+            if g < -tol[i]:
+                lo = prev_t if prev_ok[i] else t
+                glo = ev(lo, sol.sol(lo)) if lo > t else max(ev(t, sol.sol(t)), 0.0)
+                if glo <= 0.0:
+                    return lo
+                return float(brentq(lambda s, ev=ev: ev(s, sol.sol(s)), lo, tk, xtol=4e-16 * max(1.0, tk),
+                                    rtol=4 * np.finfo(float).eps))
+        prev_t = tk
+    return te
 
 
 def simulate(robot: RobotParams, gait: Gait, t0: float, t1: float, y0: np.ndarray,
@@ -233,16 +284,20 @@ def simulate(robot: RobotParams, gait: Gait, t0: float, t1: float, y0: np.ndarra
         m = _Mode(dyn, mode)
         try:
             sol = solve_ivp(m.rhs, (t, t1), y, method="DOP853", rtol=opts.rtol, atol=opts.atol,
-                            events=m.events, dense_output=True)
+                            events=m.events, dense_output=True, max_step=opts.max_step * T,
+                            first_step=min(opts.first_step * T, t1 - t))
         except np.linalg.LinAlgError as exc:
             raise HybridSimulationError(f"singular mode dynamics: {exc}", t, y, mode) from exc
         if sol.status < 0:
             raise HybridSimulationError(f"integrator failed: {sol.message}", t, y, mode)
         if sol.status == 1:
             te = min(float(ts[0]) for ts in sol.t_events if len(ts))
-            ye = sol.sol(te)
         else:
-            te, ye = t1, sol.y[:, -1]
+            te = t1
+        te = _first_hidden_event(m, sol, t, te, opts.interior_checks, dyn.robot.l * gait.omega, opts.force_tol)
+        ye = sol.sol(te) if te < sol.t[-1] else sol.y[:, -1]
+        if te < t1 and sol.status == 0:
+            sol.status = 1  # an event the step-end sign test could not see
         if not np.all(np.isfinite(ye)):
             raise HybridSimulationError("non-finite state", te, ye, mode)
         slip_time += (te - t) * np.array([c != 0 for c in mode])
@@ -264,7 +319,7 @@ def simulate(robot: RobotParams, gait: Gait, t0: float, t1: float, y0: np.ndarra
         zero_len = zero_len + 1 if te - t < 1e-12 * T else 0
         if zero_len > 50 or len(events) > max_events:
             raise HybridSimulationError("event chattering (Zeno-like): no progress in time", te, ye, mode)
-        new_mode, bad = select_mode(dyn, te, ye, mode, opts)
+        new_mode, bad = select_mode(dyn, te, ye, mode, opts, lookahead_scale=100.0 ** min(zero_len, 3))
         if bad > tol_violation:
             raise HybridSimulationError(f"no Coulomb-consistent mode after event (violation {bad:.2e})",
                                         te, ye, mode)

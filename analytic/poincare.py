@@ -130,32 +130,47 @@ class _Counter:
         return MapValue(body_frame_velocity(run.y_end, self.robot, g.omega), run.mode_end, run)
 
 
-def _jacobian(P: _Counter, xi: np.ndarray, mode: Mode, N: np.ndarray, step: float, central: bool,
-              options: HybridOptions | None = None, base: np.ndarray | None = None) -> np.ndarray | None:
-    """N^T dP N by finite differences along the admissible directions (columns of N).
+def _signature(run: HybridRun) -> tuple:
+    """The sequence of mode transitions of a period: P is smooth where it does not change."""
+    return tuple((tuple(e["from"]), tuple(e["to"])) for e in run.events)
 
-    Event times move with the perturbation, so the differences include the saltation of every
-    transition in the period. None if a perturbed run ends in another mode (P is not smooth here).
+
+def _jacobian(P: _Counter, base: MapValue, xi: np.ndarray, mode: Mode, N: np.ndarray, step: float,
+              central: bool, options: HybridOptions | None = None) -> tuple[np.ndarray | None, bool]:
+    """(N^T dP N, one_sided) by finite differences along the admissible directions (columns of N).
+
+    base = P(xi, mode). Event times move with the perturbation, so the differences include the
+    saltation of every transition in the period. A perturbed run whose sequence of transitions
+    differs from the base run's lies across a kink of P (a grazing contact): that side is dropped
+    (one-sided difference), then the step shrunk 100-fold; None if no side is smooth.
     """
+    sig = _signature(base.run)
     n = N.shape[1]
     J = np.empty((n, n))
-    if not central and base is None:
-        f0 = P(xi, mode, options=options)
-        if f0.mode != mode:
-            return None
-        base = f0.xi
+    one_sided = False
+
+    def smooth_at(x: np.ndarray) -> MapValue | None:
+        f = P(x, mode, options=options)
+        return f if f.mode == mode and _signature(f.run) == sig else None
+
     for j in range(n):
-        fp = P(xi + step * N[:, j], mode, options=options)
-        if fp.mode != mode:
-            return None
-        if central:
-            fm = P(xi - step * N[:, j], mode, options=options)
-            if fm.mode != mode:
-                return None
-            J[:, j] = N.T @ (fp.xi - fm.xi) / (2 * step)
-        else:
-            J[:, j] = N.T @ (fp.xi - base) / step
-    return J
+        col = None
+        for h in (step, step / 100):
+            fp = smooth_at(xi + h * N[:, j])
+            fm = smooth_at(xi - h * N[:, j]) if central or fp is None else None
+            if fp is not None and fm is not None:
+                col = (fp.xi - fm.xi) / (2 * h)
+            elif fp is not None:
+                col, one_sided = (fp.xi - base.xi) / h, one_sided or central
+            elif fm is not None:
+                col, one_sided = (base.xi - fm.xi) / h, one_sided or central
+            if col is not None:
+                break
+            one_sided = True
+        if col is None:
+            return None, True
+        J[:, j] = N.T @ col
+    return J, one_sided
 
 
 def floquet_multipliers(robot: RobotParams, gait: Gait, xi: np.ndarray, mode: Mode,
@@ -167,7 +182,7 @@ def floquet_multipliers(robot: RobotParams, gait: Gait, xi: np.ndarray, mode: Mo
     integration (rtol 1e-12) so that the finite-difference noise stays ~1e-7; the k directions
     pinned by sticking wheels give multipliers 0. None where P is not smooth at the point.
     """
-    return _floquet(_Counter(robot, gait, _tight(options or HybridOptions()), kernel), xi, mode, step)
+    return _floquet(_Counter(robot, gait, _tight(options or HybridOptions()), kernel), xi, mode, step)[0]
 
 
 def _tight(opts: HybridOptions) -> HybridOptions:
@@ -175,17 +190,21 @@ def _tight(opts: HybridOptions) -> HybridOptions:
     return HybridOptions(**{**opts.__dict__, "rtol": min(opts.rtol, 1e-12), "atol": min(opts.atol, 1e-14)})
 
 
-def _floquet(P: _Counter, xi: np.ndarray, mode: Mode, step: float) -> np.ndarray | None:
+def _floquet(P: _Counter, xi: np.ndarray, mode: Mode, step: float) -> tuple[np.ndarray | None, bool]:
+    """(multipliers, one_sided): one_sided where the orbit grazes (P has a kink at the point)."""
     robot, gait = P.robot, P.gait
     xi_p, N = admissible_section(robot, gait, mode)
     k = 3 - N.shape[1]
     if N.shape[1] == 0:
-        return np.zeros(3, dtype=complex)
+        return np.zeros(3, dtype=complex), False
     xi = xi_p + N @ (N.T @ (np.asarray(xi) - xi_p))
-    J = _jacobian(P, xi, mode, N, step, central=True)
+    base = P(xi, mode)
+    if base.mode != mode:
+        return None, True
+    J, one_sided = _jacobian(P, base, xi, mode, N, step, central=True)
     if J is None:
-        return None
-    return np.concatenate([np.linalg.eigvals(J).astype(complex), np.zeros(k, dtype=complex)])
+        return None, True
+    return np.concatenate([np.linalg.eigvals(J).astype(complex), np.zeros(k, dtype=complex)]), one_sided
 
 
 def _section_ok(robot: RobotParams, gait: Gait, xi: np.ndarray, mode: Mode) -> bool:
@@ -230,7 +249,7 @@ def periodic_fixed_point(robot: RobotParams, gait: Gait, tol: float = 1e-8,
         xi, mode, _ = P(xi, mode)
         if mode == ALL_STICK:
             break
-    method, fixed, run, residual, newton_iterations = "", None, None, math.inf, 0
+    method, fixed, run, residual, newton_iterations, plain_steps = "", None, None, math.inf, 0, 0
     if mode == ALL_STICK:
         xi_k = admissible_section(robot, gait, ALL_STICK)[0]  # the kinematic state, Eq. 6
         f = P(xi_k, ALL_STICK, record=True)
@@ -240,7 +259,7 @@ def periodic_fixed_point(robot: RobotParams, gait: Gait, tol: float = 1e-8,
             xi, mode = f.xi, f.mode
     if fixed is None:
         out = _newton(P, xi, mode, tol, max_newton, fd_step)
-        newton_iterations = out["iterations"]
+        newton_iterations, plain_steps = out["iterations"], out["plain_steps"]
         if out["converged"]:
             method, fixed, mode, run, residual = "fixed-point-newton", out["xi"], out["mode"], out["run"], out["res"]
         else:
@@ -260,13 +279,15 @@ def periodic_fixed_point(robot: RobotParams, gait: Gait, tol: float = 1e-8,
     traj = run.trajectory
     metrics = cycle_metrics(traj, 0.0, robot.l)
     info = {"method": method, "residual": residual, "tol": tol, "newton_iterations": newton_iterations,
+            "newton_plain_steps": plain_steps,
             "section_mode": list(mode), "section_state": [float(c) for c in fixed],
             "kernel": P.kernel, "events_last_period": len(run.events)}
     if floquet:
         Pt = _Counter(robot, gait, _tight(opts), kernel)
-        mu = _floquet(Pt, fixed, mode, 1e-5) if converged else None
+        mu, one_sided = _floquet(Pt, fixed, mode, 1e-5) if converged else (None, False)
         P.calls += Pt.calls
         info["floquet"] = None if mu is None else _multipliers_json(mu)
+        info["floquet_one_sided"] = one_sided
         info["stable"] = bool(mu is not None and np.max(np.abs(mu)) < 1.0)
     info["map_evaluations"] = P.calls
     return PeriodicResult(metrics=metrics, periods=P.calls, converged=converged, trajectory=traj,
@@ -274,20 +295,25 @@ def periodic_fixed_point(robot: RobotParams, gait: Gait, tol: float = 1e-8,
 
 
 def _newton(P: _Counter, xi: np.ndarray, mode: Mode, tol: float, max_iter: int, step: float) -> dict:
-    """Newton on z (xi = xi_p + N z) for N^T (P(xi) - xi) = 0 in the section mode.
+    """Safeguarded Newton on z (xi = xi_p + N z) for N^T (P(xi) - xi) = 0 in the section mode.
 
     Iterates to max(tol / 1000, 1e-12); converged if the best residual reached is below tol.
-    A change of the section mode under an iterate is taken as a plain step of P and the
-    coordinates rebuilt (at most 4 times). Returns the best point and whether it converged.
+    A step must lower the residual: the Newton step is tried first, then the plain step P(xi)
+    (already computed, so one map), then the Newton step halved twice. The plain step rescues
+    the iterates where P is not smooth: a grazing contact at the fixed point (a force touching
+    the Coulomb bound) makes dP one-sided and the difference quotient may straddle the kink.
+    A change of the section mode under an iterate is taken as a plain step and the coordinates
+    rebuilt (at most 4 times). Returns the best point, whether it converged, and the counts.
     """
     robot, gait = P.robot, P.gait
     # Newton is quadratic: going 1000x below tol costs about one more step and makes the section
     # state (and the metrics) accurate to ~tol/1000 instead of tol/(1 - rho).
     target = max(tol * 1e-3, 1e-12)
-    best = {"xi": xi, "mode": mode, "res": math.inf, "converged": False, "iterations": 0, "run": None}
-    switches = 0
+    best = {"xi": xi, "mode": mode, "res": math.inf, "converged": False, "iterations": 0, "run": None,
+            "plain_steps": 0}
+    switches = plain = it = 0
+    prev_res = math.inf
     f = None
-    it = 0
     while it < max_iter:
         xi_p, N = admissible_section(robot, gait, mode)
         xi = xi_p + N @ (N.T @ (xi - xi_p))
@@ -303,32 +329,53 @@ def _newton(P: _Counter, xi: np.ndarray, mode: Mode, tol: float, max_iter: int, 
         res = float(np.max(np.abs(r)))
         if res < best["res"]:
             best.update(xi=xi, mode=mode, res=res, run=f.run)
-        if res < target:
-            best.update(converged=True, iterations=it)
-            return best
-        if N.shape[1] == 0:  # forced state that does not repeat: no free coordinate to solve for
+        if res < target or N.shape[1] == 0:  # k = 3: a forced state, nothing to solve for
             break
+        if res < tol and res > 0.5 * prev_res:
+            break  # converged to tol and no longer gaining (noise floor, or a kink of P)
+        prev_res = res
         it += 1
-        J = _jacobian(P, xi, mode, N, step, central=False, base=f.xi)
-        if J is None:
-            break
-        try:
-            dz = np.linalg.solve(J - np.eye(J.shape[0]), -(N.T @ r))
-        except np.linalg.LinAlgError:
-            break
-        # Halve a step that leaves the section mode, turns a slip sign, or raises the residual.
-        for _ in range(6):
-            cand = xi + N @ dz
-            if _section_ok(robot, gait, cand, mode):
-                fc = P(cand, mode, record=True)
-                if fc.mode == mode and np.max(np.abs(fc.xi - cand)) < max(res, 10 * tol):
-                    xi, f = cand, fc
-                    break
-            dz = dz / 2
+        J, _ = _jacobian(P, f, xi, mode, N, step, central=False)
+        cands: list[tuple[str, np.ndarray]] = []
+        if J is not None:
+            try:
+                dz = np.linalg.solve(J - np.eye(J.shape[0]), -(N.T @ r))
+                cands.append(("newton", xi + N @ dz))
+            except np.linalg.LinAlgError:
+                dz = None
+        cands.append(("plain", xi_p + N @ (N.T @ (f.xi - xi_p))))
+        if J is not None and dz is not None:
+            cands += [("newton", xi + N @ (dz / 2)), ("newton", xi + N @ (dz / 4))]
+        plain_eval = None
+        for kind, cand in cands:
+            if not _section_ok(robot, gait, cand, mode):
+                continue
+            fc = P(cand, mode, record=True)
+            if kind == "plain":
+                plain_eval = fc
+            if fc.mode == mode and np.max(np.abs(fc.xi - cand)) < res:
+                xi, f = cand, fc
+                plain += kind == "plain"
+                break
         else:
-            break
-    best.update(iterations=it, converged=best["res"] < tol)
+            if plain_eval is None or plain_eval.mode == mode or switches >= 4:
+                break
+            # Two plain steps lead to another section mode: follow them (the transient was short).
+            switches += 1
+            plain += 1
+            xi, mode, f = plain_eval.xi, plain_eval.mode, None
+    best.update(iterations=it, plain_steps=plain, converged=best["res"] < tol)
     return best
+
+
+def coulomb_violation(traj, robot: RobotParams, omega: float) -> float:
+    """Largest breach of the friction law (Eq. 18-19) over a Trajectory's samples, relative:
+    (|lambda_i| - mu_i N_i) / mu_i N_i for sticking wheels and -sgn_i v_i / (l omega) for slipping
+    ones (sgn_i from lambda_i = -mu_i N_i sgn_i). 0 when none; > 0 flags a missed event."""
+    b = robot.friction_bounds
+    over = np.where(traj.slipping, -np.inf, (np.abs(traj.lam) - b) / b)
+    wrong = np.where(traj.slipping, np.sign(traj.lam) * traj.slip_velocity / (robot.l * omega), -np.inf)
+    return float(max(0.0, over.max(initial=-np.inf), wrong.max(initial=-np.inf)))
 
 
 def find_orbits(robot: RobotParams, gait: Gait, starts: list[tuple[np.ndarray, Mode | None]],
@@ -336,7 +383,8 @@ def find_orbits(robot: RobotParams, gait: Gait, starts: list[tuple[np.ndarray, M
     """Distinct periodic orbits reached from several section states (xi0, mode0): coexistence check.
 
     Two results are the same orbit when their section modes agree and their section states are
-    within ``same``. Non-converged starts are dropped.
+    within ``same``. Non-converged starts are dropped, and so are "orbits" that break the friction
+    law somewhere (coulomb_violation > 1e-8): near a grazing contact a missed event can make one.
     """
     found: list[PeriodicResult] = []
     for xi0, mode0 in starts:
@@ -344,8 +392,8 @@ def find_orbits(robot: RobotParams, gait: Gait, starts: list[tuple[np.ndarray, M
             res = periodic_fixed_point(robot, gait, tol, kernel=kernel, xi0=xi0, mode0=mode0, transient_periods=1)
         except HybridSimulationError:
             continue
-        if not res.converged:
-            continue
+        if not res.converged or coulomb_violation(res.trajectory, robot, gait.omega) > 1e-8:
+            continue  # a start that ends on an orbit breaking Eq. 18-19 met a missed event, not an orbit
         s = np.array(res.info["section_state"])
         if not any(r.info["section_mode"] == res.info["section_mode"]
                    and np.max(np.abs(np.array(r.info["section_state"]) - s)) < same for r in found):

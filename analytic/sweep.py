@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import math
 import os
 import sys
@@ -16,7 +17,7 @@ from pathlib import Path
 #: Columns of a sweep CSV (DESIGN.md): omega, the periodic --json keys, converged, error.
 METRIC_KEYS = ("delta_d_over_l", "delta_theta", "slip_percent_0", "slip_percent_1", "slip_percent_2",
                "d_p_over_l", "gamma", "kappa", "mean_speed")
-COLUMNS = ("omega",) + METRIC_KEYS + ("periods", "converged", "wall_s", "error")
+COLUMNS = ("omega",) + METRIC_KEYS + ("periods", "converged", "wall_s", "method", "stable", "floquet", "error")
 
 
 def row_from_json(param: float, result: dict, key: str = "omega") -> dict:
@@ -27,12 +28,14 @@ def row_from_json(param: float, result: dict, key: str = "omega") -> dict:
     for i in range(3):
         row[f"slip_percent_{i}"] = result["slip_percent"][i]
     row.update(periods=result["periods"], converged=bool(result["converged"]),
-               wall_s=round(result.get("wall_s", 0.0), 4), error="")
+               wall_s=round(result.get("wall_s", 0.0), 4), method=result.get("method", ""),
+               stable="" if result.get("stable") is None else bool(result["stable"]),
+               floquet="" if result.get("floquet") is None else json.dumps(result["floquet"]), error="")
     return row
 
 
 def failed_row(param: float, error: str, key: str = "omega") -> dict:
-    row = {k: "" for k in COLUMNS}
+    row = dict.fromkeys(COLUMNS, "")
     row.pop("omega")
     row[key] = param
     row.update(converged=False, error=error)

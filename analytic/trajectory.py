@@ -108,7 +108,7 @@ class PeriodicResult:
         out = {"engine": self.engine, "omega": self.omega}
         out.update(self.metrics.as_dict())
         out.update({"periods": self.periods, "converged": bool(self.converged), "wall_s": self.wall_s})
-        for k in ("floquet", "stable"):
+        for k in ("method", "floquet", "stable"):
             if k in self.info:
                 out[k] = self.info[k]
         return out

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import functools
-import math
 import tempfile
 import time
 from pathlib import Path
@@ -33,9 +32,12 @@ def point(method: str, omega: float) -> dict:
         from analytic.poincare import periodic_fixed_point
 
         res = periodic_fixed_point(robot, gait)
+    from analytic.poincare import coulomb_violation
+
     out = res.as_json()
     out["residual"] = res.info.get("residual")
     out["method"] = res.info.get("method")
+    out["coulomb"] = coulomb_violation(res.trajectory, robot, omega)
     return out
 
 
@@ -58,16 +60,26 @@ def main(argv: list[str] | None = None) -> int:
                                      jobs=a.jobs, progress=False)
             times[method] = time.perf_counter() - t
     bad = {m: [r["omega"] for r in rs if str(r["converged"]) != "True"] for m, rs in rows.items()}
-    diffs = [abs(float(p["delta_d_over_l"]) - float(q["delta_d_over_l"]))
-             for p, q in zip(rows["transient"], rows["fixed-point"]) if p["delta_d_over_l"] != "" != q["delta_d_over_l"]]
-    max_diff = max(diffs) if diffs else math.nan
+    diffs = {float(p["omega"]): abs(float(p["delta_d_over_l"]) - float(q["delta_d_over_l"]))
+             for p, q in zip(rows["transient"], rows["fixed-point"])
+             if p["delta_d_over_l"] != "" and q["delta_d_over_l"] != ""}
+    w_max = max(diffs, key=diffs.get)
     ratio = times["transient"] / times["fixed-point"]
     print(f"kernel load/compile (before timing): {t_load:.2f} s")
     print(f"{len(omegas)}-point sweep, {a.jobs} processes: transient {times['transient']:.2f} s, "
           f"fixed-point {times['fixed-point']:.3f} s, ratio {ratio:.1f}x, "
-          f"max |Delta d/l difference| {max_diff:.2e}")
+          f"max |Delta d/l difference| {diffs[w_max]:.2e} (omega {w_max:g})")
     print(f"not converged: transient {bad['transient'] or 'none'}, fixed-point {bad['fixed-point'] or 'none'}")
-    ok = max_diff < 1e-6 and not bad["fixed-point"] and len(diffs) == len(omegas)
+    # Where they differ, say which run breaks the friction law (Eq. 18-19): that one missed an event.
+    big = [w for w, d in diffs.items() if d >= 1e-6]
+    for w in big:
+        c = {m: point(m, w)["coulomb"] for m in ("transient", "fixed-point")}
+        print(f"  omega {w:g}: difference {diffs[w]:.2e}; Coulomb breach transient {c['transient']:.1e}, "
+              f"fixed-point {c['fixed-point']:.1e}")
+    rest = [d for w, d in diffs.items() if w not in big]
+    if big:
+        print(f"max difference over the other {len(rest)} points: {max(rest):.2e}")
+    ok = diffs[w_max] < 1e-6 and not bad["fixed-point"] and len(diffs) == len(omegas)
     return 0 if ok else 1
 
 

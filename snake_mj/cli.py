@@ -9,7 +9,7 @@ from pathlib import Path
 
 from analytic.gaits import PRESETS, Gait, preset_gait
 from analytic.robot import RobotParams
-from snake_mj.engines import ENGINES, PeriodicPoint, run_periodic
+from snake_mj.engines import ENGINES, METHODS, PeriodicPoint, run_periodic, warm_kernel
 
 
 def add_robot_args(p: argparse.ArgumentParser) -> None:
@@ -31,6 +31,23 @@ def add_gait_args(p: argparse.ArgumentParser, omega: bool = True) -> None:
         g.add_argument("--omega", type=float, required=True)
 
 
+def add_method_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--method", choices=METHODS, default="fixed-point",
+                   help="analytic engine: Newton on the Poincare map with Floquet multipliers (default), or "
+                        "the transient method (period after period; the checked reference)")
+
+
+def cmd_optimize(a: argparse.Namespace) -> int:
+    from analytic.optimize import optimal_frequency
+
+    robot = robot_from_args(a)
+    gait = gait_from_args(a, a.omega_min)
+    res = optimal_frequency(robot, gait, a.objective, a.omega_min, a.omega_max)
+    print(json.dumps(res if a.json else {k: res[k] for k in ("objective", "omega", "value", "at_boundary",
+                                                             "bracket", "evaluations")}, indent=None if a.json else 1))
+    return 0
+
+
 def robot_from_args(a: argparse.Namespace) -> RobotParams:
     mus = [a.mu if getattr(a, f"mu{i}") is None else getattr(a, f"mu{i}") for i in range(3)]
     return RobotParams(h=a.h, l=a.l, m0=a.m0, m1=a.m1, m2=a.m2, mu0=mus[0], mu1=mus[1], mu2=mus[2], g=a.g)
@@ -49,7 +66,7 @@ def gait_from_args(a: argparse.Namespace, omega: float) -> Gait:
 def cmd_periodic(a: argparse.Namespace) -> int:
     robot = robot_from_args(a)
     gait = gait_from_args(a, a.omega)
-    res = run_periodic(a.engine, robot, gait)
+    res = run_periodic(a.engine, robot, gait, method=a.method)
     out = res.as_json()
     if a.json:
         print(json.dumps(out))
@@ -69,7 +86,9 @@ def cmd_sweep(a: argparse.Namespace) -> int:
     robot = robot_from_args(a)
     gait = gait_from_args(a, a.omega_min)
     omegas = frange(a.omega_min, a.omega_max, a.omega_step)
-    fn = PeriodicPoint(a.engine, robot, gait)
+    fn = PeriodicPoint(a.engine, robot, gait, method=a.method)
+    if a.engine == "analytic" and a.method == "fixed-point" and a.jobs > 1:
+        warm_kernel()  # compile/load once here, not once per worker
     rows = run_sweep(fn, omegas, Path(a.out), jobs=a.jobs, label=f"{a.engine} {a.gait}")
     bad = [r for r in rows if str(r["converged"]).lower() != "true" or r["error"]]
     print(f"wrote {a.out}: {len(rows)} points, {len(bad)} failed or not converged", file=sys.stderr)
@@ -88,6 +107,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_gait_args(sp)
     add_robot_args(sp)
     sp.add_argument("--json", action="store_true", help="print one JSON object")
+    add_method_arg(sp)
     sp.set_defaults(fn=cmd_periodic)
 
     sw = sub.add_parser("sweep", help="frequency sweep to CSV (written as it goes; resumes)")
@@ -98,8 +118,18 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--omega-max", type=float, default=10.0)
     sw.add_argument("--omega-step", type=float, default=0.1)
     sw.add_argument("--jobs", type=int, default=1)
+    add_method_arg(sw)
     sw.add_argument("--out", required=True)
     sw.set_defaults(fn=cmd_sweep)
+
+    op = sub.add_parser("optimize", help="the frequency maximising Delta d or mean speed (analytic, fixed point)")
+    add_gait_args(op, omega=False)
+    add_robot_args(op)
+    op.add_argument("--objective", choices=("delta_d", "mean_speed"), default="delta_d")
+    op.add_argument("--omega-min", type=float, default=2.0)
+    op.add_argument("--omega-max", type=float, default=10.0)
+    op.add_argument("--json", action="store_true")
+    op.set_defaults(fn=cmd_optimize)
 
     try:
         from snake_mj import cli_report

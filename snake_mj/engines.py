@@ -15,12 +15,26 @@ from analytic.trajectory import PeriodicResult
 ENGINES = ("analytic", "mujoco")
 
 
-def run_periodic(engine: str, robot: RobotParams, gait: Gait, **kw) -> PeriodicResult:
-    """The periodic steady state of ``gait`` on ``robot`` from the named engine."""
-    if engine == "analytic":
-        from analytic.periodic import periodic_solution
+METHODS = ("fixed-point", "transient")
 
-        return periodic_solution(robot, gait, **kw)
+
+def run_periodic(engine: str, robot: RobotParams, gait: Gait, method: str = "fixed-point", **kw) -> PeriodicResult:
+    """The periodic steady state of ``gait`` on ``robot`` from the named engine.
+
+    method (analytic engine only): "fixed-point" - Newton on the hybrid Poincare map, with Floquet
+    multipliers (analytic.poincare, the default); "transient" - period after period until the
+    section state repeats (analytic.periodic, the paper's way; the checked reference).
+    """
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    if engine == "analytic":
+        if method == "transient":
+            from analytic.periodic import periodic_solution
+
+            return periodic_solution(robot, gait, **kw)
+        from analytic.poincare import periodic_fixed_point
+
+        return periodic_fixed_point(robot, gait, **kw)
     if engine == "mujoco":
         from snake_mj.sim import periodic
 
@@ -37,6 +51,7 @@ class PeriodicPoint:
     gait: Gait
     param: str = "omega"
     options: tuple = ()
+    method: str = "fixed-point"
 
     def __call__(self, value: float) -> dict:
         if self.param == "omega":
@@ -47,7 +62,7 @@ class PeriodicPoint:
             gait = preset_gait(self.gait.name, self.gait.omega, beta=value)
         else:
             raise ValueError(f"unknown sweep parameter {self.param!r}")
-        res = run_periodic(self.engine, self.robot, gait, **dict(self.options))
+        res = run_periodic(self.engine, self.robot, gait, method=self.method, **dict(self.options))
         out = res.as_json()
         out["residual"] = res.info.get("residual")
         out[self.param] = value
@@ -56,3 +71,12 @@ class PeriodicPoint:
 
 def with_gait(point: PeriodicPoint, gait: Gait) -> PeriodicPoint:
     return replace(point, gait=gait)
+
+
+def warm_kernel() -> None:
+    """Load the compiled analytic kernel in this process (before forking sweep workers); no-op without numba."""
+    try:
+        from analytic.fast_kernel import warm
+    except ImportError:
+        return
+    warm()

@@ -72,7 +72,7 @@ def _sweep(out: Path, name: str, engine_fn, params, key="omega", jobs=1) -> list
 def _parse(r: dict) -> dict:
     out = dict(r)
     for k, v in r.items():
-        if k in ("error",):
+        if k in ("error", "method", "floquet", "stable"):
             continue
         if k == "converged":
             out[k] = str(v).lower() == "true"
@@ -278,6 +278,17 @@ def fig9(out: Path, rows: list[dict], freqs: dict) -> Path:
     return save(fig, out / "fig09_shifted_circle_sweep.png")
 
 
+def fig_floquet(out: Path, sweeps: dict[str, list[dict]]) -> Path:
+    """|Floquet multipliers| of the periodic orbits along each frequency sweep (issue 5; no paper figure)."""
+    from analytic.poincare import plot_floquet
+
+    fig, axs = subplots(1, len(sweeps), figsize=(6 * len(sweeps), 4))
+    for ax, (name, rows) in zip(np.atleast_1d(axs), sweeps.items()):
+        plot_floquet(ax, [r for r in rows if r.get("floquet")])
+        ax.set(title=f"{name}: |Floquet multipliers| (< 1: stable)", xlabel="omega [rad/s]")
+    return save(fig, out / "fig09g_floquet.png")
+
+
 def fig10(out: Path, robot: RobotParams) -> Path:
     g = preset_gait("ellipse", 4.8)
     res = periodic_solution(robot, g)
@@ -360,6 +371,7 @@ def reproduce(out: Path, jobs: int = 2, step: float = 0.1) -> dict:
     el = PeriodicPoint("analytic", robot, preset_gait("ellipse", 3.0))
     el_rows = _sweep(out, "analytic_ellipse", el, frange(3.0, 5.2, step / 2), jobs=jobs)
     figs.append(fig11(out, el_rows))
+    figs.append(fig_floquet(out, {"shifted circle": sc_rows, "ellipse": el_rows}))
     amp_c = PeriodicPoint("analytic", robot, preset_gait("amplitude-shifted-circle", 0.3, beta=0.1), param="beta")
     amp_e = PeriodicPoint("analytic", robot, preset_gait("amplitude-ellipse", 0.3, beta=0.1), param="beta")
     c_rows = _sweep(out, "analytic_amplitude-shifted-circle", amp_c, AMPLITUDE_BETAS, key="beta", jobs=jobs)

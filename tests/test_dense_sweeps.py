@@ -1,4 +1,5 @@
-"""Dense sweeps where the paper's ode45 left gaps (Figs. 9, 11): every point must converge.
+"""Dense sweeps where the paper's ode45 left gaps (Figs. 9, 11): every point must converge, with the
+transient method on the reference integrator (tests/test_poincare.py runs the same sweeps by Newton).
 
 The gaps came from several stick-slip events at (nearly) the same instant; our mode selection
 resolves them together, so the failure count must be exactly zero.
@@ -16,7 +17,7 @@ from snake_mj.engines import PeriodicPoint
 @pytest.mark.slow
 @pytest.mark.parametrize("gait,lo,hi", [("shifted-circle", 9.3, 10.0), ("ellipse", 3.0, 5.2)])
 def test_dense_sweep_has_no_failed_point(gait, lo, hi, tmp_path):
-    fn = PeriodicPoint("analytic", RobotParams(), preset_gait(gait, lo))
+    fn = PeriodicPoint("analytic", RobotParams(), preset_gait(gait, lo), method="transient")
     out = tmp_path / f"{gait}.csv"
     rows = run_sweep(fn, frange(lo, hi, 0.01), out, jobs=2, progress=False)
     failed = [(r["omega"], r["error"]) for r in rows if r["error"] or str(r["converged"]) != "True"]

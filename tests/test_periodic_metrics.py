@@ -31,11 +31,18 @@ def test_bad_tolerance_refused(robot):
         periodic_solution(robot, preset_gait("shifted-circle", 2.0), tol=math.nan)
 
 
+CONTRACT = {"engine", "omega", "delta_d_over_l", "delta_theta", "slip_percent", "d_p_over_l", "gamma",
+            "kappa", "mean_speed", "periods", "converged", "wall_s"}
+
+
 def test_json_keys_are_the_cli_contract():
-    """`snake periodic --json` keys of DESIGN.md, exactly."""
-    keys = set(cached_periodic("shifted-circle", 3.6).as_json())
-    assert keys == {"engine", "omega", "delta_d_over_l", "delta_theta", "slip_percent", "d_p_over_l", "gamma",
-                    "kappa", "mean_speed", "periods", "converged", "wall_s"}
+    """`snake periodic --json` keys of DESIGN.md, plus which method ran (and, for the fixed-point
+    method, the Floquet multipliers and stability of issue 5) - nothing else."""
+    assert set(cached_periodic("shifted-circle", 3.6).as_json()) == CONTRACT | {"method"}
+    from analytic.poincare import periodic_fixed_point
+
+    fp = periodic_fixed_point(RobotParams(), preset_gait("shifted-circle", 10.0)).as_json()
+    assert set(fp) == CONTRACT | {"method", "floquet", "stable"}
 
 
 def test_ellipse_symmetry_zero_rotation():
