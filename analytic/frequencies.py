@@ -46,12 +46,14 @@ def _first_switch(omegas: Sequence[float], flags: Sequence[bool]) -> tuple[float
 
 
 def characteristic_frequencies(evaluate: Evaluate, points: Sequence[dict], xtol: float = 1e-4,
-                               slip_eps: float = 1e-6, flat_tol: float = 1e-6) -> dict[str, float | None]:
+                               slip_eps: float = 1e-6, flat_tol: float = 1e-6,
+                               full_slip_percent: float = 100.0 - 1e-6) -> dict[str, float | None]:
     """Frequencies of a sweep (each point a dict with "omega" and the periodic --json keys).
 
     slip_onset: lowest omega where some wheel slips (slip % > slip_eps).
     all_slip_onset: lowest omega where every wheel slips during the period.
-    center_full_slip: lowest omega where wheel 0 slips the whole period.
+    center_full_slip: lowest omega where wheel 0 slips the whole period (>= full_slip_percent; a
+        time-stepping engine loses a step or two at each slip reversal, so it needs a lower bar).
     reversal: omega where d_p changes sign (the first sign change on the grid).
     max_delta_d, max_kappa: where Delta d / l and kappa peak (interior grid maximum, refined).
     None where the sweep range holds no such frequency (or the curve is flat to within flat_tol).
@@ -74,7 +76,7 @@ def characteristic_frequencies(evaluate: Evaluate, points: Sequence[dict], xtol:
     preds = {
         "slip_onset": lambda r: max(slip(r)) > slip_eps,
         "all_slip_onset": lambda r: min(slip(r)) > slip_eps,
-        "center_full_slip": lambda r: slip(r)[0] >= 100.0 - slip_eps,
+        "center_full_slip": lambda r: slip(r)[0] >= full_slip_percent,
     }
     for key, pred in preds.items():
         br = _first_switch(om, [pred(p) for p in pts])

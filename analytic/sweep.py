@@ -81,6 +81,32 @@ def _safe_call(fn: Callable[[float], dict], p: float) -> tuple[float, dict | Non
         return p, None, f"{type(exc).__name__}: {exc}".replace("\n", " ")[:500] or traceback.format_exc()
 
 
+CACHE_VERSION = 2  # bump when engine results change, so old caches are not reused
+
+
+def _check_identity(out: Path, fn: Callable) -> None:
+    """Refuse to resume a sweep file written for other settings (robot, gait, engine, method, version).
+
+    The identity is ``fn.identity()`` when the callable provides one; it is stored next to the CSV.
+    """
+    ident_fn = getattr(fn, "identity", None)
+    if ident_fn is None:
+        return
+    ident = {"cache_version": CACHE_VERSION, **ident_fn()}
+    meta = out.with_name(out.name + ".meta.json")
+    if meta.exists():
+        old = json.loads(meta.read_text())
+        if old != ident:
+            diff = sorted(k for k in set(old) | set(ident) if old.get(k) != ident.get(k))
+            raise ValueError(f"{out} holds a sweep for other settings ({', '.join(diff)} differ); "
+                             "use another output path or delete it")
+    elif out.exists():
+        raise ValueError(f"{out} exists but has no {meta.name}: written by an older version; delete it")
+    else:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        meta.write_text(json.dumps(ident, indent=1))
+
+
 def run_sweep(fn: Callable[[float], dict], params: Sequence[float], out: Path, *, key: str = "omega",
               jobs: int = 1, label: str = "sweep", progress: bool = True) -> list[dict]:
     """Evaluate ``fn(p)`` (a `periodic --json` dict) at each p, writing ``out`` after every point.
@@ -90,6 +116,7 @@ def run_sweep(fn: Callable[[float], dict], params: Sequence[float], out: Path, *
     Returns the rows in parameter order.
     """
     out = Path(out)
+    _check_identity(out, fn)
     for p in params:
         if not math.isfinite(p):
             raise ValueError(f"sweep parameter {p!r} is not finite")

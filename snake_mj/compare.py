@@ -24,6 +24,7 @@ from snake_mj.engines import PeriodicPoint
 
 ENGINE_PAIR = ("analytic", "mujoco")
 COMPARED = ("delta_d_over_l", "delta_theta", "d_p_over_l")
+FULL_SLIP_PERCENT = 99.5
 
 
 @dataclass(frozen=True)
@@ -82,7 +83,10 @@ class CachedEvaluate:
     """An engine's omega -> result, memoised in a JSON-lines file (root-finding reuses old runs)."""
 
     def __init__(self, fn: PeriodicPoint, path: Path) -> None:
+        from analytic.sweep import _check_identity
+
         self.fn, self.path = fn, path
+        _check_identity(path, fn)
         self.cache: dict[float, dict] = {}
         if path.exists():
             for line in path.read_text().splitlines():
@@ -155,7 +159,9 @@ def compare(gait: str, out: Path, *, robot: RobotParams | None = None, values: S
         for eng, label in zip(engines, ("analytic", "mujoco")):
             ev = CachedEvaluate(fns[eng], out / f"{eng}_refine.jsonl")
             pts = [dict(r, omega=r["omega"]) for r in rows[eng]]
-            frequencies[label] = characteristic_frequencies(ev, pts, xtol=xtol)
+            # One bar for both engines: MuJoCo's wheel 0 never shows 100.000% (a step or two per slip
+            # reversal sits below the cone), so "slips all period" means >= 99.5% here.
+            frequencies[label] = characteristic_frequencies(ev, pts, xtol=xtol, full_slip_percent=FULL_SLIP_PERCENT)
     result = {"gait": gait, "param": plan.param, "omega": plan.omega, "robot": robot.__dict__,
               "engines": list(engines), "points": points, "frequencies": frequencies,
               "summary": summarize(points, frequencies)}

@@ -53,6 +53,22 @@ class PeriodicPoint:
     options: tuple = ()
     method: str = "fixed-point"
 
+    def identity(self) -> dict:
+        """What a cached result depends on (analytic.sweep refuses to mix settings in one file)."""
+        g = self.gait
+        ident = {"engine": self.engine, "robot": self.robot.__dict__, "param": self.param,
+                 "gait": {"name": g.name, "alpha1": g.alpha1, "alpha2": g.alpha2, "beta1": g.beta1,
+                          "beta2": g.beta2, "omega": g.omega if self.param != "omega" else None},
+                 "method": self.method if self.engine == "analytic" else None,
+                 "options": [list(o) for o in self.options]}
+        if self.engine == "mujoco":
+            import mujoco
+
+            ident["mujoco"] = mujoco.__version__
+        if self.param == "beta":  # amplitude presets: the betas are the sweep, not the identity
+            ident["gait"].update(beta1=None, beta2=None)
+        return ident
+
     def __call__(self, value: float) -> dict:
         if self.param == "omega":
             gait = self.gait.with_omega(value)

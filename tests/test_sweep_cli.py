@@ -80,3 +80,18 @@ def test_cli_entry_point_installed():
     """The `snake` console script exists (pyproject) and runs."""
     r = subprocess.run([sys.executable, "-m", "snake_mj.cli", "--help"], capture_output=True, text=True)
     assert r.returncode == 0 and "periodic" in r.stdout
+
+
+def test_sweep_refuses_a_cache_of_other_settings(tmp_path):
+    """A resumed sweep must not mix results of another robot (or gait, engine, method) into its file."""
+    from analytic import RobotParams, preset_gait
+    from snake_mj.engines import PeriodicPoint
+
+    out = tmp_path / "s.csv"
+    g = preset_gait("shifted-circle", 2.0)
+    run_sweep(PeriodicPoint("analytic", RobotParams(), g), [2.0], out, progress=False)
+    run_sweep(PeriodicPoint("analytic", RobotParams(), g), [2.0, 2.5], out, progress=False)  # same: resumes
+    with pytest.raises(ValueError, match="robot"):
+        run_sweep(PeriodicPoint("analytic", RobotParams(mu0=0.3), g), [2.0], out, progress=False)
+    with pytest.raises(ValueError, match="method"):
+        run_sweep(PeriodicPoint("analytic", RobotParams(), g, method="transient"), [2.0], out, progress=False)
