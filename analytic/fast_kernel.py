@@ -691,15 +691,11 @@ def simulate_fast(robot: RobotParams, gait: Gait, t0: float, t1: float, y0: np.n
 
     The recorded Trajectory carries lam, v and tau computed by the kernel (Eq. 14, 20).
     """
-    from analytic.hybrid import HybridOptions, HybridRun, HybridSimulationError
+    from analytic.hybrid import HybridOptions, HybridRun, HybridSimulationError, check_start
     from analytic.trajectory import Trajectory
 
     opts = options or HybridOptions()
-    y0 = np.asarray(y0, dtype=float)
-    if y0.shape != (6,) or not np.all(np.isfinite(y0)):
-        raise ValueError(f"y0 must be 6 finite numbers (x, y, theta, xdot, ydot, thetadot), got {y0!r}")
-    if not t1 > t0:
-        raise ValueError(f"need t1 > t0, got [{t0}, {t1}]")
+    y0 = check_start(y0, t0, t1)
     prm, opt = params(robot, gait), options_array(opts)
     T = gait.period
     periods = max(1.0, (t1 - t0) / T)

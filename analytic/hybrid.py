@@ -245,6 +245,16 @@ def _first_hidden_event(m: _Mode, sol, t: float, te: float, n_inner: int, v_scal
     return te
 
 
+def check_start(y0: np.ndarray, t0: float, t1: float) -> np.ndarray:
+    """y0 as a float array, after refusing a non-finite state or an empty interval (shared by both kernels)."""
+    y0 = np.asarray(y0, dtype=float)
+    if y0.shape != (6,) or not np.all(np.isfinite(y0)):
+        raise ValueError(f"y0 must be 6 finite numbers (x, y, theta, xdot, ydot, thetadot), got {y0!r}")
+    if not t1 > t0:
+        raise ValueError(f"need t1 > t0, got [{t0}, {t1}]")
+    return y0
+
+
 def simulate(robot: RobotParams, gait: Gait, t0: float, t1: float, y0: np.ndarray,
              mode0: Mode | None = None, options: HybridOptions | None = None,
              record: bool = True) -> HybridRun:
@@ -254,11 +264,7 @@ def simulate(robot: RobotParams, gait: Gait, t0: float, t1: float, y0: np.ndarra
     Raises HybridSimulationError (with time, state, mode) on any failure; never returns NaN.
     """
     opts = options or HybridOptions()
-    y0 = np.asarray(y0, dtype=float)
-    if y0.shape != (6,) or not np.all(np.isfinite(y0)):
-        raise ValueError(f"y0 must be 6 finite numbers (x, y, theta, xdot, ydot, thetadot), got {y0!r}")
-    if not t1 > t0:
-        raise ValueError(f"need t1 > t0, got [{t0}, {t1}]")
+    y0 = check_start(y0, t0, t1)
     dyn = BodyDynamics(robot, gait)
     T = gait.period
     tol_violation = 1e-6
