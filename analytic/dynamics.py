@@ -162,7 +162,20 @@ def torque_input_accelerations(q: np.ndarray, qd: np.ndarray, tau: np.ndarray, r
     return z[:5], z[5:]
 
 
-def constraint_forces_no_slip(q: np.ndarray, qd: np.ndarray, qdd_s: np.ndarray, robot: RobotParams
-                              ) -> np.ndarray:
-    """Lambda of Eq. 16 (all wheels sticking) - the forces that scale as omega^2 (Appendix A)."""
-    return solve_mode(dynamic_terms(q, qd, robot), qdd_s, robot, (0, 0, 0))[2]
+def no_slip_forces(robot: RobotParams, gait, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(Lambda, tau) at times t along the exact no-slip motion (Eq. 6 velocities, Eq. 16 forces).
+
+    Lambda and tau do not depend on the body position or heading (SE(2) symmetry), so q_b = 0 is
+    used. Raises KinematicSingularityError exactly at a singular shape.
+    """
+    from analytic.kinematics import kinematic_body_velocity
+
+    lam, tau = [], []
+    for tk in np.atleast_1d(t):
+        qs, qds, qdds = gait.shape(tk)
+        q = np.r_[0.0, 0.0, 0.0, qs]
+        qdb = kinematic_body_velocity(q, qds, robot, rel_det_tol=0.0)
+        _, ta, la = solve_mode(dynamic_terms(q, np.r_[qdb, qds], robot), qdds, robot)
+        lam.append(la)
+        tau.append(ta)
+    return np.array(lam), np.array(tau)

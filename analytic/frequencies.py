@@ -45,9 +45,14 @@ def _first_switch(omegas: Sequence[float], flags: Sequence[bool]) -> tuple[float
     return None
 
 
+class RefinementError(RuntimeError):
+    """A refinement evaluation failed or did not converge: the frequency is not located."""
+
+
 def characteristic_frequencies(evaluate: Evaluate, points: Sequence[dict], xtol: float = 1e-4,
                                slip_eps: float = 1e-6, flat_tol: float = 1e-6,
-                               full_slip_percent: float = 100.0 - 1e-6) -> dict[str, float | None]:
+                               full_slip_percent: float = 100.0 - 1e-6,
+                               failures: dict[str, str] | None = None) -> dict[str, float | None]:
     """Frequencies of a sweep (each point a dict with "omega" and the periodic --json keys).
 
     slip_onset: lowest omega where some wheel slips (slip % > slip_eps).
@@ -56,8 +61,11 @@ def characteristic_frequencies(evaluate: Evaluate, points: Sequence[dict], xtol:
         time-stepping engine loses a step or two at each slip reversal, so it needs a lower bar).
     reversal: omega where d_p changes sign (the first sign change on the grid).
     max_delta_d, max_kappa: where Delta d / l and kappa peak (interior grid maximum, refined).
-    None where the sweep range holds no such frequency (or the curve is flat to within flat_tol).
+    None where the sweep range holds no such frequency (or the curve is flat to within flat_tol),
+    or where a refinement evaluation failed or did not converge: then ``failures[key]`` says why.
+    Refinement never uses a non-converged result.
     """
+    failures = {} if failures is None else failures
     pts = sorted((p for p in points if _ok(p)), key=lambda p: p["omega"])
     om = [float(p["omega"]) for p in pts]
     out: dict[str, float | None] = {k: None for k in FREQUENCY_KEYS}
@@ -67,8 +75,21 @@ def characteristic_frequencies(evaluate: Evaluate, points: Sequence[dict], xtol:
 
     def ev(w: float) -> dict:
         if w not in cache:
-            cache[w] = evaluate(w)
-        return cache[w]
+            try:
+                cache[w] = evaluate(w)
+            except Exception as exc:
+                cache[w] = {"converged": False, "error": f"{type(exc).__name__}: {exc}"}
+        r = cache[w]
+        if not _ok(r):
+            raise RefinementError(f"omega = {w:.6g}: {r.get('error') or 'not converged'}")
+        return r
+
+    def guarded(key: str, fn: Callable[[], float]) -> None:
+        try:
+            out[key] = fn()
+        except RefinementError as exc:
+            out[key] = None
+            failures[key] = str(exc)
 
     def slip(r: dict) -> list[float]:
         return [float(s) for s in r["slip_percent"]]
@@ -81,23 +102,28 @@ def characteristic_frequencies(evaluate: Evaluate, points: Sequence[dict], xtol:
     for key, pred in preds.items():
         br = _first_switch(om, [pred(p) for p in pts])
         if br:
-            out[key] = _bisect(lambda w, pred=pred: pred(ev(w)), br[0], br[1], xtol)
+            guarded(key, lambda pred=pred, br=br: _bisect(lambda w: pred(ev(w)), br[0], br[1], xtol))
     dp = [float(p["d_p_over_l"]) for p in pts]
     for a, b, fa, fb in zip(om, om[1:], dp, dp[1:]):
         if fa == 0.0:
             out["reversal"] = a
             break
         if fa * fb < 0:
-            out["reversal"] = brentq(lambda w: ev(w)["d_p_over_l"], a, b, xtol=xtol)
+            guarded("reversal", lambda a=a, b=b: brentq(lambda w: ev(w)["d_p_over_l"], a, b, xtol=xtol))
             break
+    # |kappa|: a gait turning clockwise has negative kappa; its curvature is largest where |kappa| is.
     for key, col in (("max_delta_d", "delta_d_over_l"), ("max_kappa", "kappa")):
-        vals = [float(p[col]) for p in pts]
+        sign = (lambda v: abs(v)) if col == "kappa" else (lambda v: v)
+        vals = [sign(float(p[col])) for p in pts]
         if max((abs(v) for v in vals if math.isfinite(v)), default=0.0) < flat_tol:
             continue  # e.g. kappa of a symmetric gait: zero up to noise, no maximum to locate
         finite = [v if math.isfinite(v) else -math.inf for v in vals]
         i = max(range(len(finite)), key=finite.__getitem__)
         if 0 < i < len(pts) - 1 and math.isfinite(finite[i]):
-            res = minimize_scalar(lambda w, col=col: -ev(w)[col], bounds=(om[i - 1], om[i + 1]),
-                                  method="bounded", options={"xatol": xtol})
-            out[key] = float(res.x)
+            def peak(col=col, sign=sign, i=i) -> float:
+                res = minimize_scalar(lambda w: -sign(ev(w)[col]), bounds=(om[i - 1], om[i + 1]),
+                                      method="bounded", options={"xatol": xtol})
+                return float(res.x)
+
+            guarded(key, peak)
     return out

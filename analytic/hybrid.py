@@ -229,13 +229,13 @@ def _first_hidden_event(m: _Mode, sol, t: float, te: float, n_inner: int, v_scal
     bounds = m.dyn.robot.friction_bounds
     # The same slack as mode selection's, so what selection accepted is not flagged here.
     tol = [force_tol * bounds[i] if m.mode[i] == 0 else 1e-12 * v_scale for i in range(3)]
-    prev_t, prev_ok = t, [True] * 3
+    prev_t = t
     for tk in pts:
         yk = sol.sol(tk)
         for i, ev in enumerate(m.events):
             g = ev(tk, yk)
             if g < -tol[i]:
-                lo = prev_t if prev_ok[i] else t
+                lo = prev_t
                 glo = ev(lo, sol.sol(lo)) if lo > t else max(ev(t, sol.sol(t)), 0.0)
                 if glo <= 0.0:
                     return lo

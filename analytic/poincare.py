@@ -237,6 +237,8 @@ def periodic_fixed_point(robot: RobotParams, gait: Gait, tol: float = 1e-8,
     """
     if not (math.isfinite(tol) and tol > 0):
         raise ValueError(f"tol must be finite and > 0, got {tol!r}")
+    if max_periods < 1:
+        raise ValueError(f"max_periods must be >= 1, got {max_periods!r}")
     start = time.perf_counter()
     opts = options or HybridOptions()
     P = _Counter(robot, gait, opts, kernel)
@@ -253,8 +255,9 @@ def periodic_fixed_point(robot: RobotParams, gait: Gait, tol: float = 1e-8,
     if mode == ALL_STICK:
         xi_k = admissible_section(robot, gait, ALL_STICK)[0]  # the kinematic state, Eq. 6
         f = P(xi_k, ALL_STICK, record=True)
-        if f.mode == ALL_STICK:
-            method, fixed, run, residual = "exact-all-stick", xi_k, f.run, float(np.max(np.abs(f.xi - xi_k)))
+        res_k = float(np.max(np.abs(f.xi - xi_k)))
+        if f.mode == ALL_STICK and res_k < tol:  # forced by the shape: exact, but still checked
+            method, fixed, run, residual = "exact-all-stick", xi_k, f.run, res_k
         else:
             xi, mode = f.xi, f.mode
     if fixed is None:
@@ -399,28 +402,3 @@ def find_orbits(robot: RobotParams, gait: Gait, starts: list[tuple[np.ndarray, M
                    and np.max(np.abs(np.array(r.info["section_state"]) - s)) < same for r in found):
             found.append(res)
     return found
-
-
-def plot_floquet(ax, rows: list[dict], key: str = "omega") -> None:
-    """|Floquet multipliers| against ``key`` on a matplotlib axes, from sweep rows.
-
-    Each row needs ``key`` and ``floquet`` (a list as in PeriodicResult.info, or its JSON text);
-    rows without multipliers are skipped. The unit circle |mu| = 1 is drawn as the stability border.
-    """
-    import json
-
-    xs, ys = [], []
-    for r in rows:
-        mu = r.get("floquet")
-        if isinstance(mu, str):
-            mu = json.loads(mu) if mu.strip() else None
-        if not mu:
-            continue
-        for m in mu:
-            xs.append(float(r[key]))
-            ys.append(math.hypot(*m) if isinstance(m, list) else abs(m))
-    ax.plot(xs, ys, ".", ms=3, color="C0", label=r"$|\mu_j|$")
-    ax.axhline(1.0, color="k", lw=0.8, ls="--", label="stability border")
-    ax.set_xlabel(r"$\omega$ [rad/s]" if key == "omega" else key)
-    ax.set_ylabel(r"$|\mu|$ (Floquet multipliers)")
-    ax.set_ylim(bottom=0.0)

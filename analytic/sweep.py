@@ -9,7 +9,6 @@ import os
 import sys
 import tempfile
 import time
-import traceback
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
@@ -50,6 +49,16 @@ def read_rows(path: Path, key: str = "omega") -> dict[float, dict]:
         return {round(float(r[key]), 9): r for r in csv.DictReader(f)}
 
 
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write ``text`` to a temp file beside ``path`` and rename it over: readers never see half a file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
 def _atomic_write(path: Path, rows: Iterable[dict], columns: Sequence[str]) -> None:
     """Write the whole CSV to a temp file and rename it over ``path``: never a half-written file."""
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -78,7 +87,7 @@ def _safe_call(fn: Callable[[float], dict], p: float) -> tuple[float, dict | Non
     try:
         return p, fn(p), ""
     except Exception as exc:  # a failed point is recorded with its reason, never dropped
-        return p, None, f"{type(exc).__name__}: {exc}".replace("\n", " ")[:500] or traceback.format_exc()
+        return p, None, f"{type(exc).__name__}: {exc}".replace("\n", " ")[:500]
 
 
 CACHE_VERSION = 2  # bump when engine results change, so old caches are not reused
@@ -103,8 +112,7 @@ def _check_identity(out: Path, fn: Callable) -> None:
     elif out.exists():
         raise ValueError(f"{out} exists but has no {meta.name}: written by an older version; delete it")
     else:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        meta.write_text(json.dumps(ident, indent=1))
+        atomic_write_text(meta, json.dumps(ident, indent=1))
 
 
 def run_sweep(fn: Callable[[float], dict], params: Sequence[float], out: Path, *, key: str = "omega",

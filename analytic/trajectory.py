@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -76,7 +77,8 @@ class CycleMetrics:
     mean_speed: float
 
     def as_dict(self) -> dict:
-        d = asdict(self)
+        """Plain dict; undefined values (gamma, kappa when Delta d = 0) become None (JSON null)."""
+        d = {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in asdict(self).items()}
         d["slip_percent"] = list(self.slip_percent)
         return d
 

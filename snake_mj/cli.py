@@ -42,6 +42,8 @@ def cmd_optimize(a: argparse.Namespace) -> int:
 
     robot = robot_from_args(a)
     gait = gait_from_args(a, a.omega_min)
+    if not (a.omega_min > 0 and a.omega_max > a.omega_min):
+        raise ValueError(f"need 0 < --omega-min < --omega-max, got {a.omega_min}, {a.omega_max}")
     res = optimal_frequency(robot, gait, a.objective, a.omega_min, a.omega_max)
     print(json.dumps(res if a.json else {k: res[k] for k in ("objective", "omega", "value", "at_boundary",
                                                              "bracket", "evaluations")}, indent=None if a.json else 1))
@@ -69,7 +71,7 @@ def cmd_periodic(a: argparse.Namespace) -> int:
     res = run_periodic(a.engine, robot, gait, method=a.method)
     out = res.as_json()
     if a.json:
-        print(json.dumps(out))
+        print(json.dumps(out, allow_nan=False))
     else:
         for k, v in out.items():
             print(f"{k:>16}: {v}")
@@ -141,13 +143,31 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+#: Exit codes: 2 bad input, 3 ran but did not converge / some points failed, 4 a simulation failed.
+EXIT_BAD_INPUT, EXIT_NOT_CONVERGED, EXIT_SIMULATION_FAILED = 2, 3, 4
+
+
 def main(argv: list[str] | None = None) -> int:
+    from analytic.dynamics import DynamicsSingularError
+    from analytic.hybrid import HybridSimulationError
+    from analytic.kinematics import KinematicSingularityError
+
     args = build_parser().parse_args(argv)
+    if getattr(args, "jobs", 1) < 1:
+        print(f"snake: error: --jobs must be >= 1, got {args.jobs}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     try:
         return int(args.fn(args) or 0)
     except ValueError as exc:
         print(f"snake: error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
+    except KinematicSingularityError as exc:
+        print(f"snake: error: the gait starts at a kinematic singularity, where the paper's initial "
+              f"condition (no-slip body velocity, Eq. 6) does not exist: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except (HybridSimulationError, DynamicsSingularError, ArithmeticError, RuntimeError) as exc:
+        print(f"snake: simulation failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return EXIT_SIMULATION_FAILED
 
 
 if __name__ == "__main__":  # pragma: no cover

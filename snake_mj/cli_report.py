@@ -11,9 +11,12 @@ from pathlib import Path
 def cmd_compare(a: argparse.Namespace) -> int:
     from analytic.sweep import frange
     from snake_mj.cli import robot_from_args
-    from snake_mj.compare import compare
+    from snake_mj.compare import PLANS, compare
 
     values = None
+    if PLANS[a.gait].param == "beta" and (a.omega_min is not None or a.omega_max is not None):
+        raise ValueError(f"--omega-min/--omega-max do not apply to {a.gait}: it sweeps the amplitude beta "
+                         f"at omega = {PLANS[a.gait].omega} (use --full for the dense beta grid)")
     if a.omega_min is not None or a.omega_max is not None:
         if a.omega_min is None or a.omega_max is None:
             raise ValueError("give both --omega-min and --omega-max (or neither, for the gait's default grid)")
@@ -30,6 +33,11 @@ def cmd_report(a: argparse.Namespace) -> int:
 
     s = build_report(Path(a.out), full=a.full, jobs=a.jobs, videos=not a.no_videos, robot=robot_from_args(a))
     print(f"wrote {Path(a.out) / 'index.html'} and report.md in {s['wall_s']:.0f} s", file=sys.stderr)
+    failed = {g: v["failed"] for g, v in s.items() if isinstance(v, dict) and v.get("failed")}
+    if failed or s.get("paper_failed_points"):
+        print(f"snake: failed or non-converged points: {failed}, paper sweeps: {s.get('paper_failed_points')} "
+              "(listed in the report)", file=sys.stderr)
+        return 3
     return 0
 
 
@@ -39,7 +47,7 @@ def cmd_reproduce(a: argparse.Namespace) -> int:
     t = reproduce(Path(a.out), jobs=a.jobs, step=a.step)
     print((Path(a.out) / "paper_table.md").read_text())
     print(f"{t['failed_points']} failed sweep points; {t['wall_s']:.1f} s", file=sys.stderr)
-    return 0
+    return 3 if t["failed_points"] else 0
 
 
 def add_commands(sub, add_robot_args, add_gait_args) -> None:

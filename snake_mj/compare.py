@@ -9,9 +9,7 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import statistics
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,7 +17,7 @@ from pathlib import Path
 from analytic.frequencies import FREQUENCY_KEYS, characteristic_frequencies
 from analytic.gaits import preset_gait
 from analytic.robot import RobotParams
-from analytic.sweep import frange, run_sweep
+from analytic.sweep import atomic_write_text, frange, run_sweep
 from snake_mj.engines import PeriodicPoint
 
 ENGINE_PAIR = ("analytic", "mujoco")
@@ -90,9 +88,11 @@ class CachedEvaluate:
         self.cache: dict[float, dict] = {}
         if path.exists():
             for line in path.read_text().splitlines():
-                if line.strip():
+                try:
                     rec = json.loads(line)
-                    self.cache[round(rec["x"], 12)] = rec["result"]
+                except json.JSONDecodeError:
+                    continue  # a line cut short by an interrupted run: that point is simply redone
+                self.cache[round(rec["x"], 12)] = rec["result"]
 
     def __call__(self, x: float) -> dict:
         k = round(x, 12)
@@ -104,11 +104,7 @@ class CachedEvaluate:
 
 
 def _atomic_json(path: Path, obj: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(obj, f, indent=1)
-    os.replace(tmp, path)
+    atomic_write_text(path, json.dumps(obj, indent=1, allow_nan=False))
 
 
 def summarize(points: Sequence[dict], frequencies: dict | None) -> dict:
@@ -154,6 +150,7 @@ def compare(gait: str, out: Path, *, robot: RobotParams | None = None, values: S
     points = [{plan.param: x, "analytic": a, "mujoco": m, "difference": difference(a, m)}
               for x, a, m in zip(grid, rows[a_eng], rows[m_eng])]
     frequencies = None
+    frequency_failures: dict[str, dict[str, str]] = {}
     if plan.param == "omega":
         frequencies = {}
         for eng, label in zip(engines, ("analytic", "mujoco")):
@@ -161,9 +158,12 @@ def compare(gait: str, out: Path, *, robot: RobotParams | None = None, values: S
             pts = [dict(r, omega=r["omega"]) for r in rows[eng]]
             # One bar for both engines: MuJoCo's wheel 0 never shows 100.000% (a step or two per slip
             # reversal sits below the cone), so "slips all period" means >= 99.5% here.
-            frequencies[label] = characteristic_frequencies(ev, pts, xtol=xtol, full_slip_percent=FULL_SLIP_PERCENT)
+            frequency_failures[label] = {}
+            frequencies[label] = characteristic_frequencies(ev, pts, xtol=xtol, full_slip_percent=FULL_SLIP_PERCENT,
+                                                            failures=frequency_failures[label])
     result = {"gait": gait, "param": plan.param, "omega": plan.omega, "robot": robot.__dict__,
               "engines": list(engines), "points": points, "frequencies": frequencies,
+              "frequency_failures": frequency_failures,
               "summary": summarize(points, frequencies)}
     _atomic_json(out / "agreement.json", result)
     return result

@@ -6,7 +6,7 @@ without it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 from analytic.gaits import Gait
 from analytic.robot import RobotParams
@@ -83,10 +83,6 @@ class PeriodicPoint:
         out["residual"] = res.info.get("residual")
         out[self.param] = value
         return out
-
-
-def with_gait(point: PeriodicPoint, gait: Gait) -> PeriodicPoint:
-    return replace(point, gait=gait)
 
 
 def warm_kernel() -> None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import math
 from pathlib import Path
 
 import matplotlib
@@ -22,3 +24,26 @@ def save(fig, path: Path) -> Path:
 
 def subplots(*args, **kw):
     return plt.subplots(*args, **kw)
+
+
+def plot_floquet(ax, rows: list[dict], key: str = "omega") -> None:
+    """|Floquet multipliers| against ``key`` on a matplotlib axes, from sweep rows.
+
+    Each row needs ``key`` and ``floquet`` (a list as in PeriodicResult.info, or its JSON text);
+    rows without multipliers are skipped. The unit circle |mu| = 1 is drawn as the stability border.
+    """
+    xs, ys = [], []
+    for r in rows:
+        mu = r.get("floquet")
+        if isinstance(mu, str):
+            mu = json.loads(mu) if mu.strip() else None
+        if not mu:
+            continue
+        for m in mu:
+            xs.append(float(r[key]))
+            ys.append(math.hypot(*m) if isinstance(m, list) else abs(m))
+    ax.plot(xs, ys, ".", ms=3, color="C0", label=r"$|\mu_j|$")
+    ax.axhline(1.0, color="k", lw=0.8, ls="--", label="stability border")
+    ax.set_xlabel(r"$\omega$ [rad/s]" if key == "omega" else key)
+    ax.set_ylabel(r"$|\mu|$ (Floquet multipliers)")
+    ax.set_ylim(bottom=0.0)

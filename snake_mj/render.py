@@ -435,6 +435,9 @@ def default_trajectory(engine: str, robot: RobotParams, gait: Gait, periods: flo
     raise ValueError(f"unknown engine {engine!r}; choose 'mujoco' or 'analytic'")
 
 
+MAX_FRAMES = 20_000  # ~11 min of video at 30 fps: anything longer is almost surely a typo in omega
+
+
 def render_video(robot: RobotParams, gait: Gait, periods: float, out_path: str | Path, *, mode: str = "mujoco",
                  fps: float = 30.0, width: int = 640, height: int = 480, mujoco_traj: Trajectory | None = None,
                  analytic_traj: Trajectory | None = None, camera: str = "fit", shadows: bool = False) -> dict:
@@ -452,9 +455,15 @@ def render_video(robot: RobotParams, gait: Gait, periods: float, out_path: str |
 
     if mode not in MODES:
         raise ValueError(f"unknown render mode {mode!r}; choose one of {', '.join(MODES)}")
+    if Path(out_path).suffix.lower() != ".mp4":
+        raise ValueError(f"--out must name an .mp4 file, got {str(out_path)!r}")
     periods = require_positive("periods", periods)
     fps = require_positive("fps", fps)
     _check_size(width, height)
+    n_frames = periods * gait.period * fps
+    if n_frames > MAX_FRAMES:
+        raise ValueError(f"{periods:g} periods at omega = {gait.omega:g} rad/s and {fps:g} fps is {n_frames:,.0f} "
+                         f"frames (cap {MAX_FRAMES:,}): fewer --periods, a higher --omega or a lower --fps")
     start = time.perf_counter()
     engines = {"mujoco": ["mujoco"], "analytic": ["analytic"], "side-by-side": ["mujoco", "analytic"]}[mode]
     given = {"mujoco": mujoco_traj, "analytic": analytic_traj}

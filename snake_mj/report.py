@@ -19,6 +19,7 @@ import numpy as np
 
 from analytic.frequencies import FREQUENCY_KEYS
 from analytic.robot import RobotParams
+from analytic.sweep import atomic_write_text
 from snake_mj.compare import compare, row_to_result
 from snake_mj.document import Document
 from snake_mj.plotting import WHEEL_COLORS, save, subplots
@@ -255,7 +256,7 @@ def build_report(out: Path, *, full: bool = False, jobs: int = 2, videos: bool =
     out.mkdir(parents=True, exist_ok=True)
     robot = robot or RobotParams()
     print("[1/4] paper reproduction (analytic engine)", file=sys.stderr)
-    paper = reproduce(out / "paper", jobs=jobs)
+    paper = reproduce(out / "paper", jobs=jobs, robot=robot)
     cmps: dict[str, dict] = {}
     print("[2/4] both engines on the same gaits", file=sys.stderr)
     for gait in SWEEP_GAITS:
@@ -271,11 +272,12 @@ def build_report(out: Path, *, full: bool = False, jobs: int = 2, videos: bool =
     creep = creep_evidence(robot)
     doc = Document("Wheeled three-link snake: hybrid model vs MuJoCo physics")
     _write_doc(doc, out, paper, cmps, figs, vids, vid_problems, creep, full)
-    (out / "report.md").write_text(doc.markdown(out))
-    (out / "index.html").write_text(doc.html())
+    atomic_write_text(out / "report.md", doc.markdown(out))
+    atomic_write_text(out / "index.html", doc.html())
     summary = {g: c["summary"] for g, c in cmps.items()}
+    summary["paper_failed_points"] = paper["failed_points"]
     summary["wall_s"] = time.perf_counter() - t0
-    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=1, allow_nan=False))
     return summary
 
 

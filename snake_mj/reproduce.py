@@ -10,18 +10,18 @@ import csv
 import json
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 from scipy.optimize import brentq
 
 from analytic import RobotParams, preset_gait
-from analytic.dynamics import dynamic_terms, solve_mode
+from analytic.dynamics import no_slip_forces
 from analytic.frequencies import characteristic_frequencies
 from analytic.kinematics import det_wb, kinematic_body_velocity, singular_curves, wheel_positions
 from analytic.periodic import periodic_solution
-from analytic.sweep import frange, run_sweep
+from analytic.sweep import atomic_write_text, frange, run_sweep
 from analytic.torque_input import paper_appendix_c
 from snake_mj.engines import PeriodicPoint
 from snake_mj.plotting import WHEEL_COLORS, save, subplots
@@ -49,12 +49,15 @@ class Row:
     ours_g10: float | None
     tol: float | None
     note: str
+    verdict: str | None = None  # for qualitative claims: set by hand, with the evidence in the note
 
     def __post_init__(self) -> None:
         if self.tol == AUTO:
             self.tol = last_digit_unit(self.paper)
 
     def status(self) -> str:
+        if self.verdict:
+            return self.verdict
         if self.tol is None or self.ours is None:
             return "info"
         p = float(self.paper.split()[-1].lstrip("~≈<>"))
@@ -148,36 +151,63 @@ def fig3(out: Path, robot: RobotParams) -> Path:
     return save(fig, out / "fig03_kinematic_velocity.png")
 
 
-def _no_slip_forces(robot, gait, t):
-    """Lambda and tau along the no-slip kinematic motion (Eq. 6 + Eq. 16) at times t."""
-    lam, tau = [], []
-    for tk in t:
-        qs, qds, qdds = gait.shape(tk)
-        q = np.r_[0, 0, 0, qs]
-        qdb = kinematic_body_velocity(q, qds, robot, rel_det_tol=0)
-        _, ta, la = solve_mode(dynamic_terms(q, np.r_[qdb, qds], robot), qdds, robot)
-        lam.append(la)
-        tau.append(ta)
-    return np.array(lam), np.array(tau)
+def _drifting_forces(robot, gait, t_eval, rtol=1e-3, atol=1e-6):
+    """Lambda along the all-stick dynamics (Eq. 16) integrated with ode45-like default tolerances and
+    no constraint projection: the integrator's drift off W qdot = 0 is amplified near det W_b = 0."""
+    from scipy.integrate import solve_ivp
+
+    from analytic.body_dynamics import BodyDynamics
+    from analytic.hybrid import initial_state
+
+    bd = BodyDynamics(robot, gait)
+
+    def f(t, y):
+        return np.r_[y[3:], bd.evaluate(t, y, (0, 0, 0))[0]]
+
+    sol = solve_ivp(f, (0, float(t_eval.max())), initial_state(robot, gait), method="RK45", rtol=rtol, atol=atol,
+                    dense_output=True)
+    return np.array([bd.evaluate(tk, sol.sol(tk), (0, 0, 0))[1] for tk in t_eval])
+
+
+def circle_crossing_forces(robot: RobotParams) -> dict:
+    """Max |lambda| near the circle gait's singular crossing (omega = 1, t_c = pi/4): exact no-slip
+    motion vs the same dynamics integrated with ode45's default tolerances (paper Fig. 4)."""
+    g = preset_gait("circle", 1.0)
+    tc = math.pi / 4
+    d = np.array([1e-2, 1e-3, 1e-4])
+    exact = np.abs(no_slip_forces(robot, g, tc - d)[0]).max(axis=1)
+    drift = np.abs(_drifting_forces(robot, g, tc - d)).max(axis=1)
+    return {"before_crossing_s": d.tolist(), "exact_max_abs_lambda": exact.tolist(),
+            "ode45_default_max_abs_lambda": drift.tolist()}
 
 
 def fig4(out: Path, robot: RobotParams) -> Path:
-    """Circle gait at omega = 1 near the singular crossing t = pi/4: forces and torques blow up."""
+    """Circle gait at omega = 1 near the singular crossing t_c = pi/4 (paper Fig. 4).
+
+    On the exact no-slip motion the forces and torques stay finite through the crossing (the force
+    component along the null direction of W_b^T vanishes as fast as det W_b); the paper's unbounded
+    growth is reproduced by integrating Eq. 16 with ode45's default tolerances, whose drift off the
+    constraints is amplified by the near-singular system.
+    """
     g = preset_gait("circle", 1.0)
     ts = math.pi / 4
-    t = ts + np.linspace(-0.05, 0.05, 400) + 1e-7  # avoid landing exactly on the singular instant
-    lam, tau = _no_slip_forces(robot, g, t)
-    fig, axs = subplots(1, 2, figsize=(11, 4))
+    t = ts + np.concatenate([-np.geomspace(0.05, 2e-4, 120), np.geomspace(2e-4, 0.05, 120)])
+    lam, tau = no_slip_forces(robot, g, t)
+    tb = ts - np.geomspace(0.05, 2e-4, 120)
+    lam_drift = _drifting_forces(robot, g, tb)
+    fig, axs = subplots(1, 2, figsize=(12, 4.2))
     for i in range(3):
-        axs[0].plot(t, lam[:, i], color=WHEEL_COLORS[i], label=f"lambda{i}")
+        axs[0].plot(t, lam[:, i], color=WHEEL_COLORS[i], label=f"lambda{i}, exact no-slip motion")
+        axs[0].plot(tb, lam_drift[:, i], ":", color=WHEEL_COLORS[i], label=f"lambda{i}, ode45 default tolerances")
     for i in range(2):
         axs[1].plot(t, tau[:, i], label=f"tau{i + 1}")
     for ax, yl in ((axs[0], "lambda [N]"), (axs[1], "tau [N m]")):
         ax.axvline(ts, ls=":", color="gray")
-        ax.set(xlabel="t [s]", ylabel=yl, yscale="symlog")
-        ax.legend(fontsize=8)
+        ax.set(xlabel="t [s]", ylabel=yl)
+        ax.legend(fontsize=7)
+    axs[0].set_yscale("symlog", linthresh=0.01)
     axs[0].set_title("(a) constraint forces, circle gait, omega = 1")
-    axs[1].set_title("(b) joint torques")
+    axs[1].set_title("(b) joint torques (exact no-slip motion)")
     return save(fig, out / "fig04_circle_forces.png")
 
 
@@ -280,7 +310,7 @@ def fig9(out: Path, rows: list[dict], freqs: dict) -> Path:
 
 def fig_floquet(out: Path, sweeps: dict[str, list[dict]]) -> Path:
     """|Floquet multipliers| of the periodic orbits along each frequency sweep (issue 5; no paper figure)."""
-    from analytic.poincare import plot_floquet
+    from snake_mj.plotting import plot_floquet
 
     fig, axs = subplots(1, len(sweeps), figsize=(6 * len(sweeps), 4))
     for ax, (name, rows) in zip(np.atleast_1d(axs), sweeps.items()):
@@ -355,11 +385,16 @@ def fig13(out: Path) -> tuple[Path, float | None]:
 AMPLITUDE_BETAS = [round(float(b), 6) for b in np.geomspace(0.003, 0.5 * math.pi, 22)]
 
 
-def reproduce(out: Path, jobs: int = 2, step: float = 0.1) -> dict:
-    """Write figures, sweeps and the paper table under ``out``; return the table as a dict."""
+def reproduce(out: Path, jobs: int = 2, step: float = 0.1, robot: RobotParams | None = None) -> dict:
+    """Write figures, sweeps and the paper table under ``out``; return the table as a dict.
+
+    ``robot`` defaults to the paper's; another robot gives the same figures and table for it (the
+    paper's numbers then no longer apply, and the table says so).
+    """
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
-    robot, robot10 = RobotParams(), RobotParams(g=PAPER_G)
+    robot = robot or RobotParams()
+    robot10 = replace(robot, g=PAPER_G)
     figs = [fig2(out), fig3(out, robot), fig4(out, robot)]
     figs += fig5_to_8(out, robot)
     figs.append(fig10(out, robot))
@@ -385,8 +420,11 @@ def reproduce(out: Path, jobs: int = 2, step: float = 0.1) -> dict:
     table = {"rows": [r.__dict__ | {"status": r.status()} for r in rows], "frequencies": sc_freq,
              "failed_points": failed, "wall_s": time.perf_counter() - t_start,
              "figures": [p.name for p in figs]}
-    (out / "paper_table.json").write_text(json.dumps(table, indent=1))
-    (out / "paper_table.md").write_text(table_markdown(rows))
+    if robot != RobotParams():
+        table["warning"] = f"robot differs from the paper's ({robot}): the paper's numbers do not apply"
+    atomic_write_text(out / "paper_table.json", json.dumps(table, indent=1, allow_nan=False))
+    atomic_write_text(out / "paper_table.md", ("" if robot == RobotParams() else f"**{table['warning']}**\n\n")
+                      + table_markdown(rows))
     with (out / "paper_table.csv").open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["quantity", "paper", "ours_g9.81", "ours_g10", "status", "note"])
@@ -428,6 +466,7 @@ def paper_rows(robot, robot10, sc_freq, c_rows, e_rows, t_s, amp_c, amp_e) -> li
     rb = RobotParams(h=0.15)
     phi2c = math.degrees(brentq(lambda p: det_wb(p1, p, rb), math.radians(180), math.radians(200)))
     g10 = "with g = 10 m/s^2"
+    cc = circle_crossing_forces(robot)
     return [
         Row("Delta d / l, shifted circle, omega = 2 (no slip; Sec. 3)", "0.52", m2.delta_d_over_l,
             None, AUTO, "exact kinematic value (Eq. 6, independent of omega and g) is 0.5118: the printed 0.52 "
@@ -463,6 +502,15 @@ def paper_rows(robot, robot10, sc_freq, c_rows, e_rows, t_s, amp_c, amp_e) -> li
             "Delta d ~ beta^2 (Sec. 5.3), least-squares fit over beta <= 0.1; tolerance 0.05 on an integer exponent"),
         Row(f"ellipse wheel-0 slip % at the smallest beta = {e_rows[0]['beta']:.3g} (Fig. 12a)", "100",
             ell_small_slip, None, AUTO, "slip % falls with amplitude; only wheel 0 slips, as the paper says"),
+        Row("Fig. 4: max |lambda_i| [N] 1e-4 s before the circle gait's singular crossing (omega = 1)",
+            "unbounded", cc["exact_max_abs_lambda"][2], None, None,
+            f"exact no-slip motion: {cc['exact_max_abs_lambda'][0]:.4f} / {cc['exact_max_abs_lambda'][1]:.4f} / "
+            f"{cc['exact_max_abs_lambda'][2]:.4f} N at 1e-2 / 1e-3 / 1e-4 s before t_c: finite (the force along "
+            "the null direction of W_b^T vanishes as fast as det W_b; checked by two computations). The same "
+            "dynamics integrated with ode45's default tolerances gives "
+            + " / ".join(f"{v:.3g}" for v in cc["ode45_default_max_abs_lambda"])
+            + " N: the paper's 'unbounded' forces are its integrator's drift amplified near det W_b = 0",
+            verdict="differs"),
         Row("Appendix C: time of reaching phi1 = phi2 [s]", "0.49", t_s, None, AUTO,
             "needs tau = 0.05 N m; the paper prints 0.05 N.mm, which would take 15.6 s (t ~ tau^-1/2)"),
         Row("Fig. 2c: asymmetric singular phi2 [deg] (eta = 1.5, phi1 = 65 deg)", "194.5", phi2c, None, AUTO, ""),

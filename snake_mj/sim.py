@@ -35,6 +35,8 @@ from analytic.validation import require_positive
 from snake_mj.model import ModelOptions, SnakeIndex, build_model, steps_per_period
 
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
+#: One period is stepped and recorded in one rollout; ~200 B per recorded step.
+MAX_STEPS_PER_PERIOD = 2_000_000
 
 
 @dataclass(frozen=True)
@@ -115,6 +117,9 @@ class Runner:
             raise TypeError(f"gait must be a Gait, got {type(self.gait).__name__}")
         self.model = build_model(self.robot, self.options.model)
         self.n = steps_per_period(self.gait.period, self.options.dt_max)
+        if self.n > MAX_STEPS_PER_PERIOD:
+            raise ValueError(f"omega = {self.gait.omega:g} rad/s needs {self.n:,} MuJoCo steps per period at "
+                             f"dt <= {self.options.dt_max:g} s (cap {MAX_STEPS_PER_PERIOD:,}, memory): raise omega")
         self.dt = self.gait.period / self.n
         self.model.opt.timestep = self.dt
         self.data = mujoco.MjData(self.model)
@@ -258,7 +263,7 @@ def simulate(robot: RobotParams, gait: Gait, periods: float, *, options: SimOpti
     return traj
 
 
-def periodic(robot: RobotParams, gait: Gait, *, tol: float = 1e-3, max_periods: int = 60,
+def periodic(robot: RobotParams, gait: Gait, *, tol: float = 1e-6, max_periods: int = 200,
              min_periods: int = 3, options: SimOptions | None = None) -> PeriodicResult:
     """Periodic steady state: run period after period until the per-period metrics repeat.
 

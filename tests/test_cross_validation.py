@@ -34,7 +34,9 @@ CASES = [  # (gait, omega, regime)
 def test_engines_agree(gait, omega, regime):
     """Both engines give the same Delta d, Delta theta, d_p and slip time per wheel (see module doc)."""
     g = preset_gait(gait, omega)
-    a, m = periodic_solution(ROBOT, g).metrics, periodic(ROBOT, g).metrics
+    ra, rm = periodic_solution(ROBOT, g), periodic(ROBOT, g)
+    assert ra.converged and rm.converged
+    a, m = ra.metrics, rm.metrics
     assert m.delta_d_over_l == pytest.approx(a.delta_d_over_l, rel=3e-3), regime
     assert m.delta_theta == pytest.approx(a.delta_theta, abs=3e-4), regime
     assert m.d_p_over_l == pytest.approx(a.d_p_over_l, rel=3e-3, abs=1e-3), regime

@@ -161,3 +161,19 @@ def test_torque_input_system_never_singular():
         q = np.array([0, 0, 0.4, p, p])
         A, _ = torque_input_system(dynamic_terms(q, np.zeros(5), r), np.zeros(2))
         assert abs(np.linalg.det(A)) > 1e-12
+
+
+def test_circle_gait_forces_stay_finite_through_the_singular_crossing():
+    """Paper Fig. 4 claims the no-slip forces of the circle gait grow unbounded at phi1 = phi2.
+    On the exact no-slip motion they do not: the force along the null direction of W_b^T vanishes as
+    fast as det W_b, so Lambda has a finite limit (the test would fail for a 1/(t - t_c) growth)."""
+    from analytic.dynamics import no_slip_forces
+
+    r = RobotParams()
+    tc = math.pi / 4
+    lam, _ = no_slip_forces(r, preset_gait("circle", 1.0), tc - np.array([1e-2, 1e-3, 1e-4, -1e-3]))
+    np.testing.assert_allclose(lam[1:], np.broadcast_to(lam[1], lam[1:].shape), atol=3e-4)
+    assert np.abs(lam).max() < 0.01  # ~ 0.008 N, while det W_b has fallen by 100x
+    g = preset_gait("circle", 1.0)
+    near, far = (abs(det_wb(*g.shape(tc - d)[0], r)) for d in (1e-4, 1e-2))
+    assert near < 0.02 * far  # the singularity is really being approached

@@ -13,10 +13,24 @@ from tests.conftest import cached_periodic
 
 
 def test_converged_orbit_repeats(robot):
-    """At convergence one more period from the final state reproduces the section velocity to tol."""
+    """At convergence one more period from the final state reproduces the section velocity (to ~tol,
+    allowing the contraction factor of the orbit), the mode, and the per-period metrics."""
+    from analytic.hybrid import simulate
+
     res = cached_periodic("shifted-circle", 10.0)
-    assert res.converged and res.info["residual"] < 1e-8
-    assert res.periods > 3  # a real transient: the paper's Fig. 7 run needed ~3 periods
+    assert res.converged and res.periods > 3  # a real transient: the paper's Fig. 7 run needed ~3 periods
+    g = preset_gait("shifted-circle", 10.0)
+    tr = res.trajectory
+    y_end = np.r_[tr.q[-1, :3], tr.qd[-1, :3]]
+    k = res.periods
+    nxt = simulate(robot, g, k * g.period, (k + 1) * g.period, y_end)
+    a = body_frame_velocity(y_end, robot, 10.0)
+    b = body_frame_velocity(nxt.y_end, robot, 10.0)
+    assert np.max(np.abs(a - b)) < 1e-8
+    m2 = cycle_metrics(nxt.trajectory, k * g.period, robot.l)
+    # The section state is converged to 1e-8; Delta d moves by a few times that (measured 3e-8).
+    assert m2.delta_d_over_l == pytest.approx(res.metrics.delta_d_over_l, abs=1e-7)
+    assert m2.slip_percent == pytest.approx(res.metrics.slip_percent, abs=1e-6)
 
 
 def test_period_cap_reports_non_convergence(robot):

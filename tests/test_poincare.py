@@ -16,11 +16,11 @@ from analytic.poincare import (
     coulomb_violation,
     floquet_multipliers,
     periodic_fixed_point,
-    plot_floquet,
     poincare_map,
     state_from_section,
 )
 from analytic.sweep import frange
+from snake_mj.plotting import plot_floquet
 
 ROBOT = RobotParams()
 
@@ -234,3 +234,18 @@ def test_fixed_point_sweep_matches_transient_sweep():
         if coulomb_violation(b.trajectory, ROBOT, w) > 1e-6:
             continue
         assert a.metrics.delta_d_over_l == pytest.approx(b.metrics.delta_d_over_l, abs=1e-6), w
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("gait,omega", [("shifted-circle", 6.6), ("shifted-circle", 9.7), ("ellipse", 5.1)])
+def test_no_coexisting_orbits_from_random_starts(gait, omega):
+    """Coexistence check (issue 5): from 12 random section states (seeded), with the sticking or
+    slipping mode a consistent start selects, every start reaches the same periodic orbit."""
+    from analytic.poincare import find_orbits
+
+    g = preset_gait(gait, omega)
+    rng = np.random.default_rng(2026)
+    xi_kin = body_frame_velocity(initial_state(ROBOT, g), ROBOT, omega)
+    starts = [(xi_kin + rng.normal(scale=0.5, size=3), None) for _ in range(12)]
+    orbits = find_orbits(ROBOT, g, starts)
+    assert len(orbits) == 1, [o.info["section_state"] for o in orbits]

@@ -1,0 +1,47 @@
+"""Characteristic frequencies are root-found on the engine, not read off the grid; a failed or
+non-converged refinement point leaves the frequency null with a reason, never a wrong number."""
+
+import math
+
+import pytest
+
+from analytic.frequencies import characteristic_frequencies
+
+
+def fake(w: float, fail_between=None) -> dict:
+    """A smooth stand-in engine with known answers: slip onset 2.7, all-slip 9.35, wheel 0 fully
+    slipping from 6.55, reversal (d_p = 0) at 6.47, max Delta d at 3.56, max |kappa| at 6.21."""
+    if fail_between and fail_between[0] < w < fail_between[1]:
+        return {"omega": w, "converged": False, "error": ""}
+    s0 = 0.0 if w < 2.7 else min(100.0, 30 + 70 * (w - 2.7) / (6.55 - 2.7))
+    s1 = 0.0 if w < 9.35 else 10.0 * (w - 9.35)
+    return {"omega": w, "converged": True, "error": "", "slip_percent": [s0, s1, s1 / 2],
+            "d_p_over_l": 6.47 - w, "delta_d_over_l": 1 - (w - 3.56) ** 2 / 50,
+            "kappa": -1 / (1 + (w - 6.21) ** 2)}
+
+
+GRID = [2.0 + 0.5 * k for k in range(17)]
+
+
+def test_located_between_grid_points():
+    f = characteristic_frequencies(fake, [fake(w) for w in GRID], xtol=1e-6)
+    assert f["slip_onset"] == pytest.approx(2.7, abs=1e-5)
+    assert f["all_slip_onset"] == pytest.approx(9.35, abs=1e-5)
+    assert f["center_full_slip"] == pytest.approx(6.55, abs=1e-5)
+    assert f["reversal"] == pytest.approx(6.47, abs=1e-6)
+    assert f["max_delta_d"] == pytest.approx(3.56, abs=1e-4)
+    assert f["max_kappa"] == pytest.approx(6.21, abs=1e-4)  # of |kappa|: this gait turns clockwise
+
+
+def test_non_converged_refinement_is_reported_not_used():
+    failures: dict = {}
+    f = characteristic_frequencies(lambda w: fake(w, (6.0, 7.0)), [fake(w) for w in GRID], failures=failures)
+    assert f["reversal"] is None and "not converged" in failures["reversal"]
+    assert f["slip_onset"] == pytest.approx(2.7, abs=1e-3)
+
+
+def test_absent_and_flat():
+    """No sign change -> no reversal; a curve flat to noise has no maximum."""
+    pts = [dict(fake(w), d_p_over_l=-1.0, kappa=1e-12 * math.sin(w)) for w in GRID]
+    f = characteristic_frequencies(lambda w: dict(fake(w), d_p_over_l=-1.0, kappa=0.0), pts)
+    assert f["reversal"] is None and f["max_kappa"] is None
