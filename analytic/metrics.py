@@ -6,7 +6,8 @@ import math
 
 import numpy as np
 
-from analytic.trajectory import CycleMetrics, Trajectory
+from analytic.robot import RobotParams
+from analytic.trajectory import CycleMetrics, PeriodicResult, Trajectory
 
 
 def slip_fractions(traj: Trajectory) -> np.ndarray:
@@ -54,3 +55,31 @@ def cycle_metrics(traj: Trajectory, t0: float, l: float) -> CycleMetrics:  # noq
         kappa=kappa,
         mean_speed=dd / T,
     )
+
+
+#: Largest relative breach of the friction law a hybrid-model orbit may show (round-off is ~1e-15).
+COULOMB_TOL = 1e-6
+
+
+def coulomb_violation(traj, robot: RobotParams, omega: float) -> float:
+    """Largest breach of the friction law (Eq. 18-19) over a Trajectory's samples, relative:
+    (|lambda_i| - mu_i N_i) / mu_i N_i for sticking wheels and -sgn_i v_i / (l omega) for slipping
+    ones (sgn_i from lambda_i = -mu_i N_i sgn_i). 0 when none; > 0 flags a missed event."""
+    b = robot.friction_bounds
+    over = np.where(traj.slipping, -np.inf, (np.abs(traj.lam) - b) / b)
+    wrong = np.where(traj.slipping, np.sign(traj.lam) * traj.slip_velocity / (robot.l * omega), -np.inf)
+    return float(max(0.0, over.max(initial=-np.inf), wrong.max(initial=-np.inf)))
+
+
+def flag_coulomb(res: PeriodicResult, robot: RobotParams) -> PeriodicResult:
+    """A PeriodicResult of the hybrid model, with converged = False (and the reason) if its measured
+    period breaks the friction law: never a silent wrong orbit."""
+    v = res.info.get("coulomb_violation")
+    if v is None:
+        v = res.info["coulomb_violation"] = coulomb_violation(res.trajectory, robot, res.omega)
+    if res.converged and v > COULOMB_TOL:
+        res.converged = False
+        res.info["reason"] = (f"the orbit breaks the Coulomb law (Eq. 18-19) by {v:.2e} (relative): an event was "
+                              "missed or the all-stick dynamics is ill-conditioned (a kinematic singularity "
+                              "crossed while all wheels stick, as in the circle gait)")
+    return res

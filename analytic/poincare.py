@@ -26,7 +26,7 @@ import numpy as np
 from analytic.body_dynamics import BodyDynamics
 from analytic.gaits import Gait
 from analytic.hybrid import ALL_STICK, HybridOptions, HybridRun, HybridSimulationError, Mode, initial_state, simulate
-from analytic.metrics import cycle_metrics
+from analytic.metrics import COULOMB_TOL, coulomb_violation, cycle_metrics, flag_coulomb
 from analytic.periodic import body_frame_velocity
 from analytic.robot import RobotParams
 from analytic.trajectory import PeriodicResult
@@ -214,6 +214,23 @@ def _section_ok(robot: RobotParams, gait: Gait, xi: np.ndarray, mode: Mode) -> b
 
 
 def periodic_fixed_point(robot: RobotParams, gait: Gait, tol: float = 1e-8,
+                         options: HybridOptions | None = None, *, kernel: Kernel = "auto", **kw) -> PeriodicResult:
+    """The periodic orbit as a fixed point of P (see ``_fixed_point``), checked against the friction law.
+
+    An orbit whose recorded period breaks Eq. 18-19 (coulomb_violation > COULOMB_TOL: an event was
+    missed) is not reported as converged: with the compiled kernel the reference integrator is tried
+    instead (info["kernel_fallback"]); if that breaks the law too, converged = False with the reason.
+    """
+    res = _fixed_point(robot, gait, tol, options, kernel=kernel, **kw)
+    if res.converged and res.info["coulomb_violation"] > COULOMB_TOL and res.info["kernel"] != "reference":
+        ref = _fixed_point(robot, gait, tol, options, kernel="reference", **kw)
+        ref.info["kernel_fallback"] = (f"the {res.info['kernel']} kernel's orbit broke the friction law by "
+                                       f"{res.info['coulomb_violation']:.2e}")
+        res = ref
+    return flag_coulomb(res, robot)
+
+
+def _fixed_point(robot: RobotParams, gait: Gait, tol: float = 1e-8,
                          options: HybridOptions | None = None, *, kernel: Kernel = "auto",
                          xi0: np.ndarray | None = None, mode0: Mode | None = None,
                          transient_periods: int = 2, max_newton: int = 12, max_periods: int = 200,
@@ -282,6 +299,7 @@ def periodic_fixed_point(robot: RobotParams, gait: Gait, tol: float = 1e-8,
     traj = run.trajectory
     metrics = cycle_metrics(traj, 0.0, robot.l)
     info = {"method": method, "residual": residual, "tol": tol, "newton_iterations": newton_iterations,
+            "coulomb_violation": coulomb_violation(traj, robot, gait.omega),
             "newton_plain_steps": plain_steps,
             "section_mode": list(mode), "section_state": [float(c) for c in fixed],
             "kernel": P.kernel, "events_last_period": len(run.events)}
@@ -369,16 +387,6 @@ def _newton(P: _Counter, xi: np.ndarray, mode: Mode, tol: float, max_iter: int, 
             xi, mode, f = plain_eval.xi, plain_eval.mode, None
     best.update(iterations=it, plain_steps=plain, converged=best["res"] < tol)
     return best
-
-
-def coulomb_violation(traj, robot: RobotParams, omega: float) -> float:
-    """Largest breach of the friction law (Eq. 18-19) over a Trajectory's samples, relative:
-    (|lambda_i| - mu_i N_i) / mu_i N_i for sticking wheels and -sgn_i v_i / (l omega) for slipping
-    ones (sgn_i from lambda_i = -mu_i N_i sgn_i). 0 when none; > 0 flags a missed event."""
-    b = robot.friction_bounds
-    over = np.where(traj.slipping, -np.inf, (np.abs(traj.lam) - b) / b)
-    wrong = np.where(traj.slipping, np.sign(traj.lam) * traj.slip_velocity / (robot.l * omega), -np.inf)
-    return float(max(0.0, over.max(initial=-np.inf), wrong.max(initial=-np.inf)))
 
 
 def find_orbits(robot: RobotParams, gait: Gait, starts: list[tuple[np.ndarray, Mode | None]],

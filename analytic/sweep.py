@@ -142,7 +142,7 @@ def run_sweep(fn: Callable[[float], dict], params: Sequence[float], out: Path, *
         else:
             row = row_from_json(p, res, key)
             if not res["converged"]:
-                row["error"] = "not converged: " + str(res.get("residual", ""))
+                row["error"] = "not converged: " + str(res.get("reason") or f"residual {res.get('residual')}")
         rows[round(p, 9)] = row
         _atomic_write(out, [rows[k] for k in sorted(rows)], columns)
         n_done += 1

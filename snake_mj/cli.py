@@ -76,8 +76,8 @@ def cmd_periodic(a: argparse.Namespace) -> int:
         for k, v in out.items():
             print(f"{k:>16}: {v}")
     if not res.converged:
-        print(f"not converged after {res.periods} periods (residual {res.info.get('residual')})",
-              file=sys.stderr)
+        why = res.info.get("reason") or f"residual {res.info.get('residual')}"
+        print(f"not converged after {res.periods} periods: {why}", file=sys.stderr)
         return 3
     return 0
 

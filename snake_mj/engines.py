@@ -81,6 +81,8 @@ class PeriodicPoint:
         res = run_periodic(self.engine, self.robot, gait, method=self.method, **dict(self.options))
         out = res.as_json()
         out["residual"] = res.info.get("residual")
+        if res.info.get("reason"):
+            out["reason"] = res.info["reason"]
         out[self.param] = value
         return out
 

@@ -128,3 +128,17 @@ def test_g_is_a_frequency_scale():
     assert b.delta_d_over_l == pytest.approx(a.delta_d_over_l, abs=1e-7)
     assert b.delta_theta == pytest.approx(a.delta_theta, abs=1e-7)
     np.testing.assert_allclose(b.slip_percent, a.slip_percent, atol=1e-5)
+
+
+@pytest.mark.parametrize("method", ["transient", "fixed-point"])
+def test_orbit_breaking_coulomb_law_is_not_converged(method):
+    """The circle gait crosses phi1 = phi2 with all wheels sticking; there the all-stick dynamics
+    amplifies any deviation from the exact motion without bound, so the computed forces break
+    |lambda_i| <= mu_i N_i. Such an orbit must come back as not converged, with the reason, from
+    either method - never as a silent result (the shifted circle passes the same check)."""
+    from snake_mj.engines import run_periodic
+
+    bad = run_periodic("analytic", RobotParams(), preset_gait("circle", 1.0), method=method)
+    assert not bad.converged and "Coulomb" in bad.info["reason"]
+    good = run_periodic("analytic", RobotParams(), preset_gait("shifted-circle", 10.0), method=method)
+    assert good.converged and good.info["coulomb_violation"] < 1e-12
