@@ -20,9 +20,10 @@ class KinematicSingularityError(ArithmeticError):
 
 
 def link_headings(q: np.ndarray) -> np.ndarray:
-    """psi_i, the heading of link i: (theta, theta - phi1, theta + phi2)."""
-    th, p1, p2 = q[2], q[3], q[4]
-    return np.array([th, th - p1, th + p2])
+    """psi_i, the heading of link i: (theta, theta - phi1, theta + phi2); q (..., 5) -> (..., 3)."""
+    q = np.asarray(q)
+    th, p1, p2 = q[..., 2], q[..., 3], q[..., 4]
+    return np.stack([th, th - p1, th + p2], axis=-1)
 
 
 def wheel_positions(q: np.ndarray, robot: RobotParams) -> np.ndarray:
@@ -37,9 +38,21 @@ def wheel_positions(q: np.ndarray, robot: RobotParams) -> np.ndarray:
 
 
 def lateral_directions(q: np.ndarray) -> np.ndarray:
-    """u_0, u_1, u_2 of Eq. 2 (unit vectors normal to each link in the plane) as (3, 2)."""
+    """u_0, u_1, u_2 of Eq. 2 (unit vectors normal to each link in the plane): q (..., 5) -> (..., 3, 2)."""
     psi = link_headings(q)
-    return np.stack([-np.sin(psi), np.cos(psi)], axis=1)
+    return np.stack([-np.sin(psi), np.cos(psi)], axis=-1)
+
+
+def lateral_velocities(q: np.ndarray, qd: np.ndarray, robot: RobotParams) -> np.ndarray:
+    """v = W(q) qdot (Eq. 3-4) for many samples at once: q, qd (..., 5) -> (..., 3)."""
+    q, qd = np.asarray(q), np.asarray(qd)
+    th, p1, p2 = q[..., 2], q[..., 3], q[..., 4]
+    xd, yd, thd, p1d, p2d = (qd[..., k] for k in range(5))
+    h, l = robot.h, robot.l  # noqa: E741
+    v0 = -np.sin(th) * xd + np.cos(th) * yd
+    v1 = np.sin(p1 - th) * xd + np.cos(p1 - th) * yd + (h * np.cos(p1) + l) * thd - l * p1d
+    v2 = -np.sin(p2 + th) * xd + np.cos(p2 + th) * yd - (h * np.cos(p2) + l) * thd - l * p2d
+    return np.stack([v0, v1, v2], axis=-1)
 
 
 def constraint_matrix(q: np.ndarray, robot: RobotParams) -> np.ndarray:

@@ -76,9 +76,7 @@ def poincare_map(robot: RobotParams, gait: Gait, xi: np.ndarray, mode: Mode | No
     xi = np.asarray(xi, dtype=float)
     if xi.shape != (3,) or not np.all(np.isfinite(xi)):
         raise ValueError(f"xi must be 3 finite numbers, got {xi!r}")
-    run = _simulator(kernel)(robot, gait, 0.0, gait.period, state_from_section(xi, robot, gait.omega),
-                             mode, options, record=record)
-    return MapValue(body_frame_velocity(run.y_end, robot, gait.omega), run.mode_end, run)
+    return _Counter(robot, gait, options or HybridOptions(), kernel)(xi, mode, record=record)
 
 
 def admissible_section(robot: RobotParams, gait: Gait, mode: Mode) -> tuple[np.ndarray, np.ndarray]:

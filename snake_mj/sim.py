@@ -27,7 +27,7 @@ import numpy as np
 from mujoco import rollout
 
 from analytic.gaits import Gait
-from analytic.kinematics import kinematic_body_velocity
+from analytic.kinematics import kinematic_body_velocity, lateral_directions, lateral_velocities
 from analytic.metrics import cycle_metrics
 from analytic.robot import RobotParams
 from analytic.trajectory import CycleMetrics, PeriodicResult, Trajectory
@@ -61,23 +61,6 @@ class SimOptions:
             raise ValueError(f"slip_eps must be in (0, 1), got {self.slip_eps!r}")
         if not isinstance(self.settle_steps, int) or self.settle_steps < 0:
             raise ValueError(f"settle_steps must be an integer >= 0, got {self.settle_steps!r}")
-
-
-def lateral_velocities(q: np.ndarray, qd: np.ndarray, robot: RobotParams) -> np.ndarray:
-    """v = W(q) qdot (Eq. 3-4) for samples q, qd of shape (N, 5); returns (N, 3)."""
-    th, p1, p2 = q[:, 2], q[:, 3], q[:, 4]
-    xd, yd, thd, p1d, p2d = qd.T
-    h, l = robot.h, robot.l  # noqa: E741
-    v0 = -np.sin(th) * xd + np.cos(th) * yd
-    v1 = np.sin(p1 - th) * xd + np.cos(p1 - th) * yd + (h * np.cos(p1) + l) * thd - l * p1d
-    v2 = -np.sin(p2 + th) * xd + np.cos(p2 + th) * yd - (h * np.cos(p2) + l) * thd - l * p2d
-    return np.stack([v0, v1, v2], axis=1)
-
-
-def lateral_unit_vectors(q: np.ndarray) -> np.ndarray:
-    """u_i of Eq. 2 for samples q (N, 5): shape (N, 3, 2)."""
-    psi = np.stack([q[:, 2], q[:, 2] - q[:, 3], q[:, 2] + q[:, 4]], axis=1)
-    return np.stack([-np.sin(psi), np.cos(psi)], axis=2)
 
 
 def slip_flags(friction: np.ndarray, normal: np.ndarray, mus: np.ndarray, eps: float) -> np.ndarray:
@@ -234,7 +217,7 @@ class Runner:
         if np.any(raw.found < 1):
             k = int(raw.k[np.argmax(np.any(raw.found < 1, axis=1))])
             raise RuntimeError(f"a wheel lost contact with the floor at t = {self.times(k):.6g} s")
-        u = lateral_unit_vectors(raw.q)
+        u = lateral_directions(raw.q)
         fxy = raw.force[:, :, :2]
         lam = np.einsum("nij,nij->ni", fxy, u)
         normal = raw.force[:, :, 2]

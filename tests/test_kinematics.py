@@ -32,6 +32,17 @@ def test_constraint_matrix_is_lateral_velocity_of_wheels():
         np.testing.assert_allclose(constraint_matrix(q, r) @ qd, v, atol=1e-9)
 
 
+def test_vectorised_lateral_velocities_match_constraint_matrix():
+    """The many-samples form of Eq. 3 (used by the MuJoCo engine) equals W(q) qdot sample by sample."""
+    from analytic.kinematics import lateral_velocities
+
+    r = RobotParams(h=0.12)
+    q, qd = RNG.normal(size=(7, 5)), RNG.normal(size=(7, 5))
+    np.testing.assert_allclose(lateral_velocities(q, qd, r), [constraint_matrix(a, r) @ b for a, b in zip(q, qd)],
+                               atol=1e-14)
+    np.testing.assert_allclose(lateral_directions(q)[3], lateral_directions(q[3]))
+
+
 def test_det_wb_matches_matrix_determinant():
     """Eq. 7 equals det of the body block of Eq. 4, for any eta."""
     r = RobotParams(h=0.15)
