@@ -99,14 +99,14 @@
       <joint name="z0" class="lift"/>
       <joint name="theta" class="yaw"/>
       <!-- Uniform rod of length 2h: m0 minus the wheel's mass; Izz = m0 h^2/3 minus the wheel's. -->
-      <inertial pos="0 0 0" mass="0.169" diaginertia="1e-6 0.00056663 0.00056663"/>
+      <inertial pos="0 0 0" mass="0.16999" diaginertia="1e-6 0.00056663 0.00056663"/>
       <geom name="rod0" class="link" fromto="-0.1 0 0 0.1 0 0"/>
       <site name="r0" pos="0 0 0" size="0.004"/>
 
       <!-- Wheel 0 at r0. -->
       <body name="wheel0">
         <joint name="spin0" class="wheel"/>
-        <inertial pos="0 0 0" mass="0.001" diaginertia="4e-8 4e-8 4e-8"/>
+        <inertial pos="0 0 0" mass="0.00001" diaginertia="4e-10 4e-10 4e-10"/>
         <geom name="wheel0" class="wheel"/>
       </body>
 
@@ -114,12 +114,12 @@
       <body name="link1" pos="0.1 0 0">
         <joint name="phi1" class="yaw" axis="0 0 -1"/>
         <joint name="z1" class="lift"/>
-        <inertial pos="0.1 0 0" mass="0.169" diaginertia="1e-6 0.00056663 0.00056663"/>
+        <inertial pos="0.1 0 0" mass="0.16999" diaginertia="1e-6 0.00056663 0.00056663"/>
         <geom name="rod1" class="link" fromto="0 0 0 0.2 0 0"/>
         <!-- Wheel 1 at r1 = r0 + h e0 + l e1. -->
         <body name="wheel1" pos="0.1 0 0">
           <joint name="spin1" class="wheel"/>
-          <inertial pos="0 0 0" mass="0.001" diaginertia="4e-8 4e-8 4e-8"/>
+          <inertial pos="0 0 0" mass="0.00001" diaginertia="4e-10 4e-10 4e-10"/>
           <geom name="wheel1" class="wheel"/>
         </body>
       </body>
@@ -129,12 +129,12 @@
       <body name="link2" pos="-0.1 0 0">
         <joint name="phi2" class="yaw"/>
         <joint name="z2" class="lift"/>
-        <inertial pos="-0.1 0 0" mass="0.169" diaginertia="1e-6 0.00056663 0.00056663"/>
+        <inertial pos="-0.1 0 0" mass="0.16999" diaginertia="1e-6 0.00056663 0.00056663"/>
         <geom name="rod2" class="link" fromto="0 0 0 -0.2 0 0"/>
         <!-- Wheel 2 at r2 = r0 - h e0 - l e2. -->
         <body name="wheel2" pos="-0.1 0 0">
           <joint name="spin2" class="wheel"/>
-          <inertial pos="0 0 0" mass="0.001" diaginertia="4e-8 4e-8 4e-8"/>
+          <inertial pos="0 0 0" mass="0.00001" diaginertia="4e-10 4e-10 4e-10"/>
           <geom name="wheel2" class="wheel"/>
         </body>
       </body>

@@ -2,10 +2,10 @@
 
 Tolerances are the agreement measured with mujoco 4.0.1 (snake report, default grid), with a
 margin of a few times the measured gap, not the issue's targets:
-  Delta d: measured |diff| <= 0.05% at omega = 2, 3.6, 10 and ellipse 4.8 -> tolerance 0.3%;
+  Delta d: measured |diff| <= 0.23% at omega = 2, 3.6, 10 and ellipse 4.8 -> tolerance 0.5%;
   Delta theta: measured <= 1.1e-4 rad over the shifted-circle sweep -> 3e-4 rad;
   slip %: measured <= 0.25 points (shifted circle), 2.4 (ellipse, near-zero-velocity ambiguity) -> 1 / 3;
-  reversal frequency: measured -0.0085 rad/s -> 0.03 rad/s.
+  reversal frequency: measured -0.0004 rad/s (light wheels; -0.0085 with 1 g wheels) -> 0.03 rad/s.
 """
 
 import json
@@ -37,9 +37,9 @@ def test_engines_agree(gait, omega, regime):
     ra, rm = periodic_solution(ROBOT, g), periodic(ROBOT, g)
     assert ra.converged and rm.converged
     a, m = ra.metrics, rm.metrics
-    assert m.delta_d_over_l == pytest.approx(a.delta_d_over_l, rel=3e-3), regime
+    assert m.delta_d_over_l == pytest.approx(a.delta_d_over_l, rel=5e-3), regime
     assert m.delta_theta == pytest.approx(a.delta_theta, abs=3e-4), regime
-    assert m.d_p_over_l == pytest.approx(a.d_p_over_l, rel=3e-3, abs=1e-3), regime
+    assert m.d_p_over_l == pytest.approx(a.d_p_over_l, rel=5e-3, abs=1e-3), regime
     np.testing.assert_allclose(m.slip_percent, a.slip_percent, atol=1.0 if gait != "ellipse" else 3.0)
 
 
@@ -56,9 +56,9 @@ def test_mujoco_golden_values():
     """Golden values of the MuJoCo engine (mujoco 4.0.*, default model): a change in MuJoCo or in the
     model shows up here. Tolerance 1e-6 relative: runs are deterministic; allows for other CPUs' rounding."""
     m = periodic(ROBOT, preset_gait("shifted-circle", 3.6)).metrics
-    assert m.delta_d_over_l == pytest.approx(0.5357722, rel=1e-6)
-    assert m.delta_theta == pytest.approx(0.0287151, rel=1e-5)
-    assert m.slip_percent[0] == pytest.approx(65.66976, rel=1e-6)
+    assert m.delta_d_over_l == pytest.approx(0.5358394, rel=1e-6)
+    assert m.delta_theta == pytest.approx(0.0285578, rel=1e-5)
+    assert m.slip_percent[0] == pytest.approx(65.54371, rel=1e-6)
 
 
 @pytest.mark.slow
