@@ -62,9 +62,14 @@ class PeriodicPoint:
                  "method": self.method if self.engine == "analytic" else None,
                  "options": [list(o) for o in self.options]}
         if self.engine == "mujoco":
+            import hashlib
+
             import mujoco
 
+            from snake_mj.model import MODEL_PATH
+
             ident["mujoco"] = mujoco.__version__
+            ident["model_sha256"] = hashlib.sha256(MODEL_PATH.read_bytes()).hexdigest()[:16]
         if self.param == "beta":  # amplitude presets: the betas are the sweep, not the identity
             ident["gait"].update(beta1=None, beta2=None)
         return ident

@@ -334,6 +334,8 @@ WHY_TEXT = (
     "time step, so a stick-slip switch is located to within one step dt = T / n, and slip time per wheel is "
     "counted by a threshold rule on the friction force (models/README.md); near a slip onset, where a wheel "
     "slips for a vanishing fraction of the period, that rule decides whether a few steps count. (4) Wheels are "
-    "spheres on axles with vertical slides so that N_i = m_i g exactly, as the paper assumes. Where a "
+    "light spheres on axles with vertical slides so that N_i = m_i g exactly, as the paper assumes; their "
+    "spin inertia (2.4e-5 of a link's mass as effective inertia along it) would lower every MuJoCo "
+    "frequency by about half that ratio (with 1 g wheels the shift was 0.13%, see models/README.md). Where a "
     "difference above exceeds these effects, it is listed as a finding, not tuned away."
 )
