@@ -18,8 +18,19 @@ import numpy as np
 from analytic.robot import RobotParams
 from analytic.validation import require_positive
 
-#: models/snake.xml, next to the package.
-MODEL_PATH = Path(__file__).resolve().parent.parent / "models" / "snake.xml"
+
+def _model_path() -> Path:
+    """models/snake.xml of the repository (editable install), else the copy installed with the package."""
+    repo = Path(__file__).resolve().parent.parent / "models" / "snake.xml"
+    if repo.is_file():
+        return repo
+    from importlib.resources import files
+
+    return Path(str(files("snake_mj.models") / "snake.xml"))
+
+
+#: models/snake.xml, the one MJCF of the robot.
+MODEL_PATH = _model_path()
 
 #: Joints whose qpos are the paper's q = (x, y, theta, phi1, phi2), in that order (Section 2).
 Q_JOINTS = ("x", "y", "theta", "phi1", "phi2")
