@@ -491,7 +491,7 @@ def paper_rows(robot, robot10, sc_freq, c_rows, e_rows, t_s, amp_c, amp_e) -> li
             "paper: the reversal lies 'slightly beyond' this point"),
         Row("reversal of net motion, d_p = 0, omega [rad/s] (Fig. 9e)", "≈ 6.6", *fr("reversal"), AUTO,
             "Brent root of d_p(omega). Ours comes *before* wheel 0 slips all period, not after; the paper's "
-            "'≈ 6.6' reads its plotted grid. The MuJoCo engine (snake compare) puts it at 6.458"),
+            "'≈ 6.6' reads its plotted grid. The MuJoCo engine (snake compare) puts it at 6.466"),
         Row("maximum curvature kappa at omega [rad/s] (Fig. 9d)", "6.28", *fr("max_kappa"), AUTO,
             "bounded Brent maximisation of kappa(omega)"),
         Row("maximum Delta d at omega [rad/s] (Fig. 9b)", "(figure only)", *fr("max_delta_d"), None, ""),
