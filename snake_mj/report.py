@@ -38,10 +38,6 @@ def _dense(paper_dir: Path, gait: str, key: str) -> list[dict]:
         return [row_to_result(r, key) for r in csv.DictReader(f)]
 
 
-def _param(p: dict) -> str:
-    return "omega" if "omega" in p else "beta"
-
-
 def overlay_figure(cmp: dict, dense: list[dict], path: Path) -> Path:
     """Analytic curve (dense sweep) with MuJoCo points overlaid, panel per metric (Figs. 9 / 11 / 12)."""
     param = cmp["param"]
@@ -249,7 +245,7 @@ def make_videos(out: Path, robot: RobotParams) -> tuple[list[tuple[Path, str]], 
 def build_report(out: Path, *, full: bool = False, jobs: int = 2, videos: bool = True,
                  robot: RobotParams | None = None) -> dict:
     """Run everything the report needs (reusing finished work in ``out``) and write report.md + index.html."""
-    from snake_mj.reproduce import reproduce, table_markdown  # noqa: F401 - the paper part
+    from snake_mj.reproduce import reproduce
 
     t0 = time.perf_counter()
     out = Path(out)
@@ -298,8 +294,6 @@ def _write_doc(doc, out, paper, cmps, figs, vids, vid_problems, creep, full):
                "max slip % diff [points]", "reversal freq. diff [rad/s]"], rows)
     doc.image(figs["difference"], "Relative Delta d difference, MuJoCo minus hybrid model (dotted: +-1%)")
     doc.heading("The paper's numbers, reproduced (analytic engine)")
-    from snake_mj.reproduce import Row, table_markdown  # noqa: F401
-
     prow = [[r["quantity"], r["paper"], r["ours"], r["ours_g10"], r["status"], r["note"]] for r in paper["rows"]]
     doc.table(["quantity", "paper", "ours (g = 9.81)", "ours (g = 10)", "status", "note"], prow)
     doc.para(f"Paper sweeps: {paper['failed_points']} failed points. Agreement rule: +-1 unit of the last "
