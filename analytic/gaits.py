@@ -1,9 +1,16 @@
-"""Harmonic gaits (Eq. 9): phi1 = alpha1 + beta1 sin(omega t), phi2 = alpha2 + beta2 cos(omega t)."""
+"""Gaits: the paper's harmonic gait (Eq. 9) and, for chains of N links, Fourier and travelling-wave gaits.
+
+Every gait is a Fourier series per joint, phi_j(t) = a_j + sum_k (S_jk sin(k w t) + C_jk cos(k w t)),
+k = 1 .. K; ``fourier()`` gives (a, S, C), the one form the hybrid model's kernels evaluate. Eq. 9 is
+the case J = 2, K = 1: phi1 = alpha1 + beta1 sin(omega t), phi2 = alpha2 + beta2 cos(omega t).
+"""
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 
@@ -46,6 +53,20 @@ class Gait:
         qdd = np.array([-self.beta1 * w * w * s, -self.beta2 * w * w * c])
         return q, qd, qdd
 
+    @property
+    def n_joints(self) -> int:
+        return 2
+
+    def fourier(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(a, S, C) of the module docstring: Eq. 9 is a first-order series, sine on phi1, cosine on phi2."""
+        return (np.array([self.alpha1, self.alpha2]), np.array([[self.beta1], [0.0]]),
+                np.array([[0.0], [self.beta2]]))
+
+    def identity(self) -> dict:
+        """The gait's parameters as plain JSON (cache identities)."""
+        return {"name": self.name, "alpha1": self.alpha1, "alpha2": self.alpha2, "beta1": self.beta1,
+                "beta2": self.beta2, "omega": self.omega}
+
     def shape_scalars(self, t: float) -> tuple[float, float, float, float, float, float]:
         """(phi1, phi2, phi1dot, phi2dot, phi1ddot, phi2ddot) as floats: the hot-loop form of shape()."""
         w = self.omega
@@ -57,7 +78,7 @@ class Gait:
 
 PI = math.pi
 
-#: Named presets (DESIGN.md). The two amplitude families of Section 5.3 take beta.
+#: Named presets (docs/design.md). The two amplitude families of Section 5.3 take beta.
 PRESETS = ("shifted-circle", "ellipse", "circle", "amplitude-shifted-circle", "amplitude-ellipse")
 
 
@@ -86,3 +107,159 @@ def preset_gait(name: str, omega: float, beta: float | None = None) -> Gait:
     if name == "circle":
         return Gait(0.0, 0.0, 0.3 * PI, 0.3 * PI, omega, name)
     raise ValueError(f"unknown gait {name!r}; choose one of {', '.join(PRESETS)}")
+
+
+@dataclass(frozen=True)
+class FourierGait:
+    """phi_j(t) = offsets_j + sum_k (sin_jk sin(k omega t) + cos_jk cos(k omega t)), k = 1 .. K, for
+    J = len(offsets) joints (a chain of J + 1 links). Angles in radians, omega in rad/s.
+
+    sin, cos: J rows of K coefficients each (the series order K >= 1 is the same for every joint;
+    pad with zeros). ``from_harmonics`` takes amplitudes and phases instead.
+    """
+
+    offsets: tuple[float, ...]
+    sin: tuple[tuple[float, ...], ...]
+    cos: tuple[tuple[float, ...], ...]
+    omega: float
+    name: str = "fourier"
+
+    def __post_init__(self) -> None:
+        offsets = tuple(require_finite(f"offset of joint {j + 1}", a) for j, a in enumerate(self.offsets))
+        J = len(offsets)
+        if J < 1:
+            raise ValueError("a gait needs at least one joint")
+        rows = []
+        for label, coef in (("sin", self.sin), ("cos", self.cos)):
+            coef = tuple(tuple(r) for r in coef)
+            if len(coef) != J:
+                raise ValueError(f"{label} coefficients: {len(coef)} rows for {J} joints")
+            rows.append(tuple(tuple(require_finite(f"{label} coefficient (joint {j + 1}, k = {k + 1})", c)
+                                    for k, c in enumerate(r)) for j, r in enumerate(coef)))
+        K = {len(r) for r in rows[0] + rows[1]}
+        if len(K) != 1 or K == {0}:
+            raise ValueError(f"every joint needs the same number K >= 1 of sin and cos coefficients, got {sorted(K)}")
+        object.__setattr__(self, "offsets", offsets)
+        object.__setattr__(self, "sin", rows[0])
+        object.__setattr__(self, "cos", rows[1])
+        object.__setattr__(self, "omega", require_positive("omega", self.omega))
+
+    @classmethod
+    def from_harmonics(cls, offsets, amplitudes, phases, omega: float, name: str = "fourier") -> FourierGait:
+        """phi_j = offsets_j + sum_k amplitudes_jk sin(k omega t + phases_jk)."""
+        A, P = np.atleast_2d(np.asarray(amplitudes, float)), np.atleast_2d(np.asarray(phases, float))
+        if A.shape != P.shape:
+            raise ValueError(f"amplitudes {A.shape} and phases {P.shape} differ in shape")
+        return cls(tuple(offsets), tuple(map(tuple, A * np.cos(P))), tuple(map(tuple, A * np.sin(P))), omega, name)
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.offsets)
+
+    @property
+    def order(self) -> int:
+        return len(self.sin[0])
+
+    @property
+    def period(self) -> float:
+        return 2.0 * math.pi / self.omega
+
+    def with_omega(self, omega: float) -> FourierGait:
+        return replace(self, omega=omega)
+
+    def fourier(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return np.array(self.offsets), np.array(self.sin), np.array(self.cos)
+
+    def identity(self) -> dict:
+        return {"name": self.name, "offsets": list(self.offsets), "sin": [list(r) for r in self.sin],
+                "cos": [list(r) for r in self.cos], "omega": self.omega}
+
+    def shape(self, t: float | np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(q_s, qdot_s, qddot_s) at time t; each has shape (J,) or (J, len(t))."""
+        a, S, C = self.fourier()
+        t = np.asarray(t, dtype=float)
+        k = np.arange(1, self.order + 1) * self.omega
+        arg = np.multiply.outer(k, t)  # (K, ...)
+        s, c = np.sin(arg), np.cos(arg)
+        q = a.reshape((-1,) + (1,) * t.ndim) + np.tensordot(S, s, 1) + np.tensordot(C, c, 1)
+        qd = np.tensordot(S * k, c, 1) - np.tensordot(C * k, s, 1)
+        qdd = -(np.tensordot(S * k * k, s, 1) + np.tensordot(C * k * k, c, 1))
+        return q, qd, qdd
+
+
+AnyGait = Gait | FourierGait
+
+
+def wave_gait(n_joints: int, beta: float, lag: float, omega: float, alphas=None, name: str = "wave") -> FourierGait:
+    """Travelling wave: phi_j(t) = alpha_j + beta sin(omega t - (j - 1) lag), j = 1 .. J (alpha_j = 0 unless set)."""
+    beta, lag = require_finite("beta", beta), require_finite("lag", lag)
+    alphas = [0.0] * n_joints if alphas is None else list(alphas)
+    if len(alphas) != n_joints:
+        raise ValueError(f"wave gait: {len(alphas)} offsets alpha_j for {n_joints} joints")
+    j = np.arange(n_joints)
+    # beta sin(wt - j lag) = beta cos(j lag) sin(wt) - beta sin(j lag) cos(wt)
+    return FourierGait(tuple(alphas), tuple((beta * math.cos(x * lag),) for x in j),
+                       tuple((-beta * math.sin(x * lag),) for x in j), omega, name)
+
+
+def gait_from_file(path: str | Path, omega: float | None = None) -> FourierGait:
+    """A Fourier gait from a JSON (or TOML, Python >= 3.11) file:
+
+        {"omega": 4.0,                        # optional when ``omega`` is given (which wins)
+         "joints": [{"offset": 0.0, "sin": [0.3], "cos": [0.0]},                       # per joint, either
+                    {"offset": 0.1, "amplitude": [0.3, 0.05], "phase": [1.57, 0.0]}]}  # or amplitude/phase
+
+    A joint's series are padded with zeros to the longest one. Errors name the file and the field.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ValueError(f"--gait-file {path}: cannot read it ({exc.strerror or exc})") from None
+    try:
+        if path.suffix.lower() == ".toml":
+            import tomllib
+
+            data = tomllib.loads(text)
+        else:
+            data = json.loads(text)
+    except ImportError:
+        raise ValueError(f"--gait-file {path}: TOML needs Python >= 3.11; use JSON") from None
+    except ValueError as exc:
+        raise ValueError(f"--gait-file {path}: not valid {path.suffix.lstrip('.') or 'JSON'}: {exc}") from None
+    if not isinstance(data, dict) or not isinstance(data.get("joints"), list) or not data["joints"]:
+        raise ValueError(f"--gait-file {path}: needs a non-empty list 'joints'")
+    w = omega if omega is not None else data.get("omega")
+    if w is None:
+        raise ValueError(f"--gait-file {path}: no 'omega' in the file and none given")
+    offs, sins, coss = [], [], []
+    for j, jt in enumerate(data["joints"]):
+        where = f"--gait-file {path}: joints[{j}]"
+        if not isinstance(jt, dict):
+            raise ValueError(f"{where} must be an object")
+        unknown = set(jt) - {"offset", "sin", "cos", "amplitude", "phase"}
+        if unknown:
+            raise ValueError(f"{where}: unknown field(s) {sorted(unknown)}")
+        try:
+            if "amplitude" in jt or "phase" in jt:
+                if "sin" in jt or "cos" in jt:
+                    raise ValueError("give sin/cos or amplitude/phase, not both")
+                A = np.asarray(jt.get("amplitude", []), float)
+                P = np.asarray(jt.get("phase", np.zeros_like(A)), float)
+                if A.shape != P.shape or A.ndim != 1:
+                    raise ValueError("amplitude and phase must be lists of the same length")
+                s_, c_ = list(A * np.cos(P)), list(A * np.sin(P))
+            else:
+                s_, c_ = [float(x) for x in jt.get("sin", [])], [float(x) for x in jt.get("cos", [])]
+            offs.append(float(jt.get("offset", 0.0)))
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{where}: {exc}") from None
+        sins.append(s_)
+        coss.append(c_)
+    K = max(1, max(len(r) for r in sins + coss))
+    pad = [lambda r: list(r) + [0.0] * (K - len(r))][0]
+    try:
+        return FourierGait(tuple(offs), tuple(map(tuple, map(pad, sins))), tuple(map(tuple, map(pad, coss))),
+                           float(w), name=f"file:{path.name}")
+    except ValueError as exc:
+        raise ValueError(f"--gait-file {path}: {exc}") from None

@@ -1,7 +1,12 @@
 """Event-driven stick-slip integration under Coulomb bounds (Section 4, Eq. 18-20).
 
-State y = (x, y, theta, xdot, ydot, thetadot); the shape (phi1, phi2) is prescribed by the gait.
-A mode is a triple of wheel states: 0 = sticking, +1/-1 = slipping with sgn(v_i) = +1/-1.
+The reference driver: scipy's solve_ivp (DOP853, public API) for the smooth segments, its event
+location plus interior checks, and scipy's brentq. The physics - dynamics, event functions, Coulomb
+consistency, projection, mode selection - is analytic.physics, shared with the compiled driver
+(analytic.fast_kernel); thresholds are HybridOptions fields, the same for both.
+
+State y = (x, y, theta, xdot, ydot, thetadot) of the body link; the shape phi(t) is prescribed by
+the gait. A mode is a tuple of N wheel states: 0 = sticking, +1/-1 = slipping with sgn(v_i) = +1/-1.
 
 Within a mode the smooth dynamics is integrated with DOP853; terminal events are
   sticking wheel i:  mu_i N_i - |lambda_i| = 0  (the force reaches the Coulomb bound, Eq. 18),
@@ -10,14 +15,14 @@ At every event the new mode is chosen to be *consistent* (``select_mode``): ever
 is tried as sticking (|lambda_i| <= mu_i N_i), slipping forwards or slipping backwards (slip
 acceleration along the slip, friction opposing it); a candidate must satisfy this both at the
 event and a short look-ahead after it (which settles the boundary cases where the force sits
-exactly at the bound). With constant normal forces and a positive-definite M_bb the consistent
-mode is unique (the friction law is the subdifferential of a convex dissipation), so
-several events at the same instant are resolved together instead of one after the other.
+exactly at the bound). With constant normal forces, a positive-definite M_bb and an admissible
+stick set the consistent mode is unique (the friction law is the subdifferential of a convex
+dissipation), so several events at the same instant are resolved together instead of one after
+the other. Which stick sets are admissible: analytic.physics.
 """
 
 from __future__ import annotations
 
-import itertools
 import math
 from dataclasses import dataclass, field
 
@@ -25,14 +30,24 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
+from analytic import physics
 from analytic.body_dynamics import BodyDynamics
-from analytic.gaits import Gait
-from analytic.kinematics import kinematic_body_velocity
-from analytic.robot import RobotParams
+from analytic.kinematics import initial_body_velocity
+from analytic.options import HybridOptions
+from analytic.robot import Robot
 from analytic.trajectory import Trajectory
 
-Mode = tuple[int, int, int]
+Mode = tuple[int, ...]
 ALL_STICK: Mode = (0, 0, 0)
+
+__all__ = ["HybridOptions", "HybridRun", "HybridSimulationError", "Mode", "ALL_STICK", "all_stick", "simulate",
+           "select_mode", "project_to_sticking", "initial_state", "check_start",
+           "trajectory_from_samples", "sample_grid"]
+
+
+def all_stick(n_links: int) -> Mode:
+    """The mode with every wheel sticking."""
+    return (0,) * n_links
 
 
 class HybridSimulationError(RuntimeError):
@@ -44,35 +59,6 @@ class HybridSimulationError(RuntimeError):
         self.t, self.y, self.mode = t, np.asarray(y).copy(), mode
 
 
-@dataclass(frozen=True)
-class HybridOptions:
-    """Numerical settings of the hybrid integrator.
-
-    rtol, atol: DOP853 tolerances (atol on metres and m/s; the robot is ~0.1 m, ~1 m/s).
-    samples_per_period: uniform samples recorded per period (events are recorded on top).
-    rest_tol: |v_i| below rest_tol * l * omega counts as "at rest" when choosing a mode.
-    force_tol: relative slack on the Coulomb bound when checking a sticking wheel.
-    lookahead: look-ahead after an event, as a fraction of the period T.
-    max_events_per_period: guard against Zeno chattering.
-    max_step, first_step: DOP853 step limits as fractions of T. A small first step keeps a slip that
-        starts and stalls again within one step from being stepped over; max_step bounds how short
-        an excursion past a Coulomb bound can hide between event checks.
-    interior_checks: event functions are also checked at this many points inside every step
-        (``_first_hidden_event``), since solve_ivp only checks at step ends.
-    """
-
-    rtol: float = 1e-10
-    atol: float = 1e-12
-    samples_per_period: int = 256
-    rest_tol: float = 1e-7
-    force_tol: float = 1e-9
-    lookahead: float = 1e-8
-    max_events_per_period: int = 2000
-    max_step: float = 1.0 / 64
-    first_step: float = 1e-4
-    interior_checks: int = 3
-
-
 @dataclass
 class HybridRun:
     """Result of ``simulate``: the recorded trajectory, the end state and mode, and the event log."""
@@ -81,13 +67,14 @@ class HybridRun:
     y_end: np.ndarray
     mode_end: Mode
     events: list[dict] = field(default_factory=list)
-    slip_time: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    slip_time: np.ndarray = field(default_factory=lambda: np.zeros(3))  # seconds each wheel slipped
 
 
-def initial_state(robot: RobotParams, gait: Gait, t0: float = 0.0) -> np.ndarray:
-    """The paper's initial condition (Section 3): q_b(t0) = 0, qdot_b from the no-slip constraints (Eq. 6)."""
+def initial_state(robot: Robot, gait, t0: float = 0.0) -> np.ndarray:
+    """The paper's initial condition (Section 3): q_b(t0) = 0, qdot_b from the no-slip constraints
+    (Eq. 6; for N != 3 wheels, analytic.kinematics.initial_body_velocity)."""
     qs, qds, _ = gait.shape(t0)
-    qbd = kinematic_body_velocity(np.r_[0.0, 0.0, 0.0, qs], qds, robot)
+    qbd = initial_body_velocity(np.r_[0.0, 0.0, 0.0, qs], qds, robot)
     return np.r_[0.0, 0.0, 0.0, qbd]
 
 
@@ -100,7 +87,7 @@ class _Mode:
         self._val: tuple | None = None
         bounds = dyn.robot.friction_bounds
         self.events = []
-        for i in range(3):
+        for i in range(dyn.n_links):
             if mode[i] == 0:
                 def ev(t, y, i=i, b=bounds[i]):
                     return b - abs(self.eval(t, y)[1][i])
@@ -123,90 +110,42 @@ class _Mode:
         return np.array([y[3], y[4], y[5], qdd[0], qdd[1], qdd[2]])
 
 
-def _violation(dyn: BodyDynamics, t: float, y: np.ndarray, mode: Mode, from_rest: tuple[int, ...],
-               opts: HybridOptions) -> float:
-    """How far ``mode`` is from Coulomb-consistent at (t, y): 0 when consistent (relative units)."""
-    _, lam, v, vdot = dyn.evaluate(t, y, mode)
-    bounds = dyn.robot.friction_bounds
-    w = dyn.gait.omega
-    scale_a = dyn.robot.l * w * w
-    bad = 0.0
-    for i in range(3):
-        if mode[i] == 0:
-            bad = max(bad, (abs(lam[i]) - bounds[i] * (1.0 + opts.force_tol)) / bounds[i])
-        elif i in from_rest:
-            # A wheel starting to slip must accelerate along its slip (friction opposes it).
-            bad = max(bad, -mode[i] * vdot[i] / scale_a)
-        else:
-            bad = max(bad, -mode[i] * v[i] / (dyn.robot.l * w))
-    return bad
-
-
-def _rk4(f, t: float, y: np.ndarray, dt: float, n: int = 2) -> np.ndarray:
-    h = dt / n
-    for _ in range(n):
-        k1 = f(t, y)
-        k2 = f(t + h / 2, y + h / 2 * k1)
-        k3 = f(t + h / 2, y + h / 2 * k2)
-        k4 = f(t + h, y + h * k3)
-        y = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        t += h
-    return y
-
-
 def project_to_sticking(dyn: BodyDynamics, t: float, y: np.ndarray, mode: Mode) -> np.ndarray:
     """y with qdot_b moved (M_bb-orthogonally, the least kinetic-energy change) so that every
-    sticking wheel has v_i = 0 exactly; removes integration drift of the no-slip constraints."""
-    stick = [i for i in range(3) if mode[i] == 0]
-    if not stick:
-        return y
-    wb, wsqd, Mbb = dyn.constraint_rows(t, y)
-    Ws = wb[stick]
-    resid = Ws @ y[3:] + wsqd[stick]
-    MinvWt = np.linalg.solve(Mbb, Ws.T)
-    corr = MinvWt @ np.linalg.lstsq(Ws @ MinvWt, resid, rcond=None)[0]
-    out = y.copy()
-    out[3:] -= corr
-    return out
+    sticking wheel has v_i = 0 exactly (physics.project_to_sticking)."""
+    return physics.project_to_sticking(dyn.geo, dyn.gp, float(t), np.asarray(y, dtype=float),
+                                       dyn.mode_array(mode), dyn.work)
 
 
-def select_mode(dyn: BodyDynamics, t: float, y: np.ndarray, prev: Mode | None,
-                opts: HybridOptions, lookahead_scale: float = 1.0) -> tuple[Mode, float]:
-    """The consistent mode at (t, y) and its residual violation (Section 4 transition rules).
+def start_mode(dyn: BodyDynamics, t: float, y: np.ndarray, mode0: Mode | None, opts: HybridOptions
+               ) -> tuple[Mode, float]:
+    """The mode a run starts in: mode0 if consistent at (t, y), else a selected one (physics.start_mode)."""
+    m0 = np.zeros(dyn.n_links, np.int64)
+    if mode0 is None:
+        m0[0] = physics.NO_MODE
+    else:
+        m0[:] = dyn.mode_array(tuple(mode0))
+    mode, bad = physics.start_mode(dyn.geo, dyn.gp, opts.as_array(), float(t), np.asarray(y, dtype=float), m0,
+                                   dyn.out, dyn.work)
+    return tuple(int(c) for c in mode), float(bad)
 
-    Wheels moving laterally keep slipping against their velocity. Each wheel at rest
-    (|v_i| < rest_tol l omega) may stick, or slip either way; all 3^k combinations are checked
-    at t and after a short look-ahead with the candidate's own dynamics, and the least-violating
-    one is taken (ties: more sticking wheels, then the previous mode). A grazing contact (force
-    touching its bound with zero rate) is invisible to a very short look-ahead; the caller widens
-    it (``lookahead_scale``) when the chosen mode fails at once.
-    """
-    w = dyn.gait.omega
-    v = dyn.evaluate(t, y, prev or ALL_STICK)[2]
-    rest = tuple(i for i in range(3) if abs(v[i]) < opts.rest_tol * dyn.robot.l * w)
-    forced = [0 if i in rest else int(math.copysign(1, v[i])) for i in range(3)]
-    delta = opts.lookahead * lookahead_scale * dyn.gait.period
-    best: tuple | None = None
-    for choice in itertools.product((0, 1, -1), repeat=len(rest)):
-        mode = list(forced)
-        for i, c in zip(rest, choice):
-            mode[i] = c
-        mode = tuple(mode)
-        y0 = project_to_sticking(dyn, t, y, mode)
-        bad = _violation(dyn, t, y0, mode, rest, opts)
-        if bad < 1e-3:  # worth a look-ahead
-            f = _Mode(dyn, mode).rhs
-            y1 = _rk4(f, t, y0, delta)
-            bad = max(bad, _violation(dyn, t + delta, y1, mode, rest, opts))
-        key = (max(bad, 0.0), -sum(1 for c in mode if c == 0), mode != prev)
-        if best is None or key < best[0]:
-            best = (key, mode)
-    assert best is not None
-    return best[1], best[0][0]
+
+def select_mode(dyn: BodyDynamics, t: float, y: np.ndarray, prev: Mode | None, opts: HybridOptions,
+                lookahead_scale: float = 1.0) -> tuple[Mode, float]:
+    """The consistent mode at (t, y) and its residual violation (physics.select_mode: Section 4's
+    transition rules over every admissible stick/slip choice of the wheels at rest)."""
+    prev_arr = np.zeros(dyn.n_links, np.int64)
+    if prev is None:
+        prev_arr[0] = physics.NO_MODE
+    else:
+        prev_arr[:] = prev
+    mode, bad = physics.select_mode(dyn.geo, dyn.gp, opts.as_array(), float(t), np.asarray(y, dtype=float),
+                                    prev_arr, dyn.out, dyn.work, float(lookahead_scale))
+    return tuple(int(c) for c in mode), float(bad)
 
 
 def _first_hidden_event(m: _Mode, sol, t: float, te: float, n_inner: int, v_scale: float,
-                        force_tol: float) -> float:
+                        force_tol: float, event_tol: float) -> float:
     """The earliest event in (t, te) that solve_ivp's step-end sign test missed, else te.
 
     solve_ivp only compares event functions at step ends, so a force that crosses its Coulomb
@@ -228,7 +167,7 @@ def _first_hidden_event(m: _Mode, sol, t: float, te: float, n_inner: int, v_scal
         return te
     bounds = m.dyn.robot.friction_bounds
     # The same slack as mode selection's, so what selection accepted is not flagged here.
-    tol = [force_tol * bounds[i] if m.mode[i] == 0 else 1e-12 * v_scale for i in range(3)]
+    tol = [force_tol * bounds[i] if m.mode[i] == 0 else event_tol * v_scale for i in range(len(bounds))]
     prev_t = t
     for tk in pts:
         yk = sol.sol(tk)
@@ -255,7 +194,7 @@ def check_start(y0: np.ndarray, t0: float, t1: float) -> np.ndarray:
     return y0
 
 
-def simulate(robot: RobotParams, gait: Gait, t0: float, t1: float, y0: np.ndarray,
+def simulate(robot: Robot, gait, t0: float, t1: float, y0: np.ndarray,
              mode0: Mode | None = None, options: HybridOptions | None = None,
              record: bool = True) -> HybridRun:
     """Integrate the hybrid dynamics on [t0, t1] from state y0 (and mode0, or a consistent one).
@@ -267,23 +206,18 @@ def simulate(robot: RobotParams, gait: Gait, t0: float, t1: float, y0: np.ndarra
     y0 = check_start(y0, t0, t1)
     dyn = BodyDynamics(robot, gait)
     T = gait.period
-    tol_violation = 1e-6
-    if mode0 is None:
-        mode0, bad = select_mode(dyn, t0, y0, None, opts)
-        if bad > tol_violation:
-            raise HybridSimulationError(f"no consistent initial mode (violation {bad:.2e})", t0, y0, mode0)
-    mode = mode0
+    tol_violation = opts.consistency_tol
+    mode, bad = start_mode(dyn, t0, y0, mode0, opts)
+    if bad > tol_violation:
+        raise HybridSimulationError(f"no consistent initial mode (violation {bad:.2e})", t0, y0, mode)
     y = project_to_sticking(dyn, t0, y0, mode)
     t = t0
-    n_samp = opts.samples_per_period
-    grid = t0 + np.arange(0, int(math.floor((t1 - t0) / T * n_samp + 1e-9)) + 1) * (T / n_samp)
-    grid = grid[grid < t1 - 1e-12 * T]
-    grid = np.append(grid, t1)
+    grid = sample_grid(t0, t1, T, opts.samples_per_period)
     rec_t: list[np.ndarray] = []
     rec_y: list[np.ndarray] = []
     rec_m: list[np.ndarray] = []
     events: list[dict] = []
-    slip_time = np.zeros(3)
+    slip_time = np.zeros(dyn.n_links)
     max_events = opts.max_events_per_period * max(1.0, (t1 - t0) / T)
     zero_len = 0
     while True:
@@ -300,7 +234,8 @@ def simulate(robot: RobotParams, gait: Gait, t0: float, t1: float, y0: np.ndarra
             te = min(float(ts[0]) for ts in sol.t_events if len(ts))
         else:
             te = t1
-        te = _first_hidden_event(m, sol, t, te, opts.interior_checks, dyn.robot.l * gait.omega, opts.force_tol)
+        te = _first_hidden_event(m, sol, t, te, opts.interior_checks, robot.length_scale * gait.omega,
+                                 opts.force_tol, opts.event_tol)
         ye = sol.sol(te) if te < sol.t[-1] else sol.y[:, -1]
         if te < t1 and sol.status == 0:
             sol.status = 1  # an event the step-end sign test could not see
@@ -322,39 +257,51 @@ def simulate(robot: RobotParams, gait: Gait, t0: float, t1: float, y0: np.ndarra
                 rec_y.append(ye[None, :])
                 rec_m.append(np.array([mode]))
             break
-        zero_len = zero_len + 1 if te - t < 1e-12 * T else 0
-        if zero_len > 50 or len(events) > max_events:
+        zero_len = zero_len + 1 if te - t < opts.progress_tol * T else 0
+        if zero_len > opts.max_stalls or len(events) > max_events:
             raise HybridSimulationError("event chattering (Zeno-like): no progress in time", te, ye, mode)
-        new_mode, bad = select_mode(dyn, te, ye, mode, opts, lookahead_scale=100.0 ** min(zero_len, 3))
+        widen = opts.grazing_widening ** min(zero_len, opts.grazing_widening_max)
+        new_mode, bad = select_mode(dyn, te, ye, mode, opts, lookahead_scale=widen)
         if bad > tol_violation:
             raise HybridSimulationError(f"no Coulomb-consistent mode after event (violation {bad:.2e})",
                                         te, ye, mode)
         events.append({"t": te, "from": mode, "to": new_mode, "violation": bad})
         y = project_to_sticking(dyn, te, ye, new_mode)
         t, mode = te, new_mode
+        if t >= t1:  # the event fell on the end: nothing left to integrate
+            ye = y
+            if record:
+                rec_t.append(np.array([t1]))
+                rec_y.append(y[None, :])
+                rec_m.append(np.array([mode]))
+            break
     traj = None
     if record:
-        traj = _trajectory(robot, gait, np.concatenate(rec_t), np.concatenate(rec_y),
-                           np.concatenate(rec_m), events)
+        traj = trajectory_from_samples(robot, gait, np.concatenate(rec_t), np.concatenate(rec_y),
+                                       np.concatenate(rec_m), events)
     return HybridRun(trajectory=traj, y_end=ye, mode_end=mode, events=events, slip_time=slip_time)
 
 
-def _trajectory(robot: RobotParams, gait: Gait, t: np.ndarray, y: np.ndarray, modes: np.ndarray,
-                events: list[dict]) -> Trajectory:
-    """Assemble a Trajectory; forces and torques from the reference 8x8 systems (dynamics.py)."""
-    from analytic.dynamics import dynamic_terms, solve_mode
+def sample_grid(t0: float, t1: float, T: float, per_period: int) -> np.ndarray:
+    """The recorded sample times of a run on [t0, t1] (both drivers): per_period a period, t1 last."""
+    grid = t0 + np.arange(0, int(math.floor((t1 - t0) / T * per_period + 1e-9)) + 1) * (T / per_period)
+    return np.append(grid[grid < t1 - 1e-12 * T], t1)
 
-    n = len(t)
-    qs, qds, qdds = gait.shape(t)
-    q = np.column_stack([y[:, :3], qs.T])
-    qd = np.column_stack([y[:, 3:], qds.T])
-    lam = np.empty((n, 3))
-    v = np.empty((n, 3))
-    tau = np.empty((n, 2))
-    for k in range(n):
-        terms = dynamic_terms(q[k], qd[k], robot)
-        _, tau[k], lam[k] = solve_mode(terms, qdds[:, k], robot, tuple(int(c) for c in modes[k]))
-        v[k] = terms.v
-    return Trajectory(t=t, q=q, qd=qd, lam=lam, slip_velocity=v, slipping=modes != 0,
-                      period=gait.period, tau=tau, engine="analytic",
-                      info={"events": [dict(e, **{"from": list(e["from"]), "to": list(e["to"])}) for e in events]})
+
+def trajectory_from_samples(robot: Robot, gait, t: np.ndarray, y: np.ndarray, modes: np.ndarray,
+                            events: list[dict], kernel: str = "reference") -> Trajectory:
+    """A Trajectory from recorded body states and modes (both drivers); forces, slip velocities and
+    joint torques from physics.sample_outputs."""
+    geo, gp = physics.pack_chain(robot), physics.pack_gait(gait)
+    n, N = len(t), robot.n_links
+    modes = np.ascontiguousarray(modes, dtype=np.int64)
+    lam, v, tau = np.empty((n, N)), np.empty((n, N)), np.empty((n, N - 1))
+    physics.sample_outputs(geo, gp, np.ascontiguousarray(t, dtype=float), np.ascontiguousarray(y, dtype=float),
+                           modes, lam, v, tau, physics.make_work(geo))
+    qs, qds, _ = gait.shape(t)
+    info = {"events": [dict(e, **{"from": list(e["from"]), "to": list(e["to"])}) for e in events]}
+    if kernel != "reference":
+        info["kernel"] = kernel
+    return Trajectory(t=t, q=np.column_stack([y[:, :3], np.atleast_2d(qs).T]),
+                      qd=np.column_stack([y[:, 3:], np.atleast_2d(qds).T]), lam=lam, slip_velocity=v,
+                      slipping=modes != 0, period=gait.period, tau=tau, engine="analytic", info=info)

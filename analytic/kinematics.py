@@ -1,7 +1,9 @@
-"""Kinematics of the three-link snake (Section 2, Eq. 1-8).
+"""Kinematics of the snake (Section 2, Eq. 1-8), for the paper's three links and for chains of N.
 
-q = (x, y, theta, phi1, phi2): r0 = (x, y) is the middle link's centre, theta its heading; link 1
-heads at theta - phi1, link 2 at theta + phi2 (Eq. 1). Wheel i sits at its link's centre r_i.
+q = (x, y, theta, phi_1 .. phi_{N-1}): r0 = (x, y) is the body link's centre, theta its heading; for
+N = 3 link 1 heads at theta - phi1, link 2 at theta + phi2 (Eq. 1) and wheel i sits at its link's
+centre r_i. Chains: analytic.robot (link numbering, ``link_geometry``). Eq. 6-8 (det W_b, the singular
+curves, the crossing condition) are the paper's three-link forms.
 """
 
 from __future__ import annotations
@@ -12,58 +14,84 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from analytic.gaits import Gait
-from analytic.robot import RobotParams
+from analytic.robot import ChainParams, Robot, RobotParams, link_geometry
 
 
 class KinematicSingularityError(ArithmeticError):
     """The no-slip kinematics (Eq. 6) is singular here: det W_b ~ 0 and the body velocity blows up."""
 
 
-def link_headings(q: np.ndarray) -> np.ndarray:
-    """psi_i, the heading of link i: (theta, theta - phi1, theta + phi2); q (..., 5) -> (..., 3)."""
+def link_headings(q: np.ndarray, robot: Robot | None = None) -> np.ndarray:
+    """psi_i, the heading of link i: theta + sum_j H[i, j] phi_j (for N = 3: theta, theta - phi1,
+    theta + phi2, Eq. 1); q (..., N + 2) -> (..., N). ``robot`` None means the paper's three links."""
     q = np.asarray(q)
-    th, p1, p2 = q[..., 2], q[..., 3], q[..., 4]
-    return np.stack([th, th - p1, th + p2], axis=-1)
+    H = _headings_matrix(robot, q.shape[-1] - 2)
+    return q[..., 2:3] + q[..., 3:] @ H.T
 
 
-def wheel_positions(q: np.ndarray, robot: RobotParams) -> np.ndarray:
-    """r_0, r_1, r_2 of Eq. 1 as a (3, 2) array."""
-    x, y, th, p1, p2 = q[:5]
-    h, l = robot.h, robot.l  # noqa: E741
-    e0 = np.array([math.cos(th), math.sin(th)])
-    e1 = np.array([math.cos(th - p1), math.sin(th - p1)])
-    e2 = np.array([math.cos(th + p2), math.sin(th + p2)])
-    r0 = np.array([x, y])
-    return np.array([r0, r0 + h * e0 + l * e1, r0 - h * e0 - l * e2])
+def _headings_matrix(robot: Robot | None, n_links: int) -> np.ndarray:
+    if robot is None:
+        robot = RobotParams() if n_links == 3 else ChainParams.uniform(n_links)
+    return link_geometry(robot)[2]
 
 
-def lateral_directions(q: np.ndarray) -> np.ndarray:
-    """u_0, u_1, u_2 of Eq. 2 (unit vectors normal to each link in the plane): q (..., 5) -> (..., 3, 2)."""
-    psi = link_headings(q)
+def _unit(psi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return np.cos(psi), np.sin(psi)
+
+
+def wheel_positions(q: np.ndarray, robot: Robot) -> np.ndarray:
+    """Wheel contact points w_i = r_0 + sum_k Pw[i, k] e(psi_k) (Eq. 1 for N = 3) as an (N, 2) array."""
+    q = np.asarray(q, dtype=float)
+    _, Pw, _ = link_geometry(robot)
+    c, s = _unit(link_headings(q, robot))
+    return q[:2] + np.stack([Pw @ c, Pw @ s], axis=-1)
+
+
+def link_centres(q: np.ndarray, robot: Robot) -> np.ndarray:
+    """Link centres r_i = r_0 + sum_k P[i, k] e(psi_k) as an (N, 2) array (they differ from the wheels
+    only where an axle is offset)."""
+    q = np.asarray(q, dtype=float)
+    P, _, _ = link_geometry(robot)
+    c, s = _unit(link_headings(q, robot))
+    return q[:2] + np.stack([P @ c, P @ s], axis=-1)
+
+
+def lateral_directions(q: np.ndarray, robot: Robot | None = None) -> np.ndarray:
+    """u_i of Eq. 2 (unit vectors normal to each link in the plane): q (..., N + 2) -> (..., N, 2)."""
+    psi = link_headings(q, robot)
     return np.stack([-np.sin(psi), np.cos(psi)], axis=-1)
 
 
-def lateral_velocities(q: np.ndarray, qd: np.ndarray, robot: RobotParams) -> np.ndarray:
-    """v = W(q) qdot (Eq. 3-4) for many samples at once: q, qd (..., 5) -> (..., 3)."""
-    q, qd = np.asarray(q), np.asarray(qd)
-    th, p1, p2 = q[..., 2], q[..., 3], q[..., 4]
-    xd, yd, thd, p1d, p2d = (qd[..., k] for k in range(5))
-    h, l = robot.h, robot.l  # noqa: E741
-    v0 = -np.sin(th) * xd + np.cos(th) * yd
-    v1 = np.sin(p1 - th) * xd + np.cos(p1 - th) * yd + (h * np.cos(p1) + l) * thd - l * p1d
-    v2 = -np.sin(p2 + th) * xd + np.cos(p2 + th) * yd - (h * np.cos(p2) + l) * thd - l * p2d
-    return np.stack([v0, v1, v2], axis=-1)
+def lateral_velocities(q: np.ndarray, qd: np.ndarray, robot: Robot) -> np.ndarray:
+    """v = W(q) qdot (Eq. 3-4) for many samples at once: q, qd (..., N + 2) -> (..., N).
+
+    v_i = u_i . rdot_0 + sum_k Pw[i, k] cos(psi_k - psi_i) psidot_k: the wheel's velocity across its link.
+    """
+    q, qd = np.asarray(q, dtype=float), np.asarray(qd, dtype=float)
+    _, Pw, H = link_geometry(robot)
+    psi = q[..., 2:3] + q[..., 3:] @ H.T
+    psid = qd[..., 2:3] + qd[..., 3:] @ H.T
+    c, s = np.cos(psi), np.sin(psi)
+    v = -s * qd[..., 0:1] + c * qd[..., 1:2]
+    cross = c[..., :, None] * c[..., None, :] + s[..., :, None] * s[..., None, :]  # cos(psi_k - psi_i)
+    return v + np.einsum("...ik,ik,...k->...i", cross, Pw, psid)
 
 
-def constraint_matrix(q: np.ndarray, robot: RobotParams) -> np.ndarray:
-    """W(q) of Eq. 4 (3 x 5): row i gives the lateral slip velocity v_i = w_i . qdot (Eq. 3)."""
-    _, _, th, p1, p2 = q[:5]
-    h, l = robot.h, robot.l  # noqa: E741
-    return np.array([
-        [-math.sin(th), math.cos(th), 0.0, 0.0, 0.0],
-        [math.sin(p1 - th), math.cos(p1 - th), h * math.cos(p1) + l, -l, 0.0],
-        [-math.sin(p2 + th), math.cos(p2 + th), -h * math.cos(p2) - l, 0.0, -l],
-    ])
+def constraint_matrix(q: np.ndarray, robot: Robot) -> np.ndarray:
+    """W(q) of Eq. 4 (N x (N + 2)): row i gives the lateral slip velocity v_i = w_i . qdot (Eq. 3)."""
+    q = np.asarray(q, dtype=float)
+    n = len(q)
+    return np.stack([lateral_velocities(q, e, robot) for e in np.eye(n)], axis=-1)
+
+
+def body_constraint_singular_values(q: np.ndarray, robot: Robot, wheels=None) -> np.ndarray:
+    """Singular values of W_S,b, the rows of the sticking wheels ``wheels`` (default all) on the body
+    velocity (x, y, theta), in m/s units scaled by the length (h + l): a kinematic singularity of that
+    stick set is where the smallest one vanishes, i.e. the rows lose rank (Eq. 7 for N = 3, all stick)."""
+    W = constraint_matrix(q, robot)
+    rows = list(range(len(W))) if wheels is None else list(wheels)
+    Wb = W[rows, :3] * np.array([1.0, 1.0, 1.0 / (robot.h + robot.l)])
+    return np.linalg.svd(Wb, compute_uv=False)
 
 
 def det_wb(phi1: float | np.ndarray, phi2: float | np.ndarray, robot: RobotParams) -> float | np.ndarray:
@@ -110,22 +138,46 @@ def crossing_condition(phi1: float, phi2: float, phi1dot: float, phi2dot: float)
     return phi1dot * math.sin(phi2) + phi2dot * math.sin(phi1)
 
 
-def kinematic_body_velocity(q: np.ndarray, qdot_s: np.ndarray, robot: RobotParams,
+def kinematic_body_velocity(q: np.ndarray, qdot_s: np.ndarray, robot: Robot,
                             rel_det_tol: float = 1e-10) -> np.ndarray:
-    """qdot_b = -W_b^{-1} W_s qdot_s (Eq. 6), the body velocity that keeps all wheels from slipping.
+    """qdot_b = -W_b^{-1} W_s qdot_s (Eq. 6), the body velocity that keeps all three wheels from slipping.
 
     Raises KinematicSingularityError when |det W_b| / (h + l) < rel_det_tol: there the no-slip
-    body velocity is unbounded (unless Eq. 8 holds, when it is only indeterminate).
+    body velocity is unbounded (unless Eq. 8 holds, when it is only indeterminate). Three links only:
+    with N != 3 wheels no-slip motion is over- or under-determined (``initial_body_velocity``).
     """
+    if robot.n_links != 3:
+        raise ValueError(f"the no-slip kinematics (Eq. 6) needs exactly 3 wheels, not {robot.n_links}")
     W = constraint_matrix(q, robot)
-    det = det_wb(q[3], q[4], robot)
+    det = float(np.linalg.det(W[:, :3])) if not isinstance(robot, RobotParams) else det_wb(q[3], q[4], robot)
     if abs(det) / (robot.h + robot.l) < rel_det_tol:
         raise KinematicSingularityError(
             f"det W_b = {det:.3e} at phi1 = {q[3]:.6f}, phi2 = {q[4]:.6f}: kinematic singularity (Eq. 7)")
     return -np.linalg.solve(W[:, :3], W[:, 3:] @ qdot_s)
 
 
-def kinematic_period_motion(robot: RobotParams, gait: Gait, rtol: float = 1e-11,
+def initial_body_velocity(q: np.ndarray, qdot_s: np.ndarray, robot: Robot) -> np.ndarray:
+    """The start velocity of the paper's initial condition, generalised to N wheels.
+
+    N = 3: the no-slip body velocity (Eq. 6). N > 3: the least-squares one, min sum_i v_i^2 (no velocity
+    keeps every wheel from slipping). N = 2: of the body velocities that keep both wheels from slipping,
+    the one with the least body kinetic energy (the constraints leave one direction free).
+    """
+    q, qdot_s = np.asarray(q, dtype=float), np.asarray(qdot_s, dtype=float)
+    if robot.n_links == 3:
+        return kinematic_body_velocity(q, qdot_s, robot)
+    W = constraint_matrix(q, robot)
+    Wb, rhs = W[:, :3], -W[:, 3:] @ qdot_s
+    if robot.n_links > 3:
+        return np.linalg.lstsq(Wb, rhs, rcond=None)[0]
+    from analytic.dynamics import mass_matrix
+
+    Mbb = mass_matrix(q, robot)[:3, :3]
+    MinvWt = np.linalg.solve(Mbb, Wb.T)
+    return MinvWt @ np.linalg.solve(Wb @ MinvWt, rhs)
+
+
+def kinematic_period_motion(robot: Robot, gait: Gait, rtol: float = 1e-11,
                             atol: float = 1e-13) -> np.ndarray:
     """q_b(T) from q_b(0) = 0 under the no-slip kinematics (Eq. 6): the time-invariant net motion."""
 

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from analytic.robot import RobotParams
+from analytic.robot import Robot
 from analytic.trajectory import CycleMetrics, PeriodicResult, Trajectory
 
 
@@ -30,7 +30,7 @@ def mean_heading(traj: Trajectory) -> float:
 
 
 def cycle_metrics(traj: Trajectory, t0: float, l: float) -> CycleMetrics:  # noqa: E741
-    """Metrics of the period [t0, t0 + T] of ``traj`` (T = traj.period); l is the side half-length."""
+    """Metrics of the period [t0, t0 + T] of ``traj`` (T = traj.period); l is the length scale (robot.length_scale)."""
     T = traj.period
     w = traj.window(t0, t0 + T)
     if len(w.t) < 3:
@@ -49,7 +49,7 @@ def cycle_metrics(traj: Trajectory, t0: float, l: float) -> CycleMetrics:  # noq
     return CycleMetrics(
         delta_d_over_l=dd / l,
         delta_theta=dth,
-        slip_percent=(float(slip[0]), float(slip[1]), float(slip[2])),
+        slip_percent=tuple(float(x) for x in slip),
         d_p_over_l=dp / l,
         gamma=gamma,
         kappa=kappa,
@@ -61,17 +61,17 @@ def cycle_metrics(traj: Trajectory, t0: float, l: float) -> CycleMetrics:  # noq
 COULOMB_TOL = 1e-6
 
 
-def coulomb_violation(traj, robot: RobotParams, omega: float) -> float:
+def coulomb_violation(traj, robot: Robot, omega: float) -> float:
     """Largest breach of the friction law (Eq. 18-19) over a Trajectory's samples, relative:
     (|lambda_i| - mu_i N_i) / mu_i N_i for sticking wheels and -sgn_i v_i / (l omega) for slipping
     ones (sgn_i from lambda_i = -mu_i N_i sgn_i). 0 when none; > 0 flags a missed event."""
     b = robot.friction_bounds
     over = np.where(traj.slipping, -np.inf, (np.abs(traj.lam) - b) / b)
-    wrong = np.where(traj.slipping, np.sign(traj.lam) * traj.slip_velocity / (robot.l * omega), -np.inf)
+    wrong = np.where(traj.slipping, np.sign(traj.lam) * traj.slip_velocity / (robot.length_scale * omega), -np.inf)
     return float(max(0.0, over.max(initial=-np.inf), wrong.max(initial=-np.inf)))
 
 
-def flag_coulomb(res: PeriodicResult, robot: RobotParams) -> PeriodicResult:
+def flag_coulomb(res: PeriodicResult, robot: Robot) -> PeriodicResult:
     """A PeriodicResult of the hybrid model, with converged = False (and the reason) if its measured
     period breaks the friction law: never a silent wrong orbit."""
     v = res.info.get("coulomb_violation")

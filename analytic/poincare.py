@@ -10,9 +10,9 @@ periodic orbit up to a rigid motion: the paper's periodic solution (Section 5.1)
 Admissible states: a wheel that sticks at the section has v_i = 0, which pins xi to an affine
 manifold A xi = c (k sticking wheels, k rows of W_b). P maps that manifold of the section mode
 into itself, so only its 3 - k directions are physical; dP restricted to them carries the
-non-trivial multipliers and the k pinned directions contribute multipliers 0. With all wheels
-sticking (k = 3) the section state is forced by the shape (Eq. 6): the orbit is found exactly
-and dP = 0.
+non-trivial multipliers and the k pinned directions contribute multipliers 0. With three
+independent sticking rows (N = 3: all wheels sticking) the section state is forced by the shape
+(Eq. 6): the orbit is found exactly and dP = 0. Chains of N links: the same, with N wheels.
 """
 
 from __future__ import annotations
@@ -24,11 +24,10 @@ from typing import Literal, NamedTuple
 import numpy as np
 
 from analytic.body_dynamics import BodyDynamics
-from analytic.gaits import Gait
-from analytic.hybrid import ALL_STICK, HybridOptions, HybridRun, HybridSimulationError, Mode, initial_state, simulate
+from analytic.hybrid import HybridOptions, HybridRun, HybridSimulationError, Mode, initial_state, simulate
 from analytic.metrics import COULOMB_TOL, coulomb_violation, cycle_metrics, flag_coulomb
 from analytic.periodic import body_frame_velocity
-from analytic.robot import RobotParams
+from analytic.robot import Robot
 from analytic.trajectory import PeriodicResult
 
 Kernel = Literal["auto", "fast", "reference"]
@@ -50,7 +49,7 @@ def _simulator(kernel: Kernel):
     raise ValueError(f"unknown kernel {kernel!r}; choose auto, fast or reference")
 
 
-def state_from_section(xi: np.ndarray, robot: RobotParams, omega: float) -> np.ndarray:
+def state_from_section(xi: np.ndarray, robot: Robot, omega: float) -> np.ndarray:
     """y at the section with q_b = 0 for the normalised body-frame velocity xi (inverse of
     periodic.body_frame_velocity at theta = 0)."""
     lw = robot.l * omega
@@ -65,7 +64,7 @@ class MapValue(NamedTuple):
     run: HybridRun
 
 
-def poincare_map(robot: RobotParams, gait: Gait, xi: np.ndarray, mode: Mode | None = None,
+def poincare_map(robot: Robot, gait, xi: np.ndarray, mode: Mode | None = None,
                  options: HybridOptions | None = None, kernel: Kernel = "auto", record: bool = False) -> MapValue:
     """The period map P: (xi, mode) at t = 0 -> (xi, mode) at t = T (mode None: a consistent one).
 
@@ -79,14 +78,14 @@ def poincare_map(robot: RobotParams, gait: Gait, xi: np.ndarray, mode: Mode | No
     return _Counter(robot, gait, options or HybridOptions(), kernel)(xi, mode, record=record)
 
 
-def admissible_section(robot: RobotParams, gait: Gait, mode: Mode) -> tuple[np.ndarray, np.ndarray]:
+def admissible_section(robot: Robot, gait, mode: Mode) -> tuple[np.ndarray, np.ndarray]:
     """(xi_p, N): the section states compatible with ``mode`` are xi_p + N z.
 
     Sticking wheel i needs v_i = w_b,i . qdot_b + w_s,i . qdot_s = 0 at t = 0 (Eq. 3-4); in the
     normalised coordinates that is A xi = c. N is an orthonormal basis of null(A) (3 x (3 - k)),
     xi_p the least-norm solution.
     """
-    stick = [i for i in range(3) if mode[i] == 0]
+    stick = [i for i in range(len(mode)) if mode[i] == 0]
     if not stick:
         return np.zeros(3), np.eye(3)
     wb, wsqd, _ = BodyDynamics(robot, gait).constraint_rows(0.0, np.zeros(6))
@@ -113,7 +112,7 @@ def _multipliers_json(mu: np.ndarray) -> list:
 class _Counter:
     """Period maps with a call count (the solver's cost in periods integrated)."""
 
-    def __init__(self, robot: RobotParams, gait: Gait, options: HybridOptions, kernel: Kernel) -> None:
+    def __init__(self, robot: Robot, gait, options: HybridOptions, kernel: Kernel) -> None:
         self.robot, self.gait, self.options = robot, gait, options
         self.sim = _simulator(kernel)
         self.kernel = "reference" if self.sim is simulate else "fast"
@@ -148,7 +147,10 @@ def _jacobian(P: _Counter, base: MapValue, xi: np.ndarray, mode: Mode, N: np.nda
     one_sided = False
 
     def smooth_at(x: np.ndarray) -> MapValue | None:
-        f = P(x, mode, options=options)
+        try:
+            f = P(x, mode, options=options)
+        except HybridSimulationError:
+            return None  # a perturbed start with no consistent continuation: not a smooth side
         return f if f.mode == mode and _signature(f.run) == sig else None
 
     for j in range(n):
@@ -171,7 +173,7 @@ def _jacobian(P: _Counter, base: MapValue, xi: np.ndarray, mode: Mode, N: np.nda
     return J, one_sided
 
 
-def floquet_multipliers(robot: RobotParams, gait: Gait, xi: np.ndarray, mode: Mode,
+def floquet_multipliers(robot: Robot, gait, xi: np.ndarray, mode: Mode,
                         options: HybridOptions | None = None, kernel: Kernel = "auto",
                         step: float = 1e-5) -> np.ndarray | None:
     """Eigenvalues of dP at a fixed point (xi, mode), hybrid transitions included (3 values).
@@ -205,13 +207,21 @@ def _floquet(P: _Counter, xi: np.ndarray, mode: Mode, step: float) -> tuple[np.n
     return np.concatenate([np.linalg.eigvals(J).astype(complex), np.zeros(k, dtype=complex)]), one_sided
 
 
-def _section_ok(robot: RobotParams, gait: Gait, xi: np.ndarray, mode: Mode) -> bool:
+def _forced(robot: Robot, gait, mode: Mode | None) -> bool:
+    """Whether the sticking wheels of ``mode`` pin the whole section state (3 independent rows: for
+    N = 3 all wheels sticking, where the state is the no-slip one of Eq. 6)."""
+    if mode is None or sum(c == 0 for c in mode) < 3:
+        return False
+    return admissible_section(robot, gait, mode)[1].shape[1] == 0
+
+
+def _section_ok(robot: Robot, gait, xi: np.ndarray, mode: Mode) -> bool:
     """Whether every slipping wheel of ``mode`` still slips its way (sgn v_i = mode_i) at xi."""
     v = BodyDynamics(robot, gait).evaluate(0.0, state_from_section(xi, robot, gait.omega), mode)[2]
-    return all(mode[i] == 0 or mode[i] * v[i] > 0 for i in range(3))
+    return all(mode[i] == 0 or mode[i] * v[i] > 0 for i in range(len(mode)))
 
 
-def periodic_fixed_point(robot: RobotParams, gait: Gait, tol: float = 1e-8,
+def periodic_fixed_point(robot: Robot, gait, tol: float = 1e-8,
                          options: HybridOptions | None = None, *, kernel: Kernel = "auto", **kw) -> PeriodicResult:
     """The periodic orbit as a fixed point of P (see ``_fixed_point``), checked against the friction law.
 
@@ -228,7 +238,7 @@ def periodic_fixed_point(robot: RobotParams, gait: Gait, tol: float = 1e-8,
     return flag_coulomb(res, robot)
 
 
-def _fixed_point(robot: RobotParams, gait: Gait, tol: float = 1e-8,
+def _fixed_point(robot: Robot, gait, tol: float = 1e-8,
                          options: HybridOptions | None = None, *, kernel: Kernel = "auto",
                          xi0: np.ndarray | None = None, mode0: Mode | None = None,
                          transient_periods: int = 2, max_newton: int = 12, max_periods: int = 200,
@@ -264,14 +274,14 @@ def _fixed_point(robot: RobotParams, gait: Gait, tol: float = 1e-8,
     mode = mode0
     for _ in range(max(1, transient_periods)):
         xi, mode, _ = P(xi, mode)
-        if mode == ALL_STICK:
+        if _forced(robot, gait, mode):
             break
     method, fixed, run, residual, newton_iterations, plain_steps = "", None, None, math.inf, 0, 0
-    if mode == ALL_STICK:
-        xi_k = admissible_section(robot, gait, ALL_STICK)[0]  # the kinematic state, Eq. 6
-        f = P(xi_k, ALL_STICK, record=True)
+    if _forced(robot, gait, mode):
+        xi_k = admissible_section(robot, gait, mode)[0]  # the kinematic state (Eq. 6 for N = 3)
+        f = P(xi_k, mode, record=True)
         res_k = float(np.max(np.abs(f.xi - xi_k)))
-        if f.mode == ALL_STICK and res_k < tol:  # forced by the shape: exact, but still checked
+        if f.mode == mode and res_k < tol:  # forced by the shape: exact, but still checked
             method, fixed, run, residual = "exact-all-stick", xi_k, f.run, res_k
         else:
             xi, mode = f.xi, f.mode
@@ -387,7 +397,7 @@ def _newton(P: _Counter, xi: np.ndarray, mode: Mode, tol: float, max_iter: int, 
     return best
 
 
-def find_orbits(robot: RobotParams, gait: Gait, starts: list[tuple[np.ndarray, Mode | None]],
+def find_orbits(robot: Robot, gait, starts: list[tuple[np.ndarray, Mode | None]],
                 tol: float = 1e-8, kernel: Kernel = "auto", same: float = 1e-6) -> list[PeriodicResult]:
     """Distinct periodic orbits reached from several section states (xi0, mode0): coexistence check.
 

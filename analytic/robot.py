@@ -1,4 +1,15 @@
-"""Robot parameters (Section 2-3): link half-lengths, masses, friction coefficients, gravity."""
+"""Robot parameters: the paper's three-link snake (Sections 2-3) and wheeled chains of N links.
+
+Link numbering (both engines, every output): link 0 is the *body link*, whose centre and heading
+are the body frame (x, y, theta) that Delta d, Delta theta and d_p refer to; links 1 .. N-1 are the
+others, from head to tail. For N = 3 this is the paper's numbering: 0 the middle link, 1 the front
+link, 2 the rear link. The body link is the middle one for odd N and the one just ahead of the
+middle for even N: spatial index b = (N - 1) // 2 counted from the head.
+
+Joints are numbered from head to tail: joint j (angle phi_j, j = 1 .. N-1) joins the j-th and the
+(j+1)-th link counted from the head, and heading(j+1-th) = heading(j-th) + phi_j. For N = 3 this is
+Eq. 1: link 1 heads at theta - phi1, link 2 at theta + phi2.
+"""
 
 from __future__ import annotations
 
@@ -6,12 +17,112 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from analytic.validation import require_positive
+from analytic.validation import require_finite, require_positive
+
+#: Longest chain the tools accept: mode selection enumerates 3^k stick/slip choices at an event.
+MAX_LINKS = 8
+
+
+def body_spatial_index(n_links: int) -> int:
+    """b: the body link's position counted from the head (0-based), (N - 1) // 2."""
+    return (n_links - 1) // 2
+
+
+def spatial_order(n_links: int) -> list[int]:
+    """Link numbers from head to tail: body link 0 at spatial index b, the others 1 .. N-1 in order."""
+    b = body_spatial_index(n_links)
+    return [s + 1 if s < b else (0 if s == b else s) for s in range(n_links)]
 
 
 @dataclass(frozen=True)
-class RobotParams:
-    """Physical parameters of the three-link snake.
+class LinkParams:
+    """One link of a chain and its wheel.
+
+    half_length: half the link's length [m] (h or l in the paper).
+    mass: link + wheel mass [kg].
+    mu: Coulomb friction coefficient of its wheel's lateral contact (Eq. 18-19).
+    inertia: moment of inertia about the vertical through the link's centre [kg m^2]; None gives a
+        uniform rod, m L^2 / 3 (Section 3).
+    axle: where the wheel axle sits along the link, from its centre towards the head [m]
+        (0: at the centre, as in the paper; |axle| <= half_length).
+    """
+
+    half_length: float
+    mass: float
+    mu: float
+    inertia: float | None = None
+    axle: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("half_length", "mass", "mu"):
+            object.__setattr__(self, name, require_positive(name, getattr(self, name)))
+        if self.inertia is not None:
+            object.__setattr__(self, "inertia", require_positive("inertia", self.inertia))
+        axle = require_finite("axle", self.axle)
+        if abs(axle) > self.half_length:
+            raise ValueError(f"axle must lie on the link, |axle| <= half_length = {self.half_length}, got {axle!r}")
+        object.__setattr__(self, "axle", axle)
+
+    @property
+    def rod_inertia(self) -> float:
+        """I about the link's centre: the given one, or the uniform rod's m L^2 / 3."""
+        return self.inertia if self.inertia is not None else self.mass * self.half_length**2 / 3.0
+
+
+class _ChainProperties:
+    """Per-link arrays shared by RobotParams and ChainParams (link numbering of the module docstring)."""
+
+    links: tuple[LinkParams, ...]
+    g: float
+
+    @property
+    def n_links(self) -> int:
+        return len(self.links)
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.links) - 1
+
+    @property
+    def half_lengths(self) -> np.ndarray:
+        return np.array([k.half_length for k in self.links])
+
+    @property
+    def masses(self) -> np.ndarray:
+        return np.array([k.mass for k in self.links])
+
+    @property
+    def inertias(self) -> np.ndarray:
+        """Moments of inertia about the vertical through each link's centre."""
+        return np.array([k.rod_inertia for k in self.links])
+
+    @property
+    def mus(self) -> np.ndarray:
+        return np.array([k.mu for k in self.links])
+
+    @property
+    def axles(self) -> np.ndarray:
+        return np.array([k.axle for k in self.links])
+
+    @property
+    def normal_forces(self) -> np.ndarray:
+        """N_i = m_i g (Section 4: each link's weight rests on its own wheel)."""
+        return self.masses * self.g
+
+    @property
+    def friction_bounds(self) -> np.ndarray:
+        """mu_i N_i, the Coulomb bound on |lambda_i| (Eq. 18)."""
+        return self.mus * self.normal_forces
+
+    @property
+    def length_scale(self) -> float:
+        """l: half-length of link 1 (the paper's side link), the unit of Delta d / l and d_p / l."""
+        return self.links[1].half_length
+
+
+@dataclass(frozen=True)
+class RobotParams(_ChainProperties):
+    """Physical parameters of the paper's three-link snake.
 
     h: half-length of the middle link (its length is 2h) [m].
     l: half-length of each side link [m].
@@ -21,6 +132,7 @@ class RobotParams:
 
     Defaults are the paper's robot (Section 3, 5): h = l = 0.1 m, 0.17 kg links, mu = 0.2.
     Links are uniform rods: I0 = m0 h^2/3, I1 = m1 l^2/3, I2 = m2 l^2/3 (Section 3).
+    ``chain()`` gives the same robot as a ChainParams; the physics treats both alike.
     """
 
     h: float = 0.1
@@ -38,34 +150,131 @@ class RobotParams:
             object.__setattr__(self, f.name, require_positive(f.name, getattr(self, f.name)))
 
     @property
+    def links(self) -> tuple[LinkParams, ...]:
+        return (LinkParams(self.h, self.m0, self.mu0), LinkParams(self.l, self.m1, self.mu1),
+                LinkParams(self.l, self.m2, self.mu2))
+
+    @property
     def eta(self) -> float:
         """Length ratio eta = h / l (Section 2)."""
         return self.h / self.l
 
-    @property
-    def masses(self) -> np.ndarray:
-        return np.array([self.m0, self.m1, self.m2])
-
-    @property
-    def inertias(self) -> np.ndarray:
-        """Moments of inertia about the vertical through each link's centre (uniform rods)."""
-        return np.array([self.m0 * self.h**2 / 3.0, self.m1 * self.l**2 / 3.0, self.m2 * self.l**2 / 3.0])
-
-    @property
-    def mus(self) -> np.ndarray:
-        return np.array([self.mu0, self.mu1, self.mu2])
-
-    @property
-    def normal_forces(self) -> np.ndarray:
-        """N_i = m_i g (Section 4)."""
-        return self.masses * self.g
-
-    @property
-    def friction_bounds(self) -> np.ndarray:
-        """mu_i N_i, the Coulomb bound on |lambda_i| (Eq. 18)."""
-        return self.mus * self.normal_forces
+    def chain(self) -> ChainParams:
+        return ChainParams(self.links, self.g)
 
     @classmethod
     def with_mu(cls, mu: float, **kw: float) -> RobotParams:
         """Parameters with the same friction coefficient on all three wheels."""
         return cls(mu0=mu, mu1=mu, mu2=mu, **kw)
+
+
+@dataclass(frozen=True)
+class ChainParams(_ChainProperties):
+    """A wheeled chain of N >= 2 links (N - 1 actuated joints), one wheel per link.
+
+    links: LinkParams in link order (0 = body link, then head to tail; module docstring).
+    g: gravitational acceleration [m/s^2].
+    """
+
+    links: tuple[LinkParams, ...]
+    g: float = 9.81
+
+    def __post_init__(self) -> None:
+        links = tuple(self.links)
+        if not 2 <= len(links) <= MAX_LINKS:
+            raise ValueError(f"a chain needs 2 to {MAX_LINKS} links, got {len(links)}")
+        if not all(isinstance(k, LinkParams) for k in links):
+            raise TypeError("links must be LinkParams")
+        object.__setattr__(self, "links", links)
+        object.__setattr__(self, "g", require_positive("g", self.g))
+
+    @property
+    def h(self) -> float:
+        """Half-length of the body link (the paper's h)."""
+        return self.links[0].half_length
+
+    @property
+    def l(self) -> float:  # noqa: E743 - the paper's symbol
+        return self.length_scale
+
+    @classmethod
+    def uniform(cls, n_links: int, half_length: float = 0.1, mass: float = 0.17, mu: float = 0.2,
+                g: float = 9.81) -> ChainParams:
+        """N equal links; the defaults are the paper's side link (0.1 m, 0.17 kg, mu = 0.2)."""
+        if not isinstance(n_links, (int, np.integer)) or isinstance(n_links, bool):
+            raise ValueError(f"links must be an integer, got {n_links!r}")
+        if not 2 <= n_links <= MAX_LINKS:
+            raise ValueError(f"links must be 2 .. {MAX_LINKS}, got {n_links}")
+        return cls(tuple(LinkParams(half_length, mass, mu) for _ in range(int(n_links))), g)
+
+    def replace_link(self, i: int, **kw: float) -> ChainParams:
+        """A copy with link i's fields changed (e.g. ``replace_link(2, mu=0.3)``)."""
+        from dataclasses import replace
+
+        links = list(self.links)
+        links[i] = replace(links[i], **kw)
+        return ChainParams(tuple(links), self.g)
+
+
+Robot = RobotParams | ChainParams
+
+
+def as_chain(robot: Robot) -> ChainParams:
+    """The ChainParams of either parameter type."""
+    if isinstance(robot, ChainParams):
+        return robot
+    if isinstance(robot, RobotParams):
+        return robot.chain()
+    raise TypeError(f"robot must be RobotParams or ChainParams, got {type(robot).__name__}")
+
+
+def robot_identity(robot: Robot) -> dict:
+    """What results depend on, as plain JSON (cache identities): the 3-link fields, or per-link lists."""
+    if isinstance(robot, RobotParams):
+        return dict(robot.__dict__)
+    return {"links": [dict(k.__dict__, inertia=k.rod_inertia) for k in robot.links], "g": robot.g}
+
+
+def link_geometry(robot: Robot) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(P, Pw, H): the chain's shape as constant coefficients (link numbering of the module docstring).
+
+    Link centre  r_i = r_0 + sum_k P[i, k] e(psi_k)  and wheel  w_i = r_0 + sum_k Pw[i, k] e(psi_k),
+    with e(psi) = (cos psi, sin psi) and the link headings psi_i = theta + sum_j H[i, j] phi_j.
+    For N = 3 this is Eq. 1: r_1 = r_0 + h e_0 + l e_1, r_2 = r_0 - h e_0 - l e_2,
+    psi_1 = theta - phi_1, psi_2 = theta + phi_2.
+    """
+    ch = as_chain(robot)
+    n = ch.n_links
+    order = spatial_order(n)  # link number at each spatial position, head first
+    b = body_spatial_index(n)
+    L = ch.half_lengths
+    P = np.zeros((n, n))
+    H = np.zeros((n, n - 1))
+    for s in range(n):
+        i = order[s]
+        if s < b:  # ahead of the body link: forward along the body link, then each link in between
+            P[i, 0] += L[0]
+            for m in range(s + 1, b):
+                P[i, order[m]] += 2.0 * L[order[m]]
+            P[i, i] += L[i]
+            H[i, s:b] = -1.0  # psi_s = theta - phi_{s+1} - ... - phi_b
+        elif s > b:
+            P[i, 0] -= L[0]
+            for m in range(b + 1, s):
+                P[i, order[m]] -= 2.0 * L[order[m]]
+            P[i, i] -= L[i]
+            H[i, b:s] = 1.0   # psi_s = theta + phi_{b+1} + ... + phi_s
+    Pw = P.copy()
+    Pw[np.arange(n), np.arange(n)] += ch.axles
+    return P, Pw, H
+
+
+def validate_chain_size(n_links: int) -> int:
+    """n_links as int, or ValueError naming --links."""
+    if isinstance(n_links, bool) or not float(n_links).is_integer() or not 2 <= n_links <= MAX_LINKS:
+        raise ValueError(f"--links must be an integer 2 .. {MAX_LINKS}, got {n_links!r}")
+    return int(n_links)
+
+
+__all__ = ["LinkParams", "RobotParams", "ChainParams", "Robot", "as_chain", "link_geometry", "robot_identity",
+           "spatial_order", "body_spatial_index", "MAX_LINKS"]

@@ -12,16 +12,17 @@ import numpy as np
 class Trajectory:
     """A sampled run of the robot, in the paper's coordinates and sign conventions.
 
-    t: (N,) times [s], non-decreasing. An event time may appear twice: the sample just before
+    A chain of N links (N = 3: the paper's robot) has n = N + 2 coordinates and N wheels.
+    t: (S,) times [s], non-decreasing. An event time may appear twice: the sample just before
        the mode switch and the one just after it (so piecewise-constant quantities are exact).
-    q: (N, 5) generalized coordinates (x, y, theta, phi1, phi2) (Section 2).
-    qd: (N, 5) their time derivatives.
-    lam: (N, 3) lateral wheel forces lambda_i [N]: the ground's force on wheel i along u_i
+    q: (S, N + 2) generalized coordinates (x, y, theta, phi_1 .. phi_{N-1}) (Section 2).
+    qd: (S, N + 2) their time derivatives.
+    lam: (S, N) lateral wheel forces lambda_i [N]: the ground's force on wheel i along u_i
          (Eq. 2), so that they enter the dynamics as W(q)^T Lambda (Eq. 13).
-    slip_velocity: (N, 3) v_i = w_i(q) . qdot [m/s] (Eq. 3).
-    slipping: (N, 3) bool; sample k's flag holds on [t_k, t_{k+1}).
+    slip_velocity: (S, N) v_i = w_i(q) . qdot [m/s] (Eq. 3).
+    slipping: (S, N) bool; sample k's flag holds on [t_k, t_{k+1}).
     period: the gait period T = 2 pi / omega [s].
-    tau: (N, 2) joint torques (tau1, tau2) [N m], or None if the engine does not report them.
+    tau: (S, N - 1) joint torques [N m], or None if the engine does not report them.
     engine: "analytic" or "mujoco".
     info: free-form engine details (event log, solver statistics).
     """
@@ -39,12 +40,20 @@ class Trajectory:
 
     def __post_init__(self) -> None:
         n = len(self.t)
-        for name, cols in (("q", 5), ("qd", 5), ("lam", 3), ("slip_velocity", 3), ("slipping", 3)):
+        wheels = self.lam.shape[1] if self.lam.ndim == 2 else -1
+        shapes = [("q", wheels + 2), ("qd", wheels + 2), ("lam", wheels), ("slip_velocity", wheels),
+                  ("slipping", wheels)] + ([("tau", wheels - 1)] if self.tau is not None else [])
+        for name, cols in shapes:
             a = getattr(self, name)
-            if a.shape != (n, cols):
-                raise ValueError(f"Trajectory.{name} has shape {a.shape}, expected ({n}, {cols})")
+            if wheels < 2 or a.shape != (n, cols):
+                raise ValueError(f"Trajectory.{name} has shape {a.shape}, expected ({n}, {cols}) for a chain "
+                                 f"of {wheels} links")
         if n and np.any(np.diff(self.t) < 0):
             raise ValueError("Trajectory.t must be non-decreasing")
+
+    @property
+    def n_links(self) -> int:
+        return self.lam.shape[1]
 
     def window(self, t0: float, t1: float) -> Trajectory:
         """The samples with t0 <= t <= t1 (inclusive, with a relative tolerance on the ends)."""
@@ -59,9 +68,9 @@ class Trajectory:
 class CycleMetrics:
     """Per-period quantities of Section 5.1 (all on one period [t0, t0 + T]).
 
-    delta_d_over_l: |Delta r0| / l, net displacement of the middle link's centre per period.
+    delta_d_over_l: |Delta r0| / l, net displacement of the body link's centre per period.
     delta_theta: theta(t0+T) - theta(t0) [rad], counter-clockwise positive.
-    slip_percent: percentage of the period each wheel (0, 1, 2) spends slipping (Fig. 9a).
+    slip_percent: percentage of the period each wheel (0 .. N-1) spends slipping (Fig. 9a).
     d_p_over_l: Delta r0 . e_bar / l, signed projection on the mean heading (Eq. 21).
     gamma: angle between Delta r0 and e_bar [rad], in [0, pi] (Eq. 21).
     kappa: normalized curvature l Delta theta / Delta d (Fig. 9d).
@@ -70,7 +79,7 @@ class CycleMetrics:
 
     delta_d_over_l: float
     delta_theta: float
-    slip_percent: tuple[float, float, float]
+    slip_percent: tuple[float, ...]
     d_p_over_l: float
     gamma: float
     kappa: float
@@ -106,7 +115,7 @@ class PeriodicResult:
     info: dict = field(default_factory=dict)
 
     def as_json(self) -> dict:
-        """The `snake periodic --json` object (DESIGN.md key names)."""
+        """The `snake periodic --json` object (docs/design.md key names)."""
         out = {"engine": self.engine, "omega": self.omega}
         out.update(self.metrics.as_dict())
         out.update({"periods": self.periods, "converged": bool(self.converged), "wall_s": self.wall_s})

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from analytic import RobotParams, preset_gait
+from analytic.kinematics import kinematic_period_motion
 from analytic.metrics import cycle_metrics, slip_fractions
 from analytic.periodic import body_frame_velocity, periodic_solution
 from analytic.trajectory import Trajectory
@@ -130,15 +131,23 @@ def test_g_is_a_frequency_scale():
     np.testing.assert_allclose(b.slip_percent, a.slip_percent, atol=1e-5)
 
 
+@pytest.mark.parametrize("omega", [1.0, 2.0])
 @pytest.mark.parametrize("method", ["transient", "fixed-point"])
-def test_orbit_breaking_coulomb_law_is_not_converged(method):
+def test_orbit_breaking_coulomb_law_is_not_converged(method, omega):
     """The circle gait crosses phi1 = phi2 with all wheels sticking; there the all-stick dynamics
-    amplifies any deviation from the exact motion without bound, so the computed forces break
+    amplifies any deviation from the exact motion without bound, so the computed forces may break
     |lambda_i| <= mu_i N_i. Such an orbit must come back as not converged, with the reason, from
-    either method - never as a silent result (the shifted circle passes the same check)."""
+    either method; a run that does converge must be the exact no-slip motion (Delta d of Eq. 6, no
+    slip, forces within the bound) - never a silent wrong result (the shifted circle passes the check)."""
     from snake_mj.engines import run_periodic
 
-    bad = run_periodic("analytic", RobotParams(), preset_gait("circle", 1.0), method=method)
-    assert not bad.converged and "Coulomb" in bad.info["reason"]
+    robot, gait = RobotParams(), preset_gait("circle", omega)
+    res = run_periodic("analytic", robot, gait, method=method)
+    if res.converged:
+        exact = kinematic_period_motion(robot, gait)
+        assert res.metrics.delta_d_over_l == pytest.approx(math.hypot(*exact[:2]) / robot.l, rel=1e-8)
+        assert max(res.metrics.slip_percent) == 0.0 and res.info["coulomb_violation"] <= 1e-6
+    else:
+        assert "Coulomb" in res.info["reason"]
     good = run_periodic("analytic", RobotParams(), preset_gait("shifted-circle", 10.0), method=method)
     assert good.converged and good.info["coulomb_violation"] < 1e-12

@@ -1,0 +1,542 @@
+"""The hybrid model's physics, written once for wheeled chains of N links (N = 3: the paper's robot).
+
+Plain functions over arrays, compiled by numba where it is installed (analytic.jit); the reference
+driver (analytic.hybrid) and the compiled driver (analytic.fast_kernel) both call exactly these.
+Here live: the gait's shape (Fourier series, Eq. 9 as a special case), the chain's M(q), B(q, qdot)
+from the kinetic energy (Eq. 11-13), the constraint rows W(q) and Wdot qdot (Eq. 3-4, 15), the
+per-mode linear solve (Eq. 14-16, 20), the event functions (Eq. 18-19), the Coulomb-consistency
+measure, the projection onto the sticking constraints and the mode selection at events.
+
+Packed inputs (``pack_chain``, ``pack_gait``, ``HybridOptions.as_array``):
+  geo (N, 3N + 2): columns [P | Pw | H | m | I | mu N] of analytic.robot.link_geometry:
+      centre r_i = r_0 + sum_k P[i, k] e(psi_k), wheel w_i = r_0 + sum_k Pw[i, k] e(psi_k),
+      psi_i = theta + sum_j H[i, j] phi_j; masses, inertias about the centres, Coulomb bounds.
+  gp: (omega, J, K, a_1..a_J, S (J x K), C (J x K)): phi_j = a_j + sum_k S_jk sin(k w t) + C_jk cos(k w t).
+State y = (x, y, theta, xdot, ydot, thetadot) of the body link; the shape phi(t) is prescribed.
+A mode is an int array of N wheel states: 0 sticking, +1 / -1 slipping with sgn(v_i) = +1 / -1.
+
+Admissible stick sets. Each sticking wheel adds one row of W_b (its constraint on the 3 body
+velocities). A set is admissible when those rows are independent, which needs k <= 3 sticking
+wheels: then M_bb (positive definite) and the rows fix qddot_b and the sticking forces uniquely
+(the KKT matrix of Eq. 16/20 is regular). With more than three wheels at rest the rows are dependent
+(4 constraints on 3 velocities): the forces would be statically indeterminate and a prescribed gait
+cannot keep them all at rest anyway, so such a set is never chosen; mode selection decides which of
+the wheels at rest slip, by Coulomb consistency (docs/design.md, "Stick sets").
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from analytic.jit import njit
+from analytic.options import (
+    OPT_CONSISTENCY,
+    OPT_FORCE_TOL,
+    OPT_LOOKAHEAD,
+    OPT_LOOKAHEAD_GATE,
+    OPT_REST_TOL,
+)
+
+#: Most wheels that may stick at once: the body has 3 velocities (module docstring).
+MAX_STICK = 3
+#: mode[0] == NO_MODE: no previous mode (select_mode).
+NO_MODE = 99
+
+
+def pack_chain(robot) -> np.ndarray:
+    """geo of the module docstring from a RobotParams or ChainParams."""
+    from analytic.robot import link_geometry
+
+    P, Pw, H = link_geometry(robot)
+    cols = [P, Pw, H, robot.masses[:, None], robot.inertias[:, None], robot.friction_bounds[:, None]]
+    return np.ascontiguousarray(np.hstack(cols))
+
+
+def pack_gait(gait) -> np.ndarray:
+    """gp of the module docstring from any gait with ``fourier()`` (analytic.gaits)."""
+    a, S, C = gait.fourier()
+    J, K = S.shape
+    return np.concatenate([[gait.omega, J, K], a, S.ravel(), C.ravel()]).astype(float)
+
+
+@njit
+def n_links(geo):
+    return geo.shape[0]
+
+
+@njit
+def gait_shape(gp, t, phi, phid, phidd):
+    """phi_j(t), its rate and acceleration into the given (J,) arrays (Fourier series; Eq. 9 for J = 2)."""
+    w = gp[0]
+    J = int(gp[1])
+    K = int(gp[2])
+    for j in range(J):
+        a, ad, add = gp[3 + j], 0.0, 0.0
+        for k in range(K):
+            kw = (k + 1) * w
+            s, c = math.sin(kw * t), math.cos(kw * t)
+            bs = gp[3 + J + j * K + k]
+            bc = gp[3 + J + J * K + j * K + k]
+            a += bs * s + bc * c
+            ad += kw * (bs * c - bc * s)
+            add -= kw * kw * (bs * s + bc * c)
+        phi[j], phid[j], phidd[j] = a, ad, add
+
+
+def make_work(geo) -> tuple:
+    """Scratch arrays for ``terms`` / ``evaluate`` (allocated once per run, not per call)."""
+    N = geo.shape[0]
+    n = N + 2
+    return (np.zeros((12, max(n, 4))),          # vec: shape, headings, B, Wdot qdot, f
+            np.zeros((N, 2, n)),                 # Jc: link-centre Jacobians
+            np.zeros((N, n)),                    # W: constraint rows
+            np.zeros((n, n)),                    # M
+            np.zeros((MAX_STICK + 3, MAX_STICK + 4)))  # K: the KKT system with its right-hand side
+
+
+# Rows of the vector workspace.
+ROW_PHI, ROW_PHID, ROW_PHIDD, ROW_PSI, ROW_PSID, ROW_COS, ROW_SIN, ROW_B, ROW_WDQ, ROW_QD, ROW_QDD = range(11)
+
+
+@njit
+def terms(geo, gp, t, y, work):
+    """M(q), B(q, qdot), W(q), Wdot qdot at (t, y) into the workspace (module docstring).
+
+    From the kinetic energy T = 1/2 sum_i (m_i |rdot_i|^2 + I_i psidot_i^2) (Eq. 11): with
+    rdot_i = J_i qdot and psidot_i = a_i . qdot, M = sum_i m_i J_i^T J_i + I_i a_i a_i^T and
+    B = sum_i m_i J_i^T (Jdot_i qdot) (Eq. 13). Wheel i's lateral velocity (Eq. 3) is
+    v_i = u_i . rdot_0 + sum_k Pw[i, k] cos(psi_k - psi_i) psidot_k.
+    """
+    vec = work[0]
+    J = geo.shape[0] - 1
+    phi, phid, phidd = vec[ROW_PHI], vec[ROW_PHID], vec[ROW_PHIDD]
+    gait_shape(gp, t, phi, phid, phidd)
+    qd = vec[ROW_QD]
+    qd[0], qd[1], qd[2] = y[3], y[4], y[5]
+    for j in range(J):
+        qd[3 + j] = phid[j]
+    chain_terms(geo, y[2], work)
+
+
+@njit
+def chain_terms(geo, th, work):
+    """``terms`` at heading th for the shape vec[ROW_PHI] and velocity vec[ROW_QD] already in the
+    workspace (so that any (q, qdot), not only a gait's, can be evaluated: analytic.dynamics)."""
+    vec, Jc, W, M = work[0], work[1], work[2], work[3]
+    N = geo.shape[0]
+    J = N - 1
+    n = N + 2
+    oP, oW, oH, om, oI = 0, N, 2 * N, 3 * N - 1, 3 * N
+    phi, qd = vec[ROW_PHI], vec[ROW_QD]
+    phid = qd[3:]
+    xd, yd, thd = qd[0], qd[1], qd[2]
+    psi, psid, c, s = vec[ROW_PSI], vec[ROW_PSID], vec[ROW_COS], vec[ROW_SIN]
+    for i in range(N):
+        a, ad = th, thd
+        for j in range(J):
+            a += geo[i, oH + j] * phi[j]
+            ad += geo[i, oH + j] * phid[j]
+        psi[i], psid[i] = a, ad
+        c[i], s[i] = math.cos(a), math.sin(a)
+    # Link-centre Jacobians: columns x, y, theta, phi_j (d psi_k / d theta = 1, d psi_k / d phi_j = H[k, j]).
+    for i in range(N):
+        for col in range(n):
+            Jc[i, 0, col] = 0.0
+            Jc[i, 1, col] = 0.0
+        Jc[i, 0, 0] = 1.0
+        Jc[i, 1, 1] = 1.0
+        for k in range(N):
+            p = geo[i, oP + k]
+            if p != 0.0:
+                ux, uy = -p * s[k], p * c[k]
+                Jc[i, 0, 2] += ux
+                Jc[i, 1, 2] += uy
+                for j in range(J):
+                    hk = geo[k, oH + j]
+                    if hk != 0.0:
+                        Jc[i, 0, 3 + j] += hk * ux
+                        Jc[i, 1, 3 + j] += hk * uy
+    # M and B.
+    B = vec[ROW_B]
+    for a_ in range(n):
+        B[a_] = 0.0
+        for b_ in range(n):
+            M[a_, b_] = 0.0
+    for i in range(N):
+        m, inertia = geo[i, om], geo[i, oI]
+        accx, accy = 0.0, 0.0  # Jdot_i qdot = -sum_k P[i, k] psidot_k^2 e(psi_k)
+        for k in range(N):
+            p = geo[i, oP + k]
+            if p != 0.0:
+                w2 = psid[k] * psid[k]
+                accx -= p * w2 * c[k]
+                accy -= p * w2 * s[k]
+        for a_ in range(n):
+            jxa, jya = Jc[i, 0, a_], Jc[i, 1, a_]
+            B[a_] += m * (jxa * accx + jya * accy)
+            for b_ in range(a_, n):
+                M[a_, b_] += m * (jxa * Jc[i, 0, b_] + jya * Jc[i, 1, b_])
+        # a_i = (0, 0, 1, H[i, :]): the link's angular velocity row.
+        for a_ in range(2, n):
+            ha = 1.0 if a_ == 2 else geo[i, oH + a_ - 3]
+            if ha != 0.0:
+                for b_ in range(a_, n):
+                    hb = 1.0 if b_ == 2 else geo[i, oH + b_ - 3]
+                    M[a_, b_] += inertia * ha * hb
+    for a_ in range(n):
+        for b_ in range(a_):
+            M[a_, b_] = M[b_, a_]
+    # Constraint rows W (Eq. 4) and Wdot qdot (Eq. 15).
+    wdq = vec[ROW_WDQ]
+    for i in range(N):
+        W[i, 0], W[i, 1] = -s[i], c[i]
+        for col in range(2, n):
+            W[i, col] = 0.0
+        acc = -psid[i] * (c[i] * xd + s[i] * yd)
+        for k in range(N):
+            pw = geo[i, oW + k]
+            if pw != 0.0:
+                ck = c[k] * c[i] + s[k] * s[i]  # cos(psi_k - psi_i)
+                sk = s[k] * c[i] - c[k] * s[i]  # sin(psi_k - psi_i)
+                W[i, 2] += pw * ck
+                for j in range(J):
+                    hk = geo[k, oH + j]
+                    if hk != 0.0:
+                        W[i, 3 + j] += pw * ck * hk
+                acc -= pw * sk * (psid[k] - psid[i]) * psid[k]
+        wdq[i] = acc
+
+
+@njit
+def gauss_solve(K, n):
+    """Solve K[:n, :n] z = K[:n, n] in place by partial pivoting; z in K[:n, n]. False if singular."""
+    for c in range(n):
+        p = c
+        best = abs(K[c, c])
+        for r in range(c + 1, n):
+            if abs(K[r, c]) > best:
+                best, p = abs(K[r, c]), r
+        if best == 0.0 or not math.isfinite(best):
+            return False
+        if p != c:
+            for j in range(c, n + 1):
+                K[c, j], K[p, j] = K[p, j], K[c, j]
+        inv = 1.0 / K[c, c]
+        for r in range(c + 1, n):
+            f = K[r, c] * inv
+            if f != 0.0:
+                for j in range(c, n + 1):
+                    K[r, j] -= f * K[c, j]
+    for c in range(n - 1, -1, -1):
+        s = K[c, n]
+        for j in range(c + 1, n):
+            s -= K[c, j] * K[j, n]
+        K[c, n] = s / K[c, c]
+    return True
+
+
+@njit
+def evaluate(geo, gp, t, y, mode, out, work):
+    """Body dynamics of ``mode`` at (t, y) (Eq. 14 + Eq. 20 with the shape prescribed).
+
+    out rows: 0 qddot_b (3), 1 Lambda (N), 2 v (N), 3 vdot (N), 4 tau (N - 1). Solves
+    M_bb qddot_b = -M_bs qddot_s - B_b + W_b^T Lambda with w_i . qddot = -wdot_i . qdot for sticking
+    wheels and lambda_i = -mu_i N_i sgn(v_i) for slipping ones; tau = M_sb qddot_b + M_ss qddot_s + B_s
+    - W_s^T Lambda (Eq. 14, rows of the joints). vdot_i = w_i . qddot + wdot_i . qdot is the slip
+    acceleration. Returns False where the mode's system is singular or its stick set inadmissible.
+    """
+    terms(geo, gp, t, y, work)
+    vec, W, M, K = work[0], work[2], work[3], work[4]
+    N = geo.shape[0]
+    J = N - 1
+    n = N + 2
+    ob = 3 * N + 1
+    phidd, wdq, B, qd, qdd = vec[ROW_PHIDD], vec[ROW_WDQ], vec[ROW_B], vec[ROW_QD], vec[ROW_QDD]
+    k = 0
+    for i in range(N):
+        if mode[i] == 0:
+            k += 1
+    for i in range(N):  # lateral velocities
+        v = 0.0
+        for col in range(n):
+            v += W[i, col] * qd[col]
+        out[2, i] = v
+    if k > MAX_STICK:
+        return False
+    m = 3 + k
+    for r in range(m):
+        for col in range(m + 1):
+            K[r, col] = 0.0
+    for r in range(3):  # f = -M_bs qddot_s - B_b, plus the slipping wheels' known forces
+        f = -B[r]
+        for j in range(J):
+            f -= M[r, 3 + j] * phidd[j]
+        for c_ in range(3):
+            K[r, c_] = M[r, c_]
+        K[r, m] = f
+    for i in range(N):
+        if mode[i] != 0:
+            lam = -geo[i, ob] * mode[i]
+            out[1, i] = lam
+            for r in range(3):
+                K[r, m] += W[i, r] * lam
+    row = 3
+    for i in range(N):
+        if mode[i] == 0:
+            rhs = -wdq[i]
+            for j in range(J):
+                rhs -= W[i, 3 + j] * phidd[j]
+            for c_ in range(3):
+                K[c_, row] = -W[i, c_]
+                K[row, c_] = W[i, c_]
+            K[row, m] = rhs
+            row += 1
+    if not gauss_solve(K, m):
+        return False
+    for r in range(3):
+        out[0, r] = K[r, m]
+        qdd[r] = K[r, m]
+    for j in range(J):
+        qdd[3 + j] = phidd[j]
+    row = 3
+    for i in range(N):
+        if mode[i] == 0:
+            out[1, i] = K[row, m]
+            row += 1
+    for i in range(N):
+        a = wdq[i]
+        for col in range(n):
+            a += W[i, col] * qdd[col]
+        out[3, i] = a
+    for j in range(J):
+        tau = B[3 + j]
+        for col in range(n):
+            tau += M[3 + j, col] * qdd[col]
+        for i in range(N):
+            tau -= W[i, 3 + j] * out[1, i]
+        out[4, j] = tau
+    return math.isfinite(qdd[0]) and math.isfinite(qdd[1]) and math.isfinite(qdd[2])
+
+
+@njit
+def rhs(geo, gp, t, y, mode, f, out, work):
+    """ydot = (qdot_b, qddot_b) in ``mode`` into f; NaN where the mode's system is singular. Returns ok."""
+    ok = evaluate(geo, gp, t, y, mode, out, work)
+    f[0], f[1], f[2] = y[3], y[4], y[5]
+    if ok:
+        f[3], f[4], f[5] = out[0, 0], out[0, 1], out[0, 2]
+    else:
+        f[3] = f[4] = f[5] = math.nan
+    return ok
+
+
+@njit
+def event_values(geo, mode, out, g):
+    """Event functions (Eq. 18-19) from an evaluated ``out``: mu_i N_i - |lambda_i| for a sticking
+    wheel (its force reaches the Coulomb bound), sgn_i v_i for a slipping one (its slip stops)."""
+    ob = 3 * geo.shape[0] + 1
+    for i in range(geo.shape[0]):
+        g[i] = geo[i, ob] - abs(out[1, i]) if mode[i] == 0 else mode[i] * out[2, i]
+
+
+@njit
+def violation(geo, gp, opt, t, y, mode, rest, out, work):
+    """How far ``mode`` is from Coulomb-consistent at (t, y): 0 when consistent (relative units).
+
+    A sticking wheel's force must lie within its bound (slack force_tol); a wheel starting to slip
+    from rest must accelerate along its slip, friction opposing it; a slipping wheel must move along
+    its slip direction. Inf where the mode's system is singular or inadmissible.
+    """
+    if not evaluate(geo, gp, t, y, mode, out, work):
+        return math.inf
+    N = geo.shape[0]
+    ob = 3 * N + 1
+    w = gp[0]
+    l = length_scale(geo)  # noqa: E741
+    scale_a = l * w * w
+    bad = 0.0
+    for i in range(N):
+        b = geo[i, ob]
+        if mode[i] == 0:
+            bad = max(bad, (abs(out[1, i]) - b * (1.0 + opt[OPT_FORCE_TOL])) / b)
+        elif rest[i]:
+            bad = max(bad, -mode[i] * out[3, i] / scale_a)
+        else:
+            bad = max(bad, -mode[i] * out[2, i] / (l * w))
+    return bad
+
+
+@njit
+def length_scale(geo):
+    """l: half-length of link 1 (the paper's side link), recovered from P (|P[1, 1]| = its half-length)."""
+    return abs(geo[1, 1])
+
+
+@njit
+def project_to_sticking(geo, gp, t, y, mode, work):
+    """y with qdot_b moved M_bb-orthogonally (the least kinetic-energy change) so that every sticking
+    wheel has v_i = 0 exactly: removes integration drift off the no-slip constraints."""
+    yo = y.copy()
+    N = geo.shape[0]
+    k = 0
+    for i in range(N):
+        if mode[i] == 0:
+            k += 1
+    if k == 0 or k > MAX_STICK:
+        return yo
+    terms(geo, gp, t, y, work)
+    vec, W, M = work[0], work[2], work[3]
+    qd = vec[ROW_QD]
+    Ws = np.empty((k, 3))
+    resid = np.empty(k)
+    r = 0
+    for i in range(N):
+        if mode[i] == 0:
+            v = 0.0
+            for col in range(N + 2):
+                v += W[i, col] * qd[col]
+            for c_ in range(3):
+                Ws[r, c_] = W[i, c_]
+            resid[r] = v
+            r += 1
+    Mbb = np.ascontiguousarray(M[:3, :3])
+    MinvWt = np.linalg.solve(Mbb, np.ascontiguousarray(Ws.T))
+    S = Ws @ MinvWt
+    lsq = np.linalg.lstsq(S, resid, rcond=2.220446049250313e-16 * k)[0]  # numpy's rcond=None
+    corr = MinvWt @ lsq
+    yo[3] -= corr[0]
+    yo[4] -= corr[1]
+    yo[5] -= corr[2]
+    return yo
+
+
+@njit
+def rk4_lookahead(geo, gp, mode, t, y, dt, out, work):
+    """Two classical RK4 steps over dt in ``mode``: the look-ahead of mode selection."""
+    h = dt / 2
+    k1, k2, k3, k4 = np.empty(6), np.empty(6), np.empty(6), np.empty(6)
+    yy = y.copy()
+    for _ in range(2):
+        rhs(geo, gp, t, yy, mode, k1, out, work)
+        rhs(geo, gp, t + h / 2, yy + h / 2 * k1, mode, k2, out, work)
+        rhs(geo, gp, t + h / 2, yy + h / 2 * k2, mode, k3, out, work)
+        rhs(geo, gp, t + h, yy + h * k3, mode, k4, out, work)
+        yy = yy + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        t += h
+    return yy
+
+
+@njit
+def select_mode(geo, gp, opt, t, y, prev, out, work, scale):
+    """The least-violating Coulomb-consistent mode at (t, y) and its violation (Section 4 rules).
+
+    Wheels moving laterally keep slipping against their velocity. Each wheel at rest
+    (|v_i| < rest_tol l omega) may stick, or slip either way: all 3^k combinations with an admissible
+    stick set (at most MAX_STICK sticking wheels) are checked at t and, when nearly consistent, after
+    a look-ahead of lookahead * scale * T with the candidate's own dynamics. The least-violating one
+    is taken; ties go to more sticking wheels, then to the previous mode. prev[0] == NO_MODE: none.
+    Candidates run in itertools.product((0, 1, -1), repeat=k) order (last rest wheel fastest).
+    """
+    N = geo.shape[0]
+    has_prev = prev[0] != NO_MODE
+    m0 = np.zeros(N, np.int64)
+    if has_prev:
+        m0[:] = prev
+    evaluate(geo, gp, t, y, m0, out, work)
+    w = gp[0]
+    l = length_scale(geo)  # noqa: E741
+    rest = np.zeros(N, np.bool_)
+    forced = np.zeros(N, np.int64)
+    idx = np.empty(N, np.int64)
+    k = 0
+    for i in range(N):
+        vi = out[2, i]
+        if abs(vi) < opt[OPT_REST_TOL] * l * w:
+            rest[i] = True
+            idx[k] = i
+            k += 1
+        else:
+            forced[i] = 1 if vi >= 0 else -1
+    delta = opt[OPT_LOOKAHEAD] * scale * 2.0 * math.pi / w
+    vals = (0, 1, -1)
+    best_bad, best_nstick, best_diff = math.inf, 0, True
+    best = forced.copy()
+    found = False
+    cand = np.empty(N, np.int64)
+    for code in range(3 ** k):
+        cand[:] = forced
+        rem = code
+        for j in range(k - 1, -1, -1):
+            cand[idx[j]] = vals[rem % 3]
+            rem //= 3
+        nstick = 0
+        diff = not has_prev
+        for i in range(N):
+            if cand[i] == 0:
+                nstick += 1
+            if has_prev and cand[i] != prev[i]:
+                diff = True
+        if nstick > MAX_STICK:
+            continue  # inadmissible stick set (module docstring)
+        y0 = project_to_sticking(geo, gp, t, y, cand, work)
+        bad = violation(geo, gp, opt, t, y0, cand, rest, out, work)
+        if bad < opt[OPT_LOOKAHEAD_GATE]:
+            y1 = rk4_lookahead(geo, gp, cand, t, y0, delta, out, work)
+            bad = max(bad, violation(geo, gp, opt, t + delta, y1, cand, rest, out, work))
+        bad = max(bad, 0.0)
+        better = (not found or bad < best_bad or (bad == best_bad and (nstick > best_nstick or (
+            nstick == best_nstick and (not diff) and best_diff))))
+        if better:
+            found = True
+            best_bad, best_nstick, best_diff = bad, nstick, diff
+            best[:] = cand
+    return best, best_bad
+
+
+@njit
+def start_mode(geo, gp, opt, t, y, mode0, out, work):
+    """(mode, violation) to start a run in: mode0 if it is Coulomb-consistent at (t, y) (wheels at rest
+    judged as starting to slip), else - or when mode0[0] == NO_MODE - the one select_mode chooses.
+
+    A given mode can be stale where a wheel comes to rest exactly at the start (a Poincare section
+    through an instant where several wheels are at rest, as symmetric gaits of longer chains have).
+    """
+    N = geo.shape[0]
+    if mode0[0] != NO_MODE:
+        evaluate(geo, gp, t, y, mode0, out, work)
+        l = length_scale(geo)  # noqa: E741
+        rest = np.zeros(N, np.bool_)
+        for i in range(N):
+            rest[i] = abs(out[2, i]) < opt[OPT_REST_TOL] * l * gp[0]
+        y0 = project_to_sticking(geo, gp, t, y, mode0, work)
+        bad = violation(geo, gp, opt, t, y0, mode0, rest, out, work)
+        if bad <= opt[OPT_CONSISTENCY]:
+            return mode0.copy(), max(bad, 0.0)
+    return select_mode(geo, gp, opt, t, y, mode0, out, work, 1.0)
+
+
+@njit
+def consistent(opt, bad):
+    """Whether a selected mode's violation is within consistency_tol."""
+    return bad <= opt[OPT_CONSISTENCY]
+
+
+@njit
+def sample_outputs(geo, gp, t, y, modes, lam, v, tau, work):
+    """Lambda, v and tau at recorded samples (rows of ``evaluate``); NaN where a mode is singular."""
+    N = geo.shape[0]
+    out = np.empty((5, max(N, 3)))
+    for s in range(len(t)):
+        ok = evaluate(geo, gp, t[s], y[s], modes[s], out, work)
+        for i in range(N):
+            lam[s, i] = out[1, i] if ok else math.nan
+            v[s, i] = out[2, i]
+        for j in range(N - 1):
+            tau[s, j] = out[4, j] if ok else math.nan
+
+
+def output_buffer(geo) -> np.ndarray:
+    """The ``out`` array of ``evaluate`` for this chain."""
+    return np.zeros((5, max(geo.shape[0], 3)))
