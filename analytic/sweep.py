@@ -2,16 +2,28 @@
 
 from __future__ import annotations
 
-import csv
 import json
 import math
-import os
 import sys
-import tempfile
 import time
-from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
+
+from analytic.executor import Interrupted, PointPool, cap_jobs, safe_call
+from analytic.store import (
+    FileLock,
+    atomic_write_text,
+    check_identity,
+    check_output_file,
+    csv_text,
+    grid_key,
+    load_csv_rows,
+    report_rejected,
+)
+
+__all__ = ["COLUMNS", "METRIC_KEYS", "atomic_write_text", "failed_row", "frange", "read_rows", "row_from_json",
+           "run_sweep", "sweep"]
 
 #: Columns of a sweep CSV (DESIGN.md): omega, the periodic --json keys, converged, error.
 METRIC_KEYS = ("delta_d_over_l", "delta_theta", "slip_percent_0", "slip_percent_1", "slip_percent_2",
@@ -41,34 +53,9 @@ def failed_row(param: float, error: str, key: str = "omega") -> dict:
     return row
 
 
-def read_rows(path: Path, key: str = "omega") -> dict[float, dict]:
-    """Rows already in a sweep file, keyed by their parameter value (rounded to 1e-9)."""
-    if not path.exists():
-        return {}
-    with path.open(newline="") as f:
-        return {round(float(r[key]), 9): r for r in csv.DictReader(f)}
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to a temp file beside ``path`` and rename it over: readers never see half a file."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
-
-
-def _atomic_write(path: Path, rows: Iterable[dict], columns: Sequence[str]) -> None:
-    """Write the whole CSV to a temp file and rename it over ``path``: never a half-written file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(columns))
-        w.writeheader()
-        for r in rows:
-            w.writerow(r)
-    os.replace(tmp, path)
+def read_rows(path: Path, key: str = "omega", columns: Sequence[str] | None = None) -> dict[float, dict]:
+    """The valid rows of a sweep file, keyed by their parameter value (rounded to 1e-9); see analytic.store."""
+    return load_csv_rows(Path(path), columns or (key,) + COLUMNS[1:], key).rows
 
 
 def _progress(done: int, total: int, t0: float, label: str) -> None:
@@ -83,88 +70,120 @@ def _progress(done: int, total: int, t0: float, label: str) -> None:
     sys.stderr.flush()
 
 
-def _safe_call(fn: Callable[[float], dict], p: float) -> tuple[float, dict | None, str]:
-    try:
-        return p, fn(p), ""
-    except Exception as exc:  # a failed point is recorded with its reason, never dropped
-        return p, None, f"{type(exc).__name__}: {exc}".replace("\n", " ")[:500]
-
+_safe_call = safe_call  # the old private name
 
 CACHE_VERSION = 2  # bump when engine results change, so old caches are not reused
+#: Seconds between rewrites of a sweep file while points finish (and always at the end or on a signal):
+#: one rewrite per point would make a long sweep quadratic in its size.
+FLUSH_EVERY_S = 1.0
+
+
+def identity_of(fn: Callable) -> dict | None:
+    """What a cached result of ``fn`` depends on (``fn.identity()``), or None if it does not say."""
+    ident_fn = getattr(fn, "identity", None)
+    return None if ident_fn is None else {"cache_version": CACHE_VERSION, **ident_fn()}
 
 
 def _check_identity(out: Path, fn: Callable) -> None:
-    """Refuse to resume a sweep file written for other settings (robot, gait, engine, method, version).
-
-    The identity is ``fn.identity()`` when the callable provides one; it is stored next to the CSV.
-    """
-    ident_fn = getattr(fn, "identity", None)
-    if ident_fn is None:
-        return
-    ident = {"cache_version": CACHE_VERSION, **ident_fn()}
-    meta = out.with_name(out.name + ".meta.json")
-    if meta.exists():
-        old = json.loads(meta.read_text())
-        if old != ident:
-            diff = sorted(k for k in set(old) | set(ident) if old.get(k) != ident.get(k))
-            raise ValueError(f"{out} holds a sweep for other settings ({', '.join(diff)} differ); "
-                             "use another output path or delete it")
-    elif out.exists():
-        raise ValueError(f"{out} exists but has no {meta.name}: written by an older version; delete it")
-    else:
-        atomic_write_text(meta, json.dumps(ident, indent=1))
+    """Refuse to resume a sweep file written for other settings (robot, gait, engine, method, version)."""
+    ident = identity_of(fn)
+    if ident is not None:
+        check_identity(Path(out), ident)
 
 
-def run_sweep(fn: Callable[[float], dict], params: Sequence[float], out: Path, *, key: str = "omega",
-              jobs: int = 1, label: str = "sweep", progress: bool = True) -> list[dict]:
-    """Evaluate ``fn(p)`` (a `periodic --json` dict) at each p, writing ``out`` after every point.
+@dataclass
+class SweepOutcome:
+    """A finished sweep: its rows in the order asked, how many points its file holds, how many were computed."""
 
-    Points already present in ``out`` are reused (resume). Failures and non-converged points are
-    written with converged = false and the reason in ``error``. ``fn`` must be picklable for jobs > 1.
-    Returns the rows in parameter order.
-    """
-    out = Path(out)
-    _check_identity(out, fn)
+    rows: list[dict]
+    held: int
+    computed: int
+    reused: int
+    path: Path
+
+
+def result_row(p: float, res: dict | None, err: str, key: str = "omega") -> dict:
+    """The CSV row of one evaluated point (failures and non-converged points carry their reason)."""
+    if res is None:
+        return failed_row(p, err, key)
+    row = row_from_json(p, res, key)
+    if not res["converged"]:
+        row["error"] = "not converged: " + str(res.get("reason") or f"residual {res.get('residual')}")
+    return row
+
+
+def sweep(fn: Callable[[float], dict], params: Sequence[float], out: Path, *, key: str = "omega",
+          jobs: int = 1, label: str = "sweep", progress: bool = True,
+          columns: Sequence[str] | None = None) -> SweepOutcome:
+    """:func:`run_sweep` with the bookkeeping: see there. ``columns``: the file's header (default
+    ``(key,) + COLUMNS[1:]``); every row read back must have exactly these fields."""
+    out = check_output_file(out)
     for p in params:
         if not math.isfinite(p):
             raise ValueError(f"sweep parameter {p!r} is not finite")
-    columns = (key,) + COLUMNS[1:]
-    done = read_rows(out, key)
-    todo = [p for p in params if round(p, 9) not in done]
-    rows = dict(done)
-    t0 = time.perf_counter()
-    n_total, n_done = len(params), len(params) - len(todo)
+    columns = tuple(columns or (key,) + COLUMNS[1:])
+    with FileLock(out, quiet=not progress):
+        _check_identity(out, fn)
+        loaded = load_csv_rows(out, columns, key)
+        rows = loaded.rows
+        if loaded.rejected or loaded.duplicates:
+            report_rejected(out, loaded)
+            atomic_write_text(out, csv_text([rows[k] for k in sorted(rows)], columns))
+        todo = list(dict.fromkeys(p for p in params if grid_key(p) not in rows))
+        n_total, n_done, t0 = len(params), len(params) - len(todo), time.perf_counter()
+        last_flush, dirty, computed = t0, False, 0
 
-    def record(p: float, res: dict | None, err: str) -> None:
-        nonlocal n_done
-        if res is None:
-            row = failed_row(p, err, key)
-        else:
-            row = row_from_json(p, res, key)
-            if not res["converged"]:
-                row["error"] = "not converged: " + str(res.get("reason") or f"residual {res.get('residual')}")
-        rows[round(p, 9)] = row
-        _atomic_write(out, [rows[k] for k in sorted(rows)], columns)
-        n_done += 1
-        if progress:
-            _progress(n_done, n_total, t0, label)
+        def flush() -> None:
+            nonlocal last_flush, dirty
+            if dirty:
+                atomic_write_text(out, csv_text([rows[k] for k in sorted(rows)], columns))
+                last_flush, dirty = time.perf_counter(), False
 
-    if jobs <= 1 or len(todo) <= 1:
-        for p in todo:
-            record(*_safe_call(fn, p))
-    else:
-        with ProcessPoolExecutor(max_workers=jobs) as ex:
-            futs = [ex.submit(_safe_call, fn, p) for p in todo]
-            for fu in as_completed(futs):
-                record(*fu.result())
+        try:
+            with PointPool(fn, cap_jobs(jobs, len(todo), quiet=not progress)) as pool:
+                for p, res, err in pool.results(todo):
+                    rows[grid_key(p)] = result_row(p, res, err, key)
+                    dirty, computed, n_done = True, computed + 1, n_done + 1
+                    if time.perf_counter() - last_flush >= FLUSH_EVERY_S:
+                        flush()
+                    if progress:
+                        _progress(n_done, n_total, t0, label)
+        except Interrupted as exc:
+            flush()
+            exc.kept = f"{computed} points finished by this run are kept in {out} ({len(rows)} in all)"
+            raise
+        flush()
     if not todo and progress:
         _progress(n_total, n_total, t0, label)
-    return [rows[round(p, 9)] for p in params]
+    return SweepOutcome(rows=[rows[grid_key(p)] for p in params], held=len(rows), computed=computed,
+                        reused=len(params) - len(todo), path=out)
 
 
-def frange(lo: float, hi: float, step: float) -> list[float]:
-    """lo, lo + step, ..., hi (inclusive, robust to float steps), rounded to 10 digits."""
+def run_sweep(fn: Callable[[float], dict], params: Sequence[float], out: Path, *, key: str = "omega",
+              jobs: int = 1, label: str = "sweep", progress: bool = True,
+              columns: Sequence[str] | None = None) -> list[dict]:
+    """Evaluate ``fn(p)`` (a `periodic --json` dict) at each p, keeping ``out`` up to date as points finish.
+
+    Valid rows already in ``out`` are reused (resume); rows that are not (cut short, junk, changed
+    duplicates) are set aside and recomputed; rows of other grids stay (the file is the union).
+    Failures and non-converged points are written with converged = false and the reason in
+    ``error``. One job writes ``out`` at a time (a second one waits). ``fn`` must be picklable for
+    jobs > 1. Returns the rows in parameter order (reused ones as read from the file: strings).
+    """
+    return sweep(fn, params, out, key=key, jobs=jobs, label=label, progress=progress, columns=columns).rows
+
+
+#: Most points one sweep may have (checked before the grid is built).
+MAX_POINTS = 100_000
+
+
+def frange(lo: float, hi: float, step: float, step_flag: str = "--omega-step",
+           max_points: int = MAX_POINTS) -> list[float]:
+    """lo, lo + step, ..., hi (inclusive, robust to float steps), rounded to 10 digits; at most max_points."""
     if not (math.isfinite(lo) and math.isfinite(hi) and math.isfinite(step)) or step <= 0 or hi < lo:
         raise ValueError(f"bad range: min {lo!r}, max {hi!r}, step {step!r}")
-    n = int(math.floor((hi - lo) / step + 1e-9))
-    return [round(lo + k * step, 10) for k in range(n + 1)]
+    count = math.floor((hi - lo) / step + 1e-9) + 1 if (hi - lo) / step < 1e18 else math.inf  # no int(inf)
+    if count > max_points:
+        raise ValueError(f"{step_flag} {step:g} from {lo:g} to {hi:g} gives {count:,} points; the limit is "
+                         f"{max_points:,} points per sweep: use a larger {step_flag} or a narrower range")
+    return [round(lo + k * step, 10) for k in range(count)]

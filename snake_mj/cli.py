@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
-from pathlib import Path
 
 from analytic.gaits import PRESETS, Gait, preset_gait
 from analytic.robot import RobotParams
@@ -83,17 +83,24 @@ def cmd_periodic(a: argparse.Namespace) -> int:
 
 
 def cmd_sweep(a: argparse.Namespace) -> int:
-    from analytic.sweep import frange, run_sweep
+    from analytic.store import check_output_file
+    from analytic.sweep import frange, sweep
 
+    out = check_output_file(a.out)
     robot = robot_from_args(a)
     gait = gait_from_args(a, a.omega_min)
     omegas = frange(a.omega_min, a.omega_max, a.omega_step)
+    if a.engine == "mujoco":
+        from snake_mj.sim import check_resolved
+
+        check_resolved(a.omega_max)
     fn = PeriodicPoint(a.engine, robot, gait, method=a.method)
     if a.engine == "analytic" and a.method == "fixed-point" and a.jobs > 1:
         warm_kernel()  # compile/load once here, not once per worker
-    rows = run_sweep(fn, omegas, Path(a.out), jobs=a.jobs, label=f"{a.engine} {a.gait}")
-    bad = [r for r in rows if str(r["converged"]).lower() != "true" or r["error"]]
-    print(f"wrote {a.out}: {len(rows)} points, {len(bad)} failed or not converged", file=sys.stderr)
+    res = sweep(fn, omegas, out, jobs=a.jobs, label=f"{a.engine} {a.gait}")
+    bad = [r for r in res.rows if str(r["converged"]).lower() != "true" or r["error"]]
+    print(f"wrote {out}: {len(res.rows)} points asked, {res.computed} computed by this run, {res.reused} reused; "
+          f"the file holds {res.held} points; {len(bad)} failed or not converged", file=sys.stderr)
     for r in bad:
         print(f"  omega = {r['omega']}: {r['error']}", file=sys.stderr)
     return 0 if not bad else 3
@@ -148,26 +155,68 @@ EXIT_BAD_INPUT, EXIT_NOT_CONVERGED, EXIT_SIMULATION_FAILED = 2, 3, 4
 
 
 def main(argv: list[str] | None = None) -> int:
-    from analytic.dynamics import DynamicsSingularError
-    from analytic.hybrid import HybridSimulationError
-    from analytic.kinematics import KinematicSingularityError
+    from analytic.executor import stop_on_signals
 
+    try:
+        with stop_on_signals():
+            return _run(argv)
+    except BaseException as exc:
+        stop = _interruption(exc)
+        if stop is None:
+            raise
+        name = signal.Signals(stop.signum).name
+        print(f"snake: stopped by {name}" + (f"; {stop.kept}" if stop.kept else ""), file=sys.stderr)
+        return stop.exit_code
+
+
+def _interruption(exc: BaseException | None):
+    """The Interrupted behind ``exc``, if any: a signal inside a C extension's import or callback comes back
+    wrapped (e.g. as an ImportError caused by it)."""
+    from analytic.executor import Interrupted
+
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, Interrupted):
+            return exc
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return None
+
+
+def _run(argv: list[str] | None) -> int:
     args = build_parser().parse_args(argv)
     if getattr(args, "jobs", 1) < 1:
         print(f"snake: error: --jobs must be >= 1, got {args.jobs}", file=sys.stderr)
         return EXIT_BAD_INPUT
     try:
         return int(args.fn(args) or 0)
-    except ValueError as exc:
+    except Exception as exc:
+        if _interruption(exc) is not None:  # a signal that came back wrapped: stop, do not report a failure
+            raise
+        return _failure(exc)
+
+
+def _failure(exc: Exception) -> int:
+    """One stderr line and the exit code for a command that failed with ``exc`` (re-raised if unexpected)."""
+    from analytic.dynamics import DynamicsSingularError
+    from analytic.hybrid import HybridSimulationError
+    from analytic.kinematics import KinematicSingularityError
+
+    if isinstance(exc, ValueError):
         print(f"snake: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except KinematicSingularityError as exc:
+    if isinstance(exc, KinematicSingularityError):
         print(f"snake: error: the gait starts at a kinematic singularity, where the paper's initial "
               f"condition (no-slip body velocity, Eq. 6) does not exist: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except (HybridSimulationError, DynamicsSingularError, ArithmeticError, RuntimeError) as exc:
+    if isinstance(exc, OSError):  # a file that cannot be read or written: say which, no traceback
+        where = f" {exc.filename}" if exc.filename else ""
+        print(f"snake: error:{where}: {exc.strerror or exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if isinstance(exc, (HybridSimulationError, DynamicsSingularError, ArithmeticError, RuntimeError)):
         print(f"snake: simulation failed: {type(exc).__name__}: {exc}", file=sys.stderr)
         return EXIT_SIMULATION_FAILED
+    raise exc
 
 
 if __name__ == "__main__":  # pragma: no cover

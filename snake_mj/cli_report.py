@@ -9,10 +9,12 @@ from pathlib import Path
 
 
 def cmd_compare(a: argparse.Namespace) -> int:
+    from analytic.store import check_output_dir
     from analytic.sweep import frange
     from snake_mj.cli import robot_from_args
     from snake_mj.compare import PLANS, compare
 
+    check_output_dir(a.out)
     values = None
     if PLANS[a.gait].param == "beta" and (a.omega_min is not None or a.omega_max is not None):
         raise ValueError(f"--omega-min/--omega-max do not apply to {a.gait}: it sweeps the amplitude beta "
@@ -28,9 +30,11 @@ def cmd_compare(a: argparse.Namespace) -> int:
 
 
 def cmd_report(a: argparse.Namespace) -> int:
+    from analytic.store import check_output_dir
     from snake_mj.cli import robot_from_args
     from snake_mj.report import build_report
 
+    check_output_dir(a.out)
     s = build_report(Path(a.out), full=a.full, jobs=a.jobs, videos=not a.no_videos, robot=robot_from_args(a))
     print(f"wrote {Path(a.out) / 'index.html'} and report.md in {s['wall_s']:.0f} s", file=sys.stderr)
     failed = {g: v["failed"] for g, v in s.items() if isinstance(v, dict) and v.get("failed")}
@@ -42,8 +46,12 @@ def cmd_report(a: argparse.Namespace) -> int:
 
 
 def cmd_reproduce(a: argparse.Namespace) -> int:
+    from analytic.store import check_output_dir
+    from analytic.sweep import frange
     from snake_mj.reproduce import reproduce
 
+    check_output_dir(a.out)
+    frange(2.0, 10.0, a.step, "--step")  # the grid limit, before anything is written
     t = reproduce(Path(a.out), jobs=a.jobs, step=a.step)
     print((Path(a.out) / "paper_table.md").read_text())
     print(f"{t['failed_points']} failed sweep points; {t['wall_s']:.1f} s", file=sys.stderr)

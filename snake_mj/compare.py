@@ -17,7 +17,8 @@ from pathlib import Path
 from analytic.frequencies import FREQUENCY_KEYS, characteristic_frequencies
 from analytic.gaits import preset_gait
 from analytic.robot import RobotParams
-from analytic.sweep import atomic_write_text, frange, run_sweep
+from analytic.store import FileLock, Loaded, atomic_write_text, check_identity, check_output_dir, report_rejected
+from analytic.sweep import frange, identity_of, run_sweep
 from snake_mj.engines import PeriodicPoint
 
 ENGINE_PAIR = ("analytic", "mujoco")
@@ -77,29 +78,72 @@ def difference(a: dict, m: dict) -> dict:
     return d
 
 
+def _check_record(line: str) -> tuple[float, dict] | str:
+    """(x, result) of one JSON-lines cache record, or why it is not a valid one."""
+    try:
+        rec = json.loads(line)
+    except json.JSONDecodeError as exc:
+        return f"not JSON ({exc.msg})"
+    if not isinstance(rec, dict) or not isinstance(rec.get("result"), dict):
+        return "not a {x, result} record"
+    x, res = rec.get("x"), rec["result"]
+    if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+        return f"x {x!r} is not a finite number"
+    if not isinstance(res.get("converged"), bool) or not isinstance(res.get("slip_percent"), list):
+        return "result lacks converged / slip_percent"
+    return float(x), res
+
+
+def load_records(path: Path) -> tuple[dict[float, dict], list[tuple[int, str, str]]]:
+    """Valid records of a JSON-lines cache by x (rounded to 1e-12), and the rejected (line, reason, text)."""
+    cache: dict[float, dict] = {}
+    bad: list[tuple[int, str, str]] = []
+    if not path.is_file():
+        return cache, bad
+    raw = path.read_bytes()
+    lines = raw.split(b"\n")
+    for no, b in enumerate(lines, start=1):
+        if not b.strip():
+            continue
+        if no == len(lines):  # the last line has no newline: cut short by a killed writer
+            bad.append((no, "cut short (no line end)", b.decode(errors="replace")))
+            continue
+        got = _check_record(b.decode(errors="replace"))
+        if isinstance(got, str):
+            bad.append((no, got, b.decode(errors="replace")))
+        else:
+            cache[round(got[0], 12)] = got[1]
+    return cache, bad
+
+
 class CachedEvaluate:
-    """An engine's omega -> result, memoised in a JSON-lines file (root-finding reuses old runs)."""
+    """An engine's omega -> result, memoised in a JSON-lines file (root-finding reuses old runs).
+
+    Records are checked on read (a bad one is set aside and redone); each new record is merged
+    into the file under its lock and the file rewritten atomically, so concurrent runs lose nothing.
+    """
 
     def __init__(self, fn: PeriodicPoint, path: Path) -> None:
-        from analytic.sweep import _check_identity
-
         self.fn, self.path = fn, path
-        _check_identity(path, fn)
-        self.cache: dict[float, dict] = {}
-        if path.exists():
-            for line in path.read_text().splitlines():
-                try:
-                    rec = json.loads(line)
-                except json.JSONDecodeError:
-                    continue  # a line cut short by an interrupted run: that point is simply redone
-                self.cache[round(rec["x"], 12)] = rec["result"]
+        with FileLock(path):
+            ident = identity_of(fn)
+            if ident is not None:
+                check_identity(path, ident)
+            self.cache, bad = load_records(path)
+            if bad:
+                report_rejected(path, Loaded(rejected=bad), what="records")
+                self._write()
+
+    def _write(self) -> None:
+        atomic_write_text(self.path, "".join(json.dumps({"x": x, "result": r}) + "\n" for x, r in self.cache.items()))
 
     def __call__(self, x: float) -> dict:
         k = round(x, 12)
         if k not in self.cache:
-            self.cache[k] = self.fn(x)
-            with self.path.open("a") as f:
-                f.write(json.dumps({"x": x, "result": self.cache[k]}) + "\n")
+            res = self.fn(x)
+            with FileLock(self.path, quiet=True):
+                self.cache = {**load_records(self.path)[0], **self.cache, k: res}
+                self._write()
         return self.cache[k]
 
 
@@ -138,7 +182,7 @@ def compare(gait: str, out: Path, *, robot: RobotParams | None = None, values: S
         base = preset_gait(gait, grid[0])
     else:
         base = preset_gait(gait, plan.omega, beta=grid[0])
-    out = Path(out)
+    out = check_output_dir(out)
     rows: dict[str, list[dict]] = {}
     fns: dict[str, PeriodicPoint] = {}
     for eng in engines:

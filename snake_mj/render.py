@@ -42,6 +42,7 @@ import numpy as np
 from analytic.gaits import Gait
 from analytic.kinematics import lateral_directions, wheel_positions
 from analytic.robot import RobotParams
+from analytic.store import atomic_output, check_output_file
 from analytic.trajectory import Trajectory
 from analytic.validation import require_positive
 
@@ -270,7 +271,12 @@ class OffscreenScene:
                                      f"{_INSTALL_HINT}") from exc
         scale = (mujoco.mjtFontScale.mjFONTSCALE_50 if height < 240 else
                  mujoco.mjtFontScale.mjFONTSCALE_100 if height < 600 else mujoco.mjtFontScale.mjFONTSCALE_150)
-        self.con = mujoco.MjrContext(model, scale)
+        try:
+            self.con = mujoco.MjrContext(model, scale)
+        except mujoco.FatalError as exc:  # e.g. a framebuffer beyond this GL's limit
+            self.close()
+            raise ValueError(f"MuJoCo cannot make a {total} x {height} px offscreen frame ({exc}): use a smaller "
+                             "--width / --height") from None
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self.con)
         self.scene = mujoco.MjvScene(model, maxgeom=model.ngeom + 2 * _MAX_GRID + 2 * _MAX_TRACE + 64)
         # Shadow maps cost ~5x the frame time on a software rasteriser (llvmpipe: 15 vs 85 fps at 640x480).
@@ -415,11 +421,21 @@ def render_frames(robot: RobotParams, panes: Sequence[tuple[str, Trajectory]], *
             yield scene.read()
 
 
-def _check_size(width: int, height: int) -> None:
+#: Largest side of a whole frame [px]: within every OpenGL's offscreen buffer we met (llvmpipe: 16384)
+#: and H.264's largest level (8192 x 4320).
+MAX_FRAME_PX = 8192
+
+
+def _check_size(width: int, height: int, panes: int = 1) -> None:
     # H.264 in yuv420p needs even sizes; refusing odd ones beats ffmpeg silently rescaling.
     for name, v in (("width", width), ("height", height)):
         if not isinstance(v, int) or v < 16 or v % 2:
             raise ValueError(f"{name} must be an even integer >= 16, got {v!r}")
+    for name, v in (("width", width * panes), ("height", height)):
+        if v > MAX_FRAME_PX:
+            per = f" ({panes} panes of --width {width})" if name == "width" and panes > 1 else ""
+            raise ValueError(f"--{name}: the frame would be {v:,} px {name}{per}; the limit is {MAX_FRAME_PX:,} px "
+                             "per side (the MuJoCo offscreen buffer and H.264)")
 
 
 def default_trajectory(engine: str, robot: RobotParams, gait: Gait, periods: float) -> Trajectory:
@@ -451,21 +467,20 @@ def render_video(robot: RobotParams, gait: Gait, periods: float, out_path: str |
     camera: "fit" or "follow", shadows: shadow maps on (see :func:`render_frames`).
     Returns {"path", "frames", "width", "height", "fps", "mode", "backend", "t0", "t1", "wall_s"}.
     """
-    import imageio_ffmpeg
-
     if mode not in MODES:
         raise ValueError(f"unknown render mode {mode!r}; choose one of {', '.join(MODES)}")
     if Path(out_path).suffix.lower() != ".mp4":
         raise ValueError(f"--out must name an .mp4 file, got {str(out_path)!r}")
     periods = require_positive("periods", periods)
     fps = require_positive("fps", fps)
-    _check_size(width, height)
+    engines = {"mujoco": ["mujoco"], "analytic": ["analytic"], "side-by-side": ["mujoco", "analytic"]}[mode]
+    _check_size(width, height, len(engines))
+    out_path = check_output_file(out_path)
     n_frames = periods * gait.period * fps
     if n_frames > MAX_FRAMES:
         raise ValueError(f"{periods:g} periods at omega = {gait.omega:g} rad/s and {fps:g} fps is {n_frames:,.0f} "
                          f"frames (cap {MAX_FRAMES:,}): fewer --periods, a higher --omega or a lower --fps")
     start = time.perf_counter()
-    engines = {"mujoco": ["mujoco"], "analytic": ["analytic"], "side-by-side": ["mujoco", "analytic"]}[mode]
     given = {"mujoco": mujoco_traj, "analytic": analytic_traj}
     trajs = [given[e] if given[e] is not None else default_trajectory(e, robot, gait, periods) for e in engines]
     panes = [(PANE_LABELS[e], tr) for e, tr in zip(engines, trajs)]
@@ -474,15 +489,24 @@ def render_video(robot: RobotParams, gait: Gait, periods: float, out_path: str |
     if t1 < t0:
         raise ValueError("the trajectories to show do not overlap in time")
     backend = choose_gl_backend()
-    out_path = Path(out_path)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
     size = (width * len(panes), height)
-    writer = imageio_ffmpeg.write_frames(str(out_path), size, fps=fps, codec="libx264", pix_fmt_out="yuv420p",
-                                         macro_block_size=2, quality=7, output_params=["-movflags", "+faststart"])
-    writer.send(None)  # start ffmpeg
-    n = 0
     frames = render_frames(robot, panes, fps=fps, width=width, height=height, t0=t0, t1=t1, camera=camera,
                            backend=backend, shadows=shadows)
+    with atomic_output(out_path) as tmp:  # a killed render leaves the old file (or none), never a broken MP4
+        n = _encode(frames, tmp, size, fps)
+    return {"path": str(out_path), "frames": n, "width": size[0], "height": size[1], "fps": fps, "mode": mode,
+            "backend": backend, "t0": t0, "t1": t1, "wall_s": time.perf_counter() - start}
+
+
+def _encode(frames: Iterator[np.ndarray], path: Path, size: tuple[int, int], fps: float) -> int:
+    """Write ``frames`` to ``path`` as H.264 MP4 (the format named: the temp name has no .mp4); the count."""
+    import imageio_ffmpeg
+
+    writer = imageio_ffmpeg.write_frames(str(path), size, fps=fps, codec="libx264", pix_fmt_out="yuv420p",
+                                         macro_block_size=2, quality=7,
+                                         output_params=["-movflags", "+faststart", "-f", "mp4"])
+    writer.send(None)  # start ffmpeg
+    n = 0
     try:
         for frame in frames:
             writer.send(frame)
@@ -490,8 +514,7 @@ def render_video(robot: RobotParams, gait: Gait, periods: float, out_path: str |
     finally:
         frames.close()
         writer.close()
-    return {"path": str(out_path), "frames": n, "width": size[0], "height": size[1], "fps": fps, "mode": mode,
-            "backend": backend, "t0": t0, "t1": t1, "wall_s": time.perf_counter() - start}
+    return n
 
 
 # -- the `snake render` command ---------------------------------------------------------------------

@@ -21,6 +21,7 @@ from analytic.dynamics import no_slip_forces
 from analytic.frequencies import characteristic_frequencies
 from analytic.kinematics import det_wb, kinematic_body_velocity, singular_curves, wheel_positions
 from analytic.periodic import periodic_solution
+from analytic.store import atomic_output
 from analytic.sweep import atomic_write_text, frange, run_sweep
 from analytic.torque_input import paper_appendix_c
 from snake_mj.engines import PeriodicPoint
@@ -400,11 +401,11 @@ def reproduce(out: Path, jobs: int = 2, step: float = 0.1, robot: RobotParams | 
     figs.append(fig10(out, robot))
 
     sc = PeriodicPoint("analytic", robot, preset_gait("shifted-circle", 2.0))
-    sc_rows = _sweep(out, "analytic_shifted-circle", sc, frange(2.0, 10.0, step), jobs=jobs)
+    sc_rows = _sweep(out, "analytic_shifted-circle", sc, frange(2.0, 10.0, step, "--step"), jobs=jobs)
     sc_freq = characteristic_frequencies(sc, sc_rows)
     figs.append(fig9(out, sc_rows, sc_freq))
     el = PeriodicPoint("analytic", robot, preset_gait("ellipse", 3.0))
-    el_rows = _sweep(out, "analytic_ellipse", el, frange(3.0, 5.2, step / 2), jobs=jobs)
+    el_rows = _sweep(out, "analytic_ellipse", el, frange(3.0, 5.2, step / 2, "--step"), jobs=jobs)
     figs.append(fig11(out, el_rows))
     figs.append(fig_floquet(out, {"shifted circle": sc_rows, "ellipse": el_rows}))
     amp_c = PeriodicPoint("analytic", robot, preset_gait("amplitude-shifted-circle", 0.3, beta=0.1), param="beta")
@@ -425,7 +426,7 @@ def reproduce(out: Path, jobs: int = 2, step: float = 0.1, robot: RobotParams | 
     atomic_write_text(out / "paper_table.json", json.dumps(table, indent=1, allow_nan=False))
     atomic_write_text(out / "paper_table.md", ("" if robot == RobotParams() else f"**{table['warning']}**\n\n")
                       + table_markdown(rows))
-    with (out / "paper_table.csv").open("w", newline="") as f:
+    with atomic_output(out / "paper_table.csv") as tmp, tmp.open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["quantity", "paper", "ours_g9.81", "ours_g10", "status", "note"])
         for r in rows:

@@ -1,0 +1,291 @@
+"""The results store (analytic/store.py, analytic/sweep.py) under attack: corrupt, truncated, junk and
+duplicate rows, broken headers and identity files, permissions, stale temp files, a second writer,
+and the size / path / frequency limits of the command line."""
+
+import json
+import os
+import stat
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from analytic.store import FileLock, ResultsFileError, atomic_write_text, clean_stale_temps, load_csv_rows
+from analytic.sweep import COLUMNS, MAX_POINTS, frange, run_sweep, sweep
+from snake_mj.cli import main
+
+GRID = [1.0, 2.0, 3.0, 4.0, 5.0]
+
+
+class Line:
+    """Deterministic picklable fake engine with an identity (so the meta file is written and checked)."""
+
+    def __init__(self, tag: str = "a") -> None:
+        self.tag, self.calls = tag, []
+
+    def identity(self) -> dict:
+        return {"engine": "fake", "tag": self.tag}
+
+    def __call__(self, w: float) -> dict:
+        self.calls.append(w)
+        return {"delta_d_over_l": w / 10, "delta_theta": 0.5, "slip_percent": [10.0, 20.0, 30.0], "d_p_over_l": w,
+                "gamma": 0.1, "kappa": 0.2, "mean_speed": 1.0, "periods": 2, "converged": True, "wall_s": 0.0,
+                "method": "fake", "stable": True, "floquet": [0.25, 0.5, 0.75]}
+
+
+@pytest.fixture
+def done(tmp_path):
+    """A finished 5-point sweep file and its exact text."""
+    out = tmp_path / "s.csv"
+    run_sweep(Line(), GRID, out, progress=False)
+    return out, out.read_text()
+
+
+def rerun(out, grid=GRID):
+    eng = Line()
+    res = sweep(eng, grid, out, progress=False)
+    return eng, res
+
+
+@pytest.mark.parametrize("cut", ["mid-line", "to '5.'", "inside floquet", "after last field"])
+def test_a_cut_last_row_is_recomputed(done, capsys, cut):
+    """A last row cut anywhere (mid-line, down to '5.', inside the quoted floquet field, or just before its
+    line end) is not a result: the rerun recomputes exactly that point, says so once, and the file ends
+    identical to the uncut one."""
+    out, text = done
+    last = text.splitlines(keepends=True)[-1]
+    head = text[: -len(last)]
+    cuts = {"mid-line": last[:40], "to '5.'": "5.", "inside floquet": last[: last.index('"[') + 6],
+            "after last field": last.rstrip("\r\n")}
+    out.write_text(head + cuts[cut])
+    capsys.readouterr()
+    eng, res = rerun(out)
+    assert eng.calls == [5.0]
+    assert out.read_text() == text
+    err = capsys.readouterr().err
+    assert err.count("incomplete or corrupt") == 1 and "1 rows in" in err and str(out) in err
+    eng, _ = rerun(out)
+    assert eng.calls == [] and "corrupt" not in capsys.readouterr().err
+
+
+def test_junk_rows_are_set_aside_not_kept(done, capsys):
+    """Junk rows ('1,2,3', 'nan,1', a well-sized row with converged 'maybe' or a non-number) never survive
+    a rerun: they are moved to FILE.rejected and the file is the clean sweep again."""
+    out, text = done
+    good = text.splitlines()[2]
+    bad_conv = good.replace(",True,", ",maybe,", 1)
+    bad_num = "2.5,abc" + good[good.index(",", 4):]
+    out.write_text(text + "1,2,3\r\nnan,1\r\n" + bad_conv + "\r\n" + bad_num + "\r\n")
+    eng, res = rerun(out)
+    assert eng.calls == [] and out.read_text() == text and res.held == 5
+    rejected = (out.parent / "s.csv.rejected").read_text()
+    assert "1,2,3" in rejected and "nan,1" in rejected and "maybe" in rejected and "abc" in rejected
+    assert "4 rows in" in capsys.readouterr().err
+
+
+def test_changed_duplicate_is_recomputed_identical_one_dropped(done):
+    """Two different rows for one point: neither is trusted, the point is recomputed. An identical
+    duplicate collapses to one row without recomputation."""
+    out, text = done
+    lines = text.splitlines(keepends=True)
+    forged = lines[2].replace("0.2,", "0.9,", 1)
+    out.write_text(text + forged)
+    eng, _ = rerun(out)
+    assert eng.calls == [2.0] and out.read_text() == text
+    out.write_text(text + lines[3])
+    eng, _ = rerun(out)
+    assert eng.calls == [] and out.read_text() == text
+
+
+def test_other_grid_rows_are_kept_as_the_union(done):
+    """Resuming with a different grid keeps both grids' points and says how many the file holds."""
+    out, _ = done
+    eng, res = rerun(out, [1.5, 2.0, 2.5])
+    assert eng.calls == [1.5, 2.5]
+    assert (res.held, res.computed, res.reused) == (7, 2, 1)
+    assert sorted(load_csv_rows(out, COLUMNS, "omega").rows) == [1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0]
+
+
+@pytest.mark.parametrize("content, says", [
+    (None, "no header line"),
+    (b"\xff\xfe\x00garbage\x81\n1,2\n", "not UTF-8"),
+    (b"omega,delta_d_over_l,junk\n", "header does not match"),
+])
+def test_unreadable_csv_is_refused_naming_the_file(done, content, says):
+    """A missing header, random bytes or foreign columns: refused (ValueError -> exit 2) with the file named
+    and what to do; nothing is overwritten."""
+    out, text = done
+    data = text.split("\n", 1)[1].encode() if content is None else content
+    out.write_bytes(data)
+    with pytest.raises(ResultsFileError, match=says) as exc:
+        rerun(out)
+    assert str(out) in str(exc.value) and "another --out" in str(exc.value)
+    assert out.read_bytes() == data
+
+
+@pytest.mark.parametrize("breakage, says", [
+    ("list", "holds a JSON list"), ("dir", "is a directory"), ("garbage", "not valid JSON"),
+    ("deleted", "has no identity file"), ("other", "other settings"),
+])
+def test_broken_meta_is_refused_naming_it(done, breakage, says):
+    """The identity file beside the CSV: a list, a directory, garbage, missing or other settings - each
+    refused with the file named and what to do."""
+    out, _ = done
+    meta = out.parent / "s.csv.meta.json"
+    if breakage == "dir":
+        meta.unlink()
+        meta.mkdir()
+    elif breakage == "deleted":
+        meta.unlink()
+    else:
+        meta.write_text({"list": "[]", "garbage": "{nope", "other": json.dumps({"engine": "other"})}[breakage])
+    with pytest.raises(ResultsFileError, match=says) as exc:
+        rerun(out)
+    assert "s.csv" in str(exc.value)
+
+
+def test_meta_without_its_csv_is_replaced(tmp_path):
+    """An identity file whose CSV is gone protects nothing: a new sweep replaces it (no false 'other settings')."""
+    out = tmp_path / "s.csv"
+    (tmp_path / "s.csv.meta.json").write_text(json.dumps({"engine": "other"}))
+    eng, res = rerun(out)
+    assert res.computed == 5
+    assert json.loads((tmp_path / "s.csv.meta.json").read_text())["engine"] == "fake"
+
+
+@pytest.mark.parametrize("mask, mode", [(0o022, 0o644), (0o077, 0o600), (0o002, 0o664)])
+def test_outputs_follow_the_umask(tmp_path, mask, mode):
+    """Everything written through the temp-file rename gets the mode open() would give under the umask."""
+    old = os.umask(mask)
+    try:
+        run_sweep(Line(), [1.0], tmp_path / "s.csv", progress=False)
+        atomic_write_text(tmp_path / "index.html", "<p>")
+    finally:
+        os.umask(old)
+    for name in ("s.csv", "s.csv.meta.json", "index.html"):
+        assert stat.S_IMODE((tmp_path / name).stat().st_mode) == mode, name
+
+
+def test_rewrite_keeps_an_existing_files_mode(tmp_path):
+    """A file the user chmod-ed keeps its mode when rewritten."""
+    p = tmp_path / "r.md"
+    atomic_write_text(p, "a")
+    p.chmod(0o640)
+    atomic_write_text(p, "b")
+    assert stat.S_IMODE(p.stat().st_mode) == 0o640 and p.read_text() == "b"
+
+
+def test_stale_temp_files_are_cleaned(tmp_path):
+    """Temp files of dead writers (and of the old naming) are removed by the next write; a live writer's stays."""
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    p = tmp_path / "s.csv"
+    stale = [tmp_path / f"s.csv.{dead.pid}-x1y2.tmp", tmp_path / "s.csvabcd1234.tmp"]
+    live = tmp_path / f"s.csv.{os.getppid()}-zz.tmp"
+    for f in stale + [live]:
+        f.write_text("half")
+    run_sweep(Line(), [1.0], p, progress=False)
+    assert not any(f.exists() for f in stale) and live.exists()
+    assert clean_stale_temps(p) == 0
+    assert sorted(f.name for f in tmp_path.iterdir()) == sorted(["s.csv", "s.csv.meta.json", live.name])
+
+
+def test_a_second_writer_waits_then_reuses(tmp_path, capsys):
+    """While one job holds a file's lock, another on the same file waits (saying so), then resumes from it."""
+    out = tmp_path / "s.csv"
+    lock = FileLock(out)
+    lock.acquire()
+    eng = Line()
+    th = threading.Thread(target=run_sweep, args=(eng, [1.0, 2.0], out), kwargs={"progress": True})
+    try:
+        th.start()
+        deadline = time.monotonic() + 5
+        while "waiting" not in capsys.readouterr().err and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert th.is_alive() and not out.exists() and eng.calls == []
+    finally:
+        lock.release()
+        th.join(10)
+    assert eng.calls == [1.0, 2.0] and not (tmp_path / "s.csv.lock").exists()
+
+
+def test_corrupt_refine_cache_records_are_redone(tmp_path, capsys):
+    """compare's JSON-lines cache: junk and cut records are set aside and recomputed, valid ones reused."""
+    from snake_mj.compare import CachedEvaluate
+
+    path = tmp_path / "analytic_refine.jsonl"
+    ev = CachedEvaluate(Line(), path)
+    ev(2.0), ev(3.0)
+    path.write_text(path.read_text() + '[1, 2]\n{"x": "nan", "result": {}}\n{"x": 4.0, "res')
+    eng = Line()
+    ev = CachedEvaluate(eng, path)
+    assert "3 records in" in capsys.readouterr().err
+    assert ev(2.0)["delta_d_over_l"] == 0.2 and ev(4.0) and eng.calls == [4.0]
+    assert [json.loads(x)["x"] for x in path.read_text().splitlines()] == [2.0, 3.0, 4.0]
+
+
+# -- limits ----------------------------------------------------------------------------------------
+
+
+def test_huge_grid_is_refused_before_it_is_built():
+    """--omega-step 1e-9 is refused at once (no list of 8e9 floats), naming the flag and the limit."""
+    t = time.perf_counter()
+    with pytest.raises(ValueError, match=r"--omega-step 1e-09 .* limit is 100,000"):
+        frange(2.0, 10.0, 1e-9)
+    with pytest.raises(ValueError, match="limit"):
+        frange(1e-300, 1e300, 1e-300)  # (hi - lo) / step overflows: still a clear refusal, not OverflowError
+    assert time.perf_counter() - t < 0.1
+    assert len(frange(0.0, 1.0, 1.0 / (MAX_POINTS - 1))) == MAX_POINTS
+
+
+@pytest.mark.parametrize("out, says", [("", "--out is empty"), ("/dev/null", "not a regular file"),
+                                       ("/proc/x.csv", "cannot write in /proc"), ("DIR", "is a directory")])
+def test_bad_out_paths_exit_2(tmp_path, capsys, out, says):
+    """Empty, special, unwritable and directory --out paths exit 2 with one line naming --out."""
+    out = str(tmp_path) if out == "DIR" else out
+    assert main(["sweep", "--omega-min", "2", "--omega-max", "2", "--out", out]) == 2
+    err = capsys.readouterr().err
+    assert says in err and "--out" in err and "Traceback" not in err
+
+
+def test_jobs_are_capped_at_the_cores(tmp_path, capsys):
+    """--jobs 1000 runs on at most the available cores, with a note."""
+    from analytic.executor import available_cores, cap_jobs
+
+    assert cap_jobs(1000, 6, quiet=True) == min(6, available_cores())
+    assert cap_jobs(1000, 6) and "capped at" in capsys.readouterr().err
+
+
+def test_mujoco_frequency_limit_and_no_log_file(tmp_path, monkeypatch, capsys):
+    """A frequency the MuJoCo step cannot resolve exits 2 naming the limit in rad/s, and nothing
+    (MUJOCO_LOG.TXT) is written into the working directory."""
+    monkeypatch.chdir(tmp_path)
+    assert main(["periodic", "--engine", "mujoco", "--omega", "1e6"]) == 2
+    assert "omega <= 1571 rad/s" in capsys.readouterr().err
+    assert main(["sweep", "--engine", "mujoco", "--omega-min", "2", "--omega-max", "2000", "--omega-step", "1000",
+                 "--out", "m.csv"]) == 2
+    import mujoco
+
+    m = mujoco.MjModel.from_xml_string("<mujoco><worldbody><body><freejoint/><geom size='.1'/></body></worldbody>"
+                                       "</mujoco>")
+    d = mujoco.MjData(m)
+    d.qvel[0] = 1e300  # provokes a MuJoCo warning, which would be appended to MUJOCO_LOG.TXT
+    mujoco.mj_step(m, d)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_render_frame_limits(tmp_path):
+    """Render refuses a frame beyond the offscreen buffer and too many frames before simulating anything."""
+    from analytic import RobotParams, preset_gait
+    from snake_mj import render
+
+    g = preset_gait("shifted-circle", 5.0)
+    with pytest.raises(ValueError, match="--width: the frame would be 100,000 px"):
+        render.render_video(RobotParams(), g, 1, tmp_path / "v.mp4", width=100_000)
+    with pytest.raises(ValueError, match="2 panes"):
+        render.render_video(RobotParams(), g, 1, tmp_path / "v.mp4", mode="side-by-side", width=5000)
+    with pytest.raises(ValueError, match="frames"):
+        render.render_video(RobotParams(), g, 1e6, tmp_path / "v.mp4")
+    assert list(tmp_path.iterdir()) == []

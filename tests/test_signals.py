@@ -1,0 +1,185 @@
+"""A job stops when told and leaves nothing behind: SIGINT (Ctrl-C to the process group) and SIGTERM stop
+a 2-worker `snake sweep` within 3 s with every finished point kept, exit 130 / 143 with one line and no
+traceback; a SIGKILLed main process leaves no worker alive; two writers on one --out lose nothing."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from analytic.store import FileLock, load_csv_rows
+from analytic.sweep import COLUMNS
+
+ROOT = Path(__file__).resolve().parent.parent
+ENV = dict(os.environ, PYTHONPATH=str(ROOT))
+# 81 transient points: ~10 s of work on 2 cores, so the signal always lands mid-sweep.
+LONG = ["--omega-min", "2", "--omega-max", "10", "--omega-step", "0.1", "--method", "transient", "--jobs", "2"]
+
+
+def start(args: list[str], cwd: Path) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "snake_mj.cli", *args], cwd=cwd, env=ENV, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+
+
+def children(pid: int) -> list[int]:
+    return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+
+
+def alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def wait_for(cond, timeout: float) -> bool:
+    end = time.monotonic() + timeout
+    while not cond():
+        if time.monotonic() > end:
+            return False
+        time.sleep(0.05)
+    return True
+
+
+def lock_waiters(lock_file: Path) -> int:
+    """Processes blocked in flock on ``lock_file`` (the '->' entries of /proc/locks for its inode)."""
+    ino = str(lock_file.stat().st_ino)
+    return sum(1 for line in Path("/proc/locks").read_text().splitlines()
+               if "->" in line and line.split()[-3].split(":")[-1] == ino)
+
+
+def kill_all(p: subprocess.Popen, pids: list[int]) -> None:
+    """Cleanup whatever a failed test left running (the group, then any listed worker)."""
+    for pid in [p.pid, *pids]:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+    p.communicate()
+
+
+def running_sweep(tmp_path: Path) -> tuple[subprocess.Popen, list[int], int]:
+    """A long 2-worker sweep that has written its first rows: (process, worker pids, rows written so far)."""
+    out = tmp_path / "k.csv"
+    p = start(["sweep", *LONG, "--out", str(out)], tmp_path)
+    assert wait_for(out.exists, 60), "the sweep never wrote its file"
+    assert wait_for(lambda: len(children(p.pid)) >= 2, 10)
+    n = len(load_csv_rows(out, COLUMNS, "omega").rows)
+    return p, children(p.pid), n
+
+
+@pytest.mark.parametrize("how, code", [("SIGINT", 130), ("SIGTERM", 143)])
+def test_signal_stops_a_parallel_sweep_and_keeps_finished_points(tmp_path, how, code):
+    """Ctrl-C (SIGINT to the whole process group) or SIGTERM to the main process: exit 130 / 143 within 3 s,
+    one 'stopped by' line and no traceback, the workers gone, and the file valid with every point that had
+    been written (and those finished since) still there."""
+    p, workers, before = running_sweep(tmp_path)
+    try:
+        t = time.perf_counter()
+        if how == "SIGINT":
+            os.killpg(p.pid, signal.SIGINT)
+        else:
+            p.send_signal(signal.SIGTERM)
+        _, err = p.communicate(timeout=10)
+        latency = time.perf_counter() - t
+        assert p.returncode == code and latency < 3.0, (p.returncode, latency)
+        assert "Traceback" not in err
+        assert err.strip().splitlines()[-1].startswith(f"snake: stopped by {how};")
+        assert err.count("snake: stopped") == 1
+        assert wait_for(lambda: not any(alive(w) for w in workers), 3)
+        loaded = load_csv_rows(tmp_path / "k.csv", COLUMNS, "omega")
+        assert loaded.rejected == [] and len(loaded.rows) >= max(before, 1)
+        assert not list(tmp_path.glob("*.tmp")) and not (tmp_path / "k.csv.lock").exists()
+    finally:
+        kill_all(p, workers)
+
+
+def test_sigkill_of_the_main_process_leaves_no_worker(tmp_path):
+    """SIGKILL of the main process: every worker exits within 10 s (they notice their parent is gone), so a
+    wrapper reading the pipe sees EOF instead of hanging."""
+    p, workers, _ = running_sweep(tmp_path)
+    try:
+        p.send_signal(signal.SIGKILL)
+        p.communicate(timeout=10)  # EOF on stdout/stderr: no worker holds them open
+        assert wait_for(lambda: not any(alive(w) for w in workers), 10)
+    finally:
+        kill_all(p, workers)
+
+
+def test_two_writers_on_one_out_lose_nothing(tmp_path):
+    """Two sweeps with different grids on one --out, started together while a third party holds the lock:
+    both say they wait, both exit 0, and the file holds the union of both grids with no duplicate."""
+    out = tmp_path / "k.csv"
+    lock = FileLock(out, quiet=True)
+    lock.acquire()
+    grid_a = ["--omega-min", "5", "--omega-max", "6", "--omega-step", "0.1"]
+    grid_b = ["--omega-min", "5.05", "--omega-max", "5.95", "--omega-step", "0.1"]
+    procs = [start(["sweep", *g, "--out", str(out)], tmp_path) for g in (grid_a, grid_b)]
+    try:
+        assert wait_for(lambda: lock_waiters(lock.path) == 2, 60), "the writers did not queue on the lock"
+        lock.release()
+        errs = [q.communicate(timeout=120)[1] for q in procs]
+        assert [q.returncode for q in procs] == [0, 0], errs
+        assert all("waiting for it to finish" in e for e in errs)
+        rows = load_csv_rows(out, COLUMNS, "omega")
+        assert rows.rejected == [] and rows.duplicates == 0
+        assert sorted(rows.rows) == sorted(round(5 + 0.05 * k, 9) for k in range(21))
+        assert "the file holds 21 points" in errs[0] + errs[1]
+    finally:
+        lock.release()
+        for q in procs:
+            kill_all(q, [])
+
+
+def test_interrupted_render_leaves_no_broken_mp4(tmp_path):
+    """A render stopped mid-way (SIGINT) exits 130 and leaves neither an unplayable MP4 at --out nor a temp file."""
+    from snake_mj.render import RenderBackendError, choose_gl_backend
+
+    try:
+        backend = choose_gl_backend()
+    except RenderBackendError as exc:
+        pytest.skip(f"no offscreen OpenGL: {exc}")
+    out = tmp_path / "v.mp4"
+    p = subprocess.Popen([sys.executable, "-m", "snake_mj.cli", "render", "--engine", "analytic", "--omega", "1",
+                          "--periods", "3", "--out", str(out)], cwd=tmp_path, env=dict(ENV, MUJOCO_GL=backend),
+                         text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        assert wait_for(lambda: any(f.stat().st_size for f in tmp_path.glob("v.mp4.*.tmp")), 60), "no frames written"
+        os.killpg(p.pid, signal.SIGINT)
+        _, err = p.communicate(timeout=10)
+        assert p.returncode == 130 and "Traceback" not in err, err
+        assert list(tmp_path.iterdir()) == []
+    finally:
+        kill_all(p, [])
+
+
+WATCHDOG_ONLY = """
+import multiprocessing as mp, os, threading, time
+from analytic.executor import _watch_parent
+
+def child(parent):
+    threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
+    time.sleep(60)
+
+if __name__ == "__main__":
+    c = mp.get_context("fork").Process(target=child, args=(os.getpid(),))
+    c.start()
+    print(c.pid, flush=True)
+    time.sleep(60)
+"""
+
+
+def test_parent_watchdog_alone_ends_an_orphan():
+    """Without PR_SET_PDEATHSIG (non-Linux), the workers' parent-pid watchdog still ends them within ~1 s."""
+    p = subprocess.Popen([sys.executable, "-c", WATCHDOG_ONLY], env=ENV, text=True, stdout=subprocess.PIPE)
+    child = int(p.stdout.readline())
+    try:
+        p.kill()
+        p.wait()
+        assert wait_for(lambda: not alive(child), 5)
+    finally:
+        kill_all(p, [child])
