@@ -23,21 +23,36 @@ from analytic.store import (
 )
 
 __all__ = ["COLUMNS", "METRIC_KEYS", "atomic_write_text", "failed_row", "frange", "read_rows", "row_from_json",
-           "run_sweep", "sweep"]
+           "run_sweep", "sweep", "columns_for", "metric_keys", "slip_columns"]
 
-#: Columns of a sweep CSV (DESIGN.md): omega, the periodic --json keys, converged, error.
-METRIC_KEYS = ("delta_d_over_l", "delta_theta", "slip_percent_0", "slip_percent_1", "slip_percent_2",
-               "d_p_over_l", "gamma", "kappa", "mean_speed")
-COLUMNS = ("omega",) + METRIC_KEYS + ("periods", "converged", "wall_s", "method", "stable", "floquet", "error")
+#: Columns of a sweep CSV (docs/design.md): omega, the periodic --json keys, converged, error. The slip
+#: percentages take one column per wheel, slip_percent_0 .. slip_percent_{N-1} (``columns_for``).
+_FRONT = ("delta_d_over_l", "delta_theta")
+_BACK = ("d_p_over_l", "gamma", "kappa", "mean_speed")
+_TAIL = ("periods", "converged", "wall_s", "method", "stable", "floquet", "error")
+
+
+def metric_keys(n_links: int = 3) -> tuple[str, ...]:
+    """The metric columns of a sweep of a chain of ``n_links`` (three for the paper's robot)."""
+    return _FRONT + tuple(f"slip_percent_{i}" for i in range(n_links)) + _BACK
+
+
+def columns_for(n_links: int = 3, key: str = "omega") -> tuple[str, ...]:
+    """The header of a sweep CSV over ``key`` for a chain of ``n_links``."""
+    return (key,) + metric_keys(n_links) + _TAIL
+
+
+METRIC_KEYS = metric_keys(3)
+COLUMNS = columns_for(3)
 
 
 def row_from_json(param: float, result: dict, key: str = "omega") -> dict:
-    """A CSV row from a `periodic --json`-style dict."""
+    """A CSV row from a `periodic --json`-style dict (one slip column per wheel)."""
     row = {key: param}
-    for k in ("delta_d_over_l", "delta_theta", "d_p_over_l", "gamma", "kappa", "mean_speed"):
+    for k in _FRONT + _BACK:
         row[k] = result[k]
-    for i in range(3):
-        row[f"slip_percent_{i}"] = result["slip_percent"][i]
+    for i, s in enumerate(result["slip_percent"]):
+        row[f"slip_percent_{i}"] = s
     row.update(periods=result["periods"], converged=bool(result["converged"]),
                wall_s=round(result.get("wall_s", 0.0), 4), method=result.get("method", ""),
                stable="" if result.get("stable") is None else bool(result["stable"]),
@@ -45,12 +60,19 @@ def row_from_json(param: float, result: dict, key: str = "omega") -> dict:
     return row
 
 
-def failed_row(param: float, error: str, key: str = "omega") -> dict:
-    row = dict.fromkeys(COLUMNS, "")
-    row.pop("omega")
+def failed_row(param: float, error: str, key: str = "omega", n_links: int = 3) -> dict:
+    row = dict.fromkeys(columns_for(n_links, key), "")
     row[key] = param
     row.update(converged=False, error=error)
     return row
+
+
+def slip_columns(row: dict) -> list[str]:
+    """The slip_percent_i columns a row carries, in wheel order."""
+    n = 0
+    while f"slip_percent_{n}" in row:
+        n += 1
+    return [f"slip_percent_{i}" for i in range(n)]
 
 
 def read_rows(path: Path, key: str = "omega", columns: Sequence[str] | None = None) -> dict[float, dict]:
@@ -102,10 +124,10 @@ class SweepOutcome:
     path: Path
 
 
-def result_row(p: float, res: dict | None, err: str, key: str = "omega") -> dict:
+def result_row(p: float, res: dict | None, err: str, key: str = "omega", n_links: int = 3) -> dict:
     """The CSV row of one evaluated point (failures and non-converged points carry their reason)."""
     if res is None:
-        return failed_row(p, err, key)
+        return failed_row(p, err, key, n_links)
     row = row_from_json(p, res, key)
     if not res["converged"]:
         row["error"] = "not converged: " + str(res.get("reason") or f"residual {res.get('residual')}")
@@ -116,12 +138,13 @@ def sweep(fn: Callable[[float], dict], params: Sequence[float], out: Path, *, ke
           jobs: int = 1, label: str = "sweep", progress: bool = True,
           columns: Sequence[str] | None = None) -> SweepOutcome:
     """:func:`run_sweep` with the bookkeeping: see there. ``columns``: the file's header (default
-    ``(key,) + COLUMNS[1:]``); every row read back must have exactly these fields."""
+    ``columns_for(N, key)``, N = fn.robot.n_links or 3); every row read back must have exactly these fields."""
     out = check_output_file(out)
     for p in params:
         if not math.isfinite(p):
             raise ValueError(f"sweep parameter {p!r} is not finite")
-    columns = tuple(columns or (key,) + COLUMNS[1:])
+    n_links = getattr(getattr(fn, "robot", None), "n_links", 3)
+    columns = tuple(columns or columns_for(n_links, key))
     with FileLock(out, quiet=not progress):
         _check_identity(out, fn)
         loaded = load_csv_rows(out, columns, key)

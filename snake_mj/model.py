@@ -1,9 +1,10 @@
-"""The MuJoCo model of the three-link snake: models/snake.xml with any RobotParams applied.
+"""The MuJoCo model of the snake: models/snake.xml with any robot applied, for chains of N links.
 
-The XML is the one source of truth for the model's structure and for the paper's default robot;
-:func:`build_model` edits its values (h, l, m_i, mu_i, g of Sections 2-4) through ``mujoco.MjSpec``
-and compiles. :class:`SnakeIndex` gives named addresses into qpos/qvel/ctrl/sensordata so the
-simulator never hard-codes raw indices.
+The XML is the one source of truth for the model's structure and for the paper's default robot.
+N = 3 compiles the file itself; other N rebuild its structure for N links through ``mujoco.MjSpec``
+(snake_mj.chain_model). :func:`build_model` then writes the robot's values (half-lengths, masses,
+inertias, wheel axles, mu_i, g of Sections 2-4) and compiles. :class:`SnakeIndex` gives named
+addresses into qpos/qvel/ctrl/sensordata so the simulator never hard-codes raw indices.
 """
 
 from __future__ import annotations
@@ -15,8 +16,19 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from analytic.robot import RobotParams
+from analytic.robot import Robot, RobotParams, as_chain
 from analytic.validation import require_positive
+from snake_mj.chain_model import (
+    joint_distal_links,
+    lift_joints,
+    link_names,
+    load_chain_spec,
+    place_links,
+    q_joints,
+    shape_joints,
+    spin_joints,
+    wheel_names,
+)
 
 
 def _model_path() -> Path:
@@ -32,17 +44,15 @@ def _model_path() -> Path:
 #: models/snake.xml, the one MJCF of the robot.
 MODEL_PATH = _model_path()
 
+#: The three-link names (models/snake.xml); chains: snake_mj.chain_model.q_joints(n) etc.
 #: Joints whose qpos are the paper's q = (x, y, theta, phi1, phi2), in that order (Section 2).
-Q_JOINTS = ("x", "y", "theta", "phi1", "phi2")
+Q_JOINTS = q_joints(3)
 #: The vertical slides (one per link) and wheel axles: MuJoCo-only degrees of freedom.
-LIFT_JOINTS = ("z0", "z1", "z2")
-SPIN_JOINTS = ("spin0", "spin1", "spin2")
+LIFT_JOINTS = lift_joints(3)
+SPIN_JOINTS = spin_joints(3)
 #: Wheel geoms, contact pairs and force sensors, indexed by wheel i = 0, 1, 2.
-WHEELS = ("wheel0", "wheel1", "wheel2")
-LINKS = ("link0", "link1", "link2")
-
-# The paper's robot as written in the XML: gains there are tuned for its side-link inertia.
-_DEFAULT = RobotParams()
+WHEELS = wheel_names(3)
+LINKS = link_names(3)
 
 
 @dataclass(frozen=True)
@@ -52,8 +62,11 @@ class ModelOptions:
     noslip_iterations: post-solve iterations that remove sticking-wheel creep (0 disables).
     impratio: ratio of frictional to normal constraint impedance.
     solref, solreffriction: (timeconst [s], dampratio) of the wheel contacts' normal and friction rows.
-    kp, kv: servo gains [N m/rad], [N m s/rad] for the paper's robot; build_model scales them by
-        the side links' joint inertia so bandwidth and damping ratio do not change with RobotParams.
+    kp, kv: servo gains [N m/rad], [N m s/rad] for the paper's robot; build_model scales them per
+        joint by the inertia it swings (:func:`joint_inertias`), so bandwidth and damping ratio do
+        not change with the robot.
+    rebuild: build N = 3 with the MjSpec chain builder too, instead of from the file as written
+        (the same model: a check of the builder; other N are always built).
     """
 
     noslip_iterations: int | None = None
@@ -62,6 +75,7 @@ class ModelOptions:
     solreffriction: tuple[float, float] | None = None
     kp: float | None = None
     kv: float | None = None
+    rebuild: bool = False
 
     def __post_init__(self) -> None:
         if self.noslip_iterations is not None and (
@@ -79,72 +93,88 @@ class ModelOptions:
                 require_positive(f"{name}[1]", v[1])
 
 
-def load_spec(path: str | Path = MODEL_PATH) -> mujoco.MjSpec:
-    """The MJCF of the paper's robot as an editable MjSpec."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"MuJoCo model not found: {path}")
-    return mujoco.MjSpec.from_file(str(path))
+def load_spec(path: str | Path = MODEL_PATH, n_links: int = 3, rebuild: bool | None = None) -> mujoco.MjSpec:
+    """The MJCF of the paper's robot as an editable MjSpec, with the structure of ``n_links`` links
+    (rebuild: see snake_mj.chain_model.load_chain_spec)."""
+    return load_chain_spec(path, n_links, rebuild)
 
 
-def _joint_inertia(robot: RobotParams) -> float:
-    """Mean side-link inertia about its joint, m l^2/3 + m l^2 = 4 m l^2/3 (Table 1, M_ss)."""
-    return 4.0 / 3.0 * 0.5 * (robot.m1 + robot.m2) * robot.l**2
+def joint_inertias(robot: Robot) -> np.ndarray:
+    """J_j: the inertia joint j swings about its axis, the chain held straight (Table 1's M_ss for N = 3).
+
+    Sum over the links beyond the joint (away from the body link) of I_k + m_k d_k^2, d_k the
+    distance of link k's centre from the joint. A side link of the paper's robot: 4 m l^2 / 3.
+    """
+    ch = as_chain(robot)
+    L, m, inertia = ch.half_lengths, ch.masses, ch.inertias
+    out = []
+    for links in joint_distal_links(ch.n_links).values():
+        total, reach = 0.0, 0.0
+        for k in links:
+            total += inertia[k] + m[k] * (reach + L[k]) ** 2
+            reach += 2.0 * L[k]
+        out.append(total)
+    return np.array(out)
 
 
-def apply_robot(spec: mujoco.MjSpec, robot: RobotParams, options: ModelOptions | None = None) -> None:
-    """Write RobotParams (and ModelOptions) into the spec, in place.
+# Gains in the XML are tuned for the paper's side link: J of its joint 1.
+_J_REF = float(joint_inertias(RobotParams())[0])
 
-    Geometry (Eq. 1): joint 1 at +h on link 0's axis, joint 2 at -h; side-link centres and wheels
-    at l from their joint. Mass: each link + its wheel weighs m_i; the link's inertia about the
-    vertical is set so that link + wheel have I_i = m_i L^2/3 (L = h or l, uniform rods, Section 3).
-    The wheels keep the XML's share of the link mass and their radius.
+
+def apply_robot(spec: mujoco.MjSpec, robot: Robot, options: ModelOptions | None = None) -> None:
+    """Write a robot (and ModelOptions) into a spec of the same number of links, in place.
+
+    Geometry (Eq. 1, analytic.robot.link_geometry): see snake_mj.chain_model.place_links. Mass: each
+    link + its wheel weighs m_i with its centre of mass at the link's centre and I_i about the vertical
+    there (uniform rods m_i L_i^2/3 unless given, Section 3), also when the wheel is offset by ``axle``.
+    The wheels keep the XML's share of the link mass and their radius. Servo gains: kp, kv (given for
+    the paper's robot) times J_j / J_ref per joint (:func:`joint_inertias`), so every joint keeps the
+    paper's servo bandwidth and damping ratio.
     """
     options = options or ModelOptions()
-    h, l = robot.h, robot.l  # noqa: E741 - the paper's symbol
-    masses, halves = robot.masses, (h, l, l)
-
-    # Geometry. Link 1 extends along +x of its frame, link 2 along -x (models/snake.xml).
-    spec.body("link1").pos = [h, 0.0, 0.0]
-    spec.body("link2").pos = [-h, 0.0, 0.0]
-    spec.geom("rod0").fromto = [-h, 0.0, 0.0, h, 0.0, 0.0]
-    for i, sign in ((1, 1.0), (2, -1.0)):
-        spec.geom(f"rod{i}").fromto = [0.0, 0.0, 0.0, sign * 2 * l, 0.0, 0.0]
-        spec.body(f"link{i}").ipos = [sign * l, 0.0, 0.0]
-        spec.body(f"wheel{i}").pos = [sign * l, 0.0, 0.0]
+    ch = as_chain(robot)
+    n = ch.n_links
+    if len(spec.pairs) != n:
+        raise ValueError(f"the spec has {len(spec.pairs)} wheels, the robot {n} links")
+    masses, inertias, axles = ch.masses, ch.inertias, ch.axles
+    centre = place_links(spec, ch.half_lengths, axles)
 
     # Mass and inertia.
-    for i, (link, wheel) in enumerate(zip(LINKS, WHEELS)):
+    for i, (link, wheel) in enumerate(zip(link_names(n), wheel_names(n))):
         lb, wb = spec.body(link), spec.body(wheel)
         frac = wb.mass / (lb.mass + wb.mass)  # the wheel's share, as written in the XML
         r = spec.geom(wheel).size[0]
         m_w = frac * masses[i]
+        m_rod = masses[i] - m_w
         i_w = 0.4 * m_w * r * r  # solid sphere
-        i_rod = masses[i] * halves[i] ** 2 / 3.0 - i_w
+        # The rod's centre of mass balances an offset wheel about the link's centre (parallel axes).
+        shift = m_w * axles[i] / m_rod
+        i_rod = inertias[i] - i_w - m_w * axles[i] ** 2 - m_rod * shift**2
         if i_rod <= 0:
             raise ValueError(f"link {i} is too short for its wheel (I = m L^2/3 <= wheel inertia)")
         wb.mass, wb.inertia = m_w, [i_w, i_w, i_w]
         roll = lb.inertia[0] / lb.inertia[2]  # roll is locked: Ixx only needs to be valid
-        lb.mass, lb.inertia = masses[i] - m_w, [roll * i_rod, i_rod, i_rod]
+        lb.mass, lb.inertia = m_rod, [roll * i_rod, i_rod, i_rod]
+        lb.ipos = [centre[i] - shift, 0.0, 0.0]
 
     # Friction: isotropic mu_i on wheel i's pair (the axle makes the longitudinal direction free).
-    for i, w in enumerate(WHEELS):
+    for i, w in enumerate(wheel_names(n)):
         pair = spec.pair(w)
-        pair.friction = [robot.mus[i], robot.mus[i], 0.0, 0.0, 0.0]
+        pair.friction = [ch.mus[i], ch.mus[i], 0.0, 0.0, 0.0]
         if options.solref is not None:
             pair.solref = list(options.solref)
         if options.solreffriction is not None:
             pair.solreffriction = list(options.solreffriction)
 
-    spec.option.gravity = [0.0, 0.0, -robot.g]
+    spec.option.gravity = [0.0, 0.0, -ch.g]
     if options.noslip_iterations is not None:
         spec.option.noslip_iterations = options.noslip_iterations
     if options.impratio is not None:
         spec.option.impratio = options.impratio
 
-    # Servo gains: kp, kv given for the paper's robot, scaled with the joint inertia.
-    scale = _joint_inertia(robot) / _joint_inertia(_DEFAULT)
-    for j in ("phi1", "phi2"):
+    # Servo gains: kp, kv given for the paper's robot, scaled with each joint's inertia.
+    for j, J in zip(shape_joints(n), joint_inertias(ch)):
+        scale = J / _J_REF
         servo, rate = spec.actuator(f"{j}_servo"), spec.actuator(f"{j}_rate")
         kp = (options.kp if options.kp is not None else servo.gainprm[0]) * scale
         kv = (options.kv if options.kv is not None else rate.gainprm[0]) * scale
@@ -152,29 +182,34 @@ def apply_robot(spec: mujoco.MjSpec, robot: RobotParams, options: ModelOptions |
         rate.gainprm[0], rate.biasprm[2] = kv, -kv    # velocity actuator: force = kv (u - qdot)
 
 
-def build_model(robot: RobotParams | None = None, options: ModelOptions | None = None,
+def build_model(robot: Robot | None = None, options: ModelOptions | None = None,
                 path: str | Path = MODEL_PATH) -> mujoco.MjModel:
-    """Compile models/snake.xml for ``robot`` (default: the paper's robot, Section 5)."""
+    """Compile models/snake.xml for ``robot`` (default: the paper's robot, Section 5), any N links.
+
+    N = 3 is the file as written, other N its structure rebuilt through MjSpec (ModelOptions.rebuild
+    rebuilds N = 3 too).
+    """
     robot = robot if robot is not None else RobotParams()
-    if not isinstance(robot, RobotParams):
-        raise TypeError(f"robot must be a RobotParams, got {type(robot).__name__}")
-    spec = load_spec(path)
+    n = as_chain(robot).n_links  # TypeError for anything but RobotParams / ChainParams
+    spec = load_spec(path, n, True if options is not None and options.rebuild else None)
     apply_robot(spec, robot, options)
     return spec.compile()
 
 
 @dataclass(frozen=True)
 class SnakeIndex:
-    """Named addresses into a compiled snake model (dm_control-style, no magic numbers).
+    """Named addresses into a compiled snake model of N links (dm_control-style, no magic numbers).
 
-    q_qpos, q_dof: qpos / qvel addresses of (x, y, theta, phi1, phi2).
+    n_links: N (wheels 0 .. N-1, joints phi_1 .. phi_{N-1}).
+    q_qpos, q_dof: qpos / qvel addresses of (x, y, theta, phi_1 .. phi_{N-1}).
     lift_qpos, spin_dof: the vertical slides' qpos and wheel axles' qvel addresses (wheel order).
-    ctrl_pos, ctrl_vel: ctrl indices of the phi1/phi2 position and velocity servos.
+    ctrl_pos, ctrl_vel: ctrl indices of the phi_j position and velocity servos.
     force_adr: sensordata address of each wheel's (found, fx, fy, fz) block (world frame).
-    tau_adr: sensordata addresses of tau1, tau2.
-    wheel_radius: r of each wheel [m].
+    tau_adr: sensordata addresses of tau_1 .. tau_{N-1}.
+    wheel_radius: r of each wheel [m]. wheel_body, link_body: body ids, by link number.
     """
 
+    n_links: int
     q_qpos: np.ndarray
     q_dof: np.ndarray
     lift_qpos: np.ndarray
@@ -185,37 +220,42 @@ class SnakeIndex:
     tau_adr: np.ndarray
     wheel_radius: np.ndarray
     wheel_body: np.ndarray
+    link_body: np.ndarray
 
     @classmethod
     def of(cls, model: mujoco.MjModel) -> SnakeIndex:
+        n = model.npair  # one contact pair per wheel
+
         def qadr(names):
-            return np.array([model.joint(n).qposadr[0] for n in names])
+            return np.array([model.joint(x).qposadr[0] for x in names])
 
         def dadr(names):
-            return np.array([model.joint(n).dofadr[0] for n in names])
+            return np.array([model.joint(x).dofadr[0] for x in names])
 
-        def sadr(name):
-            return int(model.sensor(name).adr[0])
+        def ids(kind, names):
+            return np.array([kind(x).id for x in names])
 
+        joints, wheels = shape_joints(n), wheel_names(n)
         return cls(
-            q_qpos=qadr(Q_JOINTS), q_dof=dadr(Q_JOINTS), lift_qpos=qadr(LIFT_JOINTS),
-            spin_dof=dadr(SPIN_JOINTS),
-            ctrl_pos=np.array([model.actuator(f"{j}_servo").id for j in ("phi1", "phi2")]),
-            ctrl_vel=np.array([model.actuator(f"{j}_rate").id for j in ("phi1", "phi2")]),
-            force_adr=np.array([sadr(f"{w}_force") for w in WHEELS]),
-            tau_adr=np.array([sadr("tau1"), sadr("tau2")]),
-            wheel_radius=np.array([model.geom(w).size[0] for w in WHEELS]),
-            wheel_body=np.array([model.body(w).id for w in WHEELS]),
+            n_links=n, q_qpos=qadr(q_joints(n)), q_dof=dadr(q_joints(n)), lift_qpos=qadr(lift_joints(n)),
+            spin_dof=dadr(spin_joints(n)),
+            ctrl_pos=ids(model.actuator, [f"{j}_servo" for j in joints]),
+            ctrl_vel=ids(model.actuator, [f"{j}_rate" for j in joints]),
+            force_adr=np.array([model.sensor(f"{w}_force").adr[0] for w in wheels]),
+            tau_adr=np.array([model.sensor(f"tau{j}").adr[0] for j in range(1, n)]),
+            wheel_radius=np.array([model.geom(w).size[0] for w in wheels]),
+            wheel_body=ids(model.body, wheels), link_body=ids(model.body, link_names(n)),
         )
 
 
 def wheel_contact_forces(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
-    """The ground's force on each wheel in the world frame, (3, 3), from mj_contactForce.
+    """The ground's force on each wheel in the world frame, (N, 3), from mj_contactForce.
 
     Independent of the sensors: used to check them. A wheel without contact gets zeros.
     """
-    out = np.zeros((3, 3))
-    geom_to_wheel = {model.geom(w).id: i for i, w in enumerate(WHEELS)}
+    wheels = wheel_names(model.npair)
+    out = np.zeros((len(wheels), 3))
+    geom_to_wheel = {model.geom(w).id: i for i, w in enumerate(wheels)}
     f6 = np.zeros(6)
     for k in range(data.ncon):
         c = data.contact[k]
@@ -225,7 +265,7 @@ def wheel_contact_forces(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarr
         mujoco.mj_contactForce(model, data, k, f6)
         frame = c.frame.reshape(3, 3)  # rows: normal, tangent1, tangent2 (world)
         f = frame.T @ f6[:3]           # force of geom[0] on geom[1], world frame
-        out[i] += f if model.geom(int(c.geom[1])).name in WHEELS else -f
+        out[i] += f if int(c.geom[1]) in geom_to_wheel else -f
     return out
 
 

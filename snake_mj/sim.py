@@ -1,4 +1,4 @@
-"""Run a Gait on the MuJoCo snake and record it as an analytic.trajectory.Trajectory.
+"""Run a gait on the MuJoCo snake (N links) and record it as an analytic.trajectory.Trajectory.
 
 The shape q_s(t) of Eq. 9 is open-loop (the servos track it), so a whole stretch of controls is
 known in advance and stepped in C by ``mujoco.rollout``; recording and post-processing are
@@ -6,14 +6,16 @@ vectorised numpy. Every physics step is recorded. The timestep is dt = T / n (n 
 samples t = kT of period boundaries are exact.
 
 Quantities recorded, in the paper's coordinates and sign conventions (Section 2, Eq. 1-4):
-  q = (x, y, theta, phi1, phi2) and qd: the joints' qpos/qvel (models/snake.xml maps them 1:1).
+  q = (x, y, theta, phi_1 .. phi_{N-1}) and qd: the joints' qpos/qvel (the model maps them 1:1).
   lam_i = F_i . u_i: the ground's horizontal force on wheel i (contact sensor, world frame)
           projected on the lateral direction u_i of Eq. 2.
   v_i = w_i(q) . qd (Eq. 3): the lateral velocity of wheel i.
   slipping_i: the friction force has reached the Coulomb cone (see :func:`slip_flags`).
-  tau = (tau1, tau2): the servos' total joint torques (Eq. 13).
+  tau = (tau_1 .. tau_{N-1}): the servos' total joint torques (Eq. 13) applied over each step.
 Sensor values of step k are evaluated at the state of t_k (before the step), so sample k's force
-and slip flag hold on [t_k, t_k+1), the Trajectory convention.
+and slip flag hold on [t_k, t_k+1), the Trajectory convention. The torque of step k is the servo law
+at the end-of-step state, where the discrete integrator applies it (:meth:`Runner.servo_torques`);
+the model's tau sensors read it at the start state against the next target, off by kp phidot dt.
 """
 
 from __future__ import annotations
@@ -26,10 +28,10 @@ import mujoco
 import numpy as np
 from mujoco import rollout
 
-from analytic.gaits import Gait
-from analytic.kinematics import kinematic_body_velocity, lateral_directions, lateral_velocities
+from analytic.gaits import AnyGait, FourierGait, Gait
+from analytic.kinematics import initial_body_velocity, lateral_directions, lateral_velocities
 from analytic.metrics import cycle_metrics
-from analytic.robot import RobotParams
+from analytic.robot import Robot, as_chain
 from analytic.trajectory import CycleMetrics, PeriodicResult, Trajectory
 from analytic.validation import require_positive
 from snake_mj.model import ModelOptions, SnakeIndex, build_model, steps_per_period
@@ -67,37 +69,41 @@ def slip_flags(friction: np.ndarray, normal: np.ndarray, mus: np.ndarray, eps: f
     """Coulomb slip rule: |F_t,i| >= (1 - eps) mu_i N_i (Eq. 18-19 with a relative slack eps).
 
     A sticking wheel's force lies strictly inside the cone; a sliding one's sits on it (up to the
-    solver's tolerance). friction: (N, 3) tangential force magnitudes, normal: (N, 3).
+    solver's tolerance). friction: (S, N) tangential force magnitudes, normal: (S, N), N wheels.
     """
     return friction >= (1.0 - eps) * mus[None, :] * normal
 
 
 @dataclass
 class _Raw:
-    """Per-sample arrays of one stretch: samples at steps k0 .. k0 + n (both ends included)."""
+    """Per-sample arrays of one stretch: samples at steps k0 .. k0 + n (both ends included).
+
+    S samples, N wheels."""
 
     k: np.ndarray
     q: np.ndarray
     qd: np.ndarray
-    force: np.ndarray       # (N, 3, 3) world-frame ground force on each wheel
-    found: np.ndarray       # (N, 3) number of matched contacts per wheel
-    tau: np.ndarray         # (N, 2)
-    lift: np.ndarray        # (N, 3) vertical slide positions
+    force: np.ndarray       # (S, N, 3) world-frame ground force on each wheel
+    found: np.ndarray       # (S, N) number of matched contacts per wheel
+    tau: np.ndarray         # (S, N - 1)
+    lift: np.ndarray        # (S, N) vertical slide positions
 
 
 @dataclass
 class Runner:
     """One compiled model, its data and the rollout bookkeeping for one (robot, gait) pair."""
 
-    robot: RobotParams
-    gait: Gait
+    robot: Robot
+    gait: AnyGait
     options: SimOptions = field(default_factory=SimOptions)
 
     def __post_init__(self) -> None:
-        if not isinstance(self.robot, RobotParams):
-            raise TypeError(f"robot must be a RobotParams, got {type(self.robot).__name__}")
-        if not isinstance(self.gait, Gait):
-            raise TypeError(f"gait must be a Gait, got {type(self.gait).__name__}")
+        n_links = as_chain(self.robot).n_links  # TypeError for anything but RobotParams / ChainParams
+        if not isinstance(self.gait, (Gait, FourierGait)):
+            raise TypeError(f"gait must be a Gait or FourierGait, got {type(self.gait).__name__}")
+        if self.gait.n_joints != n_links - 1:
+            raise ValueError(f"the gait drives {self.gait.n_joints} joints but the robot has {n_links} links "
+                             f"({n_links - 1} joints)")
         self.model = build_model(self.robot, self.options.model)
         self.n = steps_per_period(self.gait.period, self.options.dt_max)
         if self.n > MAX_STEPS_PER_PERIOD:
@@ -115,7 +121,6 @@ class Runner:
         self._lift = 1 + q.lift_qpos
         self._force = (q.force_adr[:, None] + np.arange(1, 4)[None, :])
         self._found = q.force_adr
-        self._tau = q.tau_adr
 
     # -- controls and initial state -------------------------------------------------------------
 
@@ -140,8 +145,9 @@ class Runner:
         """The paper's initial condition (Section 3) as a MuJoCo full-physics state at t = 0.
 
         q_b(0) = 0, the shape and its rate from the gait, qdot_b from the no-slip constraints
-        (Eq. 6), wheels rolling without longitudinal slip, each link resting at its contact's
-        static penetration (found by holding the initial pose still for settle_steps).
+        (Eq. 6; other N: analytic.kinematics.initial_body_velocity), wheels rolling without
+        longitudinal slip, each link resting at its contact's static penetration (found by holding
+        the initial pose still for settle_steps).
         """
         m, d, ix = self.model, self.data, self.ix
         qs, qds, _ = self.gait.shape(0.0)
@@ -155,13 +161,13 @@ class Runner:
         d.qpos[ix.q_qpos[3:]] = qs
         d.qpos[ix.lift_qpos] = lift
         d.qvel[ix.q_dof[3:]] = qds
-        d.qvel[ix.q_dof[:3]] = kinematic_body_velocity(np.r_[0.0, 0.0, 0.0, qs], qds, self.robot)
+        d.qvel[ix.q_dof[:3]] = initial_body_velocity(np.r_[0.0, 0.0, 0.0, qs], qds, self.robot)
         mujoco.mj_forward(m, d)
-        for i, link in enumerate(("link0", "link1", "link2")):
+        for i in range(ix.n_links):
             # Rolling: wheel spin s = (v_centre . x_link) / r (axle along the link's local y).
             vel = np.zeros(6)
             mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_BODY, int(ix.wheel_body[i]), vel, 0)
-            x_axis = d.body(link).xmat.reshape(3, 3)[:, 0]
+            x_axis = d.xmat[ix.link_body[i]].reshape(3, 3)[:, 0]
             d.qvel[ix.spin_dof[i]] = vel[3:] @ x_axis / ix.wheel_radius[i]
         d.time = 0.0
         mujoco.mj_forward(m, d)
@@ -193,13 +199,31 @@ class Runner:
         mujoco.mj_forward(m, d)
         states = np.vstack([state[None, :], st])
         sens = np.vstack([sd, d.sensordata[None, :]])
+        # The end sample's torque needs the state after the next step: take that step as the next
+        # rollout will (same warm start), then throw it away.
+        next_ctrl = d.ctrl.copy()
+        d.qacc_warmstart[:] = ws
+        mujoco.mj_step(m, d)
+        after = np.vstack([st[:, self._qpos], d.qpos[None, self.ix.q_qpos]])
+        after_d = np.vstack([st[:, self._qvel], d.qvel[None, self.ix.q_dof]])
         raw = _Raw(
             k=np.arange(k0, k0 + nstep + 1),
             q=states[:, self._qpos], qd=states[:, self._qvel],
-            force=sens[:, self._force], found=sens[:, self._found], tau=sens[:, self._tau],
+            force=sens[:, self._force], found=sens[:, self._found],
+            tau=self.servo_torques(np.vstack([ctrl, next_ctrl]), after[:, 3:], after_d[:, 3:]),
             lift=states[:, self._lift],
         )
         return raw, end, ws
+
+    def servo_torques(self, ctrl: np.ndarray, phi: np.ndarray, phid: np.ndarray) -> np.ndarray:
+        """tau_j of each servo pair: MuJoCo's affine law gain u + b0 + b1 phi_j + b2 phidot_j summed over
+        joint j's position and velocity servo. ctrl (S, nu); phi, phid (S, N - 1) where it acts."""
+        m, ix = self.model, self.ix
+        tau = np.zeros_like(phi)
+        for act in (ix.ctrl_pos, ix.ctrl_vel):
+            b = m.actuator_biasprm[act]
+            tau += m.actuator_gainprm[act, 0] * ctrl[:, act] + b[:, 0] + b[:, 1] * phi + b[:, 2] * phid
+        return tau
 
     def warnings(self) -> dict[str, int]:
         """MuJoCo warning counters of the data (non-zero ones only)."""
@@ -217,7 +241,7 @@ class Runner:
         if np.any(raw.found < 1):
             k = int(raw.k[np.argmax(np.any(raw.found < 1, axis=1))])
             raise RuntimeError(f"a wheel lost contact with the floor at t = {self.times(k):.6g} s")
-        u = lateral_directions(raw.q)
+        u = lateral_directions(raw.q, self.robot)
         fxy = raw.force[:, :, :2]
         lam = np.einsum("nij,nij->ni", fxy, u)
         normal = raw.force[:, :, 2]
@@ -232,7 +256,7 @@ class Runner:
         )
 
 
-def simulate(robot: RobotParams, gait: Gait, periods: float, *, options: SimOptions | None = None) -> Trajectory:
+def simulate(robot: Robot, gait: AnyGait, periods: float, *, options: SimOptions | None = None) -> Trajectory:
     """Run ``gait`` for ``periods`` periods from the paper's initial condition; every step recorded.
 
     The run has round(periods * n) steps of dt = T / n, so whole periods end exactly at t = kT.
@@ -246,7 +270,7 @@ def simulate(robot: RobotParams, gait: Gait, periods: float, *, options: SimOpti
     return traj
 
 
-def periodic(robot: RobotParams, gait: Gait, *, tol: float = 1e-6, max_periods: int = 200,
+def periodic(robot: Robot, gait: AnyGait, *, tol: float = 1e-6, max_periods: int = 200,
              min_periods: int = 3, options: SimOptions | None = None) -> PeriodicResult:
     """Periodic steady state: run period after period until the per-period metrics repeat.
 
@@ -269,7 +293,7 @@ def periodic(robot: RobotParams, gait: Gait, *, tol: float = 1e-6, max_periods: 
     while k < max_periods:
         raw, state, ws = runner.run(state, ws, k * runner.n, runner.n)
         traj = runner.trajectory(raw)
-        cur = cycle_metrics(traj, traj.t[0], robot.l)
+        cur = cycle_metrics(traj, traj.t[0], robot.length_scale)
         k += 1
         history.append({"delta_d_over_l": cur.delta_d_over_l, "delta_theta": cur.delta_theta,
                         "slip_percent": list(cur.slip_percent)})
