@@ -31,6 +31,18 @@ from snake_mj.chain_model import (
 )
 
 
+def _no_log_file() -> None:
+    """MuJoCo appends its warnings to MUJOCO_LOG.TXT in the working directory: keep them on the console only."""
+    config = getattr(mujoco, "MjLogConfig", None)
+    if config is None:  # older bindings have no switch
+        return
+    c = config.get()
+    c.logto_file = False
+    config.set(c)
+
+
+_no_log_file()
+
 def _model_path() -> Path:
     """models/snake.xml of the repository (editable install), else the copy installed with the package."""
     repo = Path(__file__).resolve().parent.parent / "models" / "snake.xml"

@@ -39,6 +39,23 @@ from snake_mj.model import ModelOptions, SnakeIndex, build_model, steps_per_peri
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
 #: One period is stepped and recorded in one rollout; ~200 B per recorded step.
 MAX_STEPS_PER_PERIOD = 2_000_000
+#: Fewest steps of dt_max one gait period must span: below that the step does not resolve the gait
+#: (and the servos' implicit update turns unstable: NaN accelerations at omega = 1e6).
+MIN_STEPS_PER_PERIOD = 20
+
+
+def max_resolved_omega(dt_max: float = 2e-4) -> float:
+    """Highest gait frequency [rad/s] whose period spans MIN_STEPS_PER_PERIOD steps of ``dt_max``."""
+    return 2.0 * math.pi / (MIN_STEPS_PER_PERIOD * dt_max)
+
+
+def check_resolved(omega: float, dt_max: float = 2e-4) -> None:
+    """ValueError (naming the limit in rad/s) when the MuJoCo step cannot resolve a gait at ``omega``."""
+    limit = max_resolved_omega(dt_max)
+    if omega > limit:
+        raise ValueError(f"omega = {omega:g} rad/s is beyond what the MuJoCo step resolves: a period must span "
+                         f"at least {MIN_STEPS_PER_PERIOD} steps of dt_max = {dt_max:g} s, i.e. omega <= "
+                         f"{limit:.0f} rad/s")
 
 
 @dataclass(frozen=True)
@@ -104,6 +121,7 @@ class Runner:
         if self.gait.n_joints != n_links - 1:
             raise ValueError(f"the gait drives {self.gait.n_joints} joints but the robot has {n_links} links "
                              f"({n_links - 1} joints)")
+        check_resolved(self.gait.omega, self.options.dt_max)
         self.model = build_model(self.robot, self.options.model)
         self.n = steps_per_period(self.gait.period, self.options.dt_max)
         if self.n > MAX_STEPS_PER_PERIOD:
