@@ -42,19 +42,8 @@ class DynamicTerms:
 
 def dynamic_terms(q: np.ndarray, qd: np.ndarray, robot: Robot) -> DynamicTerms:
     """M, B, W and Wdot qdot at (q, qdot) (physics.chain_terms)."""
-    q, qd = np.asarray(q, dtype=float), np.asarray(qd, dtype=float)
-    n = robot.n_links + 2
-    if q.shape != (n,) or qd.shape != (n,):
-        raise ValueError(f"q and qdot must have {n} entries for {robot.n_links} links, got {q.shape}, {qd.shape}")
-    geo = physics.pack_chain(robot)
-    work = physics.make_work(geo)
-    vec = work[0]
-    vec[physics.ROW_PHI, :n - 3] = q[3:]
-    vec[physics.ROW_QD, :n] = qd
-    physics.chain_terms(geo, q[2], work)
-    W, M = work[2].copy(), work[3].copy()
-    return DynamicTerms(M=M, B=vec[physics.ROW_B, :n].copy(), W=W, Wdot_qdot=vec[physics.ROW_WDQ, :n - 2].copy(),
-                        v=W @ qd)
+    M, B, W, wdq = physics.terms_at(robot, q, qd)
+    return DynamicTerms(M=M, B=B, W=W, Wdot_qdot=wdq, v=W @ np.asarray(qd, dtype=float))
 
 
 def mass_matrix(q: np.ndarray, robot: Robot) -> np.ndarray:

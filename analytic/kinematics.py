@@ -14,6 +14,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from analytic.gaits import Gait
+from analytic.physics import terms_at
 from analytic.robot import ChainParams, Robot, RobotParams, link_geometry
 
 
@@ -170,9 +171,7 @@ def initial_body_velocity(q: np.ndarray, qdot_s: np.ndarray, robot: Robot) -> np
     Wb, rhs = W[:, :3], -W[:, 3:] @ qdot_s
     if robot.n_links > 3:
         return np.linalg.lstsq(Wb, rhs, rcond=None)[0]
-    from analytic.dynamics import mass_matrix
-
-    Mbb = mass_matrix(q, robot)[:3, :3]
+    Mbb = terms_at(robot, q, np.zeros(len(q)))[0][:3, :3]
     MinvWt = np.linalg.solve(Mbb, Wb.T)
     return MinvWt @ np.linalg.solve(Wb @ MinvWt, rhs)
 

@@ -537,6 +537,21 @@ def sample_outputs(geo, gp, t, y, modes, lam, v, tau, work):
             tau[s, j] = out[4, j] if ok else math.nan
 
 
+def terms_at(robot, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(M, B, W, Wdot qdot) of ``robot`` at any (q, qdot) (``chain_terms``, called from Python)."""
+    q, qd = np.asarray(q, dtype=float), np.asarray(qd, dtype=float)
+    n = robot.n_links + 2
+    if q.shape != (n,) or qd.shape != (n,):
+        raise ValueError(f"q and qdot must have {n} entries for {robot.n_links} links, got {q.shape}, {qd.shape}")
+    geo = pack_chain(robot)
+    work = make_work(geo)
+    vec = work[0]
+    vec[ROW_PHI, :n - 3] = q[3:]
+    vec[ROW_QD, :n] = qd
+    chain_terms(geo, q[2], work)
+    return work[3].copy(), vec[ROW_B, :n].copy(), work[2].copy(), vec[ROW_WDQ, :n - 2].copy()
+
+
 def output_buffer(geo) -> np.ndarray:
     """The ``out`` array of ``evaluate`` for this chain."""
     return np.zeros((5, max(geo.shape[0], 3)))

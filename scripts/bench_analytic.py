@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 from analytic import RobotParams, preset_gait
-from analytic.sweep import frange, run_sweep
+from snake_mj.studies.sweep import frange, run_sweep
 
 
 def point(method: str, omega: float) -> dict:

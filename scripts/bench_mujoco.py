@@ -15,7 +15,7 @@ import time
 from mujoco import rollout
 
 from analytic import RobotParams, preset_gait
-from snake_mj.sim import Runner
+from snake_mj.mujoco_engine.sim import Runner
 
 
 def bench(omega: float, periods: int, repeat: int) -> tuple[float, float]:

@@ -7,7 +7,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from snake_mj.reproduce import reproduce
+from snake_mj.paper.reproduce import reproduce
 
 
 def main() -> int:

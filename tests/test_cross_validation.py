@@ -16,8 +16,8 @@ from scipy.optimize import brentq
 
 from analytic import RobotParams, preset_gait
 from analytic.periodic import periodic_solution
-from snake_mj.compare import compare
-from snake_mj.sim import periodic
+from snake_mj.mujoco_engine.sim import periodic
+from snake_mj.studies.compare import compare
 
 ROBOT = RobotParams()
 

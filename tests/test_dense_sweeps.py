@@ -10,8 +10,8 @@ import csv
 import pytest
 
 from analytic import RobotParams, preset_gait
-from analytic.sweep import frange, run_sweep
-from snake_mj.engines import PeriodicPoint
+from snake_mj.studies.engines import PeriodicPoint
+from snake_mj.studies.sweep import frange, run_sweep
 
 
 @pytest.mark.slow

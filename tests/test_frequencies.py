@@ -5,7 +5,7 @@ import math
 
 import pytest
 
-from analytic.frequencies import characteristic_frequencies
+from snake_mj.studies.frequencies import characteristic_frequencies
 
 
 def fake(w: float, fail_between=None) -> dict:

@@ -1,4 +1,4 @@
-"""The MuJoCo engine for wheeled chains of N links (snake_mj.chain_model): the MjSpec builder reproduces
+"""The MuJoCo engine for wheeled chains of N links (snake_mj.mujoco_engine.chain_model): the MjSpec builder reproduces
 models/snake.xml for N = 3, and chains of N = 2 .. 8 honour the paper's physics (Sections 2-4): the
 geometry of analytic.robot.link_geometry, N_i = m_i g, free rolling, Coulomb sliding, servo tracking,
 the work-energy balance, and agreement with the hybrid model."""
@@ -15,9 +15,16 @@ from analytic import RobotParams, preset_gait
 from analytic.gaits import wave_gait
 from analytic.kinematics import link_centres, link_headings, wheel_positions
 from analytic.robot import ChainParams, LinkParams, spatial_order
-from snake_mj.chain_model import link_names, wheel_names
-from snake_mj.model import MODEL_PATH, ModelOptions, SnakeIndex, build_model, joint_inertias, wheel_contact_forces
-from snake_mj.sim import Runner, SimOptions, periodic, simulate
+from snake_mj.mujoco_engine.chain_model import link_names, wheel_names
+from snake_mj.mujoco_engine.model import (
+    MODEL_PATH,
+    ModelOptions,
+    SnakeIndex,
+    build_model,
+    joint_inertias,
+    wheel_contact_forces,
+)
+from snake_mj.mujoco_engine.sim import Runner, SimOptions, periodic, simulate
 
 #: Non-uniform chains: different lengths, masses, mus, a given inertia and offset wheel axles.
 CHAINS = {
@@ -262,7 +269,7 @@ def test_chain_agrees_with_hybrid_model(case):
     """Wave gaits (lag pi/2) with stick-slip on chains of 2, 4, 5 links: Delta d / l within 0.5 % and Delta
     theta within 1e-3 rad of run_periodic("analytic", ...), slip time per wheel within 5 points
     (measured <= 0.16 %, 0 rad, 2.5 points)."""
-    from snake_mj.engines import run_periodic
+    from snake_mj.studies.engines import run_periodic
 
     robot, gait, _ = AGREEMENT[case]
     an = run_periodic("analytic", robot, gait, method="transient")

@@ -11,7 +11,7 @@ import pytest
 
 from analytic import PRESETS, RobotParams, preset_gait
 from analytic.kinematics import wheel_positions
-from snake_mj.model import (
+from snake_mj.mujoco_engine.model import (
     LIFT_JOINTS,
     MODEL_PATH,
     Q_JOINTS,
@@ -22,7 +22,7 @@ from snake_mj.model import (
     build_model,
     steps_per_period,
 )
-from snake_mj.sim import SimOptions, periodic, simulate
+from snake_mj.mujoco_engine.sim import SimOptions, periodic, simulate
 
 
 def _set_q(model: mujoco.MjModel, data: mujoco.MjData, q: np.ndarray) -> None:

@@ -13,8 +13,8 @@ import pytest
 from analytic import RobotParams, preset_gait
 from analytic.kinematics import kinematic_body_velocity, kinematic_period_motion
 from analytic.metrics import cycle_metrics
-from snake_mj.model import WHEELS, SnakeIndex, build_model, wheel_contact_forces
-from snake_mj.sim import Runner, periodic, simulate
+from snake_mj.mujoco_engine.model import WHEELS, SnakeIndex, build_model, wheel_contact_forces
+from snake_mj.mujoco_engine.sim import Runner, periodic, simulate
 
 ROBOT = RobotParams()
 UNEVEN = RobotParams(h=0.15, l=0.1, m0=0.3, m1=0.12, m2=0.2, mu0=0.15, mu1=0.25, mu2=0.3)

@@ -1,6 +1,6 @@
 """Every number the paper states, from our engine, within the table's one agreement rule.
 
-Rule (snake_mj.reproduce.last_digit_unit): a value printed with n digits is trusted to +-1 unit of
+Rule (snake_mj.paper.reproduce.last_digit_unit): a value printed with n digits is trusted to +-1 unit of
 its last digit. Quantities that depend on gravity are compared at g = 10 m/s^2: Delta theta at
 omega = 3.6 and 10 both miss by 5% with g = 9.81 and both match with g = 10, so that is the
 constant the paper used (frequencies scale exactly with sqrt(g), see test_g_is_a_frequency_scale).
@@ -15,7 +15,7 @@ from scipy.optimize import brentq
 from analytic import RobotParams, preset_gait
 from analytic.periodic import periodic_solution
 from analytic.torque_input import paper_appendix_c
-from snake_mj.reproduce import last_digit_unit
+from snake_mj.paper.reproduce import last_digit_unit
 
 G10 = RobotParams(g=10.0)
 
@@ -63,7 +63,7 @@ def _slip(omega):
 @pytest.mark.slow
 def test_characteristic_frequencies():
     """Fig. 9: slip onset 2.7, all-wheel slip 9.4, reversal ~6.6, maximum curvature 6.28 (root-found)."""
-    from analytic.frequencies import _bisect
+    from snake_mj.studies.frequencies import _bisect
 
     onset = _bisect(lambda w: max(_slip(w)) > 0, 2.0, 3.0, 1e-4)
     allslip = _bisect(lambda w: min(_slip(w)) > 0, 9.0, 10.0, 1e-4)

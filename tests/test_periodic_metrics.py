@@ -139,7 +139,7 @@ def test_orbit_breaking_coulomb_law_is_not_converged(method, omega):
     |lambda_i| <= mu_i N_i. Such an orbit must come back as not converged, with the reason, from
     either method; a run that does converge must be the exact no-slip motion (Delta d of Eq. 6, no
     slip, forces within the bound) - never a silent wrong result (the shifted circle passes the check)."""
-    from snake_mj.engines import run_periodic
+    from snake_mj.studies.engines import run_periodic
 
     robot, gait = RobotParams(), preset_gait("circle", omega)
     res = run_periodic("analytic", robot, gait, method=method)

@@ -19,8 +19,8 @@ from analytic.poincare import (
     poincare_map,
     state_from_section,
 )
-from analytic.sweep import frange
-from snake_mj.plotting import plot_floquet
+from snake_mj.report.plotting import plot_floquet
+from snake_mj.studies.sweep import frange
 
 ROBOT = RobotParams()
 

@@ -1,4 +1,4 @@
-"""Offscreen rendering (snake_mj/render.py): backend selection, slip-arrow logic, MP4 output."""
+"""Offscreen rendering (snake_mj/render/): backend selection, slip-arrow logic, MP4 output."""
 
 from __future__ import annotations
 
@@ -13,8 +13,9 @@ import pytest
 from analytic import RobotParams, preset_gait
 from analytic.kinematics import lateral_directions, wheel_positions
 from analytic.trajectory import Trajectory
-from snake_mj import render
-from snake_mj.render import RenderBackendError, choose_gl_backend, frame_times, sample_trajectory, slip_arrows
+from snake_mj.render import gl, scene, video
+from snake_mj.render.gl import RenderBackendError, choose_gl_backend
+from snake_mj.render.scene import frame_times, sample_trajectory, slip_arrows
 
 
 @pytest.fixture
@@ -91,7 +92,7 @@ def test_no_backend_is_a_clear_error(monkeypatch):
 
 def test_real_probe_reports_failure():
     """The subprocess probe returns (False, reason) for a backend mujoco rejects, without raising."""
-    ok, why = render.probe_gl_backend("nonsense")
+    ok, why = gl.probe_gl_backend("nonsense")
     assert not ok and "MUJOCO_GL" in why
 
 
@@ -134,7 +135,7 @@ def test_render_video_mp4_frames_and_size(tmp_path, robot, gl_backend):
     """One period at omega = 10 written as MP4 at 160x120, 20 fps: frame count, size and content read back."""
     gait = preset_gait("shifted-circle", 10.0)
     out = tmp_path / "snake.mp4"
-    info = render.render_video(robot, gait, 1, out, mode="mujoco", fps=20, width=160, height=120)
+    info = video.render_video(robot, gait, 1, out, mode="mujoco", fps=20, width=160, height=120)
     expected = math.floor(gait.period * 20 + 1e-9) + 1
     assert info["frames"] == expected == 13
     assert (info["width"], info["height"], info["backend"]) == (160, 120, gl_backend)
@@ -152,19 +153,19 @@ def test_slip_arrow_drawn_only_while_slipping(robot, gl_backend):
     traj = simulate(robot, gait, 0.0, 0.1 * gait.period, initial_state(robot, gait)).trajectory
     assert traj.slipping[:, 0].all()
     kw = dict(fps=10, width=320, height=240, t0=0.05, t1=0.05)
-    (slipping,) = list(render.render_frames(robot, [("analytic", traj)], **kw))
+    (slipping,) = list(scene.render_frames(robot, [("analytic", traj)], **kw))
     traj.slipping[:] = False
-    (sticking,) = list(render.render_frames(robot, [("analytic", traj)], **kw))
+    (sticking,) = list(scene.render_frames(robot, [("analytic", traj)], **kw))
     assert slipping.shape == (240, 320, 3)
     assert _red_pixels(slipping) > 20 and _red_pixels(sticking) == 0
 
 
 def test_render_command_side_by_side(tmp_path, capsys, gl_backend):
     """`snake render --engine both` (registered by add_render_command) writes a 2-pane MP4 and prints JSON."""
-    from snake_mj.cli import add_gait_args, add_robot_args
+    from snake_mj.cli.studies import add_render_command
 
     parser = argparse.ArgumentParser()
-    render.add_render_command(parser.add_subparsers(), add_robot_args, add_gait_args)
+    add_render_command(parser.add_subparsers())
     out = tmp_path / "both.mp4"
     args = parser.parse_args(["render", "--engine", "both", "--gait", "shifted-circle", "--omega", "10",
                               "--periods", "0.5", "--out", str(out), "--fps", "20", "--width", "160",
@@ -180,6 +181,6 @@ def test_render_video_rejects_bad_arguments(tmp_path):
     """Unknown modes and odd frame sizes (H.264 yuv420p needs even ones) fail before any work."""
     gait = preset_gait("shifted-circle", 10.0)
     with pytest.raises(ValueError, match="mode"):
-        render.render_video(RobotParams(), gait, 1, tmp_path / "x.mp4", mode="physics")
+        video.render_video(RobotParams(), gait, 1, tmp_path / "x.mp4", mode="physics")
     with pytest.raises(ValueError, match="width"):
-        render.render_video(RobotParams(), gait, 1, tmp_path / "x.mp4", width=161)
+        video.render_video(RobotParams(), gait, 1, tmp_path / "x.mp4", width=161)

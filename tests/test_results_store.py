@@ -12,9 +12,9 @@ import time
 
 import pytest
 
-from analytic.store import FileLock, ResultsFileError, atomic_write_text, clean_stale_temps, load_csv_rows
-from analytic.sweep import COLUMNS, MAX_POINTS, frange, run_sweep, sweep
-from snake_mj.cli import main
+from snake_mj.cli.main import main
+from snake_mj.studies.store import FileLock, ResultsFileError, atomic_write_text, clean_stale_temps, load_csv_rows
+from snake_mj.studies.sweep import COLUMNS, MAX_POINTS, frange, run_sweep, sweep
 
 GRID = [1.0, 2.0, 3.0, 4.0, 5.0]
 
@@ -213,7 +213,7 @@ def test_a_second_writer_waits_then_reuses(tmp_path, capsys):
 
 def test_corrupt_refine_cache_records_are_redone(tmp_path, capsys):
     """compare's JSON-lines cache: junk and cut records are set aside and recomputed, valid ones reused."""
-    from snake_mj.compare import CachedEvaluate
+    from snake_mj.studies.compare import CachedEvaluate
 
     path = tmp_path / "analytic_refine.jsonl"
     ev = CachedEvaluate(Line(), path)
@@ -252,7 +252,7 @@ def test_bad_out_paths_exit_2(tmp_path, capsys, out, says):
 
 def test_jobs_are_capped_at_the_cores(tmp_path, capsys):
     """--jobs 1000 runs on at most the available cores, with a note."""
-    from analytic.executor import available_cores, cap_jobs
+    from snake_mj.studies.executor import available_cores, cap_jobs
 
     assert cap_jobs(1000, 6, quiet=True) == min(6, available_cores())
     assert cap_jobs(1000, 6) and "capped at" in capsys.readouterr().err
@@ -279,13 +279,13 @@ def test_mujoco_frequency_limit_and_no_log_file(tmp_path, monkeypatch, capsys):
 def test_render_frame_limits(tmp_path):
     """Render refuses a frame beyond the offscreen buffer and too many frames before simulating anything."""
     from analytic import RobotParams, preset_gait
-    from snake_mj import render
+    from snake_mj.render import video
 
     g = preset_gait("shifted-circle", 5.0)
     with pytest.raises(ValueError, match="--width: the frame would be 100,000 px"):
-        render.render_video(RobotParams(), g, 1, tmp_path / "v.mp4", width=100_000)
+        video.render_video(RobotParams(), g, 1, tmp_path / "v.mp4", width=100_000)
     with pytest.raises(ValueError, match="2 panes"):
-        render.render_video(RobotParams(), g, 1, tmp_path / "v.mp4", mode="side-by-side", width=5000)
+        video.render_video(RobotParams(), g, 1, tmp_path / "v.mp4", mode="side-by-side", width=5000)
     with pytest.raises(ValueError, match="frames"):
-        render.render_video(RobotParams(), g, 1e6, tmp_path / "v.mp4")
+        video.render_video(RobotParams(), g, 1e6, tmp_path / "v.mp4")
     assert list(tmp_path.iterdir()) == []

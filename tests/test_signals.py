@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from analytic.store import FileLock, load_csv_rows
-from analytic.sweep import COLUMNS
+from snake_mj.studies.store import FileLock, load_csv_rows
+from snake_mj.studies.sweep import COLUMNS
 
 ROOT = Path(__file__).resolve().parent.parent
 ENV = dict(os.environ, PYTHONPATH=str(ROOT))
@@ -21,7 +21,7 @@ LONG = ["--omega-min", "2", "--omega-max", "10", "--omega-step", "0.1", "--metho
 
 
 def start(args: list[str], cwd: Path) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "snake_mj.cli", *args], cwd=cwd, env=ENV, text=True,
+    return subprocess.Popen([sys.executable, "-m", "snake_mj.cli.main", *args], cwd=cwd, env=ENV, text=True,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
 
 
@@ -137,14 +137,14 @@ def test_two_writers_on_one_out_lose_nothing(tmp_path):
 
 def test_interrupted_render_leaves_no_broken_mp4(tmp_path):
     """A render stopped mid-way (SIGINT) exits 130 and leaves neither an unplayable MP4 at --out nor a temp file."""
-    from snake_mj.render import RenderBackendError, choose_gl_backend
+    from snake_mj.render.gl import RenderBackendError, choose_gl_backend
 
     try:
         backend = choose_gl_backend()
     except RenderBackendError as exc:
         pytest.skip(f"no offscreen OpenGL: {exc}")
     out = tmp_path / "v.mp4"
-    p = subprocess.Popen([sys.executable, "-m", "snake_mj.cli", "render", "--engine", "analytic", "--omega", "1",
+    p = subprocess.Popen([sys.executable, "-m", "snake_mj.cli.main", "render", "--engine", "analytic", "--omega", "1",
                           "--periods", "3", "--out", str(out)], cwd=tmp_path, env=dict(ENV, MUJOCO_GL=backend),
                          text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
     try:
@@ -159,7 +159,7 @@ def test_interrupted_render_leaves_no_broken_mp4(tmp_path):
 
 WATCHDOG_ONLY = """
 import multiprocessing as mp, os, threading, time
-from analytic.executor import _watch_parent
+from snake_mj.studies.executor import _watch_parent
 
 def child(parent):
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()

@@ -7,8 +7,8 @@ import sys
 
 import pytest
 
-from analytic.sweep import COLUMNS, frange, run_sweep
-from snake_mj.cli import main
+from snake_mj.cli.main import main
+from snake_mj.studies.sweep import COLUMNS, frange, run_sweep
 
 
 class FakeEngine:
@@ -45,7 +45,7 @@ def test_sweep_records_failures_and_resumes(tmp_path):
 
 def test_sweep_in_parallel_matches_serial(tmp_path):
     from analytic import RobotParams, preset_gait
-    from snake_mj.engines import PeriodicPoint
+    from snake_mj.studies.engines import PeriodicPoint
 
     fn = PeriodicPoint("analytic", RobotParams(), preset_gait("shifted-circle", 1.0))
     a = run_sweep(fn, [2.0, 3.0, 4.0], tmp_path / "a.csv", jobs=1, progress=False)
@@ -78,14 +78,14 @@ def test_cli_overrides_and_bad_input(capsys):
 
 def test_cli_entry_point_installed():
     """The `snake` console script exists (pyproject) and runs."""
-    r = subprocess.run([sys.executable, "-m", "snake_mj.cli", "--help"], capture_output=True, text=True)
+    r = subprocess.run([sys.executable, "-m", "snake_mj.cli.main", "--help"], capture_output=True, text=True)
     assert r.returncode == 0 and "periodic" in r.stdout
 
 
 def test_sweep_refuses_a_cache_of_other_settings(tmp_path):
     """A resumed sweep must not mix results of another robot (or gait, engine, method) into its file."""
     from analytic import RobotParams, preset_gait
-    from snake_mj.engines import PeriodicPoint
+    from snake_mj.studies.engines import PeriodicPoint
 
     out = tmp_path / "s.csv"
     g = preset_gait("shifted-circle", 2.0)

@@ -34,7 +34,7 @@ from analytic.metrics import cycle_metrics
 from analytic.robot import Robot, as_chain
 from analytic.trajectory import CycleMetrics, PeriodicResult, Trajectory
 from analytic.validation import require_positive
-from snake_mj.model import ModelOptions, SnakeIndex, build_model, steps_per_period
+from snake_mj.mujoco_engine.model import ModelOptions, SnakeIndex, build_model, steps_per_period
 
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
 #: One period is stepped and recorded in one rollout; ~200 B per recorded step.

@@ -1,7 +1,7 @@
 """The same gaits through both engines -> an agreement table (Section 5 quantities, both engines).
 
-Each engine's sweep is a resumable CSV (analytic.sweep); characteristic frequencies are located on
-each engine by root-finding (analytic.frequencies), with every refinement evaluation cached on
+Each engine's sweep is a resumable CSV (snake_mj.studies.sweep); characteristic frequencies are located on
+each engine by root-finding (snake_mj.studies.frequencies), with every refinement evaluation cached on
 disk too, so re-running with the same arguments reuses all finished work.
 """
 
@@ -14,12 +14,19 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from analytic.frequencies import FREQUENCY_KEYS, characteristic_frequencies
 from analytic.gaits import preset_gait
 from analytic.robot import RobotParams
-from analytic.store import FileLock, Loaded, atomic_write_text, check_identity, check_output_dir, report_rejected
-from analytic.sweep import frange, identity_of, run_sweep
-from snake_mj.engines import PeriodicPoint
+from snake_mj.studies.engines import PeriodicPoint
+from snake_mj.studies.frequencies import FREQUENCY_KEYS, characteristic_frequencies
+from snake_mj.studies.store import (
+    FileLock,
+    Loaded,
+    atomic_write_text,
+    check_identity,
+    check_output_dir,
+    report_rejected,
+)
+from snake_mj.studies.sweep import frange, identity_of, run_sweep
 
 ENGINE_PAIR = ("analytic", "mujoco")
 COMPARED = ("delta_d_over_l", "delta_theta", "d_p_over_l")

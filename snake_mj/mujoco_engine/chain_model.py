@@ -113,7 +113,7 @@ def chain_spec(spec: mujoco.MjSpec, n_links: int) -> mujoco.MjSpec:
 
     The structure of every added link copies link1/wheel1 of the file (same classes, element order
     and inertial template as link0/wheel0); values (positions, masses, gains, friction) are left to
-    snake_mj.model.apply_robot. Elements come in the file's order, so N = 3 reproduces it exactly.
+    snake_mj.mujoco_engine.model.apply_robot. Elements come in the file's order, so N = 3 reproduces it exactly.
     """
     layout = chain_layout(n_links)
     tmpl = {

@@ -2,7 +2,7 @@
 
 The XML is the one source of truth for the model's structure and for the paper's default robot.
 N = 3 compiles the file itself; other N rebuild its structure for N links through ``mujoco.MjSpec``
-(snake_mj.chain_model). :func:`build_model` then writes the robot's values (half-lengths, masses,
+(snake_mj.mujoco_engine.chain_model). :func:`build_model` then writes the robot's values (half-lengths, masses,
 inertias, wheel axles, mu_i, g of Sections 2-4) and compiles. :class:`SnakeIndex` gives named
 addresses into qpos/qvel/ctrl/sensordata so the simulator never hard-codes raw indices.
 """
@@ -18,7 +18,7 @@ import numpy as np
 
 from analytic.robot import Robot, RobotParams, as_chain
 from analytic.validation import require_positive
-from snake_mj.chain_model import (
+from snake_mj.mujoco_engine.chain_model import (
     joint_distal_links,
     lift_joints,
     link_names,
@@ -45,7 +45,7 @@ _no_log_file()
 
 def _model_path() -> Path:
     """models/snake.xml of the repository (editable install), else the copy installed with the package."""
-    repo = Path(__file__).resolve().parent.parent / "models" / "snake.xml"
+    repo = Path(__file__).resolve().parents[2] / "models" / "snake.xml"
     if repo.is_file():
         return repo
     from importlib.resources import files
@@ -56,7 +56,7 @@ def _model_path() -> Path:
 #: models/snake.xml, the one MJCF of the robot.
 MODEL_PATH = _model_path()
 
-#: The three-link names (models/snake.xml); chains: snake_mj.chain_model.q_joints(n) etc.
+#: The three-link names (models/snake.xml); chains: snake_mj.mujoco_engine.chain_model.q_joints(n) etc.
 #: Joints whose qpos are the paper's q = (x, y, theta, phi1, phi2), in that order (Section 2).
 Q_JOINTS = q_joints(3)
 #: The vertical slides (one per link) and wheel axles: MuJoCo-only degrees of freedom.
@@ -107,7 +107,7 @@ class ModelOptions:
 
 def load_spec(path: str | Path = MODEL_PATH, n_links: int = 3, rebuild: bool | None = None) -> mujoco.MjSpec:
     """The MJCF of the paper's robot as an editable MjSpec, with the structure of ``n_links`` links
-    (rebuild: see snake_mj.chain_model.load_chain_spec)."""
+    (rebuild: see snake_mj.mujoco_engine.chain_model.load_chain_spec)."""
     return load_chain_spec(path, n_links, rebuild)
 
 
@@ -136,7 +136,7 @@ _J_REF = float(joint_inertias(RobotParams())[0])
 def apply_robot(spec: mujoco.MjSpec, robot: Robot, options: ModelOptions | None = None) -> None:
     """Write a robot (and ModelOptions) into a spec of the same number of links, in place.
 
-    Geometry (Eq. 1, analytic.robot.link_geometry): see snake_mj.chain_model.place_links. Mass: each
+    Geometry (Eq. 1, analytic.robot.link_geometry): see snake_mj.mujoco_engine.chain_model.place_links. Mass: each
     link + its wheel weighs m_i with its centre of mass at the link's centre and I_i about the vertical
     there (uniform rods m_i L_i^2/3 unless given, Section 3), also when the wheel is offset by ``axle``.
     The wheels keep the XML's share of the link mass and their radius. Servo gains: kp, kv (given for

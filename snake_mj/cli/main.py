@@ -1,4 +1,5 @@
-"""The `snake` command (DESIGN.md contract): periodic, sweep, compare, render, report, reproduce."""
+"""The `snake` command (contract: docs/design.md): periodic, sweep, optimize; studies.py adds compare, report,
+reproduce and render."""
 
 from __future__ import annotations
 
@@ -7,34 +8,18 @@ import json
 import signal
 import sys
 
-from analytic.gaits import PRESETS, Gait, preset_gait
-from analytic.robot import RobotParams
-from snake_mj.engines import ENGINES, METHODS, PeriodicPoint, run_periodic, warm_kernel
-
-
-def add_robot_args(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("robot (SI units; defaults: the paper's robot)")
-    for name, default in (("h", 0.1), ("l", 0.1), ("m0", 0.17), ("m1", 0.17), ("m2", 0.17), ("g", 9.81)):
-        g.add_argument(f"--{name}", type=float, default=default)
-    g.add_argument("--mu", type=float, default=0.2, help="friction coefficient of all three wheels")
-    for i in range(3):
-        g.add_argument(f"--mu{i}", type=float, default=None, help=f"friction coefficient of wheel {i}")
-
-
-def add_gait_args(p: argparse.ArgumentParser, omega: bool = True) -> None:
-    g = p.add_argument_group("gait (Eq. 9; radians, rad/s)")
-    g.add_argument("--gait", default="shifted-circle", choices=PRESETS)
-    for name in ("alpha1", "alpha2", "beta1", "beta2"):
-        g.add_argument(f"--{name}", type=float, default=None, help="overrides the preset")
-    g.add_argument("--beta", type=float, default=None, help="amplitude of the amplitude-* presets")
-    if omega:
-        g.add_argument("--omega", type=float, required=True)
-
-
-def add_method_arg(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--method", choices=METHODS, default="fixed-point",
-                   help="analytic engine: Newton on the Poincare map with Floquet multipliers (default), or "
-                        "the transient method (period after period; the checked reference)")
+from snake_mj.cli import studies
+from snake_mj.cli.args import (
+    ENGINES,
+    EXIT_BAD_INPUT,
+    EXIT_SIMULATION_FAILED,
+    add_gait_args,
+    add_method_arg,
+    add_robot_args,
+    gait_from_args,
+    robot_from_args,
+)
+from snake_mj.studies.engines import PeriodicPoint, run_periodic, warm_kernel
 
 
 def cmd_optimize(a: argparse.Namespace) -> int:
@@ -48,21 +33,6 @@ def cmd_optimize(a: argparse.Namespace) -> int:
     print(json.dumps(res if a.json else {k: res[k] for k in ("objective", "omega", "value", "at_boundary",
                                                              "bracket", "evaluations")}, indent=None if a.json else 1))
     return 0
-
-
-def robot_from_args(a: argparse.Namespace) -> RobotParams:
-    mus = [a.mu if getattr(a, f"mu{i}") is None else getattr(a, f"mu{i}") for i in range(3)]
-    return RobotParams(h=a.h, l=a.l, m0=a.m0, m1=a.m1, m2=a.m2, mu0=mus[0], mu1=mus[1], mu2=mus[2], g=a.g)
-
-
-def gait_from_args(a: argparse.Namespace, omega: float) -> Gait:
-    base = preset_gait(a.gait, omega, beta=a.beta)
-    over = {k: getattr(a, k) for k in ("alpha1", "alpha2", "beta1", "beta2") if getattr(a, k) is not None}
-    if not over:
-        return base
-    vals = dict(alpha1=base.alpha1, alpha2=base.alpha2, beta1=base.beta1, beta2=base.beta2)
-    vals.update(over)
-    return Gait(omega=omega, name="custom", **vals)
 
 
 def cmd_periodic(a: argparse.Namespace) -> int:
@@ -83,15 +53,15 @@ def cmd_periodic(a: argparse.Namespace) -> int:
 
 
 def cmd_sweep(a: argparse.Namespace) -> int:
-    from analytic.store import check_output_file
-    from analytic.sweep import frange, sweep
+    from snake_mj.studies.store import check_output_file
+    from snake_mj.studies.sweep import frange, sweep
 
     out = check_output_file(a.out)
     robot = robot_from_args(a)
     gait = gait_from_args(a, a.omega_min)
     omegas = frange(a.omega_min, a.omega_max, a.omega_step)
     if a.engine == "mujoco":
-        from snake_mj.sim import check_resolved
+        from snake_mj.mujoco_engine.sim import check_resolved
 
         check_resolved(a.omega_max)
     fn = PeriodicPoint(a.engine, robot, gait, method=a.method)
@@ -140,22 +110,14 @@ def build_parser() -> argparse.ArgumentParser:
     op.add_argument("--json", action="store_true")
     op.set_defaults(fn=cmd_optimize)
 
-    try:
-        from snake_mj import cli_report
-
-        cli_report.add_commands(sub, add_robot_args, add_gait_args)
-    except ImportError as exc:  # pragma: no cover - only while the report layer is absent
-        if "cli_report" not in str(exc):
-            raise
+    studies.add_commands(sub)
     return p
 
 
-#: Exit codes: 2 bad input, 3 ran but did not converge / some points failed, 4 a simulation failed.
-EXIT_BAD_INPUT, EXIT_NOT_CONVERGED, EXIT_SIMULATION_FAILED = 2, 3, 4
 
 
 def main(argv: list[str] | None = None) -> int:
-    from analytic.executor import stop_on_signals
+    from snake_mj.studies.executor import stop_on_signals
 
     try:
         with stop_on_signals():
@@ -172,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
 def _interruption(exc: BaseException | None):
     """The Interrupted behind ``exc``, if any: a signal inside a C extension's import or callback comes back
     wrapped (e.g. as an ImportError caused by it)."""
-    from analytic.executor import Interrupted
+    from snake_mj.studies.executor import Interrupted
 
     seen = set()
     while exc is not None and id(exc) not in seen:

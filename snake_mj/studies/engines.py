@@ -8,8 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from analytic.gaits import Gait
-from analytic.robot import RobotParams
+from analytic.gaits import AnyGait
+from analytic.robot import Robot, robot_identity
 from analytic.trajectory import PeriodicResult
 
 ENGINES = ("analytic", "mujoco")
@@ -18,7 +18,7 @@ ENGINES = ("analytic", "mujoco")
 METHODS = ("fixed-point", "transient")
 
 
-def run_periodic(engine: str, robot: RobotParams, gait: Gait, method: str = "fixed-point", **kw) -> PeriodicResult:
+def run_periodic(engine: str, robot: Robot, gait: AnyGait, method: str = "fixed-point", **kw) -> PeriodicResult:
     """The periodic steady state of ``gait`` on ``robot`` from the named engine.
 
     method (analytic engine only): "fixed-point" - Newton on the hybrid Poincare map, with Floquet
@@ -36,7 +36,7 @@ def run_periodic(engine: str, robot: RobotParams, gait: Gait, method: str = "fix
 
         return periodic_fixed_point(robot, gait, **kw)
     if engine == "mujoco":
-        from snake_mj.sim import periodic
+        from snake_mj.mujoco_engine.sim import periodic
 
         return periodic(robot, gait, **kw)
     raise ValueError(f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
@@ -47,18 +47,18 @@ class PeriodicPoint:
     """Picklable omega -> periodic --json dict, for sweeps and root-finding (``param`` = omega or beta)."""
 
     engine: str
-    robot: RobotParams
-    gait: Gait
+    robot: Robot
+    gait: AnyGait
     param: str = "omega"
     options: tuple = ()
     method: str = "fixed-point"
 
     def identity(self) -> dict:
-        """What a cached result depends on (analytic.sweep refuses to mix settings in one file)."""
-        g = self.gait
-        ident = {"engine": self.engine, "robot": self.robot.__dict__, "param": self.param,
-                 "gait": {"name": g.name, "alpha1": g.alpha1, "alpha2": g.alpha2, "beta1": g.beta1,
-                          "beta2": g.beta2, "omega": g.omega if self.param != "omega" else None},
+        """What a cached result depends on (snake_mj.studies.sweep refuses to mix settings in one file)."""
+        gait = dict(self.gait.identity())
+        if self.param == "omega":
+            gait["omega"] = None
+        ident = {"engine": self.engine, "robot": robot_identity(self.robot), "param": self.param, "gait": gait,
                  "method": self.method if self.engine == "analytic" else None,
                  "options": [list(o) for o in self.options]}
         if self.engine == "mujoco":
@@ -66,7 +66,7 @@ class PeriodicPoint:
 
             import mujoco
 
-            from snake_mj.model import MODEL_PATH
+            from snake_mj.mujoco_engine.model import MODEL_PATH
 
             ident["mujoco"] = mujoco.__version__
             ident["model_sha256"] = hashlib.sha256(MODEL_PATH.read_bytes()).hexdigest()[:16]

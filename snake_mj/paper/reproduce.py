@@ -1,7 +1,7 @@
 """Reproduction of the paper's analytic results: Figs. 2-13 as PNG and a table of every stated number.
 
 Everything is computed by the analytic engine; sweeps are cached as CSV (resumable) in OUT/sweeps.
-Frequencies are located by root-finding on the engine (analytic.frequencies), not read off a grid.
+Frequencies are located by root-finding on the engine (snake_mj.studies.frequencies), not read off a grid.
 """
 
 from __future__ import annotations
@@ -18,14 +18,14 @@ from scipy.optimize import brentq
 
 from analytic import RobotParams, preset_gait
 from analytic.dynamics import no_slip_forces
-from analytic.frequencies import characteristic_frequencies
 from analytic.kinematics import det_wb, kinematic_body_velocity, singular_curves, wheel_positions
 from analytic.periodic import periodic_solution
-from analytic.store import atomic_output
-from analytic.sweep import atomic_write_text, frange, run_sweep
 from analytic.torque_input import paper_appendix_c
-from snake_mj.engines import PeriodicPoint
-from snake_mj.plotting import WHEEL_COLORS, save, subplots
+from snake_mj.report.plotting import WHEEL_COLORS, save, subplots
+from snake_mj.studies.engines import PeriodicPoint
+from snake_mj.studies.frequencies import characteristic_frequencies
+from snake_mj.studies.store import atomic_output
+from snake_mj.studies.sweep import atomic_write_text, frange, run_sweep
 
 AUTO = -1.0  # Row.tol: use last_digit_unit(paper)
 PAPER_G = 10.0  # the gravity the paper's numbers imply (see the table's notes)
@@ -311,7 +311,7 @@ def fig9(out: Path, rows: list[dict], freqs: dict) -> Path:
 
 def fig_floquet(out: Path, sweeps: dict[str, list[dict]]) -> Path:
     """|Floquet multipliers| of the periodic orbits along each frequency sweep (issue 5; no paper figure)."""
-    from snake_mj.plotting import plot_floquet
+    from snake_mj.report.plotting import plot_floquet
 
     fig, axs = subplots(1, len(sweeps), figsize=(6 * len(sweeps), 4))
     for ax, (name, rows) in zip(np.atleast_1d(axs), sweeps.items()):

@@ -1,15 +1,15 @@
-"""Offscreen MP4 video of the three-link snake: MuJoCo physics, analytic playback, or both side by side.
+"""Offscreen frames of the snake: MuJoCo physics, analytic playback, or both side by side, on one scene.
 
 Every pane is a kinematic replay of a Trajectory in models/snake.xml: the joints x, y, theta,
-phi1, phi2 take the sampled q (paper coordinates, Section 2), mj_forward places the bodies, and
+phi_1 .. phi_{N-1} take the sampled q (paper coordinates, Section 2), mj_forward places the bodies, and
 MuJoCo's OpenGL renderer draws them. So the "MuJoCo physics" pane shows a recorded
-snake_mj.sim run and the "analytic" pane the hybrid model's solution (Sections 4-5), on one
+snake_mj.mujoco_engine.sim run and the "analytic" pane the hybrid model's solution (Sections 4-5), on one
 scene, one camera and one clock: the two robots move together or visibly apart.
 
 Overlays:
   - the path of r0 (the middle link's centre) up to the frame time, a dark line on the floor;
   - an arrow at each wheel while it slips (Eq. 18-19), along sign(v_i) u_i (v_i of Eq. 3, u_i of
-    Eq. 2); wheel 0 red, wheel 1 blue, wheel 2 green;
+    Eq. 2); wheel 0 red, wheel 1 blue, wheel 2 green (WHEEL_RGBA for longer chains);
   - a floor grid (0.1 m) and a text box: pane label, time, omega.
 The path, arrows and grid are MuJoCo user geoms in the scene (mjv_initGeom / mjv_connector), not
 image-space drawing: they are projected by the same camera, occluded by the robot where they
@@ -24,42 +24,28 @@ this module picks a backend with :func:`choose_gl_backend` and creates that back
 framebuffer hold two viewports (side-by-side mode) and carry the text overlay.
 """
 
+
 from __future__ import annotations
 
-import argparse
-import json
 import math
-import os
-import subprocess
-import sys
-import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from analytic.gaits import Gait
 from analytic.kinematics import lateral_directions, wheel_positions
-from analytic.robot import RobotParams
-from analytic.store import atomic_output, check_output_file
+from analytic.robot import Robot
 from analytic.trajectory import Trajectory
 from analytic.validation import require_positive
+from snake_mj.render.gl import INSTALL_HINT, RenderBackendError, choose_gl_backend, gl_context_class
 
 MODES = ("mujoco", "analytic", "side-by-side")
-#: Slip-arrow colour of wheel i (RGBA): wheel 0 red, wheel 1 blue, wheel 2 green.
-WHEEL_RGBA = ((0.9, 0.1, 0.1, 1.0), (0.1, 0.3, 0.95, 1.0), (0.1, 0.7, 0.2, 1.0))
+#: Slip-arrow colour of wheel i (RGBA): wheel 0 red, wheel 1 blue, wheel 2 green, then for longer chains
+#: orange, purple, cyan, brown, grey.
+WHEEL_RGBA = ((0.9, 0.1, 0.1, 1.0), (0.1, 0.3, 0.95, 1.0), (0.1, 0.7, 0.2, 1.0), (0.95, 0.55, 0.05, 1.0),
+              (0.55, 0.2, 0.75, 1.0), (0.1, 0.75, 0.8, 1.0), (0.5, 0.3, 0.15, 1.0), (0.35, 0.35, 0.35, 1.0))
+WHEEL_COLOUR_NAMES = ("red", "blue", "green", "orange", "purple", "cyan", "brown", "grey")
 PANE_LABELS = {"mujoco": "MuJoCo physics", "analytic": "analytic (hybrid model)"}
-
-#: Backends tried in order when MUJOCO_GL is not set: GPU/EGL (Mesa llvmpipe without a GPU), then OSMesa.
-PROBE_ORDER = ("egl", "osmesa")
-_KNOWN_GL = ("egl", "osmesa", "glfw", "glx")
-_INSTALL_HINT = ("on Debian/Ubuntu: apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6 "
-                 "(Mesa's EGL and OSMesa software rasterisers), or set MUJOCO_GL to a working backend")
-# A probe renders one tiny frame with mujoco.Renderer in a fresh interpreter: a failed GL init
-# (missing libEGL, no device) can abort or poison the process that tried it.
-_PROBE_CODE = ("import mujoco; m = mujoco.MjModel.from_xml_string('<mujoco/>'); "
-               "r = mujoco.Renderer(m, 16, 16); r.update_scene(mujoco.MjData(m)); r.render(); r.close()")
 
 _TRACE_Z = 0.002       # path and grid height above the floor [m] (no z-fighting with the plane)
 _ARROW_Z = 0.03        # slip arrows float above the links [m]
@@ -68,63 +54,6 @@ _MAX_TRACE = 1500      # path segments per pane at most (decimated beyond)
 _MAX_GRID = 120        # grid lines at most
 _V_EPS = 1e-6          # |v_i| [m/s] below which the slip direction comes from the friction force
 
-
-class RenderBackendError(RuntimeError):
-    """No OpenGL backend could be initialised for offscreen rendering."""
-
-
-# -- backend selection ------------------------------------------------------------------------------
-
-
-def probe_gl_backend(backend: str, timeout: float = 60.0) -> tuple[bool, str]:
-    """Try ``MUJOCO_GL=backend`` in a subprocess; returns (works, why not)."""
-    env = dict(os.environ, MUJOCO_GL=backend, PYOPENGL_PLATFORM=backend)
-    try:
-        res = subprocess.run([sys.executable, "-c", _PROBE_CODE], env=env, capture_output=True,
-                             text=True, timeout=timeout)
-    except (OSError, subprocess.TimeoutExpired) as exc:
-        return False, f"{type(exc).__name__}: {exc}"
-    if res.returncode == 0:
-        return True, ""
-    lines = (res.stderr or res.stdout).strip().splitlines()
-    return False, lines[-1] if lines else f"exit status {res.returncode}"
-
-
-def choose_gl_backend(candidates: Sequence[str] = PROBE_ORDER, probe=probe_gl_backend) -> str:
-    """The OpenGL backend for offscreen frames; sets os.environ["MUJOCO_GL"] to it.
-
-    A MUJOCO_GL set by the user is respected (not probed). Otherwise each candidate is probed in
-    a subprocess, in order (EGL first: hardware where a GPU exposes an EGL device, Mesa llvmpipe
-    otherwise; then OSMesa), and the first that renders is chosen. Once set, the environment
-    variable makes later calls return at once, and child processes inherit the choice.
-    Raises RenderBackendError, naming each backend's failure and the packages to install.
-    """
-    user = os.environ.get("MUJOCO_GL", "").strip().lower()
-    if user:
-        if user not in _KNOWN_GL:
-            raise RenderBackendError(f"MUJOCO_GL={user!r} cannot render offscreen frames; "
-                                     f"use one of {', '.join(_KNOWN_GL)} (or unset it to auto-detect)")
-        return user
-    failures = []
-    for backend in candidates:
-        ok, why = probe(backend)
-        if ok:
-            os.environ["MUJOCO_GL"] = backend
-            return backend
-        failures.append(f"  MUJOCO_GL={backend}: {why}")
-    raise RenderBackendError("no OpenGL backend works for offscreen rendering:\n" + "\n".join(failures)
-                             + f"\n{_INSTALL_HINT}")
-
-
-def _gl_context_class(backend: str):
-    """The GLContext class of a backend (imported only now: each sets PYOPENGL_PLATFORM on import)."""
-    if backend == "egl":
-        from mujoco.egl import GLContext
-    elif backend == "osmesa":
-        from mujoco.osmesa import GLContext
-    else:  # glfw, glx: a hidden GLFW window (needs a display)
-        from mujoco.glfw import GLContext
-    return GLContext
 
 
 # -- pure helpers: time grid, sampling, slip arrows, camera -----------------------------------------
@@ -176,15 +105,15 @@ class SlipArrow:
 
 
 def slip_arrows(q: np.ndarray, slipping: np.ndarray, slip_velocity: np.ndarray, lam: np.ndarray,
-                robot: RobotParams) -> list[SlipArrow]:
+                robot: Robot) -> list[SlipArrow]:
     """Arrows for the wheels that slip at one sample: direction sign(v_i) u_i (Eq. 2-3).
 
     Right at a slip onset v_i is still ~0; kinetic friction then opposes the coming slip, so the
     direction is -sign(lambda_i) u_i. A slipping wheel with neither sign defined gets no arrow.
     """
-    pos, u = wheel_positions(q, robot), lateral_directions(q)
+    pos, u = wheel_positions(q, robot), lateral_directions(q, robot)
     out = []
-    for i in range(3):
+    for i in range(robot.n_links):
         if not slipping[i]:
             continue
         s = np.sign(slip_velocity[i]) if abs(slip_velocity[i]) > _V_EPS else -np.sign(lam[i])
@@ -264,11 +193,11 @@ class OffscreenScene:
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, total)
         model.vis.global_.offheight = max(model.vis.global_.offheight, height)
         try:
-            self.gl = _gl_context_class(backend)(total, height)
+            self.gl = gl_context_class(backend)(total, height)
             self.gl.make_current()
         except Exception as exc:  # any GL failure (missing library, no device) gets one clear message
             raise RenderBackendError(f"MUJOCO_GL={backend}: cannot create an OpenGL context ({exc}); "
-                                     f"{_INSTALL_HINT}") from exc
+                                     f"{INSTALL_HINT}") from exc
         scale = (mujoco.mjtFontScale.mjFONTSCALE_50 if height < 240 else
                  mujoco.mjtFontScale.mjFONTSCALE_100 if height < 600 else mujoco.mjtFontScale.mjFONTSCALE_150)
         try:
@@ -359,7 +288,7 @@ def _grid_lines(lo: np.ndarray, hi: np.ndarray) -> list[np.ndarray]:
 # -- frames and video -------------------------------------------------------------------------------
 
 
-def render_frames(robot: RobotParams, panes: Sequence[tuple[str, Trajectory]], *, fps: float = 30.0,
+def render_frames(robot: Robot, panes: Sequence[tuple[str, Trajectory]], *, fps: float = 30.0,
                   width: int = 640, height: int = 480, t0: float | None = None, t1: float | None = None,
                   camera: str = "fit", backend: str | None = None, shadows: bool = False) -> Iterator[np.ndarray]:
     """Frames (H, W * len(panes), 3) uint8 of one or more trajectories replayed side by side, in real time.
@@ -372,18 +301,18 @@ def render_frames(robot: RobotParams, panes: Sequence[tuple[str, Trajectory]], *
     """
     import mujoco
 
-    from snake_mj.model import build_model
+    from snake_mj.mujoco_engine.model import build_model
 
     if not panes:
         raise ValueError("render_frames needs at least one (label, Trajectory) pane")
-    _check_size(width, height)
+    check_size(width, height)
     start = max(float(tr.t[0]) for _, tr in panes) if t0 is None else float(t0)
     end = min(float(tr.t[-1]) for _, tr in panes) if t1 is None else float(t1)
     times = frame_times(start, end, fps)
     samples = [sample_trajectory(tr, times) for _, tr in panes]
     traces = [_trace_points(tr, start, end, len(times)) for _, tr in panes]
     wheels = np.concatenate([np.concatenate([wheel_positions(q, robot) for q in s.q]) for s in samples])
-    span = 2.0 * (robot.h + robot.l)
+    span = 4.0 / 3.0 * float(np.sum(robot.half_lengths))  # 2/3 of the chain's length: 2 (h + l) for the paper
     r0_avg = np.mean([s.q[:, :2] for s in samples], axis=0)
     period = panes[0][1].period
     follow = _moving_average(r0_avg, round(period * fps)) if camera == "follow" else None
@@ -392,12 +321,14 @@ def render_frames(robot: RobotParams, panes: Sequence[tuple[str, Trajectory]], *
     grid = _grid_lines(wheels.min(axis=0) - pad, wheels.max(axis=0) + pad)
     omega = 2.0 * math.pi / period
     arrow_len = 0.8 * robot.l
+    legend_text = "slip: " + ", ".join(f"wheel {i} {WHEEL_COLOUR_NAMES[i]}" for i in range(robot.n_links))
 
     backend = backend or choose_gl_backend()
     model = build_model(robot)
     floor = model.geom("floor").id
     model.geom_rgba[floor] = (0.55, 0.6, 0.65, 1.0)  # mid-tone floor: light lines and arrows stand out
-    qadr = np.array([model.joint(n).qposadr[0] for n in ("x", "y", "theta", "phi1", "phi2")])
+    joints = ("x", "y", "theta") + tuple(f"phi{j}" for j in range(1, robot.n_links))
+    qadr = np.array([model.joint(n).qposadr[0] for n in joints])
     datas = [mujoco.MjData(model) for _ in panes]
     with OffscreenScene(model, width, height, len(panes), backend, shadows) as scene:
         for f, t in enumerate(times):
@@ -416,7 +347,7 @@ def render_frames(robot: RobotParams, panes: Sequence[tuple[str, Trajectory]], *
                         sc.add_arrow(a.start, a.direction, arrow_len, WHEEL_RGBA[a.wheel])
 
                 text = (f"{label}\nt\nomega", f"\n{t:.2f} s\n{omega:.3g} rad/s")
-                legend = "slip: wheel 0 red, 1 blue, 2 green" if p == 0 else ""
+                legend = legend_text if p == 0 else ""
                 scene.render_pane(p, data, pose, decorate, text, legend)
             yield scene.read()
 
@@ -426,7 +357,7 @@ def render_frames(robot: RobotParams, panes: Sequence[tuple[str, Trajectory]], *
 MAX_FRAME_PX = 8192
 
 
-def _check_size(width: int, height: int, panes: int = 1) -> None:
+def check_size(width: int, height: int, panes: int = 1) -> None:
     # H.264 in yuv420p needs even sizes; refusing odd ones beats ffmpeg silently rescaling.
     for name, v in (("width", width), ("height", height)):
         if not isinstance(v, int) or v < 16 or v % 2:
@@ -436,120 +367,3 @@ def _check_size(width: int, height: int, panes: int = 1) -> None:
             per = f" ({panes} panes of --width {width})" if name == "width" and panes > 1 else ""
             raise ValueError(f"--{name}: the frame would be {v:,} px {name}{per}; the limit is {MAX_FRAME_PX:,} px "
                              "per side (the MuJoCo offscreen buffer and H.264)")
-
-
-def default_trajectory(engine: str, robot: RobotParams, gait: Gait, periods: float) -> Trajectory:
-    """``periods`` periods of ``gait`` from the paper's initial condition (Section 3), by either engine."""
-    if engine == "mujoco":
-        from snake_mj.sim import simulate
-
-        return simulate(robot, gait, periods)
-    if engine == "analytic":
-        from analytic.hybrid import initial_state, simulate
-
-        return simulate(robot, gait, 0.0, periods * gait.period, initial_state(robot, gait)).trajectory
-    raise ValueError(f"unknown engine {engine!r}; choose 'mujoco' or 'analytic'")
-
-
-MAX_FRAMES = 20_000  # ~11 min of video at 30 fps: anything longer is almost surely a typo in omega
-
-
-def render_video(robot: RobotParams, gait: Gait, periods: float, out_path: str | Path, *, mode: str = "mujoco",
-                 fps: float = 30.0, width: int = 640, height: int = 480, mujoco_traj: Trajectory | None = None,
-                 analytic_traj: Trajectory | None = None, camera: str = "fit", shadows: bool = False) -> dict:
-    """Write an H.264 MP4 of ``gait`` on ``robot`` for ``periods`` periods, played in real time.
-
-    mode: "mujoco" (the physics run), "analytic" (the hybrid model replayed kinematically) or
-        "side-by-side" (left MuJoCo, right analytic; the frame is 2 * width wide).
-    width, height: size of one pane [px], even. fps: frames per second of video and of sim time.
-    mujoco_traj, analytic_traj: precomputed runs to show (default: simulated here, from the
-        paper's initial condition at t = 0); frames cover their overlap, at most ``periods`` periods.
-    camera: "fit" or "follow", shadows: shadow maps on (see :func:`render_frames`).
-    Returns {"path", "frames", "width", "height", "fps", "mode", "backend", "t0", "t1", "wall_s"}.
-    """
-    if mode not in MODES:
-        raise ValueError(f"unknown render mode {mode!r}; choose one of {', '.join(MODES)}")
-    if Path(out_path).suffix.lower() != ".mp4":
-        raise ValueError(f"--out must name an .mp4 file, got {str(out_path)!r}")
-    periods = require_positive("periods", periods)
-    fps = require_positive("fps", fps)
-    engines = {"mujoco": ["mujoco"], "analytic": ["analytic"], "side-by-side": ["mujoco", "analytic"]}[mode]
-    _check_size(width, height, len(engines))
-    out_path = check_output_file(out_path)
-    n_frames = periods * gait.period * fps
-    if n_frames > MAX_FRAMES:
-        raise ValueError(f"{periods:g} periods at omega = {gait.omega:g} rad/s and {fps:g} fps is {n_frames:,.0f} "
-                         f"frames (cap {MAX_FRAMES:,}): fewer --periods, a higher --omega or a lower --fps")
-    start = time.perf_counter()
-    given = {"mujoco": mujoco_traj, "analytic": analytic_traj}
-    trajs = [given[e] if given[e] is not None else default_trajectory(e, robot, gait, periods) for e in engines]
-    panes = [(PANE_LABELS[e], tr) for e, tr in zip(engines, trajs)]
-    t0 = max(float(tr.t[0]) for tr in trajs)
-    t1 = min(min(float(tr.t[-1]) for tr in trajs), t0 + periods * gait.period)
-    if t1 < t0:
-        raise ValueError("the trajectories to show do not overlap in time")
-    backend = choose_gl_backend()
-    size = (width * len(panes), height)
-    frames = render_frames(robot, panes, fps=fps, width=width, height=height, t0=t0, t1=t1, camera=camera,
-                           backend=backend, shadows=shadows)
-    with atomic_output(out_path) as tmp:  # a killed render leaves the old file (or none), never a broken MP4
-        n = _encode(frames, tmp, size, fps)
-    return {"path": str(out_path), "frames": n, "width": size[0], "height": size[1], "fps": fps, "mode": mode,
-            "backend": backend, "t0": t0, "t1": t1, "wall_s": time.perf_counter() - start}
-
-
-def _encode(frames: Iterator[np.ndarray], path: Path, size: tuple[int, int], fps: float) -> int:
-    """Write ``frames`` to ``path`` as H.264 MP4 (the format named: the temp name has no .mp4); the count."""
-    import imageio_ffmpeg
-
-    writer = imageio_ffmpeg.write_frames(str(path), size, fps=fps, codec="libx264", pix_fmt_out="yuv420p",
-                                         macro_block_size=2, quality=7,
-                                         output_params=["-movflags", "+faststart", "-f", "mp4"])
-    writer.send(None)  # start ffmpeg
-    n = 0
-    try:
-        for frame in frames:
-            writer.send(frame)
-            n += 1
-    finally:
-        frames.close()
-        writer.close()
-    return n
-
-
-# -- the `snake render` command ---------------------------------------------------------------------
-
-_ENGINE_MODES = {"mujoco": "mujoco", "analytic": "analytic", "both": "side-by-side"}
-
-
-def add_render_command(subparsers, add_robot_args, add_gait_args) -> argparse.ArgumentParser:
-    """Register ``snake render`` on the cli's subparsers (robot/gait options from the cli's helpers)."""
-    p = subparsers.add_parser("render", help="offscreen MP4 of a gait (MuJoCo, analytic, or both side by side)")
-    p.add_argument("--engine", choices=tuple(_ENGINE_MODES), default="mujoco",
-                   help="both = side by side: left MuJoCo physics, right analytic playback")
-    add_gait_args(p)
-    add_robot_args(p)
-    p.add_argument("--periods", type=float, default=3.0, help="gait periods to show (from t = 0)")
-    p.add_argument("--out", required=True, help="output file, .mp4")
-    p.add_argument("--fps", type=float, default=30.0)
-    p.add_argument("--width", type=int, default=640, help="width of one pane [px], even")
-    p.add_argument("--height", type=int, default=480, help="height [px], even")
-    p.add_argument("--camera", choices=("fit", "follow"), default="fit")
-    p.add_argument("--shadows", action="store_true", help="draw shadows (about 5x slower without a GPU)")
-    p.set_defaults(fn=cmd_render)
-    return p
-
-
-def cmd_render(a: argparse.Namespace) -> int:
-    """Handler of ``snake render``: writes the MP4 and prints the result as one JSON object."""
-    from snake_mj.cli import gait_from_args, robot_from_args
-
-    try:
-        info = render_video(robot_from_args(a), gait_from_args(a, a.omega), a.periods, a.out,
-                            mode=_ENGINE_MODES[a.engine], fps=a.fps, width=a.width, height=a.height,
-                            camera=a.camera, shadows=a.shadows)
-    except RenderBackendError as exc:
-        print(f"snake render: {exc}", file=sys.stderr)
-        return 4
-    print(json.dumps(info))
-    return 0

@@ -10,8 +10,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from analytic.executor import Interrupted, PointPool, cap_jobs, safe_call
-from analytic.store import (
+from snake_mj.studies.executor import Interrupted, PointPool, cap_jobs, safe_call
+from snake_mj.studies.store import (
     FileLock,
     atomic_write_text,
     check_identity,
@@ -76,7 +76,7 @@ def slip_columns(row: dict) -> list[str]:
 
 
 def read_rows(path: Path, key: str = "omega", columns: Sequence[str] | None = None) -> dict[float, dict]:
-    """The valid rows of a sweep file, keyed by their parameter value (rounded to 1e-9); see analytic.store."""
+    """The valid rows of a sweep file, keyed by their parameter value (rounded to 1e-9); see snake_mj.studies.store."""
     return load_csv_rows(Path(path), columns or (key,) + COLUMNS[1:], key).rows
 
 

@@ -17,12 +17,12 @@ from pathlib import Path
 
 import numpy as np
 
-from analytic.frequencies import FREQUENCY_KEYS
+from snake_mj.studies.frequencies import FREQUENCY_KEYS
 from analytic.robot import RobotParams
-from analytic.sweep import atomic_write_text
-from snake_mj.compare import compare, row_to_result
-from snake_mj.document import Document
-from snake_mj.plotting import WHEEL_COLORS, save, subplots
+from snake_mj.studies.sweep import atomic_write_text
+from snake_mj.studies.compare import compare, row_to_result
+from snake_mj.report.document import Document
+from snake_mj.report.plotting import WHEEL_COLORS, save, subplots
 
 SWEEP_GAITS = ("shifted-circle", "ellipse", "amplitude-shifted-circle", "amplitude-ellipse")
 VIDEOS = (("shifted-circle", 2.0, 1), ("shifted-circle", 3.6, 2), ("shifted-circle", 10.0, 3), ("ellipse", 4.8, 2))
@@ -202,7 +202,7 @@ def disagreement_section(doc: Document, cmps: dict[str, dict],
 def creep_evidence(robot: RobotParams) -> list[str]:
     """Measured soft-contact creep of MuJoCo's sticking wheels: what the physics model cannot avoid."""
     from analytic.gaits import preset_gait
-    from snake_mj.engines import run_periodic
+    from snake_mj.studies.engines import run_periodic
 
     out = []
     for gait, w in (("shifted-circle", 2.0), ("shifted-circle", 10.0), ("ellipse", 4.8)):
@@ -224,7 +224,7 @@ def make_videos(out: Path, robot: RobotParams) -> tuple[list[tuple[Path, str]], 
     """Side-by-side videos (MuJoCo left, analytic playback right); failures are reported, not hidden."""
     made, problems = [], []
     try:
-        from snake_mj.render import render_video
+        from snake_mj.render.video import render_video
     except Exception as exc:  # rendering needs GL: say why it is missing
         return [], [f"videos skipped: {type(exc).__name__}: {exc}"]
     from analytic.gaits import preset_gait
@@ -245,7 +245,7 @@ def make_videos(out: Path, robot: RobotParams) -> tuple[list[tuple[Path, str]], 
 def build_report(out: Path, *, full: bool = False, jobs: int = 2, videos: bool = True,
                  robot: RobotParams | None = None) -> dict:
     """Run everything the report needs (reusing finished work in ``out``) and write report.md + index.html."""
-    from snake_mj.reproduce import reproduce
+    from snake_mj.paper.reproduce import reproduce
 
     t0 = time.perf_counter()
     out = Path(out)

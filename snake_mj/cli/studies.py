@@ -7,12 +7,13 @@ import json
 import sys
 from pathlib import Path
 
+from snake_mj.cli.args import add_gait_args, add_robot_args, gait_from_args, robot_from_args
+
 
 def cmd_compare(a: argparse.Namespace) -> int:
-    from analytic.store import check_output_dir
-    from analytic.sweep import frange
-    from snake_mj.cli import robot_from_args
-    from snake_mj.compare import PLANS, compare
+    from snake_mj.studies.compare import PLANS, compare
+    from snake_mj.studies.store import check_output_dir
+    from snake_mj.studies.sweep import frange
 
     check_output_dir(a.out)
     values = None
@@ -30,9 +31,8 @@ def cmd_compare(a: argparse.Namespace) -> int:
 
 
 def cmd_report(a: argparse.Namespace) -> int:
-    from analytic.store import check_output_dir
-    from snake_mj.cli import robot_from_args
-    from snake_mj.report import build_report
+    from snake_mj.report.build import build_report
+    from snake_mj.studies.store import check_output_dir
 
     check_output_dir(a.out)
     s = build_report(Path(a.out), full=a.full, jobs=a.jobs, videos=not a.no_videos, robot=robot_from_args(a))
@@ -46,9 +46,9 @@ def cmd_report(a: argparse.Namespace) -> int:
 
 
 def cmd_reproduce(a: argparse.Namespace) -> int:
-    from analytic.store import check_output_dir
-    from analytic.sweep import frange
-    from snake_mj.reproduce import reproduce
+    from snake_mj.paper.reproduce import reproduce
+    from snake_mj.studies.store import check_output_dir
+    from snake_mj.studies.sweep import frange
 
     check_output_dir(a.out)
     frange(2.0, 10.0, a.step, "--step")  # the grid limit, before anything is written
@@ -58,7 +58,8 @@ def cmd_reproduce(a: argparse.Namespace) -> int:
     return 3 if t["failed_points"] else 0
 
 
-def add_commands(sub, add_robot_args, add_gait_args) -> None:
+def add_commands(sub) -> None:
+    """Register compare, report, reproduce and render on the `snake` subparsers."""
     c = sub.add_parser("compare", help="both engines on one gait's sweep -> DIR/agreement.json")
     c.add_argument("--gait", required=True, choices=["shifted-circle", "ellipse", "circle",
                                                      "amplitude-shifted-circle", "amplitude-ellipse"])
@@ -85,9 +86,43 @@ def add_commands(sub, add_robot_args, add_gait_args) -> None:
     p.add_argument("--step", type=float, default=0.1)
     p.set_defaults(fn=cmd_reproduce)
 
+    add_render_command(sub)
+
+
+# -- the `snake render` command ---------------------------------------------------------------------
+
+_ENGINE_MODES = {"mujoco": "mujoco", "analytic": "analytic", "both": "side-by-side"}
+
+
+def add_render_command(subparsers) -> argparse.ArgumentParser:
+    """Register ``snake render`` on the `snake` subparsers."""
+    p = subparsers.add_parser("render", help="offscreen MP4 of a gait (MuJoCo, analytic, or both side by side)")
+    p.add_argument("--engine", choices=tuple(_ENGINE_MODES), default="mujoco",
+                   help="both = side by side: left MuJoCo physics, right analytic playback")
+    add_gait_args(p)
+    add_robot_args(p)
+    p.add_argument("--periods", type=float, default=3.0, help="gait periods to show (from t = 0)")
+    p.add_argument("--out", required=True, help="output file, .mp4")
+    p.add_argument("--fps", type=float, default=30.0)
+    p.add_argument("--width", type=int, default=640, help="width of one pane [px], even")
+    p.add_argument("--height", type=int, default=480, help="height [px], even")
+    p.add_argument("--camera", choices=("fit", "follow"), default="fit")
+    p.add_argument("--shadows", action="store_true", help="draw shadows (about 5x slower without a GPU)")
+    p.set_defaults(fn=cmd_render)
+    return p
+
+
+def cmd_render(a: argparse.Namespace) -> int:
+    """Handler of ``snake render``: writes the MP4 and prints the result as one JSON object."""
+    from snake_mj.render.gl import RenderBackendError
+    from snake_mj.render.video import render_video
+
     try:
-        from snake_mj.render import add_render_command
-    except ImportError:
-        pass
-    else:
-        add_render_command(sub, add_robot_args, add_gait_args)
+        info = render_video(robot_from_args(a), gait_from_args(a, a.omega), a.periods, a.out,
+                            mode=_ENGINE_MODES[a.engine], fps=a.fps, width=a.width, height=a.height,
+                            camera=a.camera, shadows=a.shadows)
+    except RenderBackendError as exc:
+        print(f"snake render: {exc}", file=sys.stderr)
+        return 4
+    print(json.dumps(info))
+    return 0

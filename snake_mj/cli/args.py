@@ -1,0 +1,133 @@
+"""Command-line arguments shared by the `snake` commands: robot, chain length, gait, method.
+
+A leaf module (it imports no other command module), so every command builds its parser from here.
+Robots: ``--links N`` (default 3, the paper's robot). For N = 3 the paper's parameters apply
+(--h, --l, --m0..--m2, --mu, --mu0..--mu2); for N != 3 every link takes the paper's side-link
+values (half-length --l, 0.17 kg, mu 0.2) unless set, the body link's half-length --h, and
+--mI / --muI set link I. Gaits: the paper's presets (three links only), ``--gait wave`` (any N),
+or ``--gait-file F`` (a Fourier gait from JSON/TOML; analytic.gaits.gait_from_file).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+from analytic.gaits import PRESETS, AnyGait, Gait, gait_from_file, preset_gait, wave_gait
+from analytic.robot import MAX_LINKS, ChainParams, LinkParams, Robot, RobotParams
+from snake_mj.studies.engines import ENGINES, METHODS
+
+__all__ = ["ENGINES", "METHODS", "GAITS", "add_robot_args", "add_gait_args", "add_method_arg", "robot_from_args",
+           "gait_from_args", "EXIT_BAD_INPUT", "EXIT_NOT_CONVERGED", "EXIT_SIMULATION_FAILED"]
+
+#: --gait choices: the paper's presets (Eq. 9, three links) and the travelling wave (any N).
+GAITS = PRESETS + ("wave",)
+#: Defaults of the wave gait: amplitude and phase lag between neighbouring joints [rad].
+WAVE_BETA, WAVE_LAG = 0.3 * math.pi, 0.5 * math.pi
+#: Exit codes: 2 bad input, 3 ran but did not converge / some points failed, 4 a simulation failed.
+EXIT_BAD_INPUT, EXIT_NOT_CONVERGED, EXIT_SIMULATION_FAILED = 2, 3, 4
+
+
+def add_robot_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("robot (SI units; defaults: the paper's robot, and its side link for longer chains)")
+    g.add_argument("--links", type=int, default=3, help=f"number of links N, 2 .. {MAX_LINKS} (3: the paper's robot)")
+    g.add_argument("--h", type=float, default=0.1, help="half-length of the body link (link 0) [m]")
+    g.add_argument("--l", type=float, default=0.1, help="half-length of every other link [m]")
+    g.add_argument("--g", type=float, default=9.81)
+    g.add_argument("--mu", type=float, default=0.2, help="friction coefficient of every wheel")
+    for i in range(MAX_LINKS):
+        g.add_argument(f"--m{i}", type=float, default=None, help=f"mass of link {i} [kg] (default 0.17)"
+                       if i < 3 else argparse.SUPPRESS)
+        g.add_argument(f"--mu{i}", type=float, default=None, help=f"friction coefficient of wheel {i}"
+                       if i < 3 else argparse.SUPPRESS)
+
+
+def add_gait_args(p: argparse.ArgumentParser, omega: bool = True) -> None:
+    g = p.add_argument_group("gait (radians, rad/s)")
+    g.add_argument("--gait", default="shifted-circle", choices=GAITS,
+                   help="a preset of the paper (Eq. 9, three links) or wave: phi_j = alpha_j + beta sin(omega t - "
+                        "(j - 1) lag), any number of links")
+    g.add_argument("--gait-file", default=None, metavar="F",
+                   help="a Fourier gait from a JSON/TOML file (analytic.gaits.gait_from_file); overrides --gait")
+    for name in ("alpha1", "alpha2", "beta1", "beta2"):
+        g.add_argument(f"--{name}", type=float, default=None,
+                       help="overrides the preset (Eq. 9)" if name != "alpha1" else
+                       "overrides the preset (Eq. 9); the wave gait's offsets are --alpha1 .. --alphaJ")
+    for j in range(3, MAX_LINKS):
+        g.add_argument(f"--alpha{j}", type=float, default=None, help=argparse.SUPPRESS)
+    g.add_argument("--beta", type=float, default=None,
+                   help=f"amplitude of the amplitude-* presets and of the wave gait (default {WAVE_BETA:.4f})")
+    g.add_argument("--lag", type=float, default=None, help="wave gait: phase lag between joints (default pi/2)")
+    if omega:
+        g.add_argument("--omega", type=float, required=True)
+
+
+def add_method_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--method", choices=METHODS, default="fixed-point",
+                   help="analytic engine: Newton on the Poincare map with Floquet multipliers (default), or "
+                        "the transient method (period after period; the checked reference)")
+
+
+def _given(a: argparse.Namespace, prefix: str) -> dict[int, float]:
+    return {i: getattr(a, f"{prefix}{i}") for i in range(MAX_LINKS) if getattr(a, f"{prefix}{i}", None) is not None}
+
+
+def robot_from_args(a: argparse.Namespace) -> Robot:
+    """RobotParams for --links 3 (the paper's robot), ChainParams otherwise; ValueError names a bad option."""
+    n = getattr(a, "links", 3)
+    if isinstance(n, bool) or not isinstance(n, int) or not 2 <= n <= MAX_LINKS:
+        raise ValueError(f"--links must be an integer 2 .. {MAX_LINKS}, got {n!r}")
+    masses, mus = _given(a, "m"), _given(a, "mu")
+    for name, vals in (("m", masses), ("mu", mus)):
+        extra = sorted(i for i in vals if i >= n)
+        if extra:
+            raise ValueError(f"--{name}{extra[0]} names link {extra[0]}, but --links {n} has links 0 .. {n - 1}")
+    m = [masses.get(i, 0.17) for i in range(n)]
+    mu = [mus.get(i, a.mu) for i in range(n)]
+    if n == 3:
+        return RobotParams(h=a.h, l=a.l, m0=m[0], m1=m[1], m2=m[2], mu0=mu[0], mu1=mu[1], mu2=mu[2], g=a.g)
+    return ChainParams(tuple(LinkParams(a.h if i == 0 else a.l, m[i], mu[i]) for i in range(n)), a.g)
+
+
+def gait_from_args(a: argparse.Namespace, omega: float) -> AnyGait:
+    """The gait the options describe, for the chain of --links N; ValueError names a bad option."""
+    n = getattr(a, "links", 3)
+    J = n - 1
+    alphas = _given(a, "alpha")
+    if a.gait_file is not None:
+        _refuse(a, ("beta1", "beta2", "beta", "lag"), "--gait-file")
+        if alphas:
+            raise ValueError("--alpha1 .. do not apply with --gait-file (the offsets are in the file)")
+        gait = gait_from_file(a.gait_file, omega)
+        if gait.n_joints != J:
+            raise ValueError(f"--gait-file {a.gait_file} drives {gait.n_joints} joints, but --links {n} has {J}")
+        return gait
+    if a.gait == "wave":
+        _refuse(a, ("beta1", "beta2"), "--gait wave (its amplitude is --beta)")
+        bad = sorted(j for j in alphas if not 1 <= j <= J)
+        if bad:
+            raise ValueError(f"--alpha{bad[0]}: --links {n} has joints 1 .. {J}")
+        beta = WAVE_BETA if a.beta is None else a.beta
+        lag = WAVE_LAG if a.lag is None else a.lag
+        return wave_gait(J, beta, lag, omega, [alphas.get(j, 0.0) for j in range(1, J + 1)])
+    if n != 3:
+        raise ValueError(f"--gait {a.gait} is a gait of the paper's three-link robot (Eq. 9); with --links {n} "
+                         "use --gait wave or --gait-file")
+    if a.lag is not None:
+        raise ValueError(f"--lag applies to --gait wave, not to --gait {a.gait}")
+    bad = sorted(j for j in alphas if j > 2)
+    if bad:
+        raise ValueError(f"--alpha{bad[0]}: the three-link robot has joints 1 and 2")
+    base = preset_gait(a.gait, omega, beta=a.beta)
+    over = {k: getattr(a, k) for k in ("alpha1", "alpha2", "beta1", "beta2") if getattr(a, k) is not None}
+    if not over:
+        return base
+    vals = dict(alpha1=base.alpha1, alpha2=base.alpha2, beta1=base.beta1, beta2=base.beta2)
+    vals.update(over)
+    return Gait(omega=omega, name="custom", **vals)
+
+
+def _refuse(a: argparse.Namespace, names: tuple[str, ...], where: str) -> None:
+    for name in names:
+        if getattr(a, name, None) is not None:
+            raise ValueError(f"--{name} does not apply with {where}")

@@ -1,0 +1,1 @@
+"""Offscreen rendering: GL backend (gl), scene and frames (scene), MP4 (video). No command-line parsing here."""

@@ -1,0 +1,2 @@
+"""Engine-agnostic studies: one entry per engine, sweeps with their results store and executor,
+the engine comparison and the characteristic frequencies."""
