@@ -248,7 +248,8 @@ def _fixed_point(robot: Robot, gait, tol: float = 1e-8,
     Start: a short transient (``transient_periods`` periods) from the paper's initial condition,
     or from (xi0, mode0). Then:
       * all wheels stick at the section: the state there is forced by the shape (Eq. 6), so the
-        fixed point is exact if one period from it ends all-sticking ("exact-all-stick");
+        fixed point is exact if one period from it ends all-sticking ("exact-all-stick"; in a longer
+        chain three sticking wheels with independent rows pin it the same way: "exact-forced");
       * otherwise Newton on the admissible coordinates z of the section mode, with dP by forward
         differences, halving steps that do not lower the residual ("fixed-point-newton");
       * if Newton fails (the section mode keeps changing, P not smooth, no progress), plain
@@ -282,7 +283,8 @@ def _fixed_point(robot: Robot, gait, tol: float = 1e-8,
         f = P(xi_k, mode, record=True)
         res_k = float(np.max(np.abs(f.xi - xi_k)))
         if f.mode == mode and res_k < tol:  # forced by the shape: exact, but still checked
-            method, fixed, run, residual = "exact-all-stick", xi_k, f.run, res_k
+            exact = "exact-all-stick" if all(c == 0 for c in mode) else "exact-forced"
+            method, fixed, run, residual = exact, xi_k, f.run, res_k
         else:
             xi, mode = f.xi, f.mode
     if fixed is None:

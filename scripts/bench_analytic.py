@@ -6,6 +6,13 @@ Prints both wall times, their ratio and the largest |Delta d/l| difference betwe
 cold cache) before the timed sweeps and its cost printed separately: the worker processes are
 forked after that, as a sweep started from the `snake` command would be.
 
+Then the cost per point of longer chains: a wave-gait sweep (beta 0.5, lag pi/2, omega 3..6) of
+N = 4 and N = 5 uniform chains by the fixed-point method, one process.
+
+The transient method runs the reference driver (scipy's solve_ivp) over the same compiled physics
+(analytic.physics) as the fixed-point method's compiled driver: the ratio measures the drivers and
+the method, not compiled against interpreted physics.
+
     python scripts/bench_analytic.py [--jobs 2] [--step 0.1]
 """
 
@@ -39,6 +46,37 @@ def point(method: str, omega: float) -> dict:
     out["method"] = res.info.get("method")
     out["coulomb"] = coulomb_violation(res.trajectory, robot, omega)
     return out
+
+
+def chain_point(n_links: int, omega: float) -> dict:
+    """A wave-gait point of a uniform chain of ``n_links`` (fixed point)."""
+    import math
+
+    from analytic.gaits import wave_gait
+    from analytic.poincare import periodic_fixed_point
+    from analytic.robot import ChainParams
+
+    res = periodic_fixed_point(ChainParams.uniform(n_links), wave_gait(n_links - 1, 0.5, math.pi / 2, omega))
+    return res.as_json()
+
+
+def chain_costs(step: float) -> None:
+    """Seconds per fixed-point point for N = 4 and 5, one process (failed points counted, not timed apart)."""
+    from analytic.hybrid import HybridSimulationError
+
+    omegas = frange(3.0, 6.0, step * 5)
+    for n in (4, 5):
+        chain_point(n, 4.0)  # compile the specialisations for this chain size first
+        t = time.perf_counter()
+        bad = 0
+        for w in omegas:
+            try:
+                bad += not chain_point(n, w)["converged"]
+            except HybridSimulationError:
+                bad += 1
+        dt = time.perf_counter() - t
+        print(f"N = {n} wave gait, {len(omegas)} points, fixed-point, 1 process: {dt / len(omegas) * 1e3:.1f} ms per "
+              f"point ({bad} failed or not converged)")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -79,6 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     rest = [d for w, d in diffs.items() if w not in big]
     if big:
         print(f"max difference over the other {len(rest)} points: {max(rest):.2e}")
+    chain_costs(a.step)
     ok = diffs[w_max] < 1e-6 and not bad["fixed-point"] and len(diffs) == len(omegas)
     return 0 if ok else 1
 

@@ -49,7 +49,7 @@ def test_gait_derivatives_are_exact():
 
 
 def test_presets():
-    """DESIGN.md presets and Section 5.3's amplitude families."""
+    """docs/design.md presets and Section 5.3's amplitude families."""
     sc = preset_gait("shifted-circle", 1.0)
     assert (sc.alpha1, sc.alpha2, sc.beta1, sc.beta2) == pytest.approx((-0.2 * math.pi, 0.2 * math.pi,
                                                                         0.1 * math.pi, 0.1 * math.pi))

@@ -51,7 +51,7 @@ CONTRACT = {"engine", "omega", "delta_d_over_l", "delta_theta", "slip_percent", 
 
 
 def test_json_keys_are_the_cli_contract():
-    """`snake periodic --json` keys of DESIGN.md, plus which method ran (and, for the fixed-point
+    """`snake periodic --json` keys of docs/design.md, plus which method ran (and, for the fixed-point
     method, the Floquet multipliers and stability of issue 5) - nothing else."""
     assert set(cached_periodic("shifted-circle", 3.6).as_json()) == CONTRACT | {"method"}
     from analytic.poincare import periodic_fixed_point
