@@ -200,6 +200,17 @@ def _crossing(geo, gp, mode, t, y, f, h, i, g0, Gs, Kr, yk, tmp, out, wk, Gr, in
 
 
 @njit
+def _push(rec_t, rec_y, rec_m, n_rec, t, y, mode):
+    """Record one sample at index n_rec; the next index, or -1 when the buffers are full."""
+    if n_rec >= len(rec_t):
+        return -1
+    rec_t[n_rec] = t
+    rec_y[n_rec] = y
+    rec_m[n_rec] = mode
+    return n_rec + 1
+
+
+@njit
 def simulate_kernel(geo, gp, opt, t0, t1, y0, mode0, grid, rec_t, rec_y, rec_m, ev_t, ev_m, ev_bad, h_init, wk):
     """hybrid.simulate on [t0, t1] from (y0, mode0); records into the given buffers if len(grid) > 0.
 
@@ -228,7 +239,7 @@ def simulate_kernel(geo, gp, opt, t0, t1, y0, mode0, grid, rec_t, rec_y, rec_m, 
     mode = np.empty(N, np.int64)
     n_rec, n_ev, zero_len = 0, 0, 0
     max_events = opt[OPT_MAX_EVENTS] * max(1.0, (t1 - t0) / T)
-    cap_rec, cap_ev = len(rec_t), len(ev_t)
+    cap_ev = len(ev_t)
     m, bad = start_mode(geo, gp, opt, t0, y0, mode0, out, wk)
     mode[:] = m
     if not consistent(opt, bad):
@@ -243,12 +254,10 @@ def simulate_kernel(geo, gp, opt, t0, t1, y0, mode0, grid, rec_t, rec_y, rec_m, 
         # ---- one smooth segment in ``mode`` until t1 or the first terminal event
         seg_t0 = t
         if record:
-            if n_rec >= cap_rec:
+            k = _push(rec_t, rec_y, rec_m, n_rec, t, y, mode)
+            if k < 0:
                 return CAPACITY, t, y, mode, n_rec, n_ev, slip, h_abs
-            rec_t[n_rec] = t
-            rec_y[n_rec] = y
-            rec_m[n_rec] = mode
-            n_rec += 1
+            n_rec = k
             while gi < len(grid) and grid[gi] <= t:
                 gi += 1
         rhs(geo, gp, t, y, mode, f, out, wk)
@@ -315,12 +324,10 @@ def simulate_kernel(geo, gp, opt, t0, t1, y0, mode0, grid, rec_t, rec_y, rec_m, 
             if not math.isfinite(y[3] + y[4] + y[5]):
                 return NON_FINITE, t, y, mode, n_rec, n_ev, slip, h_abs
             if record and clipped_to_grid and clipped and t < t1:
-                if n_rec >= cap_rec:
+                k = _push(rec_t, rec_y, rec_m, n_rec, t, y, mode)
+                if k < 0:
                     return CAPACITY, t, y, mode, n_rec, n_ev, slip, h_abs
-                rec_t[n_rec] = t
-                rec_y[n_rec] = y
-                rec_m[n_rec] = mode
-                n_rec += 1
+                n_rec = k
                 gi += 1
             if t >= t1:
                 te = t1
@@ -329,22 +336,13 @@ def simulate_kernel(geo, gp, opt, t0, t1, y0, mode0, grid, rec_t, rec_y, rec_m, 
         for i in range(N):
             if mode[i] != 0:
                 slip[i] += te - seg_t0
-        if not hit:
-            if record:
-                if n_rec >= cap_rec:
-                    return CAPACITY, te, ye, mode, n_rec, n_ev, slip, h_abs
-                rec_t[n_rec] = te
-                rec_y[n_rec] = ye
-                rec_m[n_rec] = mode
-                n_rec += 1
-            return OK, te, ye, mode, n_rec, n_ev, slip, h_abs
-        if record:
-            if n_rec >= cap_rec:
+        if record:  # the end of the run, or the pre-event side of a switch
+            k = _push(rec_t, rec_y, rec_m, n_rec, te, ye, mode)
+            if k < 0:
                 return CAPACITY, te, ye, mode, n_rec, n_ev, slip, h_abs
-            rec_t[n_rec] = te
-            rec_y[n_rec] = ye
-            rec_m[n_rec] = mode
-            n_rec += 1
+            n_rec = k
+        if not hit:
+            return OK, te, ye, mode, n_rec, n_ev, slip, h_abs
         zero_len = zero_len + 1 if te - seg_t0 < opt[OPT_PROGRESS] * T else 0
         if zero_len > opt[OPT_MAX_STALLS] or n_ev > max_events:
             return CHATTERING, te, ye, mode, n_rec, n_ev, slip, h_abs
@@ -363,15 +361,11 @@ def simulate_kernel(geo, gp, opt, t0, t1, y0, mode0, grid, rec_t, rec_y, rec_m, 
         mode[:] = new_mode
         if t >= t1:  # the event fell on the end: nothing left to integrate (as the reference driver)
             if record:
-                if n_rec >= cap_rec:
+                k = _push(rec_t, rec_y, rec_m, n_rec, t1, y, mode)
+                if k < 0:
                     return CAPACITY, t, y, mode, n_rec, n_ev, slip, h_abs
-                rec_t[n_rec] = t1
-                rec_y[n_rec] = y
-                rec_m[n_rec] = mode
-                n_rec += 1
+                n_rec = k
             return OK, t1, y, mode, n_rec, n_ev, slip, h_abs
-
-
 
 
 def simulate_fast(robot, gait, t0: float, t1: float, y0: np.ndarray, mode0: tuple[int, ...] | None = None,

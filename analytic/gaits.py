@@ -257,9 +257,11 @@ def gait_from_file(path: str | Path, omega: float | None = None) -> FourierGait:
         sins.append(s_)
         coss.append(c_)
     K = max(1, max(len(r) for r in sins + coss))
-    pad = [lambda r: list(r) + [0.0] * (K - len(r))][0]
+
+    def padded(rows: list[list[float]]) -> tuple[tuple[float, ...], ...]:
+        return tuple(tuple(r) + (0.0,) * (K - len(r)) for r in rows)
+
     try:
-        return FourierGait(tuple(offs), tuple(map(tuple, map(pad, sins))), tuple(map(tuple, map(pad, coss))),
-                           float(w), name=f"file:{path.name}")
+        return FourierGait(tuple(offs), padded(sins), padded(coss), float(w), name=f"file:{path.name}")
     except ValueError as exc:
         raise ValueError(f"--gait-file {path}: {exc}") from None

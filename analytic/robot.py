@@ -269,12 +269,5 @@ def link_geometry(robot: Robot) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return P, Pw, H
 
 
-def validate_chain_size(n_links: int) -> int:
-    """n_links as int, or ValueError naming --links."""
-    if isinstance(n_links, bool) or not float(n_links).is_integer() or not 2 <= n_links <= MAX_LINKS:
-        raise ValueError(f"--links must be an integer 2 .. {MAX_LINKS}, got {n_links!r}")
-    return int(n_links)
-
-
 __all__ = ["LinkParams", "RobotParams", "ChainParams", "Robot", "as_chain", "link_geometry", "robot_identity",
            "spatial_order", "body_spatial_index", "MAX_LINKS"]
