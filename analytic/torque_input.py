@@ -59,7 +59,8 @@ def paper_appendix_c(robot: RobotParams | None = None, t_end: float = 1.0) -> To
     """Appendix C's run: q_b(0) = 0, phi1(0) = -phi2(0) = pi/4, qdot(0) = 0, tau1 = tau2 = 0.05 N m.
 
     The paper prints 0.05 N.mm; only 0.05 N.m reaches phi1 = phi2 near its t_s = 0.49 s
-    (0.05 N.mm would take ~15.6 s: t scales as tau^-1/2), so N.m is what it simulated.
+    (0.05 N.mm would take sqrt(1000) times as long: from rest t scales exactly as tau^-1/2), so N.m is
+    what it simulated.
     """
     q0 = np.array([0.0, 0.0, 0.0, 0.25 * np.pi, -0.25 * np.pi])
     return simulate_torque_input(robot or RobotParams(), (0.05, 0.05), q0, np.zeros(5), t_end)

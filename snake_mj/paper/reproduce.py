@@ -18,7 +18,13 @@ from scipy.optimize import brentq
 
 from analytic import RobotParams, preset_gait
 from analytic.dynamics import no_slip_forces
-from analytic.kinematics import det_wb, kinematic_body_velocity, singular_curves, wheel_positions
+from analytic.kinematics import (
+    det_wb,
+    kinematic_body_velocity,
+    kinematic_period_motion,
+    singular_curves,
+    wheel_positions,
+)
 from analytic.periodic import periodic_solution
 from analytic.torque_input import paper_appendix_c
 from snake_mj.report.plotting import WHEEL_COLORS, save, subplots
@@ -438,6 +444,11 @@ def _m(robot, gait, omega, beta=None):
     return periodic_solution(robot, preset_gait(gait, omega, beta=beta)).metrics
 
 
+def _off(value: float, printed: float) -> str:
+    """'+5%' style: how far ``value`` lies from the paper's printed number, relative."""
+    return f"{100 * (value / printed - 1):+.0f}%"
+
+
 def paper_rows(robot, robot10, sc_freq, c_rows, e_rows, t_s, amp_c, amp_e) -> list[Row]:
     s10 = math.sqrt(PAPER_G / robot.g)  # frequencies scale with sqrt(g) (tests: test_g_is_a_frequency_scale)
     m36, m36g = _m(robot, "shifted-circle", 3.6), _m(robot10, "shifted-circle", 3.6)
@@ -468,19 +479,21 @@ def paper_rows(robot, robot10, sc_freq, c_rows, e_rows, t_s, amp_c, amp_e) -> li
     phi2c = math.degrees(brentq(lambda p: det_wb(p1, p, rb), math.radians(180), math.radians(200)))
     g10 = "with g = 10 m/s^2"
     cc = circle_crossing_forces(robot)
+    exact = kinematic_period_motion(robot, preset_gait("shifted-circle", 2.0))
+    kin = math.hypot(exact[0], exact[1]) / robot.l
     return [
         Row("Delta d / l, shifted circle, omega = 2 (no slip; Sec. 3)", "0.52", m2.delta_d_over_l,
-            None, AUTO, "exact kinematic value (Eq. 6, independent of omega and g) is 0.5118: the printed 0.52 "
-            "is 1.6% high (rounded up?); the MuJoCo engine gives 0.5118 too"),
+            None, AUTO, f"exact kinematic value (Eq. 6, independent of omega and g) is {kin:.4f}: the printed 0.52 "
+            f"is {100 * (0.52 / kin - 1):.1f}% high (rounded up?); snake compare checks it on the MuJoCo engine"),
         Row("Delta d / l, shifted circle, omega = 3.6", "0.54", m36.delta_d_over_l, m36g.delta_d_over_l, AUTO, ""),
         Row("Delta theta [rad], omega = 3.6", "0.0273", m36.delta_theta, m36g.delta_theta, AUTO,
-            f"+5% off with g = 9.81; {g10} it matches to the printed digit, as at omega = 10: "
-            "the paper evidently used g = 10"),
+            f"{_off(m36.delta_theta, 0.0273)} off with g = 9.81; {g10} it matches to the printed digit, as at "
+            "omega = 10: the paper evidently used g = 10"),
         Row("rho / l = Delta d / Delta theta, omega = 3.6", "19.6", m36.delta_d_over_l / m36.delta_theta,
             m36g.delta_d_over_l / m36g.delta_theta, AUTO, "follows from the two rows above"),
         Row("Delta d / l, shifted circle, omega = 10", "0.37", m10.delta_d_over_l, m10g.delta_d_over_l, AUTO, ""),
         Row("Delta theta [rad], omega = 10", "0.0161", m10.delta_theta, m10g.delta_theta, AUTO,
-            f"-5% off with g = 9.81; {g10} it matches"),
+            f"{_off(m10.delta_theta, 0.0161)} off with g = 9.81; {g10} it matches"),
         Row("Delta d / l, ellipse, omega = 4.8", "4.6", me.delta_d_over_l, meg.delta_d_over_l, AUTO, ""),
         Row("Delta theta [rad], ellipse, omega = 4.8", "0", me.delta_theta, meg.delta_theta, 1e-6,
             "zero by the gait's symmetry about 0, also with slip; tolerance 1e-6 rad (integration error)"),
@@ -492,7 +505,7 @@ def paper_rows(robot, robot10, sc_freq, c_rows, e_rows, t_s, amp_c, amp_e) -> li
             "paper: the reversal lies 'slightly beyond' this point"),
         Row("reversal of net motion, d_p = 0, omega [rad/s] (Fig. 9e)", "≈ 6.6", *fr("reversal"), AUTO,
             "Brent root of d_p(omega). Ours comes *before* wheel 0 slips all period, not after; the paper's "
-            "'≈ 6.6' reads its plotted grid. The MuJoCo engine (snake compare) puts it at 6.466"),
+            "'≈ 6.6' reads its plotted grid. snake compare locates it on the MuJoCo engine too"),
         Row("maximum curvature kappa at omega [rad/s] (Fig. 9d)", "6.28", *fr("max_kappa"), AUTO,
             "bounded Brent maximisation of kappa(omega)"),
         Row("maximum Delta d at omega [rad/s] (Fig. 9b)", "(figure only)", *fr("max_delta_d"), None, ""),
@@ -513,7 +526,10 @@ def paper_rows(robot, robot10, sc_freq, c_rows, e_rows, t_s, amp_c, amp_e) -> li
             + " N: the paper's 'unbounded' forces are its integrator's drift amplified near det W_b = 0",
             verdict="differs"),
         Row("Appendix C: time of reaching phi1 = phi2 [s]", "0.49", t_s, None, AUTO,
-            "needs tau = 0.05 N m; the paper prints 0.05 N.mm, which would take 15.6 s (t ~ tau^-1/2)"),
+            "needs tau = 0.05 N m; the paper prints 0.05 N.mm, which would take "
+            + ("-" if t_s is None else f"{t_s * math.sqrt(1000.0):.1f} s")
+            + " (from rest, t scales exactly as tau^-1/2: M qddot + B(qdot^2) = tau is invariant under "
+            "t -> s t, tau -> tau / s^2)"),
         Row("Fig. 2c: asymmetric singular phi2 [deg] (eta = 1.5, phi1 = 65 deg)", "194.5", phi2c, None, AUTO, ""),
     ]
 
