@@ -1,4 +1,4 @@
-"""The results store (analytic/store.py, analytic/sweep.py) under attack: corrupt, truncated, junk and
+"""The results store (snake_mj/studies/store.py, sweep.py) under attack: corrupt, truncated, junk and
 duplicate rows, broken headers and identity files, permissions, stale temp files, a second writer,
 and the size / path / frequency limits of the command line."""
 
