@@ -26,7 +26,14 @@ def start(args: list[str], cwd: Path) -> subprocess.Popen:
 
 
 def children(pid: int) -> list[int]:
-    return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    """Child processes of ``pid``, started by any of its threads (dask's event-loop thread starts the workers)."""
+    out = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            out += [int(c) for c in (task / "children").read_text().split()]
+        except FileNotFoundError:
+            pass
+    return out
 
 
 def alive(pid: int) -> bool:

@@ -11,19 +11,15 @@ or ``--gait-file F`` (a Fourier gait from JSON/TOML; analytic.gaits.gait_from_fi
 from __future__ import annotations
 
 import argparse
-import math
 
-from analytic.gaits import PRESETS, AnyGait, Gait, gait_from_file, preset_gait, wave_gait
+from analytic.gaits import AnyGait, gait_from_file
 from analytic.robot import MAX_LINKS, ChainParams, LinkParams, Robot, RobotParams
 from snake_mj.studies.engines import ENGINES, METHODS
+from snake_mj.studies.params import GAITS, WAVE_BETA, GaitSpec
 
 __all__ = ["ENGINES", "METHODS", "GAITS", "add_robot_args", "add_gait_args", "add_method_arg", "robot_from_args",
-           "gait_from_args", "EXIT_BAD_INPUT", "EXIT_NOT_CONVERGED", "EXIT_SIMULATION_FAILED"]
+           "gait_from_args", "gait_spec_from_args", "EXIT_BAD_INPUT", "EXIT_NOT_CONVERGED", "EXIT_SIMULATION_FAILED"]
 
-#: --gait choices: the paper's presets (Eq. 9, three links) and the travelling wave (any N).
-GAITS = PRESETS + ("wave",)
-#: Defaults of the wave gait: amplitude and phase lag between neighbouring joints [rad].
-WAVE_BETA, WAVE_LAG = 0.3 * math.pi, 0.5 * math.pi
 #: Exit codes: 2 bad input, 3 ran but did not converge / some points failed, 4 a simulation failed.
 EXIT_BAD_INPUT, EXIT_NOT_CONVERGED, EXIT_SIMULATION_FAILED = 2, 3, 4
 
@@ -89,45 +85,19 @@ def robot_from_args(a: argparse.Namespace) -> Robot:
     return ChainParams(tuple(LinkParams(a.h if i == 0 else a.l, m[i], mu[i]) for i in range(n)), a.g)
 
 
+def gait_spec_from_args(a: argparse.Namespace) -> GaitSpec:
+    """The gait the options describe, before a frequency is given (snake_mj.studies.params.GaitSpec)."""
+    alphas = tuple(sorted(_given(a, "alpha").items()))
+    common = dict(n_links=getattr(a, "links", 3), alphas=alphas, beta1=a.beta1, beta2=a.beta2, beta=a.beta, lag=a.lag)
+    if a.gait_file is not None:
+        return GaitSpec("file", fourier=gait_from_file(a.gait_file, omega=1.0), **common)
+    return GaitSpec(a.gait, **common)
+
+
 def gait_from_args(a: argparse.Namespace, omega: float) -> AnyGait:
     """The gait the options describe, for the chain of --links N; ValueError names a bad option."""
-    n = getattr(a, "links", 3)
-    J = n - 1
-    alphas = _given(a, "alpha")
-    if a.gait_file is not None:
-        _refuse(a, ("beta1", "beta2", "beta", "lag"), "--gait-file")
-        if alphas:
-            raise ValueError("--alpha1 .. do not apply with --gait-file (the offsets are in the file)")
-        gait = gait_from_file(a.gait_file, omega)
-        if gait.n_joints != J:
-            raise ValueError(f"--gait-file {a.gait_file} drives {gait.n_joints} joints, but --links {n} has {J}")
-        return gait
-    if a.gait == "wave":
-        _refuse(a, ("beta1", "beta2"), "--gait wave (its amplitude is --beta)")
-        bad = sorted(j for j in alphas if not 1 <= j <= J)
-        if bad:
-            raise ValueError(f"--alpha{bad[0]}: --links {n} has joints 1 .. {J}")
-        beta = WAVE_BETA if a.beta is None else a.beta
-        lag = WAVE_LAG if a.lag is None else a.lag
-        return wave_gait(J, beta, lag, omega, [alphas.get(j, 0.0) for j in range(1, J + 1)])
-    if n != 3:
-        raise ValueError(f"--gait {a.gait} is a gait of the paper's three-link robot (Eq. 9); with --links {n} "
-                         "use --gait wave or --gait-file")
-    if a.lag is not None:
-        raise ValueError(f"--lag applies to --gait wave, not to --gait {a.gait}")
-    bad = sorted(j for j in alphas if j > 2)
-    if bad:
-        raise ValueError(f"--alpha{bad[0]}: the three-link robot has joints 1 and 2")
-    base = preset_gait(a.gait, omega, beta=a.beta)
-    over = {k: getattr(a, k) for k in ("alpha1", "alpha2", "beta1", "beta2") if getattr(a, k) is not None}
-    if not over:
-        return base
-    vals = dict(alpha1=base.alpha1, alpha2=base.alpha2, beta1=base.beta1, beta2=base.beta2)
-    vals.update(over)
-    return Gait(omega=omega, name="custom", **vals)
-
-
-def _refuse(a: argparse.Namespace, names: tuple[str, ...], where: str) -> None:
-    for name in names:
-        if getattr(a, name, None) is not None:
-            raise ValueError(f"--{name} does not apply with {where}")
+    spec = gait_spec_from_args(a)
+    if spec.kind == "file" and spec.fourier.n_joints != spec.n_links - 1:
+        raise ValueError(f"--gait-file {a.gait_file} drives {spec.fourier.n_joints} joints, but --links "
+                         f"{spec.n_links} has {spec.n_links - 1}")
+    return spec.gait(omega)

@@ -12,14 +12,16 @@ from snake_mj.cli import studies
 from snake_mj.cli.args import (
     ENGINES,
     EXIT_BAD_INPUT,
+    EXIT_NOT_CONVERGED,
     EXIT_SIMULATION_FAILED,
     add_gait_args,
     add_method_arg,
     add_robot_args,
     gait_from_args,
+    gait_spec_from_args,
     robot_from_args,
 )
-from snake_mj.studies.engines import PeriodicPoint, run_periodic, warm_kernel
+from snake_mj.studies.engines import PeriodicPoint, run_periodic
 
 
 def cmd_optimize(a: argparse.Namespace) -> int:
@@ -65,8 +67,6 @@ def cmd_sweep(a: argparse.Namespace) -> int:
 
         check_resolved(a.omega_max)
     fn = PeriodicPoint(a.engine, robot, gait, method=a.method)
-    if a.engine == "analytic" and a.method == "fixed-point" and a.jobs > 1:
-        warm_kernel()  # compile/load once here, not once per worker
     res = sweep(fn, omegas, out, jobs=a.jobs, label=f"{a.engine} {a.gait}")
     bad = [r for r in res.rows if str(r["converged"]).lower() != "true" or r["error"]]
     print(f"wrote {out}: {len(res.rows)} points asked, {res.computed} computed by this run, {res.reused} reused; "
@@ -74,6 +74,36 @@ def cmd_sweep(a: argparse.Namespace) -> int:
     for r in bad:
         print(f"  omega = {r['omega']}: {r['error']}", file=sys.stderr)
     return 0 if not bad else 3
+
+
+def cmd_map(a: argparse.Namespace) -> int:
+    from snake_mj.report.maps import map_figures
+    from snake_mj.studies.executor import available_cores
+    from snake_mj.studies.maps import Axis, MapPoint, run_map
+    from snake_mj.studies.store import check_output_dir
+
+    x, y = Axis.parse(a.x, "--x"), Axis.parse(a.y, "--y")
+    if a.omega is None and "omega" not in (x.name, y.name):
+        raise ValueError("--omega is needed unless omega is one of the map's axes")
+    out = check_output_dir(a.out)
+    if a.engine == "mujoco":
+        from snake_mj.mujoco_engine.sim import check_resolved
+
+        check_resolved(max(ax.stop for ax in (x, y) if ax.name == "omega") if "omega" in (x.name, y.name)
+                       else a.omega)
+    point = MapPoint(a.engine, robot_from_args(a), gait_spec_from_args(a), a.omega or 1.0, x.name, y.name,
+                     method=a.method)
+    jobs = a.jobs if a.jobs is not None else available_cores()
+    res = run_map(point, x, y, out, jobs=jobs, scheduler=a.scheduler)
+    bad = [r for r in res.rows if str(r["converged"]) != "True" or r["error"]]
+    figs = map_figures(res.rows, x.name, y.name, out, title=f"{a.engine}, {a.gait_file or a.gait}, "
+                                                              f"{robot_from_args(a).n_links} links")
+    print(f"wrote {res.path}: {len(res.rows)} points asked, {res.computed} computed by this run, {res.reused} "
+          f"reused; the file holds {res.held} points; {len(bad)} failed or not converged; figures: "
+          f"{', '.join(p.name for p in figs)}", file=sys.stderr)
+    for r in bad[:20]:
+        print(f"  {x.name} = {r[x.name]}, {y.name} = {r[y.name]}: {r['error']}", file=sys.stderr)
+    return 0 if not bad else EXIT_NOT_CONVERGED
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -109,6 +139,21 @@ def build_parser() -> argparse.ArgumentParser:
     op.add_argument("--omega-max", type=float, default=10.0)
     op.add_argument("--json", action="store_true")
     op.set_defaults(fn=cmd_optimize)
+
+    mp = sub.add_parser("map", help="a two-parameter map (x, y) to DIR/map.csv + heat maps, on dask (resumes)")
+    mp.add_argument("--x", required=True, help="NAME=START:STOP:STEP, NAME one of omega, beta, alpha1, alpha2, "
+                                              "beta1, beta2, mu, eta, lag (stop included)")
+    mp.add_argument("--y", required=True, help="the second axis, same form")
+    mp.add_argument("--engine", choices=ENGINES, default="analytic")
+    add_gait_args(mp, omega=False)
+    mp.add_argument("--omega", type=float, default=None, help="the gait frequency where omega is not an axis")
+    add_robot_args(mp)
+    add_method_arg(mp)
+    mp.add_argument("--jobs", type=int, default=None, help="local dask workers (default: one per core)")
+    mp.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="run on this dask scheduler (tcp://host:8786; workers started there with `dask worker`)")
+    mp.add_argument("--out", required=True, help="output directory")
+    mp.set_defaults(fn=cmd_map)
 
     studies.add_commands(sub)
     return p
@@ -147,7 +192,8 @@ def _interruption(exc: BaseException | None):
 
 def _run(argv: list[str] | None) -> int:
     args = build_parser().parse_args(argv)
-    if getattr(args, "jobs", 1) < 1:
+    jobs = getattr(args, "jobs", 1)
+    if jobs is not None and jobs < 1:
         print(f"snake: error: --jobs must be >= 1, got {args.jobs}", file=sys.stderr)
         return EXIT_BAD_INPUT
     try:

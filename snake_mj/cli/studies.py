@@ -10,13 +10,41 @@ from pathlib import Path
 from snake_mj.cli.args import add_gait_args, add_robot_args, gait_from_args, robot_from_args
 
 
+def _chain_plan(a: argparse.Namespace):
+    """The ChainPlan of `snake compare --gait wave`: the chain of --links (robot options as everywhere), the
+    wave's --beta / --lag (defaults: CHAIN_PLANS' for that N, else the wave gait's), the plan's omega grid."""
+    from snake_mj.cli.args import WAVE_BETA, WAVE_LAG
+    from snake_mj.studies.compare import CHAIN_PLANS, ChainPlan
+
+    robot = robot_from_args(a)
+    ref = CHAIN_PLANS.get(robot.n_links, CHAIN_PLANS[4])
+    beta = a.beta if a.beta is not None else (ref.beta if robot.n_links in CHAIN_PLANS else WAVE_BETA)
+    lag = a.lag if a.lag is not None else (ref.lag if robot.n_links in CHAIN_PLANS else WAVE_LAG)
+    return ChainPlan(f"N{robot.n_links}", robot, beta, lag, ref.default, ref.full, ref.tiny, ref.method)
+
+
 def cmd_compare(a: argparse.Namespace) -> int:
-    from snake_mj.studies.compare import PLANS, compare
+    from snake_mj.studies.compare import PLANS, compare, compare_chain
     from snake_mj.studies.store import check_output_dir
     from snake_mj.studies.sweep import frange
 
     check_output_dir(a.out)
     values = None
+    if a.gait == "wave":
+        if a.omega_min is not None or a.omega_max is not None:
+            if a.omega_min is None or a.omega_max is None:
+                raise ValueError("give both --omega-min and --omega-max (or neither, for the default grid)")
+            values = frange(a.omega_min, a.omega_max, a.omega_step)
+        res = compare_chain(_chain_plan(a), Path(a.out), values=values, grid="full" if a.full else "default",
+                            jobs=a.jobs)
+        print(json.dumps(res["summary"], indent=1))
+        print(f"wrote {Path(a.out) / 'agreement.json'}", file=sys.stderr)
+        return 0 if res["summary"]["failed"] == 0 else 3
+    if getattr(a, "links", 3) != 3:
+        raise ValueError(f"--gait {a.gait} is a gait of the paper's three-link robot; with --links {a.links} "
+                         "use --gait wave")
+    if a.beta is not None or a.lag is not None:
+        raise ValueError("--beta / --lag apply to --gait wave (the amplitude sweeps set beta themselves)")
     if PLANS[a.gait].param == "beta" and (a.omega_min is not None or a.omega_max is not None):
         raise ValueError(f"--omega-min/--omega-max do not apply to {a.gait}: it sweeps the amplitude beta "
                          f"at omega = {PLANS[a.gait].omega} (use --full for the dense beta grid)")
@@ -35,7 +63,14 @@ def cmd_report(a: argparse.Namespace) -> int:
     from snake_mj.studies.store import check_output_dir
 
     check_output_dir(a.out)
-    s = build_report(Path(a.out), full=a.full, jobs=a.jobs, videos=not a.no_videos, robot=robot_from_args(a))
+    if a.full and a.grid not in (None, "full"):
+        raise ValueError(f"--full and --grid {a.grid} contradict each other")
+    robot = robot_from_args(a)
+    if robot.n_links != 3:
+        raise ValueError("snake report is about the paper's three-link robot (its 'Longer chains' section covers "
+                         "N = 2, 4, 5): leave --links at 3")
+    s = build_report(Path(a.out), grid=a.grid or ("full" if a.full else "default"), jobs=a.jobs,
+                     videos=not a.no_videos, robot=robot)
     print(f"wrote {Path(a.out) / 'index.html'} and report.md in {s['wall_s']:.0f} s", file=sys.stderr)
     failed = {g: v["failed"] for g, v in s.items() if isinstance(v, dict) and v.get("failed")}
     if failed or s.get("paper_failed_points"):
@@ -62,7 +97,11 @@ def add_commands(sub) -> None:
     """Register compare, report, reproduce and render on the `snake` subparsers."""
     c = sub.add_parser("compare", help="both engines on one gait's sweep -> DIR/agreement.json")
     c.add_argument("--gait", required=True, choices=["shifted-circle", "ellipse", "circle",
-                                                     "amplitude-shifted-circle", "amplitude-ellipse"])
+                                                     "amplitude-shifted-circle", "amplitude-ellipse", "wave"],
+                   help="a preset of the paper (three links), or wave: a chain of --links N on phi_j = beta "
+                        "sin(omega t - (j - 1) lag), omega 3 .. 6 by default")
+    c.add_argument("--beta", type=float, default=None, help="wave gait: amplitude [rad] (default 0.8, 0.5 for N = 5)")
+    c.add_argument("--lag", type=float, default=None, help="wave gait: phase lag between joints (default pi/2)")
     c.add_argument("--omega-min", type=float, default=None)
     c.add_argument("--omega-max", type=float, default=None)
     c.add_argument("--omega-step", type=float, default=0.1)
@@ -74,7 +113,10 @@ def add_commands(sub) -> None:
 
     r = sub.add_parser("report", help="the main job: paper reproduction + model-vs-physics report")
     r.add_argument("--out", default="report")
-    r.add_argument("--full", action="store_true", help="dense grids (slower)")
+    r.add_argument("--full", action="store_true", help="dense grids (slower); same as --grid full")
+    r.add_argument("--grid", choices=("tiny", "default", "full"), default=None,
+                   help="tiny: two points a sweep and one short video, to test the whole build in well under a "
+                        "minute (its numbers are not the report's)")
     r.add_argument("--jobs", type=int, default=2)
     r.add_argument("--no-videos", action="store_true")
     add_robot_args(r)

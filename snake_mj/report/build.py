@@ -2,8 +2,10 @@
 
 Writes DIR/report.md and a self-contained DIR/index.html: the paper-vs-ours table, Figs. 9, 11 and
 12 redrawn with the analytic curves and the MuJoCo points overlaid, the agreement tables and
-characteristic frequencies of both engines, videos, and a section on where the engines disagree,
-written from the measured numbers. All sweeps are resumable caches under DIR.
+characteristic frequencies of both engines, chains of N = 2, 4, 5 links on a wave gait ("Longer
+chains"), videos, and a section on where the engines disagree. Every number in the text comes from
+this run's data. All sweeps are resumable caches under DIR. Grids: "default", "full" (--full) and
+"tiny" (two points a sweep and one short video: a test of the whole build, not a result).
 """
 
 from __future__ import annotations
@@ -17,15 +19,19 @@ from pathlib import Path
 
 import numpy as np
 
-from snake_mj.studies.frequencies import FREQUENCY_KEYS
-from analytic.robot import RobotParams
-from snake_mj.studies.sweep import atomic_write_text
-from snake_mj.studies.compare import compare, row_to_result
+from analytic.robot import ChainParams, RobotParams
 from snake_mj.report.document import Document
 from snake_mj.report.plotting import WHEEL_COLORS, save, subplots
+from snake_mj.studies.compare import CHAIN_PLANS, GRIDS, compare, compare_chain, row_to_result
+from snake_mj.studies.frequencies import FREQUENCY_KEYS
+from snake_mj.studies.sweep import atomic_write_text, run_sweep
 
 SWEEP_GAITS = ("shifted-circle", "ellipse", "amplitude-shifted-circle", "amplitude-ellipse")
 VIDEOS = (("shifted-circle", 2.0, 1), ("shifted-circle", 3.6, 2), ("shifted-circle", 10.0, 3), ("ellipse", 4.8, 2))
+#: The tiny grid's one video: short and small (a test that videos are made and embedded, not a result).
+TINY_VIDEOS = (("shifted-circle", 10.0, 1),)
+#: Step of the paper reproduction's omega sweeps per grid (the tiny grid: 2, 6, 10 rad/s).
+PAPER_STEP = {"tiny": 4.0, "default": 0.1, "full": 0.1}
 
 
 def _dense(paper_dir: Path, gait: str, key: str) -> list[dict]:
@@ -220,7 +226,7 @@ def creep_evidence(robot: RobotParams) -> list[str]:
     return out
 
 
-def make_videos(out: Path, robot: RobotParams) -> tuple[list[tuple[Path, str]], list[str]]:
+def make_videos(out: Path, robot: RobotParams, grid: str = "default") -> tuple[list[tuple[Path, str]], list[str]]:
     """Side-by-side videos (MuJoCo left, analytic playback right); failures are reported, not hidden."""
     made, problems = [], []
     try:
@@ -229,12 +235,14 @@ def make_videos(out: Path, robot: RobotParams) -> tuple[list[tuple[Path, str]], 
         return [], [f"videos skipped: {type(exc).__name__}: {exc}"]
     from analytic.gaits import preset_gait
 
-    for gait, w, periods in VIDEOS:
-        path = out / "videos" / f"{gait}_w{w:g}.mp4"
+    tiny = grid == "tiny"
+    for gait, w, periods in TINY_VIDEOS if tiny else VIDEOS:
+        path = out / "videos" / f"{gait}_w{w:g}{'_tiny' if tiny else ''}.mp4"
         try:
             if not path.exists():
                 path.parent.mkdir(parents=True, exist_ok=True)
-                render_video(robot, preset_gait(gait, w), periods, path, mode="side-by-side", width=480, height=360)
+                render_video(robot, preset_gait(gait, w), periods, path, mode="side-by-side",
+                             width=160 if tiny else 480, height=120 if tiny else 360)
             made.append((path, f"{gait}, omega = {w:g} rad/s, {periods} period(s): MuJoCo (left) and the hybrid "
                                "model played back kinematically (right); arrows mark slipping wheels"))
         except Exception as exc:
@@ -243,46 +251,264 @@ def make_videos(out: Path, robot: RobotParams) -> tuple[list[tuple[Path, str]], 
 
 
 def build_report(out: Path, *, full: bool = False, jobs: int = 2, videos: bool = True,
-                 robot: RobotParams | None = None) -> dict:
-    """Run everything the report needs (reusing finished work in ``out``) and write report.md + index.html."""
+                 robot: RobotParams | None = None, grid: str | None = None) -> dict:
+    """Run everything the report needs (reusing finished work in ``out``) and write report.md + index.html.
+
+    ``grid``: "default", "full" or "tiny" (None: "full" if ``full`` else "default"). The tiny grid runs
+    every stage on two points a sweep with one short video, so a test can build the whole report quickly;
+    its numbers are not the report's. The summary's ``phase_s`` gives each stage's wall time.
+    """
     from snake_mj.paper.reproduce import reproduce
 
+    grid = grid or ("full" if full else "default")
+    if grid not in GRIDS:
+        raise ValueError(f"unknown grid {grid!r}; choose one of {', '.join(GRIDS)}")
     t0 = time.perf_counter()
+    phase: dict[str, float] = {}
+
+    def lap(name: str, t: float) -> float:
+        now = time.perf_counter()
+        phase[name] = round(now - t, 2)
+        return now
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     robot = robot or RobotParams()
-    print("[1/4] paper reproduction (analytic engine)", file=sys.stderr)
-    paper = reproduce(out / "paper", jobs=jobs, robot=robot)
+    print("[1/5] paper reproduction (analytic engine)", file=sys.stderr)
+    paper = reproduce(out / "paper", jobs=jobs, robot=robot, step=PAPER_STEP[grid])
+    t = lap("paper", t0)
     cmps: dict[str, dict] = {}
-    print("[2/4] both engines on the same gaits", file=sys.stderr)
+    print("[2/5] both engines on the same gaits", file=sys.stderr)
     for gait in SWEEP_GAITS:
-        cmps[gait] = compare(gait, out / gait, robot=robot, full=full, jobs=jobs)
-    print("[3/4] figures and videos", file=sys.stderr)
+        cmps[gait] = compare(gait, out / gait, robot=robot, grid=grid, jobs=jobs)
+    t = lap("compare", t)
+    print("[3/5] longer chains: both engines on a wave gait, N = " + ", ".join(map(str, CHAIN_PLANS)),
+          file=sys.stderr)
+    chains = {n: compare_chain(plan, out / "chains" / plan.name, grid=grid, jobs=jobs)
+              for n, plan in CHAIN_PLANS.items()}
+    chain_notes = chain_evidence(out / "chains", chains, grid, jobs)
+    t = lap("chains", t)
+    print("[4/5] figures and videos", file=sys.stderr)
     figs = {}
     for gait, cmp in cmps.items():
         dense = _dense(out / "paper", gait, cmp["param"])
         figs[gait] = overlay_figure(cmp, dense, out / "figures" / f"compare_{gait}.png")
     figs["difference"] = difference_figure(cmps, out / "figures" / "delta_d_difference.png")
-    vids, vid_problems = make_videos(out, robot) if videos else ([], ["videos not requested (--no-videos)"])
-    print("[4/4] writing the report", file=sys.stderr)
+    figs["chains"] = chain_figure(chains, out / "figures" / "chains_delta_d.png")
+    vids, vid_problems = make_videos(out, robot, grid) if videos else ([], ["videos not requested (--no-videos)"])
+    t = lap("figures_videos", t)
+    print("[5/5] writing the report", file=sys.stderr)
     creep = creep_evidence(robot)
     doc = Document("Wheeled three-link snake: hybrid model vs MuJoCo physics")
-    _write_doc(doc, out, paper, cmps, figs, vids, vid_problems, creep, full)
+    _write_doc(doc, out, paper, cmps, figs, vids, vid_problems, creep, grid, robot, chains, chain_notes)
     atomic_write_text(out / "report.md", doc.markdown(out))
     atomic_write_text(out / "index.html", doc.html())
+    lap("write", t)
     summary = {g: c["summary"] for g, c in cmps.items()}
+    summary.update({f"wave {c['chain']}": c["summary"] for c in chains.values()})
     summary["paper_failed_points"] = paper["failed_points"]
+    summary["grid"] = grid
+    summary["phase_s"] = phase
     summary["wall_s"] = time.perf_counter() - t0
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=1, allow_nan=False))
     return summary
 
 
-def _write_doc(doc, out, paper, cmps, figs, vids, vid_problems, creep, full):
+# -- longer chains ----------------------------------------------------------------------------------
+
+
+def chain_figure(chains: dict[int, dict], path: Path) -> Path:
+    """Delta d / l vs omega, both engines, one column per chain; below it MuJoCo - analytic in percent."""
+    fig, axs = subplots(2, len(chains), figsize=(4.6 * len(chains), 6.5), squeeze=False)
+    for k, (n, c) in enumerate(chains.items()):
+        top, bot = axs[0, k], axs[1, k]
+        ok = [p for p in c["points"] if "error" not in p["difference"]]
+        a_pts = [p for p in c["points"] if p["analytic"].get("delta_d_over_l") is not None]
+        m_pts = [p for p in c["points"] if p["mujoco"].get("delta_d_over_l") is not None]
+        top.plot([p["omega"] for p in a_pts], [p["analytic"]["delta_d_over_l"] for p in a_pts], "-", marker=".",
+                 color="k", label="analytic (hybrid model)")
+        top.plot([p["omega"] for p in m_pts], [p["mujoco"]["delta_d_over_l"] for p in m_pts], "o", mfc="none",
+                 color="tab:orange", label="MuJoCo")
+        failed = len(c["points"]) - len(ok)
+        g = c["gait"]
+        title = f"N = {n}: beta = {g['beta']:g}, lag = {g['lag']:.4g}" + (f" ({failed} failed)" if failed else "")
+        top.set(xlabel="omega [rad/s]", ylabel="Delta d / l", title=title)
+        top.legend(fontsize=7)
+        bot.plot([p["omega"] for p in ok], [100 * p["difference"]["delta_d_rel"] for p in ok], "o-", color="tab:blue")
+        bot.axhline(0, color="k", lw=0.5)
+        bot.set(xlabel="omega [rad/s]", ylabel="MuJoCo - analytic, Delta d [%]")
+    fig.suptitle("Longer chains on the wave gait phi_j = beta sin(omega t - (j - 1) lag)")
+    return save(fig, path)
+
+
+def _stick_fractions(robot, gait, more_than: int = 3) -> dict[str, float]:
+    """Percent of the measured period during which more than ``more_than`` wheels stick, per engine."""
+    from snake_mj.studies.engines import run_periodic
+
+    out = {}
+    for eng, method in (("analytic", "transient"), ("mujoco", "fixed-point")):
+        tr = run_periodic(eng, robot, gait, method=method).trajectory
+        dt = np.diff(tr.t)
+        sticking = (~tr.slipping[:-1]).sum(axis=1)
+        out[eng] = 100.0 * float(np.sum(dt[sticking > more_than]) / np.sum(dt))
+    return out
+
+
+def chain_evidence(out: Path, chains: dict[int, dict], grid: str, jobs: int) -> dict:
+    """Measured facts the section's prose rests on: the uniform two-link chain's (non-)motion on the N = 2
+    plan's gait, and for N >= 4 how much of the period more than three wheels stick at once."""
+    from snake_mj.studies.engines import PeriodicPoint
+
+    notes: dict = {}
+    if 2 in CHAIN_PLANS:
+        plan = CHAIN_PLANS[2]
+        uniform = ChainParams.uniform(2)
+        fn = PeriodicPoint("analytic", uniform, plan.gait(plan.grid(grid)[0]), method=plan.method)
+        rows = [row_to_result(r, "omega") for r in
+                run_sweep(fn, plan.grid(grid), out / "N2_uniform" / "analytic.csv", jobs=jobs,
+                          label="analytic wave N2 (uniform)")]
+        good = [r for r in rows if not r["error"]]
+        notes["uniform2"] = {"omegas": [r["omega"] for r in rows], "failed": [r for r in rows if r["error"]],
+                             "delta_d_abs_max": max((abs(r["delta_d_over_l"]) for r in good), default=None),
+                             "delta_theta_abs_max": max((abs(r["delta_theta"]) for r in good), default=None)}
+    notes["stick"] = {}
+    for n in chains:
+        plan = CHAIN_PLANS[n]
+        if n < 4:
+            continue
+        per = []
+        for w in plan.grid("tiny" if grid == "tiny" else "default"):
+            try:
+                per.append({"omega": w, **_stick_fractions(plan.robot, plan.gait(w))})
+            except Exception as exc:  # evidence only: say why it is missing
+                per.append({"omega": w, "error": f"{type(exc).__name__}: {exc}"})
+        notes["stick"][n] = per
+    return notes
+
+
+def _range(vals: list[float], fmt: str = ".4f") -> str:
+    lo, hi = min(vals), max(vals)
+    return f"{lo:{fmt}}" if lo == hi else f"{lo:{fmt}} .. {hi:{fmt}}"
+
+
+def chain_table(chains: dict[int, dict]) -> tuple[list[str], list[list]]:
+    head = ["N", "beta [rad]", "lag [rad]", "omega [rad/s]", "points", "failed", "Delta d/l (analytic)",
+            "max |Delta d| diff [%]", "median |Delta d| diff [%]", "max |Delta theta| diff [rad]",
+            "max slip % diff [points]"]
+    rows = []
+    for n, c in chains.items():
+        s, g = c["summary"], c["gait"]
+        om = [p["omega"] for p in c["points"]]
+        dd = [p["analytic"]["delta_d_over_l"] for p in c["points"] if p["analytic"].get("delta_d_over_l") is not None]
+        rows.append([n, g["beta"], g["lag"], _range(om, "g"), s["points"], s["failed"],
+                     _range(dd) if dd else None, 100 * s["delta_d_rel_max"] if "delta_d_rel_max" in s else None,
+                     100 * s["delta_d_rel_median"] if "delta_d_rel_median" in s else None,
+                     s.get("delta_theta_abs_max"), s.get("slip_percent_abs_max")])
+    return head, rows
+
+
+def chain_section(doc: Document, chains: dict[int, dict], notes: dict, fig: Path,
+                  three_link_slip: float | None = None) -> None:
+    """The 'Longer chains' section: figure, agreement table, prose from the numbers, per-point tables."""
+    doc.heading("Longer chains")
+    doc.para("Chains of N links (link 0 the body link, analytic.robot) on the travelling wave phi_j = beta "
+             "sin(omega t - (j - 1) lag), j = 1 .. N-1, through both engines over an omega sweep. The analytic "
+             "engine uses the method named per chain below; a point that fails in either engine is listed with "
+             "its reason. **Delta d is the primary measure here**, slip time a secondary one (why: below).")
+    doc.image(fig, "Longer chains: Delta d / l of both engines (top) and MuJoCo minus analytic in percent (bottom)")
+    doc.table(*chain_table(chains))
+    bullets = []
+    for n, c in chains.items():
+        s, plan = c["summary"], CHAIN_PLANS[n]
+        good = [p for p in c["points"] if "error" not in p["difference"]]
+        what = (f"**N = {n}** ({plan.why}; analytic method {c['analytic_method']}, {s['points']} omegas "
+                f"{_range([p['omega'] for p in c['points']], 'g')} rad/s)")
+        if not good:
+            bullets.append(what + ": no point could be compared.")
+        else:
+            worst = max(good, key=lambda p: abs(p["difference"]["delta_d_rel"]))
+            slip_worst = max(good, key=lambda p: max(abs(x) for x in p["difference"]["slip_percent"]))
+            sd = slip_worst["difference"]["slip_percent"]
+            wheel = max(range(len(sd)), key=lambda i: abs(sd[i]))
+            th = max(max(abs(p["analytic"]["delta_theta"]), abs(p["mujoco"]["delta_theta"])) for p in good)
+            bullets.append(
+                what + f": Delta d / l is {_range([p['analytic']['delta_d_over_l'] for p in good])} in the hybrid "
+                f"model; MuJoCo differs by median {100 * s['delta_d_rel_median']:.3f}%, at most "
+                f"{100 * s['delta_d_rel_max']:.3f}% (omega = {worst['omega']:g}: analytic "
+                f"{worst['analytic']['delta_d_over_l']:.5f} l, MuJoCo {worst['mujoco']['delta_d_over_l']:.5f} l). "
+                f"|Delta theta| is at most {th:.1e} rad in either engine (zero by the gait's symmetry phi(t + T/2) "
+                f"= -phi(t) on a chain whose wheels lie on its axis). Slip time differs by at most "
+                f"{abs(sd[wheel]):.1f} points (wheel {wheel} at omega = {slip_worst['omega']:g}).")
+        failed = [p for p in c["points"] if "error" in p["difference"]]
+        if failed:
+            bullets.append(f"**N = {n}**: {len(failed)} point(s) failed: " + "; ".join(
+                f"omega = {p['omega']:g}: {p['difference']['error'][:100]}" for p in failed))
+    doc.bullets(bullets)
+    u = notes.get("uniform2")
+    if u:
+        if u["delta_d_abs_max"] is None:
+            doc.para("**N = 2, uniform chain**: the hybrid model failed at every omega: "
+                     + "; ".join(f"{r['omega']:g}: {r['error'][:80]}" for r in u["failed"]))
+        else:
+            doc.para(f"**Why N = 2 uses an uneven chain.** A uniform two-link chain (equal links, wheels at their "
+                     f"centres) on the same gait does not move in the hybrid model: |Delta d| <= "
+                     f"{u['delta_d_abs_max']:.1e} l and |Delta theta| <= {u['delta_theta_abs_max']:.1e} rad at "
+                     f"omega = {', '.join(f'{w:g}' for w in u['omegas'])} rad/s"
+                     + (f" ({len(u['failed'])} point(s) failed)" if u["failed"] else "")
+                     + ". One joint swinging back and forth gives a reciprocal shape change, and one body velocity "
+                     "is free of both wheel constraints; in MuJoCo the chain drifts slowly along that undamped "
+                     "direction and its periodic search does not settle (models/README.md), so there is no orbit "
+                     "to compare. Unequal links and an offset axle break the symmetry.")
+    st = notes.get("stick") or {}
+    parts, worst_frac = [], 0.0
+    for n, per in st.items():
+        ok = [v for v in per if "error" not in v]
+        bad = [v for v in per if "error" in v]
+        if ok:
+            fa, fm = max(ok, key=lambda v: v["analytic"]), max(ok, key=lambda v: v["mujoco"])
+            worst_frac = max(worst_frac, fa["analytic"], fm["mujoco"])
+            parts.append(f"N = {n}, omega = {_range([v['omega'] for v in ok], 'g')}: at most {fa['analytic']:.1f}% "
+                         f"of the period in the hybrid model (omega = {fa['omega']:g}), {fm['mujoco']:.1f}% in "
+                         f"MuJoCo (omega = {fm['omega']:g})")
+        parts += [f"N = {n}, omega = {v['omega']:g}: not measured ({v['error'][:80]})" for v in bad]
+    measured = "; ".join(parts) if parts else "(not measured in this run)"
+    doc.para("**Why slip % is secondary for N >= 4.** (1) Three sticking wheels already fix the body velocity (the "
+             "shape is prescribed). When more than three stick at once, the lateral forces are statically "
+             "indeterminate and each engine picks its own split (the hybrid model a solution of its constraint "
+             "equations, MuJoCo whatever its soft contacts settle to): the motion is the same, but which wheel "
+             "reaches its Coulomb bound first, and so the slip time per wheel, is not (models/README.md has a "
+             "uniform 4-chain with lag 2 pi / 3 where Delta d agrees and slip % does not). (2) MuJoCo counts a "
+             "wheel as slipping by a threshold rule on its friction force, step by step, so a wheel that creeps "
+             "near its bound is counted differently by the two engines; Delta d integrates the motion and has no "
+             "such rule. Measured here, more than three wheels stick together for " + measured + ". "
+             + (("On this gait that is a small part of the period. " if parts and worst_frac < 5.0 else "")
+                + (f"For the three-link robot, where (1) cannot occur, slip time differs by up to "
+                   f"{three_link_slip:.1f} points (headline table), from (2) and soft contacts alone."
+                   if three_link_slip is not None else "")))
+    for n, c in chains.items():
+        doc.heading(f"N = {n}: point by point", 3)
+        doc.table(*agreement_table(c))
+
+
+def _grid_text(grid: str) -> str:
+    return {"full": "full (--full)", "default": "default (coarse; --full for the dense grid)",
+            "tiny": "**tiny (--grid tiny): two points a sweep, a test of the build; these are not the report's "
+                    "numbers**"}[grid]
+
+
+def _robot_text(robot: RobotParams) -> str:
+    ms = sorted({robot.m0, robot.m1, robot.m2})
+    mus = sorted({robot.mu0, robot.mu1, robot.mu2})
+    return (f"h = {robot.h:g} m, l = {robot.l:g} m, " + " / ".join(f"{m:g}" for m in ms) + " kg links, mu = "
+            + " / ".join(f"{m:g}" for m in mus) + f", g = {robot.g:g} m/s^2")
+
+
+def _write_doc(doc, out, paper, cmps, figs, vids, vid_problems, creep, grid, robot, chains, chain_notes):
     doc.para("Two independent implementations of the robot of Yona & Or: **analytic**, the paper's hybrid "
              "stick-slip model (ideal no-slip constraints until the Coulomb bound, Eq. 18-20), and **MuJoCo**, a 3D "
              "physics model with soft frictional contacts and position servos following the same gait "
-             "(models/README.md). Default robot: h = l = 0.1 m, 0.17 kg links, mu = 0.2, g = 9.81 m/s^2. "
-             f"Grid: {'full (--full)' if full else 'default (coarse; --full for the dense grid)'}.")
+             f"(models/README.md). Robot: {_robot_text(robot)}"
+             + (" (the paper's)" if robot == RobotParams() else "") + f". Grid: {_grid_text(grid)}.")
     doc.heading("Headline agreement")
     rows = []
     for g, c in cmps.items():
@@ -290,6 +516,11 @@ def _write_doc(doc, out, paper, cmps, figs, vids, vid_problems, creep, full):
         fd = (s.get("frequency_difference") or {}).get("reversal")
         rows.append([g, s["points"], s["failed"], 100 * s.get("delta_d_rel_max", math.nan),
                      100 * s.get("delta_d_rel_median", math.nan), s.get("slip_percent_abs_max"), fd])
+    for n, c in chains.items():
+        s = c["summary"]
+        rows.append([f"wave, N = {n} (Longer chains)", s["points"], s["failed"],
+                     100 * s.get("delta_d_rel_max", math.nan), 100 * s.get("delta_d_rel_median", math.nan),
+                     s.get("slip_percent_abs_max"), None])
     doc.table(["sweep", "points", "failed", "max |Delta d| diff [%]", "median |Delta d| diff [%]",
                "max slip % diff [points]", "reversal freq. diff [rad/s]"], rows)
     doc.image(figs["difference"], "Relative Delta d difference, MuJoCo minus hybrid model (dotted: +-1%)")
@@ -308,6 +539,8 @@ def _write_doc(doc, out, paper, cmps, figs, vids, vid_problems, creep, full):
         if c.get("frequencies"):
             doc.table(*frequency_table(c))
         doc.table(*agreement_table(c))
+    slips = [c["summary"]["slip_percent_abs_max"] for c in cmps.values() if "slip_percent_abs_max" in c["summary"]]
+    chain_section(doc, chains, chain_notes, figs["chains"], max(slips) if slips else None)
     doc.heading("Videos")
     for p, cap in vids:
         doc.video(p, cap)
@@ -318,7 +551,21 @@ def _write_doc(doc, out, paper, cmps, figs, vids, vid_problems, creep, full):
     doc.bullets(disagreement_section(doc, cmps, dense))
     doc.para("Evidence from the MuJoCo runs (soft contacts never hold a wheel exactly still):")
     doc.bullets(creep)
-    doc.para(WHY_TEXT)
+    doc.para(WHY_TEXT.format(spin=_spin_inertia_ratio(robot)))
+
+
+def _spin_inertia_ratio(robot: RobotParams) -> str:
+    """A MuJoCo wheel's spin inertia as effective mass along its link, I_spin / r^2, over the link's mass."""
+    try:
+        from snake_mj.mujoco_engine.model import SnakeIndex, build_model
+
+        model = build_model(robot)
+        ix = SnakeIndex.of(model)
+        ratio = max(float(model.body_inertia[b].max()) / r**2 / m
+                    for b, r, m in zip(ix.wheel_body, ix.wheel_radius, robot.masses))
+        return f"{ratio:.1e}"
+    except Exception as exc:  # the text says what is missing rather than printing a stale number
+        return f"(not measured: {type(exc).__name__})"
 
 
 WHY_TEXT = (
@@ -329,7 +576,7 @@ WHY_TEXT = (
     "counted by a threshold rule on the friction force (models/README.md); near a slip onset, where a wheel "
     "slips for a vanishing fraction of the period, that rule decides whether a few steps count. (4) Wheels are "
     "light spheres on axles with vertical slides so that N_i = m_i g exactly, as the paper assumes; their "
-    "spin inertia (2.4e-5 of a link's mass as effective inertia along it) would lower every MuJoCo "
-    "frequency by about half that ratio (with 1 g wheels the shift was 0.13%, see models/README.md). Where a "
+    "spin inertia (at most {spin} of a link's mass as effective inertia along it, in this model) would lower every "
+    "MuJoCo frequency by about half that ratio (models/README.md measures the shift with heavier wheels). Where a "
     "difference above exceeds these effects, it is listed as a finding, not tuned away."
 )

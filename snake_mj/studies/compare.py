@@ -3,6 +3,12 @@
 Each engine's sweep is a resumable CSV (snake_mj.studies.sweep); characteristic frequencies are located on
 each engine by root-finding (snake_mj.studies.frequencies), with every refinement evaluation cached on
 disk too, so re-running with the same arguments reuses all finished work.
+
+``compare`` runs the paper's three-link gaits (``PLANS``); ``compare_chain`` runs a chain of N links
+(ChainParams) on the wave gait phi_j = beta sin(omega t - (j - 1) lag) over an omega grid (``CHAIN_PLANS``:
+N = 2, 4, 5). Both return the same point structure (analytic, mujoco, difference per grid value) and
+summary; a point that fails in either engine is kept with its reason. Grids: "tiny" (2 points, for
+tests), "default", "full".
 """
 
 from __future__ import annotations
@@ -14,8 +20,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from analytic.gaits import preset_gait
-from analytic.robot import RobotParams
+from analytic.gaits import FourierGait, preset_gait, wave_gait
+from analytic.robot import ChainParams, LinkParams, RobotParams, robot_identity
 from snake_mj.studies.engines import PeriodicPoint
 from snake_mj.studies.frequencies import FREQUENCY_KEYS, characteristic_frequencies
 from snake_mj.studies.store import (
@@ -26,30 +32,92 @@ from snake_mj.studies.store import (
     check_output_dir,
     report_rejected,
 )
-from snake_mj.studies.sweep import frange, identity_of, run_sweep
+from snake_mj.studies.sweep import frange, identity_of, run_sweep, slip_columns
 
 ENGINE_PAIR = ("analytic", "mujoco")
 COMPARED = ("delta_d_over_l", "delta_theta", "d_p_over_l")
 FULL_SLIP_PERCENT = 99.5
+#: Grid names: "tiny" (two points a sweep: tests of the whole pipeline), "default", "full" (--full).
+GRIDS = ("tiny", "default", "full")
+
+
+def _grid_of(plan, grid: str) -> list[float]:
+    if grid not in GRIDS:
+        raise ValueError(f"unknown grid {grid!r}; choose one of {', '.join(GRIDS)}")
+    return list(getattr(plan, grid))
 
 
 @dataclass(frozen=True)
 class SweepPlan:
-    """What `snake compare` sweeps for a gait: the parameter, its grid (default / --full), and omega for beta sweeps."""
+    """What `snake compare` sweeps for a gait: the parameter, its grids (tiny / default / --full), and
+    omega for beta sweeps."""
 
     param: str
     default: tuple[float, ...]
     full: tuple[float, ...]
     omega: float | None = None
+    tiny: tuple[float, ...] = ()
+
+    def grid(self, name: str = "default") -> list[float]:
+        return _grid_of(self, name)
 
 
 _BETAS_FULL = tuple(round(0.003 * (0.5 * math.pi / 0.003) ** (k / 13), 6) for k in range(14))
 PLANS = {
-    "shifted-circle": SweepPlan("omega", tuple(frange(2.0, 10.0, 0.5)), tuple(frange(2.0, 10.0, 0.1))),
-    "ellipse": SweepPlan("omega", tuple(frange(3.0, 5.2, 0.2)), tuple(frange(3.0, 5.2, 0.05))),
-    "circle": SweepPlan("omega", tuple(frange(1.0, 5.0, 0.5)), tuple(frange(1.0, 5.0, 0.1))),
-    "amplitude-shifted-circle": SweepPlan("beta", _BETAS_FULL[1::3], _BETAS_FULL, omega=0.3),
-    "amplitude-ellipse": SweepPlan("beta", _BETAS_FULL[1::3], _BETAS_FULL, omega=0.3),
+    "shifted-circle": SweepPlan("omega", tuple(frange(2.0, 10.0, 0.5)), tuple(frange(2.0, 10.0, 0.1)),
+                                tiny=(3.6, 10.0)),
+    "ellipse": SweepPlan("omega", tuple(frange(3.0, 5.2, 0.2)), tuple(frange(3.0, 5.2, 0.05)), tiny=(4.0, 4.8)),
+    "circle": SweepPlan("omega", tuple(frange(1.0, 5.0, 0.5)), tuple(frange(1.0, 5.0, 0.1)), tiny=(2.0, 4.0)),
+    "amplitude-shifted-circle": SweepPlan("beta", _BETAS_FULL[1::3], _BETAS_FULL, omega=0.3,
+                                          tiny=(_BETAS_FULL[7], _BETAS_FULL[13])),
+    "amplitude-ellipse": SweepPlan("beta", _BETAS_FULL[1::3], _BETAS_FULL, omega=0.3,
+                                   tiny=(_BETAS_FULL[7], _BETAS_FULL[13])),
+}
+
+
+@dataclass(frozen=True)
+class ChainPlan:
+    """A chain of N links on the wave gait phi_j = beta sin(omega t - (j - 1) lag), j = 1 .. N-1, over omega.
+
+    robot: the chain; method: the analytic engine's method (snake_mj.studies.engines.METHODS);
+    why: the reason for these settings, for the report (no measured numbers).
+    """
+
+    name: str
+    robot: ChainParams
+    beta: float
+    lag: float
+    default: tuple[float, ...]
+    full: tuple[float, ...]
+    tiny: tuple[float, ...]
+    method: str = "transient"
+    why: str = ""
+
+    @property
+    def n_links(self) -> int:
+        return self.robot.n_links
+
+    def gait(self, omega: float) -> FourierGait:
+        return wave_gait(self.robot.n_links - 1, self.beta, self.lag, omega)
+
+    def grid(self, name: str = "default") -> list[float]:
+        return _grid_of(self, name)
+
+
+_CHAIN_OMEGAS = dict(default=tuple(frange(3.0, 6.0, 0.75)), full=tuple(frange(3.0, 6.0, 0.25)), tiny=(4.5, 6.0))
+#: The uneven two-link chain of tests/test_mujoco_chain.py: a uniform 2-chain with a one-joint reciprocal
+#: gait does not move in the hybrid model (its one free body velocity is not driven), so N = 2 needs
+#: unequal links and an offset wheel axle.
+TWO_LINK_CHAIN = ChainParams((LinkParams(0.1, 0.2, 0.2, axle=0.03), LinkParams(0.12, 0.15, 0.3)))
+CHAIN_PLANS = {
+    2: ChainPlan("N2", TWO_LINK_CHAIN, 0.8, 0.5 * math.pi, **_CHAIN_OMEGAS,
+                 why="unequal links (link 1 longer, lighter, mu 0.3) and link 0's wheel axle 0.03 m ahead of its "
+                     "centre: with equal links and centred axles a two-link chain does not move"),
+    4: ChainPlan("N4", ChainParams.uniform(4), 0.8, 0.5 * math.pi, **_CHAIN_OMEGAS,
+                 why="uniform chain, the paper's side link for every link"),
+    5: ChainPlan("N5", ChainParams.uniform(5), 0.5, 0.5 * math.pi, **_CHAIN_OMEGAS,
+                 why="uniform chain, the paper's side link for every link; a smaller amplitude, as in the MuJoCo "
+                     "engine's own checks of N = 5 (models/README.md)"),
 }
 
 
@@ -65,7 +133,8 @@ def row_to_result(row: dict, key: str) -> dict:
     out = {key: num(row[key])}
     for k in ("delta_d_over_l", "delta_theta", "d_p_over_l", "gamma", "kappa", "mean_speed", "wall_s"):
         out[k] = num(row.get(k))
-    out["slip_percent"] = [num(row.get(f"slip_percent_{i}")) for i in range(3)]
+    cols = slip_columns(row) or [f"slip_percent_{i}" for i in range(3)]
+    out["slip_percent"] = [num(row.get(c)) for c in cols]
     p = num(row.get("periods"))
     out["periods"] = int(p) if p is not None else None
     out["converged"] = str(row.get("converged")).lower() == "true"
@@ -176,37 +245,52 @@ def summarize(points: Sequence[dict], frequencies: dict | None) -> dict:
     return out
 
 
+def compare_points(fns: dict[str, PeriodicPoint], grid: Sequence[float], out: Path, *, key: str = "omega",
+                   label: str = "", jobs: int = 2, progress: bool = True) -> tuple[list[dict], dict[str, list[dict]]]:
+    """Both engines' resumable sweeps (OUT/<engine>.csv) -> one point per grid value, failures kept.
+
+    ``fns``: {"analytic": fn, "mujoco": fn} in that order (any picklable x -> periodic --json callables;
+    the file name is the engine's name). Each point is {key: x, "analytic": .., "mujoco": .., "difference":
+    difference(a, m)}; a point that failed in either engine has difference {"error": reason}.
+    """
+    rows: dict[str, list[dict]] = {}
+    for eng, fn in fns.items():
+        raw = run_sweep(fn, list(grid), out / f"{getattr(fn, 'engine', eng)}.csv", key=key, jobs=jobs,
+                        label=f"{getattr(fn, 'engine', eng)} {label}".strip(), progress=progress)
+        rows[eng] = [row_to_result(r, key) for r in raw]
+    a_eng, m_eng = fns
+    points = [{key: x, "analytic": a, "mujoco": m, "difference": difference(a, m)}
+              for x, a, m in zip(grid, rows[a_eng], rows[m_eng])]
+    return points, rows
+
+
 def compare(gait: str, out: Path, *, robot: RobotParams | None = None, values: Sequence[float] | None = None,
             full: bool = False, jobs: int = 2, xtol: float = 2e-3, engines: tuple[str, str] = ENGINE_PAIR,
-            progress: bool = True) -> dict:
-    """Run ``gait`` through both engines over its sweep plan; write and return OUT/agreement.json."""
+            progress: bool = True, grid: str | None = None) -> dict:
+    """Run ``gait`` through both engines over its sweep plan; write and return OUT/agreement.json.
+
+    ``grid``: "tiny" / "default" / "full" (None: "full" if ``full`` else "default"); ``values`` overrides it.
+    """
     if gait not in PLANS:
         raise ValueError(f"no comparison plan for gait {gait!r}; choose one of {', '.join(PLANS)}")
     plan = PLANS[gait]
     robot = robot or RobotParams()
-    grid = list(values) if values is not None else list(plan.full if full else plan.default)
+    xs = list(values) if values is not None else plan.grid(grid or ("full" if full else "default"))
     if plan.param == "omega":
-        base = preset_gait(gait, grid[0])
+        base = preset_gait(gait, xs[0])
     else:
-        base = preset_gait(gait, plan.omega, beta=grid[0])
+        base = preset_gait(gait, plan.omega, beta=xs[0])
     out = check_output_dir(out)
-    rows: dict[str, list[dict]] = {}
-    fns: dict[str, PeriodicPoint] = {}
-    for eng in engines:
-        fns[eng] = PeriodicPoint(eng, robot, base, param=plan.param)
-        raw = run_sweep(fns[eng], grid, out / f"{eng}.csv", key=plan.param, jobs=jobs,
-                        label=f"{eng} {gait}", progress=progress)
-        rows[eng] = [row_to_result(r, plan.param) for r in raw]
-    a_eng, m_eng = engines
-    points = [{plan.param: x, "analytic": a, "mujoco": m, "difference": difference(a, m)}
-              for x, a, m in zip(grid, rows[a_eng], rows[m_eng])]
+    fns = {label: PeriodicPoint(eng, robot, base, param=plan.param) for label, eng in zip(("analytic", "mujoco"),
+                                                                                         engines)}
+    points, rows = compare_points(fns, xs, out, key=plan.param, label=gait, jobs=jobs, progress=progress)
     frequencies = None
     frequency_failures: dict[str, dict[str, str]] = {}
     if plan.param == "omega":
         frequencies = {}
-        for eng, label in zip(engines, ("analytic", "mujoco")):
-            ev = CachedEvaluate(fns[eng], out / f"{eng}_refine.jsonl")
-            pts = [dict(r, omega=r["omega"]) for r in rows[eng]]
+        for label, fn in fns.items():
+            ev = CachedEvaluate(fn, out / f"{fn.engine}_refine.jsonl")
+            pts = [dict(r, omega=r["omega"]) for r in rows[label]]
             # One bar for both engines: MuJoCo's wheel 0 never shows 100.000% (a step or two per slip
             # reversal sits below the cone), so "slips all period" means >= 99.5% here.
             frequency_failures[label] = {}
@@ -216,5 +300,31 @@ def compare(gait: str, out: Path, *, robot: RobotParams | None = None, values: S
               "engines": list(engines), "points": points, "frequencies": frequencies,
               "frequency_failures": frequency_failures,
               "summary": summarize(points, frequencies)}
+    _atomic_json(out / "agreement.json", result)
+    return result
+
+
+def compare_chain(plan: ChainPlan, out: Path, *, values: Sequence[float] | None = None, grid: str = "default",
+                  jobs: int = 2, progress: bool = True) -> dict:
+    """A chain's wave gait through both engines over an omega grid; write and return OUT/agreement.json.
+
+    Same point structure and summary as :func:`compare` (slip % per wheel, N of them); no characteristic
+    frequencies (those of the paper are three-link notions). The sweeps are resumable and keyed by their
+    identity (robot, gait, engine, method), so a changed plan refuses to reuse another plan's files.
+    """
+    xs = list(values) if values is not None else plan.grid(grid)
+    if not xs:
+        raise ValueError(f"chain plan {plan.name}: empty omega grid")
+    out = check_output_dir(out)
+    base = plan.gait(xs[0])
+    fns = {"analytic": PeriodicPoint("analytic", plan.robot, base, method=plan.method),
+           "mujoco": PeriodicPoint("mujoco", plan.robot, base)}
+    points, _ = compare_points(fns, xs, out, key="omega", label=f"wave {plan.name}", jobs=jobs, progress=progress)
+    summary = summarize(points, None)
+    summary["n_links"] = plan.n_links
+    result = {"chain": plan.name, "n_links": plan.n_links, "param": "omega", "robot": robot_identity(plan.robot),
+              "gait": {"kind": "wave", "beta": plan.beta, "lag": plan.lag}, "analytic_method": plan.method,
+              "why": plan.why, "engines": list(ENGINE_PAIR), "points": points, "frequencies": None,
+              "summary": summary}
     _atomic_json(out / "agreement.json", result)
     return result

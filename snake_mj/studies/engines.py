@@ -61,18 +61,15 @@ class PeriodicPoint:
         ident = {"engine": self.engine, "robot": robot_identity(self.robot), "param": self.param, "gait": gait,
                  "method": self.method if self.engine == "analytic" else None,
                  "options": [list(o) for o in self.options]}
-        if self.engine == "mujoco":
-            import hashlib
-
-            import mujoco
-
-            from snake_mj.mujoco_engine.model import MODEL_PATH
-
-            ident["mujoco"] = mujoco.__version__
-            ident["model_sha256"] = hashlib.sha256(MODEL_PATH.read_bytes()).hexdigest()[:16]
+        ident.update(engine_identity(self.engine))
         if self.param == "beta":  # amplitude presets: the betas are the sweep, not the identity
             ident["gait"].update(beta1=None, beta2=None)
         return ident
+
+    def warm(self) -> None:
+        """Compile (or load) the analytic engine's kernels in this process before workers start."""
+        if self.engine == "analytic":
+            warm_kernel()
 
     def __call__(self, value: float) -> dict:
         if self.param == "omega":
@@ -83,13 +80,32 @@ class PeriodicPoint:
             gait = preset_gait(self.gait.name, self.gait.omega, beta=value)
         else:
             raise ValueError(f"unknown sweep parameter {self.param!r}")
-        res = run_periodic(self.engine, self.robot, gait, method=self.method, **dict(self.options))
-        out = res.as_json()
-        out["residual"] = res.info.get("residual")
-        if res.info.get("reason"):
-            out["reason"] = res.info["reason"]
+        out = periodic_json(self.engine, self.robot, gait, self.method, self.options)
         out[self.param] = value
         return out
+
+
+def periodic_json(engine: str, robot: Robot, gait: AnyGait, method: str = "fixed-point", options: tuple = ()) -> dict:
+    """The `snake periodic --json` dict of one point, with the residual and, if it did not converge, the reason."""
+    res = run_periodic(engine, robot, gait, method=method, **dict(options))
+    out = res.as_json()
+    out["residual"] = res.info.get("residual")
+    if res.info.get("reason"):
+        out["reason"] = res.info["reason"]
+    return out
+
+
+def engine_identity(engine: str) -> dict:
+    """What an engine's results depend on beyond the parameters: MuJoCo's version and the model file's hash."""
+    if engine != "mujoco":
+        return {}
+    import hashlib
+
+    import mujoco
+
+    from snake_mj.mujoco_engine.model import MODEL_PATH
+
+    return {"mujoco": mujoco.__version__, "model_sha256": hashlib.sha256(MODEL_PATH.read_bytes()).hexdigest()[:16]}
 
 
 def warm_kernel() -> None:

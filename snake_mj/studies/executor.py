@@ -1,30 +1,31 @@
-"""Where sweep points run: in this process or in a pool of worker processes that stops when told.
+"""Where study points run: in this process, or as tasks on dask.distributed.
 
-:class:`PointPool` is the only place that knows about the pool (today ``concurrent.futures``; a
-dask executor can replace it behind the same ``results`` iterator). Guarantees:
-  - SIGINT / SIGTERM raise :class:`Interrupted` in the main process (see :func:`stop_on_signals`);
-    leaving the pool on an exception cancels pending points and kills the workers at once, so the
-    caller keeps every point that finished and returns within a fraction of a second;
-  - workers die with their parent, even a SIGKILLed one: PR_SET_PDEATHSIG on Linux, and a
-    parent-pid watchdog thread where that is missing;
-  - workers ignore SIGINT (a terminal's Ctrl-C reaches the whole process group): the parent decides.
+:class:`PointPool` is the one place that knows where points run. With one job they run here, one by
+one. Otherwise they run on a dask cluster: an embedded ``LocalCluster`` (one single-threaded worker
+process per job, reused by every study of this process), or an existing scheduler given by address
+(``snake map --scheduler tcp://host:8786``; workers started there with ``dask worker``). Guarantees:
+  - points go out in batches sized so that dask's per-task cost stays under 5 % of the compute
+    (the first task per worker measures a point's cost: ``batch_size``);
+  - a worker that dies mid-task loses nothing finished: the scheduler reruns its tasks elsewhere,
+    and the caller records each result as it arrives;
+  - SIGINT / SIGTERM raise :class:`Interrupted` in the main process (:func:`stop_on_signals`);
+    leaving the pool on an exception cancels what has not run and, for the embedded cluster, stops
+    its workers at once, so the caller keeps every finished point and exits within a second or two;
+  - workers of the embedded cluster die with their parent, even a SIGKILLed one (dask's worker
+    processes watch their parent's pipe); a study with one job runs no extra process at all.
 """
 
 from __future__ import annotations
 
-import ctypes
+import atexit
+import math
 import os
 import signal
 import sys
 import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import Future, ProcessPoolExecutor, as_completed
-from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
-
-_PR_SET_PDEATHSIG = 1
-_WATCHDOG_S = 0.5
 
 
 class Interrupted(BaseException):
@@ -87,26 +88,6 @@ def cap_jobs(jobs: int, tasks: int, quiet: bool = False) -> int:
     return max(1, min(jobs, cores, tasks))
 
 
-def _watch_parent(parent: int) -> None:
-    while True:
-        time.sleep(_WATCHDOG_S)
-        if os.getppid() != parent:
-            os._exit(1)
-
-
-def _worker_init(parent: int) -> None:
-    """Runs first in each worker: die with the parent, leave SIGINT to the parent."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    try:
-        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
-    except (OSError, AttributeError):  # not Linux: the watchdog alone
-        pass
-    if os.getppid() != parent:  # the parent died before prctl took effect
-        os._exit(1)
-    threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
-
-
 def safe_call(fn: Callable[[float], dict], p: float) -> tuple[float, dict | None, str]:
     """(p, fn(p), "") or (p, None, reason): a failed point is recorded with its reason, never dropped."""
     try:
@@ -115,54 +96,165 @@ def safe_call(fn: Callable[[float], dict], p: float) -> tuple[float, dict | None
         return p, None, f"{type(exc).__name__}: {exc}".replace("\n", " ")[:500]
 
 
-class PointPool:
-    """``fn`` over points, results in completion order; ``jobs`` = 1 runs them here, one by one.
+#: dask's cost of one task, measured here (~2.5 ms on 2 cores; bench_executor.py prints it): the batch rule's unit.
+TASK_OVERHEAD_S = 5e-3
+#: Largest share of the compute that task overhead may take.
+OVERHEAD_SHARE = 0.05
 
-    Use as a context manager: leaving it normally waits for the workers, leaving it on an exception
-    (:class:`Interrupted` included) cancels what has not run and kills the workers.
+
+def batch_size(point_cost_s: float, n_points: int, workers: int) -> int:
+    """Points per task so that TASK_OVERHEAD_S is at most OVERHEAD_SHARE of a task's compute, but with
+    at least four tasks per worker left (load balance; a lost worker costs little)."""
+    if not (point_cost_s > 0 and math.isfinite(point_cost_s)):
+        return 1
+    want = math.ceil(TASK_OVERHEAD_S / (OVERHEAD_SHARE * point_cost_s))
+    return max(1, min(want, n_points // max(1, 4 * workers)))
+
+
+def run_batch(fn: Callable, points: list) -> tuple[list[tuple], float]:
+    """A task: ``safe_call`` over a batch of points, with the compute time it took (for batch sizing)."""
+    t = time.perf_counter()
+    out = [safe_call(fn, p) for p in points]
+    return out, time.perf_counter() - t
+
+
+@contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """SIGINT ignored while worker processes start (an ignored signal stays ignored in a child, even across
+    exec, and Python keeps it so); only from the main thread, where signal dispositions can be changed."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+class _Cluster:
+    """The embedded LocalCluster of this process (one per worker count), started on first use."""
+
+    lock = threading.Lock()
+    clusters: dict[int, tuple] = {}
+
+    @classmethod
+    def client(cls, workers: int, quiet: bool):
+        from dask.distributed import Client, LocalCluster
+
+        with cls.lock:
+            if workers not in cls.clusters:
+                with _sigint_ignored():  # the workers inherit SIG_IGN: a terminal's Ctrl-C is the parent's to handle
+                    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                           dashboard_address="127.0.0.1:0", silence_logs=50, memory_limit=0)
+                cls.clusters[workers] = (cluster, Client(cluster, set_as_default=False))
+                if not quiet:
+                    print(f"snake: {workers} dask workers on this machine; dashboard {cluster.dashboard_link}",
+                          file=sys.stderr)
+            return cls.clusters[workers][1]
+
+    @classmethod
+    def stop(cls, workers: int | None = None) -> None:
+        """Close the embedded cluster(s) now (workers killed, not drained)."""
+        with cls.lock:
+            keys = list(cls.clusters) if workers is None else [workers]
+            for k in keys:
+                cluster, client = cls.clusters.pop(k, (None, None))
+                if cluster is None:
+                    continue
+                for closing in (client.close, cluster.close):
+                    try:
+                        closing(timeout=2)
+                    except Exception:  # noqa: BLE001 - best effort: we are stopping
+                        pass
+
+
+atexit.register(_Cluster.stop)
+
+
+class PointPool:
+    """``fn`` over points, results ``(p, result or None, error)`` in completion order.
+
+    jobs = 1 and no scheduler: in this process, one by one. Otherwise tasks on dask: the embedded
+    LocalCluster with ``jobs`` workers, or the scheduler at ``scheduler`` (an address). Use as a
+    context manager: leaving it on an exception (:class:`Interrupted` included) cancels what has not
+    run (and stops the embedded cluster's workers).
     """
 
-    def __init__(self, fn: Callable[[float], dict], jobs: int = 1) -> None:
-        self.fn, self.jobs = fn, jobs
-        self._ex: ProcessPoolExecutor | None = None
-        self._futs: list[Future] = []
+    def __init__(self, fn: Callable, jobs: int = 1, scheduler: str | None = None, quiet: bool = False) -> None:
+        self.fn, self.jobs, self.scheduler, self.quiet = fn, jobs, scheduler, quiet
+        self.client = None
+        self._own_client = False
+        self._futs: list = []
 
     def __enter__(self) -> PointPool:
-        if self.jobs > 1:
-            self._ex = ProcessPoolExecutor(max_workers=self.jobs, initializer=_worker_init, initargs=(os.getpid(),))
+        if self.scheduler:
+            from dask.distributed import Client
+
+            try:
+                self.client = Client(self.scheduler, timeout="10s", set_as_default=False)
+            except OSError as exc:
+                raise ValueError(f"--scheduler {self.scheduler}: cannot connect ({exc})") from None
+            self._own_client = True
+            if not self.quiet:
+                print(f"snake: dask scheduler {self.scheduler}; dashboard {self.client.dashboard_link}",
+                      file=sys.stderr)
+        elif self.jobs > 1:
+            warm = getattr(self.fn, "warm", None)
+            if warm is not None:  # compile here once, so that each worker loads the on-disk cache (~1 s)
+                warm()
+            self.client = _Cluster.client(self.jobs, self.quiet)
         return self
 
-    def results(self, points: Iterable[float]) -> Iterator[tuple[float, dict | None, str]]:
-        if self._ex is None:
+    def workers(self) -> int:
+        if self.client is None:
+            return 1
+        return max(1, len(self.client.scheduler_info(n_workers=-1).get("workers", {})))
+
+    def results(self, points: Iterable) -> Iterator[tuple]:
+        points = list(points)
+        if self.client is None:
             for p in points:
                 yield safe_call(self.fn, p)
             return
-        self._futs = [self._ex.submit(safe_call, self.fn, p) for p in points]
-        try:
-            for fu in as_completed(self._futs):
-                yield fu.result()
-        except BrokenProcessPool as exc:
-            raise RuntimeError(f"a sweep worker process died ({exc}); finished points are kept, rerun to resume") \
-                from None
+        from dask.distributed import as_completed
+
+        nw = self.workers()
+        fn_future = self.fn
+        probe, rest = points[:nw], points[nw:]
+        self._futs = [self.client.submit(run_batch, fn_future, [p], pure=False) for p in probe]
+        queue = as_completed(self._futs, loop=self.client.loop)
+        costs: list[float] = []
+        for fu in queue:
+            out, took = fu.result()
+            costs.append(took / max(1, len(out)))
+            if rest and len(costs) == min(len(probe), 1):  # the first measured point sets the batch size
+                b = batch_size(sum(costs) / len(costs), len(rest), nw)
+                more = [self.client.submit(run_batch, fn_future, rest[i:i + b], pure=False)
+                        for i in range(0, len(rest), b)]
+                self._futs += more
+                queue.update(more)
+                rest = []
+            yield from out
 
     def __exit__(self, exc_type, exc, tb) -> None:
-        if self._ex is None:
+        if self.client is None:
             return
-        if exc_type is None:
-            self._ex.shutdown(wait=True)
-        else:
+        if exc_type is not None:
             self.kill()
+        elif self._own_client:
+            self.client.close()
 
     def kill(self) -> None:
-        """Cancel pending points and kill the workers now (their unfinished points are lost, nothing else)."""
-        ex, self._ex = self._ex, None
-        if ex is None:
-            return
-        for fu in self._futs:
-            fu.cancel()
-        procs = list((getattr(ex, "_processes", None) or {}).values())
-        for p in procs:
-            p.kill()
-        ex.shutdown(wait=False, cancel_futures=True)
-        for p in procs:
-            p.join(timeout=1.0)
+        """Cancel what has not run; stop the embedded cluster's workers now (a remote cluster is left running)."""
+        futs, self._futs = self._futs, []
+        try:
+            if futs:
+                self.client.cancel(futs, force=True)
+        except Exception:  # noqa: BLE001 - the cluster may already be gone
+            pass
+        if self._own_client:
+            self.client.close(timeout=2)
+        else:
+            _Cluster.stop(self.jobs)
+        self.client = None

@@ -235,6 +235,9 @@ class FileLock:
 
 
 def meta_path(out: Path) -> Path:
+    """The identity file beside a results file: FILE.meta.json (a map's DIR/map.csv: DIR/map.meta.json)."""
+    if out.name == "map.csv":
+        return out.with_name("map.meta.json")
     return out.with_name(out.name + ".meta.json")
 
 
@@ -299,9 +302,22 @@ class Loaded:
     duplicates: int = 0
 
 
-def grid_key(x: float) -> float:
-    """Parameter values equal to 1e-9 are one point."""
+def grid_key(x):
+    """Parameter values equal to 1e-9 are one point: a float, or a tuple of them (a map's (x, y))."""
+    if isinstance(x, tuple):
+        return tuple(round(float(v), 9) for v in x)
     return round(x, 9)
+
+
+def key_columns(key) -> tuple[str, ...]:
+    """The parameter column(s) of a results file: one name, or a map's (x, y) names."""
+    return (key,) if isinstance(key, str) else tuple(key)
+
+
+def row_key(row: dict, key):
+    """The grid key of a (valid) row."""
+    cols = key_columns(key)
+    return grid_key(float(row[cols[0]])) if isinstance(key, str) else grid_key(tuple(float(row[c]) for c in cols))
 
 
 def _float(v: str) -> float | None:
@@ -311,18 +327,20 @@ def _float(v: str) -> float | None:
         return None
 
 
-def check_row(row: dict, key: str) -> str:
+def check_row(row: dict, key) -> str:
     """Why ``row`` (one CSV record as a dict of strings) is not a valid sweep result, or "" if it is."""
-    x = _float(row[key])
-    if x is None or not math.isfinite(x):
-        return f"{key} {row[key]!r} is not a finite number"
+    keys = key_columns(key)
+    for k in keys:
+        x = _float(row[k])
+        if x is None or not math.isfinite(x):
+            return f"{k} {row[k]!r} is not a finite number"
     conv = row["converged"]
     if conv not in ("True", "False"):
         return f"converged is {conv!r}, not True/False"
     if (conv == "False") != bool(row["error"]):
         return "converged and error disagree" if row["error"] else "not converged but no error recorded"
     for k, v in row.items():
-        if k in TEXT_FIELDS or k == key or (v == "" and conv == "False"):
+        if k in TEXT_FIELDS or k in keys or (v == "" and conv == "False"):
             continue
         if _float(v) is None:
             return f"{k} {v!r} is not a number"
@@ -369,7 +387,7 @@ def _check_header(path: Path, first: str | None, columns: Sequence[str]) -> None
     raise ResultsFileError(f"{path}: header does not match a sweep CSV of this version ({what}); {fix}")
 
 
-def load_csv_rows(path: Path, columns: Sequence[str], key: str,
+def load_csv_rows(path: Path, columns: Sequence[str], key,
                   checker: Callable[[dict, str], str] = check_row) -> Loaded:
     """The valid rows of the sweep CSV ``path``; structural problems raise ResultsFileError.
 
@@ -401,14 +419,15 @@ def load_csv_rows(path: Path, columns: Sequence[str], key: str,
         if reason:
             out.rejected.append((no, reason, text))
             continue
-        k = grid_key(float(row[key]))
+        k = row_key(row, key)
+        where = ", ".join(f"{c} = {row[c]}" for c in key_columns(key))
         if k in conflicted:
-            out.rejected.append((no, f"another row for {key} = {row[key]}", text))
+            out.rejected.append((no, f"another row for {where}", text))
         elif k in out.rows:
             if out.rows[k] == row:
                 out.duplicates += 1
             else:
-                out.rejected.append((no, f"differs from an earlier row for {key} = {row[key]}", text))
+                out.rejected.append((no, f"differs from an earlier row for {where}", text))
                 conflicted.add(k)
                 del out.rows[k]
         else:

@@ -18,6 +18,7 @@ from snake_mj.studies.store import (
     check_output_file,
     csv_text,
     grid_key,
+    key_columns,
     load_csv_rows,
     report_rejected,
 )
@@ -37,18 +38,30 @@ def metric_keys(n_links: int = 3) -> tuple[str, ...]:
     return _FRONT + tuple(f"slip_percent_{i}" for i in range(n_links)) + _BACK
 
 
-def columns_for(n_links: int = 3, key: str = "omega") -> tuple[str, ...]:
-    """The header of a sweep CSV over ``key`` for a chain of ``n_links``."""
-    return (key,) + metric_keys(n_links) + _TAIL
+def columns_for(n_links: int = 3, key="omega") -> tuple[str, ...]:
+    """The header of a sweep CSV over ``key`` for a chain of ``n_links``; a map (``key`` = (x, y)) has both
+    parameter columns first, then every column of a sweep CSV (omega too, where it is not x or y)."""
+    keys = key_columns(key)
+    return keys + (() if "omega" in keys else ("omega",) if len(keys) > 1 else ()) + metric_keys(n_links) + _TAIL
 
 
 METRIC_KEYS = metric_keys(3)
 COLUMNS = columns_for(3)
 
 
-def row_from_json(param: float, result: dict, key: str = "omega") -> dict:
+def _key_fields(key, param) -> dict:
+    keys = key_columns(key)
+    values = (param,) if isinstance(key, str) else tuple(param)
+    if len(values) != len(keys):
+        raise ValueError(f"point {param!r} does not match the parameters {keys}")
+    return dict(zip(keys, values))
+
+
+def row_from_json(param, result: dict, key="omega") -> dict:
     """A CSV row from a `periodic --json`-style dict (one slip column per wheel)."""
-    row = {key: param}
+    row = _key_fields(key, param)
+    if "omega" not in row and not isinstance(key, str):
+        row["omega"] = result.get("omega", "")
     for k in _FRONT + _BACK:
         row[k] = result[k]
     for i, s in enumerate(result["slip_percent"]):
@@ -60,9 +73,9 @@ def row_from_json(param: float, result: dict, key: str = "omega") -> dict:
     return row
 
 
-def failed_row(param: float, error: str, key: str = "omega", n_links: int = 3) -> dict:
+def failed_row(param, error: str, key="omega", n_links: int = 3) -> dict:
     row = dict.fromkeys(columns_for(n_links, key), "")
-    row[key] = param
+    row.update(_key_fields(key, param))
     row.update(converged=False, error=error)
     return row
 
@@ -80,16 +93,12 @@ def read_rows(path: Path, key: str = "omega", columns: Sequence[str] | None = No
     return load_csv_rows(Path(path), columns or (key,) + COLUMNS[1:], key).rows
 
 
-def _progress(done: int, total: int, t0: float, label: str) -> None:
-    if not sys.stderr.isatty() and done not in (total,) and done % max(1, total // 10):
-        return
-    frac = done / total if total else 1.0
-    bar = "#" * int(30 * frac)
-    el = time.perf_counter() - t0
-    eta = el / done * (total - done) if done else float("nan")
-    end = "\n" if done == total or not sys.stderr.isatty() else "\r"
-    sys.stderr.write(f"{label} [{bar:<30}] {done}/{total}  {el:6.1f}s elapsed, ~{eta:5.1f}s left{end}")
-    sys.stderr.flush()
+def progress_bar(total: int, done: int, label: str, quiet: bool = False):
+    """One progress bar per job (tqdm on stderr); silent when stderr is not a terminal or ``quiet``."""
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=done, desc=label, unit="pt", disable=quiet or not sys.stderr.isatty(),
+                dynamic_ncols=True, leave=True)
 
 
 _safe_call = safe_call  # the old private name
@@ -124,7 +133,7 @@ class SweepOutcome:
     path: Path
 
 
-def result_row(p: float, res: dict | None, err: str, key: str = "omega", n_links: int = 3) -> dict:
+def result_row(p, res: dict | None, err: str, key="omega", n_links: int = 3) -> dict:
     """The CSV row of one evaluated point (failures and non-converged points carry their reason)."""
     if res is None:
         return failed_row(p, err, key, n_links)
@@ -134,14 +143,15 @@ def result_row(p: float, res: dict | None, err: str, key: str = "omega", n_links
     return row
 
 
-def sweep(fn: Callable[[float], dict], params: Sequence[float], out: Path, *, key: str = "omega",
-          jobs: int = 1, label: str = "sweep", progress: bool = True,
-          columns: Sequence[str] | None = None) -> SweepOutcome:
+def sweep(fn: Callable, params: Sequence, out: Path, *, key="omega", jobs: int = 1, label: str = "sweep",
+          progress: bool = True, columns: Sequence[str] | None = None, scheduler: str | None = None) -> SweepOutcome:
     """:func:`run_sweep` with the bookkeeping: see there. ``columns``: the file's header (default
-    ``columns_for(N, key)``, N = fn.robot.n_links or 3); every row read back must have exactly these fields."""
+    ``columns_for(N, key)``, N = fn.robot.n_links or 3); every row read back must have exactly these fields.
+    ``key`` may be a pair of names (a map): then each point is an (x, y) pair. ``scheduler``: a dask
+    scheduler address to run on (default: this machine, ``jobs`` workers)."""
     out = check_output_file(out)
     for p in params:
-        if not math.isfinite(p):
+        if not all(math.isfinite(v) for v in (p if isinstance(p, tuple) else (p,))):
             raise ValueError(f"sweep parameter {p!r} is not finite")
     n_links = getattr(getattr(fn, "robot", None), "n_links", 3)
     columns = tuple(columns or columns_for(n_links, key))
@@ -153,8 +163,7 @@ def sweep(fn: Callable[[float], dict], params: Sequence[float], out: Path, *, ke
             report_rejected(out, loaded)
             atomic_write_text(out, csv_text([rows[k] for k in sorted(rows)], columns))
         todo = list(dict.fromkeys(p for p in params if grid_key(p) not in rows))
-        n_total, n_done, t0 = len(params), len(params) - len(todo), time.perf_counter()
-        last_flush, dirty, computed = t0, False, 0
+        last_flush, dirty, computed = time.perf_counter(), False, 0
 
         def flush() -> None:
             nonlocal last_flush, dirty
@@ -162,29 +171,27 @@ def sweep(fn: Callable[[float], dict], params: Sequence[float], out: Path, *, ke
                 atomic_write_text(out, csv_text([rows[k] for k in sorted(rows)], columns))
                 last_flush, dirty = time.perf_counter(), False
 
+        workers = jobs if scheduler else cap_jobs(jobs, len(todo), quiet=not progress)
+        bar = progress_bar(len(params), len(params) - len(todo), label, quiet=not progress)
         try:
-            with PointPool(fn, cap_jobs(jobs, len(todo), quiet=not progress)) as pool:
+            with bar, PointPool(fn, workers, scheduler, quiet=not progress) as pool:
                 for p, res, err in pool.results(todo):
-                    rows[grid_key(p)] = result_row(p, res, err, key)
-                    dirty, computed, n_done = True, computed + 1, n_done + 1
+                    rows[grid_key(p)] = result_row(p, res, err, key, n_links)
+                    dirty, computed = True, computed + 1
+                    bar.update(1)
                     if time.perf_counter() - last_flush >= FLUSH_EVERY_S:
                         flush()
-                    if progress:
-                        _progress(n_done, n_total, t0, label)
         except Interrupted as exc:
             flush()
             exc.kept = f"{computed} points finished by this run are kept in {out} ({len(rows)} in all)"
             raise
         flush()
-    if not todo and progress:
-        _progress(n_total, n_total, t0, label)
     return SweepOutcome(rows=[rows[grid_key(p)] for p in params], held=len(rows), computed=computed,
                         reused=len(params) - len(todo), path=out)
 
 
-def run_sweep(fn: Callable[[float], dict], params: Sequence[float], out: Path, *, key: str = "omega",
-              jobs: int = 1, label: str = "sweep", progress: bool = True,
-              columns: Sequence[str] | None = None) -> list[dict]:
+def run_sweep(fn: Callable, params: Sequence, out: Path, *, key="omega", jobs: int = 1, label: str = "sweep",
+              progress: bool = True, columns: Sequence[str] | None = None, scheduler: str | None = None) -> list[dict]:
     """Evaluate ``fn(p)`` (a `periodic --json` dict) at each p, keeping ``out`` up to date as points finish.
 
     Valid rows already in ``out`` are reused (resume); rows that are not (cut short, junk, changed
@@ -193,7 +200,8 @@ def run_sweep(fn: Callable[[float], dict], params: Sequence[float], out: Path, *
     ``error``. One job writes ``out`` at a time (a second one waits). ``fn`` must be picklable for
     jobs > 1. Returns the rows in parameter order (reused ones as read from the file: strings).
     """
-    return sweep(fn, params, out, key=key, jobs=jobs, label=label, progress=progress, columns=columns).rows
+    return sweep(fn, params, out, key=key, jobs=jobs, label=label, progress=progress, columns=columns,
+                 scheduler=scheduler).rows
 
 
 #: Most points one sweep may have (checked before the grid is built).
