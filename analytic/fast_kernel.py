@@ -40,14 +40,15 @@ from analytic.options import (
 from analytic.physics import (
     NO_MODE,
     consistent,
-    evaluate,
+    evaluate_mode,
     event_values,
     length_scale,
     make_work,
+    n_sticking,
     pack_chain,
     pack_gait,
     project_to_sticking,
-    rhs,
+    rhs_mode,
     select_mode,
     start_mode,
 )
@@ -79,7 +80,7 @@ def output_buffer_nb(N):
 
 
 @njit
-def _rk_step(geo, gp, mode, t, y, f, h, Ks, ynew, tmp, out, wk, gst):
+def _rk_step(geo, gp, opt, mode, t, y, f, h, Ks, ynew, tmp, out, wk, gst):
     """One DOP853 step of length h from (t, y) with y'(t) = f; stages in Ks, FSAL in Ks[12].
 
     gst[s] gets the event functions at stage s's point t + C[s] h (s = 1..11) and gst[12] at t + h:
@@ -94,14 +95,14 @@ def _rk_step(geo, gp, mode, t, y, f, h, Ks, ynew, tmp, out, wk, gst):
             for j in range(s):
                 acc += _A[s, j] * Ks[j, c]
             tmp[c] = y[c] + h * acc
-        rhs(geo, gp, t + _C[s] * h, tmp, mode, Ks[s], out, wk)
+        rhs_mode(geo, gp, opt, t + _C[s] * h, tmp, mode, Ks[s], out, wk)
         event_values(geo, mode, out, gst[s])
     for c in range(6):
         acc = 0.0
         for j in range(_NS):
             acc += _B[j] * Ks[j, c]
         ynew[c] = y[c] + h * acc
-    rhs(geo, gp, t + h, ynew, mode, Ks[_NS], out, wk)
+    rhs_mode(geo, gp, opt, t + h, ynew, mode, Ks[_NS], out, wk)
     event_values(geo, mode, out, gst[_NS])
 
 
@@ -123,20 +124,20 @@ def _error_norm(Ks, h, y, ynew, rtol, atol):
 
 
 @njit
-def _g_at(geo, gp, mode, t, y, f, s, Ks, yk, tmp, out, wk, gst, i):
+def _g_at(geo, gp, opt, mode, t, y, f, s, Ks, yk, tmp, out, wk, gst, i):
     """Event function i at t + s on the step re-taken with length s (the step's own interpolant)."""
     if s == 0.0:
         for c in range(6):
             yk[c] = y[c]
-        evaluate(geo, gp, t, yk, mode, out, wk)
+        evaluate_mode(geo, gp, opt, t, yk, mode, out, wk)
         event_values(geo, mode, out, gst[0])
         return gst[0, i]
-    _rk_step(geo, gp, mode, t, y, f, s, Ks, yk, tmp, out, wk, gst)  # its FSAL call evaluated (t + s, yk)
+    _rk_step(geo, gp, opt, mode, t, y, f, s, Ks, yk, tmp, out, wk, gst)  # its FSAL call evaluated (t + s, yk)
     return gst[_NS, i]
 
 
 @njit
-def _root(geo, gp, mode, t, y, f, lo, hi, glo, ghi, i, Ks, yk, tmp, out, wk, gst):
+def _root(geo, gp, opt, mode, t, y, f, lo, hi, glo, ghi, i, Ks, yk, tmp, out, wk, gst):
     """Root s in [lo, hi] of event i (glo >= 0 >= ghi), s measured from t: Illinois regula falsi
     with a bisection safeguard, to 4 eps relative (scipy's brentq tolerance for events)."""
     a, b, ga, gb = lo, hi, glo, ghi
@@ -148,7 +149,7 @@ def _root(geo, gp, mode, t, y, f, lo, hi, glo, ghi, i, Ks, yk, tmp, out, wk, gst
         s = b - gb * (b - a) / (gb - ga) if gb != ga else 0.5 * (a + b)
         if not (a < s < b):
             s = 0.5 * (a + b)
-        gs = _g_at(geo, gp, mode, t, y, f, s, Ks, yk, tmp, out, wk, gst, i)
+        gs = _g_at(geo, gp, opt, mode, t, y, f, s, Ks, yk, tmp, out, wk, gst, i)
         if gs == 0.0:
             return s
         if gs > 0.0:
@@ -165,7 +166,7 @@ def _root(geo, gp, mode, t, y, f, lo, hi, glo, ghi, i, Ks, yk, tmp, out, wk, gst
 
 
 @njit
-def _crossing(geo, gp, mode, t, y, f, h, i, g0, Gs, Kr, yk, tmp, out, wk, Gr, interior, tol):
+def _crossing(geo, gp, opt, mode, t, y, f, h, i, g0, Gs, Kr, yk, tmp, out, wk, Gr, interior, tol):
     """First downward zero (direction -1, the reference's terminal events) of event i in the
     accepted step [t, t + h], as an offset from t, or inf.
 
@@ -188,13 +189,13 @@ def _crossing(geo, gp, mode, t, y, f, h, i, g0, Gs, Kr, yk, tmp, out, wk, Gr, in
         gs = Gs[s, i]
         if pg >= 0.0 and gs < -tol:
             hi = c * h
-            ghi = gs if s == _NS else _g_at(geo, gp, mode, t, y, f, hi, Kr, yk, tmp, out, wk, Gr, i)
+            ghi = gs if s == _NS else _g_at(geo, gp, opt, mode, t, y, f, hi, Kr, yk, tmp, out, wk, Gr, i)
             lo = pc * h
-            glo = g0 if pc == 0.0 else _g_at(geo, gp, mode, t, y, f, lo, Kr, yk, tmp, out, wk, Gr, i)
+            glo = g0 if pc == 0.0 else _g_at(geo, gp, opt, mode, t, y, f, lo, Kr, yk, tmp, out, wk, Gr, i)
             if ghi < -tol and glo >= -tol:
                 if glo < 0.0:
                     return lo
-                return _root(geo, gp, mode, t, y, f, lo, hi, glo, ghi, i, Kr, yk, tmp, out, wk, Gr)
+                return _root(geo, gp, opt, mode, t, y, f, lo, hi, glo, ghi, i, Kr, yk, tmp, out, wk, Gr)
         pc, pg = c, gs
     return math.inf
 
@@ -246,7 +247,7 @@ def simulate_kernel(geo, gp, opt, t0, t1, y0, mode0, grid, rec_t, rec_y, rec_m, 
         return NO_CONSISTENT_MODE, t0, y0.copy(), mode, 0, 0, slip, h_init
     ev_tol = np.empty(N)
     v_scale = length_scale(geo) * gp[0]
-    y = project_to_sticking(geo, gp, t0, y0, mode, wk)
+    y = project_to_sticking(geo, gp, t0, y0, mode, wk, opt)
     t = t0
     h_abs = min(h_init if h_init > 0 else opt[OPT_FIRST_STEP] * T, h_max)
     gi = 0  # next grid index strictly after t
@@ -260,7 +261,7 @@ def simulate_kernel(geo, gp, opt, t0, t1, y0, mode0, grid, rec_t, rec_y, rec_m, 
             n_rec = k
             while gi < len(grid) and grid[gi] <= t:
                 gi += 1
-        rhs(geo, gp, t, y, mode, f, out, wk)
+        rhs_mode(geo, gp, opt, t, y, mode, f, out, wk)
         if not math.isfinite(f[3] + f[4] + f[5]):
             return NON_FINITE, t, y, mode, n_rec, n_ev, slip, h_abs
         event_values(geo, mode, out, g_old)
@@ -284,7 +285,7 @@ def simulate_kernel(geo, gp, opt, t0, t1, y0, mode0, grid, rec_t, rec_y, rec_m, 
                 if t + h >= target:
                     h = target - t
                     clipped = True
-                _rk_step(geo, gp, mode, t, y, f, h, Ks, ynew, tmp, out, wk, Gs)
+                _rk_step(geo, gp, opt, mode, t, y, f, h, Ks, ynew, tmp, out, wk, Gs)
                 err = _error_norm(Ks, h, y, ynew, rtol, atol)
                 if not math.isfinite(err):
                     err = 1e10
@@ -302,14 +303,14 @@ def simulate_kernel(geo, gp, opt, t0, t1, y0, mode0, grid, rec_t, rec_y, rec_m, 
                 g_new[i] = Gs[_NS, i]  # the FSAL evaluation at (t + h, ynew)
             s_hit = math.inf
             for i in range(N):
-                s_hit = min(s_hit, _crossing(geo, gp, mode, t, y, f, h, i, g_old[i], Gs, Kr, yk, tmp, out, wk, Gr,
-                                             interior, ev_tol[i]))
+                s_hit = min(s_hit, _crossing(geo, gp, opt, mode, t, y, f, h, i, g_old[i], Gs, Kr, yk, tmp, out, wk,
+                                             Gr, interior, ev_tol[i]))
             if s_hit < math.inf:
                 if s_hit == 0.0:
                     for c in range(6):
                         yk[c] = y[c]
                 else:
-                    _rk_step(geo, gp, mode, t, y, f, s_hit, Kr, yk, tmp, out, wk, Gr)
+                    _rk_step(geo, gp, opt, mode, t, y, f, s_hit, Kr, yk, tmp, out, wk, Gr)
                 te = t + s_hit
                 ye = yk.copy()
                 hit = True
@@ -336,6 +337,8 @@ def simulate_kernel(geo, gp, opt, t0, t1, y0, mode0, grid, rec_t, rec_y, rec_m, 
         for i in range(N):
             if mode[i] != 0:
                 slip[i] += te - seg_t0
+        if n_sticking(mode) == 3:  # a forced stick set: its velocity is the manifold's, not the integrated one
+            ye = project_to_sticking(geo, gp, te, ye, mode, wk, opt)
         if record:  # the end of the run, or the pre-event side of a switch
             k = _push(rec_t, rec_y, rec_m, n_rec, te, ye, mode)
             if k < 0:
@@ -356,7 +359,7 @@ def simulate_kernel(geo, gp, opt, t0, t1, y0, mode0, grid, rec_t, rec_y, rec_m, 
             ev_m[n_ev, 1] = new_mode
             ev_bad[n_ev] = bad
         n_ev += 1
-        y = project_to_sticking(geo, gp, te, ye, new_mode, wk)
+        y = project_to_sticking(geo, gp, te, ye, new_mode, wk, opt)
         t = te
         mode[:] = new_mode
         if t >= t1:  # the event fell on the end: nothing left to integrate (as the reference driver)
@@ -400,7 +403,7 @@ def simulate_fast(robot, gait, t0: float, t1: float, y0: np.ndarray, mode0: tupl
     traj = None
     if record:
         traj = trajectory_from_samples(robot, gait, rec_t[:n_rec].copy(), rec_y[:n_rec].copy(),
-                                       rec_m[:n_rec].copy(), events, kernel="numba")
+                                       rec_m[:n_rec].copy(), events, kernel="numba", options=opts)
     return HybridRun(trajectory=traj, y_end=np.asarray(y_end), mode_end=mode_end, events=events,
                      slip_time=np.asarray(slip))
 

@@ -79,10 +79,14 @@ def initial_state(robot: Robot, gait, t0: float = 0.0) -> np.ndarray:
 
 
 class _Mode:
-    """One mode's right-hand side and event functions, sharing one cached evaluation per (t, y)."""
+    """One mode's right-hand side and event functions, sharing one cached evaluation per (t, y).
 
-    def __init__(self, dyn: BodyDynamics, mode: Mode) -> None:
-        self.dyn, self.mode = dyn, mode
+    The dynamics is physics.evaluate_mode's: for a forced stick set (three sticking wheels) on the
+    constraint manifold, the body velocity that moves the state being Eq. 6's, not the state's own."""
+
+    def __init__(self, dyn: BodyDynamics, mode: Mode, opt: np.ndarray) -> None:
+        self.dyn, self.mode, self.opt = dyn, mode, opt
+        self._marr = dyn.mode_array(mode)
         self._key: tuple | None = None
         self._val: tuple | None = None
         bounds = dyn.robot.friction_bounds
@@ -99,22 +103,31 @@ class _Mode:
             self.events.append(ev)
 
     def eval(self, t: float, y: np.ndarray) -> tuple:
+        """(qddot_b, Lambda, v, vdot, body velocity used) at (t, y); NaN where the mode is singular."""
         key = (t, y.tobytes())
         if key != self._key:
-            self._val = self.dyn.evaluate(t, y, self.mode)
+            d, N = self.dyn, self.dyn.n_links
+            ok = physics.evaluate_mode(d.geo, d.gp, self.opt, float(t), np.asarray(y, dtype=float), self._marr,
+                                       d.out, d.work)
+            out = d.out
+            self._val = (out[0, :3].copy() if ok else np.full(3, np.nan),
+                         out[1, :N].copy() if ok else np.full(N, np.nan),
+                         out[2, :N].copy(), out[3, :N].copy(), d.work[0][physics.ROW_VBODY, :3].copy())
             self._key = key
         return self._val
 
     def rhs(self, t: float, y: np.ndarray) -> np.ndarray:
-        qdd = self.eval(t, y)[0]
-        return np.array([y[3], y[4], y[5], qdd[0], qdd[1], qdd[2]])
+        qdd, _, _, _, vb = self.eval(t, y)
+        return np.array([vb[0], vb[1], vb[2], qdd[0], qdd[1], qdd[2]])
 
 
-def project_to_sticking(dyn: BodyDynamics, t: float, y: np.ndarray, mode: Mode) -> np.ndarray:
+def project_to_sticking(dyn: BodyDynamics, t: float, y: np.ndarray, mode: Mode,
+                        opts: HybridOptions | None = None) -> np.ndarray:
     """y with qdot_b moved (M_bb-orthogonally, the least kinetic-energy change) so that every
-    sticking wheel has v_i = 0 exactly (physics.project_to_sticking)."""
-    return physics.project_to_sticking(dyn.geo, dyn.gp, float(t), np.asarray(y, dtype=float),
-                                       dyn.mode_array(mode), dyn.work)
+    sticking wheel has v_i = 0 exactly (physics.project_to_sticking); with ``opts``, a forced stick
+    set gets its manifold velocity (the limit at a singular crossing)."""
+    args = (dyn.geo, dyn.gp, float(t), np.asarray(y, dtype=float), dyn.mode_array(mode), dyn.work)
+    return physics.project_to_sticking(*args) if opts is None else physics.project_to_sticking(*args, opts.as_array())
 
 
 def start_mode(dyn: BodyDynamics, t: float, y: np.ndarray, mode0: Mode | None, opts: HybridOptions
@@ -210,7 +223,8 @@ def simulate(robot: Robot, gait, t0: float, t1: float, y0: np.ndarray,
     mode, bad = start_mode(dyn, t0, y0, mode0, opts)
     if bad > tol_violation:
         raise HybridSimulationError(f"no consistent initial mode (violation {bad:.2e})", t0, y0, mode)
-    y = project_to_sticking(dyn, t0, y0, mode)
+    opt = opts.as_array()
+    y = project_to_sticking(dyn, t0, y0, mode, opts)
     t = t0
     grid = sample_grid(t0, t1, T, opts.samples_per_period)
     rec_t: list[np.ndarray] = []
@@ -221,7 +235,7 @@ def simulate(robot: Robot, gait, t0: float, t1: float, y0: np.ndarray,
     max_events = opts.max_events_per_period * max(1.0, (t1 - t0) / T)
     zero_len = 0
     while True:
-        m = _Mode(dyn, mode)
+        m = _Mode(dyn, mode, opt)
         try:
             sol = solve_ivp(m.rhs, (t, t1), y, method="DOP853", rtol=opts.rtol, atol=opts.atol,
                             events=m.events, dense_output=True, max_step=opts.max_step * T,
@@ -241,6 +255,8 @@ def simulate(robot: Robot, gait, t0: float, t1: float, y0: np.ndarray,
             sol.status = 1  # an event the step-end sign test could not see
         if not np.all(np.isfinite(ye)):
             raise HybridSimulationError("non-finite state", te, ye, mode)
+        if sum(c == 0 for c in mode) == 3:  # a forced stick set: its velocity is the manifold's
+            ye = project_to_sticking(dyn, te, ye, mode, opts)
         slip_time += (te - t) * np.array([c != 0 for c in mode])
         if record:
             # Segment start (the post-event side of a switch), grid points inside, and, at an
@@ -266,7 +282,7 @@ def simulate(robot: Robot, gait, t0: float, t1: float, y0: np.ndarray,
             raise HybridSimulationError(f"no Coulomb-consistent mode after event (violation {bad:.2e})",
                                         te, ye, mode)
         events.append({"t": te, "from": mode, "to": new_mode, "violation": bad})
-        y = project_to_sticking(dyn, te, ye, new_mode)
+        y = project_to_sticking(dyn, te, ye, new_mode, opts)
         t, mode = te, new_mode
         if t >= t1:  # the event fell on the end: nothing left to integrate
             ye = y
@@ -278,7 +294,7 @@ def simulate(robot: Robot, gait, t0: float, t1: float, y0: np.ndarray,
     traj = None
     if record:
         traj = trajectory_from_samples(robot, gait, np.concatenate(rec_t), np.concatenate(rec_y),
-                                       np.concatenate(rec_m), events)
+                                       np.concatenate(rec_m), events, options=opts)
     return HybridRun(trajectory=traj, y_end=ye, mode_end=mode, events=events, slip_time=slip_time)
 
 
@@ -289,15 +305,21 @@ def sample_grid(t0: float, t1: float, T: float, per_period: int) -> np.ndarray:
 
 
 def trajectory_from_samples(robot: Robot, gait, t: np.ndarray, y: np.ndarray, modes: np.ndarray,
-                            events: list[dict], kernel: str = "reference") -> Trajectory:
+                            events: list[dict], kernel: str = "reference",
+                            options: HybridOptions | None = None) -> Trajectory:
     """A Trajectory from recorded body states and modes (both drivers); forces, slip velocities and
-    joint torques from physics.sample_outputs."""
+    joint torques from physics.sample_outputs - with ``options``, of the dynamics the drivers
+    integrated (physics.evaluate_mode: a forced stick set on its constraint manifold)."""
     geo, gp = physics.pack_chain(robot), physics.pack_gait(gait)
     n, N = len(t), robot.n_links
     modes = np.ascontiguousarray(modes, dtype=np.int64)
     lam, v, tau = np.empty((n, N)), np.empty((n, N)), np.empty((n, N - 1))
-    physics.sample_outputs(geo, gp, np.ascontiguousarray(t, dtype=float), np.ascontiguousarray(y, dtype=float),
-                           modes, lam, v, tau, physics.make_work(geo))
+    args = (geo, gp, np.ascontiguousarray(t, dtype=float), np.ascontiguousarray(y, dtype=float), modes, lam, v, tau,
+            physics.make_work(geo))
+    if options is None:
+        physics.sample_outputs(*args)
+    else:
+        physics.sample_outputs(*args, options.as_array())
     qs, qds, _ = gait.shape(t)
     info = {"events": [dict(e, **{"from": list(e["from"]), "to": list(e["to"])}) for e in events]}
     if kernel != "reference":

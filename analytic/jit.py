@@ -3,20 +3,65 @@
 The hybrid model's physics (analytic.physics) is written once as plain functions over arrays; both
 drivers call the same functions, compiled here when numba is importable. With NUMBA_DISABLE_JIT=1
 numba itself leaves them uncompiled, so the same physics can be run (and debugged) as Python.
+
+The on-disk cache. numba keys a cached function on its own file only, not on the files of the
+functions it calls: after an edit of physics.py the compiled driver (fast_kernel.py) would load its old
+machine code, with the old physics inlined, and say nothing. So every compiled function of the
+package is cached in one directory named after a hash of all the compiled sources: any edit to any
+of them starts a fresh cache. Unless NUMBA_CACHE_DIR is set, the directory is analytic/__pycache__
+(or, where the package is not writable, the user's cache directory).
 """
 
 from __future__ import annotations
 
+import hashlib
+import os
+from pathlib import Path
+
+#: The modules whose functions are compiled, or that they read constants from.
+COMPILED_SOURCES = ("jit.py", "options.py", "physics.py", "fast_kernel.py", "dop853_tableau.py")
+
 try:
+    import numba
     from numba import njit as _numba_njit
 except ImportError:  # pragma: no cover - numba is a dependency; the fallback keeps the model usable
+    numba = None
     _numba_njit = None
 
 HAVE_NUMBA = _numba_njit is not None
 
 
+def _sources_hash() -> str:
+    here = Path(__file__).resolve().parent
+    h = hashlib.sha256()
+    for name in COMPILED_SOURCES:
+        p = here / name
+        h.update(name.encode() + (p.read_bytes() if p.is_file() else b""))
+    return h.hexdigest()[:16]
+
+
+def _cache_dir() -> str:
+    tag = f"numba-{_sources_hash()}"
+    for base in (Path(__file__).resolve().parent / "__pycache__",
+                 Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "snake-stickslip"):
+        d = base / tag
+        try:
+            d.mkdir(parents=True, exist_ok=True)
+        except OSError:
+            continue
+        if os.access(d, os.W_OK):
+            return str(d)
+    return ""
+
+
+if HAVE_NUMBA and not os.environ.get("NUMBA_CACHE_DIR"):
+    _dir = _cache_dir()
+    if _dir:
+        numba.config.CACHE_DIR = _dir
+
+
 def njit(fn):
-    """Compile ``fn`` with numba (cached on disk), or return it unchanged without numba."""
+    """Compile ``fn`` with numba (cached on disk, see the module docstring), or return it unchanged."""
     if _numba_njit is None:  # pragma: no cover
         return fn
     return _numba_njit(cache=True)(fn)

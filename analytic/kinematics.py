@@ -188,3 +188,45 @@ def kinematic_period_motion(robot: Robot, gait: Gait, rtol: float = 1e-11,
     if not sol.success:
         raise RuntimeError(f"kinematic integration failed: {sol.message}")
     return sol.y[:, -1]
+
+
+def no_slip_force_ratio(robot: Robot, gait: Gait, n: int = 2048, options=None) -> tuple[float, float, int]:
+    """(r, t*, i*): the largest max_t |lambda_i(t)| / (mu_i N_i) along the exact no-slip motion, its time
+    and wheel - three wheels all sticking, on the constraint manifold (physics.evaluate_mode: at a singular
+    crossing that satisfies Eq. 8, the forces' finite limit).
+
+    The no-slip orbit is Coulomb-consistent iff r <= 1. Its forces scale exactly as omega^2 (Appendix A:
+    Eq. 6 and 16 are homogeneous in the shape rate), so it exists up to omega* = omega / sqrt(r): the
+    slip onset of a gait whose slip starts from the no-slip orbit. Sampled at n points, refined by
+    bounded Brent maximisation around the best one. Raises where the forces are unbounded (a crossing
+    that breaks Eq. 8: the ellipse) or for N != 3 wheels.
+    """
+    from scipy.optimize import minimize_scalar
+
+    from analytic import physics
+    from analytic.options import HybridOptions
+
+    if robot.n_links != 3:
+        raise ValueError(f"the no-slip motion (Eq. 6) needs exactly 3 wheels, not {robot.n_links}")
+    geo, gp = physics.pack_chain(robot), physics.pack_gait(gait)
+    opt = (options or HybridOptions()).as_array()
+    work, out = physics.make_work(geo), physics.output_buffer(geo)
+    mode = np.zeros(3, np.int64)
+    bounds = robot.friction_bounds
+    y = np.zeros(6)
+
+    def ratios(t: float) -> np.ndarray:
+        if not physics.evaluate_mode(geo, gp, opt, float(t), y, mode, out, work):
+            raise KinematicSingularityError(f"no-slip forces are unbounded at t = {t:.12g} (a crossing breaking Eq. 8)")
+        return np.abs(out[1, :3]) / bounds
+
+    T = gait.period
+    ts = np.arange(n) * (T / n)
+    r = np.array([ratios(t) for t in ts])
+    k, i = np.unravel_index(np.argmax(r), r.shape)
+    if not np.isfinite(r[k, i]) or r[k, i] > 1e6:
+        raise KinematicSingularityError(f"no-slip forces are unbounded near t = {ts[k]:.6g} (Eq. 8 fails)")
+    res = minimize_scalar(lambda t: -ratios(t)[i], bounds=(ts[k] - T / n, ts[k] + T / n), method="bounded",
+                          options={"xatol": 1e-12 * T})
+    best = max(float(-res.fun), float(r[k, i]))
+    return best, float(res.x if -res.fun >= r[k, i] else ts[k]), int(i)

@@ -17,9 +17,10 @@ from analytic.validation import require_positive
 OPT_RTOL, OPT_ATOL, OPT_REST_TOL, OPT_FORCE_TOL, OPT_LOOKAHEAD, OPT_MAX_EVENTS = 0, 1, 2, 3, 4, 5
 OPT_MAX_STEP, OPT_FIRST_STEP, OPT_INTERIOR, OPT_LOOKAHEAD_GATE, OPT_CONSISTENCY = 6, 7, 8, 9, 10
 OPT_PROGRESS, OPT_MAX_STALLS, OPT_WIDENING, OPT_WIDENING_MAX, OPT_EVENT_TOL = 11, 12, 13, 14, 15
+OPT_SINGULAR_TOL, OPT_CROSSING_TOL, OPT_JUMP_TOL = 16, 17, 18
 _ORDER = ("rtol", "atol", "rest_tol", "force_tol", "lookahead", "max_events_per_period", "max_step", "first_step",
           "interior_checks", "lookahead_gate", "consistency_tol", "progress_tol", "max_stalls", "grazing_widening",
-          "grazing_widening_max", "event_tol")
+          "grazing_widening_max", "event_tol", "singular_tol", "crossing_tol", "jump_tol")
 
 
 @dataclass(frozen=True)
@@ -46,6 +47,18 @@ class HybridOptions:
     grazing_widening, grazing_widening_max: after k stalled segments the look-ahead is widened by
         grazing_widening ** min(k, grazing_widening_max) (a grazing contact is invisible to a short one).
     event_tol: slack of a slipping wheel's event sgn_i v_i, relative to l omega, in the interior checks.
+    singular_tol: a forced stick set (three sticking wheels: the body velocity is pinned, Eq. 6) whose
+        rows have |det W_S,b| / l below this is near a singular crossing; there its velocity, forces
+        and accelerations are taken as their limit at the crossing, interpolated from points
+        outside this band (physics.evaluate_mode; docs/design.md, "The circle gait").
+    crossing_tol: the crossing admits that limit when the shape's part of the constraints lies in
+        the range of the rank-deficient rows there (Eq. 8 for N = 3) to this relative residual;
+        otherwise (the ellipse) the no-slip velocity is unbounded and nothing is interpolated.
+    jump_tol: a forced stick set may start only where the state's body velocity already is its
+        manifold velocity, to this (normalised: xdot, ydot by l omega, thetadot by omega). With
+        constant normal forces Coulomb friction has no impulses, so no velocity can jump; at a
+        singular crossing the wheels are all at rest whatever the velocity along the null direction
+        of W_b, and all-stick is then open only on the manifold (docs/design.md, "The circle gait").
     """
 
     rtol: float = 1e-10
@@ -65,6 +78,9 @@ class HybridOptions:
     grazing_widening: float = 100.0
     grazing_widening_max: int = 3
     event_tol: float = 1e-12
+    singular_tol: float = 3e-3
+    crossing_tol: float = 1e-6
+    jump_tol: float = 1e-6
 
     def __post_init__(self) -> None:
         for f in fields(self):

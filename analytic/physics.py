@@ -33,10 +33,13 @@ import numpy as np
 from analytic.jit import njit
 from analytic.options import (
     OPT_CONSISTENCY,
+    OPT_CROSSING_TOL,
     OPT_FORCE_TOL,
+    OPT_JUMP_TOL,
     OPT_LOOKAHEAD,
     OPT_LOOKAHEAD_GATE,
     OPT_REST_TOL,
+    OPT_SINGULAR_TOL,
 )
 
 #: Most wheels that may stick at once: the body has 3 velocities (module docstring).
@@ -96,8 +99,10 @@ def make_work(geo) -> tuple:
             np.zeros((MAX_STICK + 3, MAX_STICK + 4)))  # K: the KKT system with its right-hand side
 
 
-# Rows of the vector workspace.
+# Rows of the vector workspace. ROW_VBODY: the body velocity the last ``evaluate_mode`` used (the
+# state's own, or for a forced stick set the one on the constraint manifold).
 ROW_PHI, ROW_PHID, ROW_PHIDD, ROW_PSI, ROW_PSID, ROW_COS, ROW_SIN, ROW_B, ROW_WDQ, ROW_QD, ROW_QDD = range(11)
+ROW_VBODY = 11
 
 
 @njit
@@ -332,6 +337,236 @@ def rhs(geo, gp, t, y, mode, f, out, work):
     return ok
 
 
+# ---- Forced stick sets: the all-stick mode on the constraint manifold, and its singular crossings ----
+#
+# Three sticking wheels with independent rows pin the body velocity to the no-slip one (Eq. 6: for
+# N = 3 the all-stick mode; in a longer chain any three sticking wheels). That mode is integrated on
+# the constraint manifold: the body velocity is V(t, theta) = -W_S,b^{-1} W_S,s qdot_s, not the
+# state's (which then only carries the integrated acceleration and never feeds back), and the forces
+# are those of V, so the state cannot drift off W qdot = 0 and drift cannot be amplified near
+# det W_S,b = 0. Where the rows lose rank at an instant t_c (a singular crossing) and the shape's part
+# lies in their range there (Eq. 8), V, the forces and the accelerations have finite limits; inside
+# the band |det W_S,b| / l < singular_tol around t_c they are interpolated (degree 5, from six points
+# t_c +- j delta outside the band), so nothing is divided by det W_S,b at the singular instant.
+
+
+@njit
+def n_sticking(mode):
+    """Number of sticking wheels of ``mode``."""
+    k = 0
+    for i in range(len(mode)):
+        if mode[i] == 0:
+            k += 1
+    return k
+
+
+@njit
+def _det3(A):
+    return (A[0, 0] * (A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1]) - A[0, 1] * (A[1, 0] * A[2, 2] - A[1, 2] * A[2, 0])
+            + A[0, 2] * (A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]))
+
+
+@njit
+def _forced_system(geo, gp, t, th, mode, work):
+    """The three sticking rows at (t, heading th): W_S,b into K[0:3, 0:3], -W_S,s qdot_s into K[0:3, 3],
+    adj(W_S,b) into K[3:6, 0:3] (K = work[4], scratch here). Returns det W_S,b / l (heading-invariant)."""
+    yk = np.zeros(6)
+    yk[2] = th
+    terms(geo, gp, t, yk, work)
+    vec, W, K = work[0], work[2], work[4]
+    J = geo.shape[0] - 1
+    r = 0
+    for i in range(geo.shape[0]):
+        if mode[i] == 0 and r < 3:
+            bi = 0.0
+            for j in range(J):
+                bi -= W[i, 3 + j] * vec[ROW_PHID, j]
+            for c_ in range(3):
+                K[r, c_] = W[i, c_]
+            K[r, 3] = bi
+            r += 1
+    for a in range(3):  # adj[a, b] = cofactor[b, a]
+        a1, a2 = (a + 1) % 3, (a + 2) % 3
+        for b in range(3):
+            b1, b2 = (b + 1) % 3, (b + 2) % 3
+            K[3 + a, b] = K[b1, a1] * K[b2, a2] - K[b1, a2] * K[b2, a1]
+    d = 0.0
+    for c_ in range(3):
+        d += K[0, c_] * K[3 + c_, 0]
+    return d / length_scale(geo)
+
+
+@njit
+def forced_velocity(geo, gp, t, th, mode, work, V):
+    """V = -W_S,b^{-1} W_S,s qdot_s (Eq. 6) into V for the three sticking wheels of ``mode`` at heading th,
+    by Cramer's rule; returns det W_S,b / l. V is inf / NaN exactly at a singular shape."""
+    d = _forced_system(geo, gp, t, th, mode, work)
+    K = work[4]
+    dl = d * length_scale(geo)
+    for a in range(3):
+        V[a] = (K[3 + a, 0] * K[0, 3] + K[3 + a, 1] * K[1, 3] + K[3 + a, 2] * K[2, 3]) / dl if dl != 0.0 else math.nan
+    return d
+
+
+@njit
+def locate_crossing(geo, gp, opt, t, mode, work):
+    """(ok, t_c, delta): the singular crossing of the three sticking rows near t, where det W_S,b = 0.
+
+    Newton on det(t) (heading-invariant; slope by central differences). ok only if it converges within
+    0.01 T of t at a simple zero, and the crossing admits a finite limit: adj(W_S,b) W_S,s qdot_s = 0 there
+    to crossing_tol, relative (Eq. 8 for N = 3: phi1dot sin phi2 + phi2dot sin phi1 = 0). delta spaces the
+    interpolation points: det = 2 singular_tol at t_c +- delta, so all six lie outside the band.
+    """
+    T = 2.0 * math.pi / gp[0]
+    hd = 1e-6 * T
+    s = t
+    slope = 0.0
+    ok = False
+    for _ in range(40):
+        d0 = _forced_system(geo, gp, s, 0.0, mode, work)
+        slope = (_forced_system(geo, gp, s + hd, 0.0, mode, work)
+                 - _forced_system(geo, gp, s - hd, 0.0, mode, work)) / (2.0 * hd)
+        if slope == 0.0 or not math.isfinite(slope):
+            break
+        ds = -d0 / slope
+        s += ds
+        if abs(s - t) > 0.01 * T:
+            break
+        if abs(ds) <= 4.0 * 2.220446049250313e-16 * max(1.0, abs(s)):
+            ok = True
+            break
+    if not ok:
+        return False, t, 0.0
+    delta = 2.0 * opt[OPT_SINGULAR_TOL] / abs(slope)
+    if 3.0 * delta > 0.05 * T:
+        return False, s, delta  # a near-tangency, not a crossing: no clean limit
+    _forced_system(geo, gp, s, 0.0, mode, work)
+    K = work[4]
+    nb, na, nr = 0.0, 0.0, 0.0
+    for a in range(3):
+        nb += K[a, 3] * K[a, 3]
+        ra = 0.0
+        for b in range(3):
+            na += K[3 + a, b] * K[3 + a, b]
+            ra += K[3 + a, b] * K[b, 3]
+        nr += ra * ra
+    if nb > 0.0 and math.sqrt(nr) > opt[OPT_CROSSING_TOL] * math.sqrt(na * nb):
+        return False, s, delta  # Eq. 8 fails: the no-slip velocity is unbounded (the ellipse)
+    return True, s, delta
+
+
+@njit
+def _lagrange6(tc, delta, t, wts):
+    """Lagrange weights at t of the nodes tc + delta (-3, -2, -1, 1, 2, 3) into wts."""
+    x = np.empty(6)
+    for j in range(6):
+        x[j] = tc + delta * (j - 3 if j < 3 else j - 2)
+    for j in range(6):
+        w = 1.0
+        for k in range(6):
+            if k != j:
+                w *= (t - x[k]) / (x[j] - x[k])
+        wts[j] = w
+    return x
+
+
+@njit
+def _evaluate_at_velocity(geo, gp, t, y, mode, out, work):
+    """evaluate at (t, y) with the body velocity replaced by work[0][ROW_VBODY]."""
+    vb = work[0][ROW_VBODY]
+    yk = y.copy()
+    yk[3], yk[4], yk[5] = vb[0], vb[1], vb[2]
+    return evaluate(geo, gp, t, yk, mode, out, work)
+
+
+@njit
+def evaluate_mode(geo, gp, opt, t, y, mode, out, work):
+    """The dynamics of ``mode`` at (t, y) as the drivers integrate it (``evaluate``'s outputs in ``out``).
+
+    Any mode but a forced stick set: ``evaluate`` at the state's velocity. A forced stick set (three
+    sticking wheels): on the constraint manifold - ``evaluate`` at the velocity V of Eq. 6 instead of
+    the state's; within singular_tol of a singular crossing that admits it (``locate_crossing``), the
+    limit, interpolated from six points outside the band. work[0][ROW_VBODY] gets the body velocity used.
+    """
+    vb = work[0][ROW_VBODY]
+    if n_sticking(mode) != 3:
+        vb[0], vb[1], vb[2] = y[3], y[4], y[5]
+        return evaluate(geo, gp, t, y, mode, out, work)
+    d = forced_velocity(geo, gp, t, y[2], mode, work, vb)
+    if abs(d) >= opt[OPT_SINGULAR_TOL]:
+        return _evaluate_at_velocity(geo, gp, t, y, mode, out, work)
+    ok, tc, delta = locate_crossing(geo, gp, opt, t, mode, work)
+    if not ok:
+        forced_velocity(geo, gp, t, y[2], mode, work, vb)
+        return _evaluate_at_velocity(geo, gp, t, y, mode, out, work)
+    wts = np.empty(6)
+    x = _lagrange6(tc, delta, t, wts)
+    acc = np.zeros(out.shape)
+    vacc = np.zeros(3)
+    good = True
+    for j in range(6):
+        forced_velocity(geo, gp, x[j], y[2], mode, work, vb)
+        for c_ in range(3):
+            vacc[c_] += wts[j] * vb[c_]
+        good = _evaluate_at_velocity(geo, gp, x[j], y, mode, out, work) and good
+        for r in range(out.shape[0]):
+            for c_ in range(out.shape[1]):
+                acc[r, c_] += wts[j] * out[r, c_]
+    vb[0], vb[1], vb[2] = vacc[0], vacc[1], vacc[2]
+    yk = y.copy()
+    yk[3], yk[4], yk[5] = vacc[0], vacc[1], vacc[2]
+    terms(geo, gp, t, yk, work)  # leave the workspace at (t, y) like ``evaluate`` does
+    vec = work[0]
+    for c_ in range(3):
+        vec[ROW_QDD, c_] = acc[0, c_]
+    out[:, :] = acc
+    return good
+
+
+@njit
+def manifold_velocity(geo, gp, opt, t, th, mode, work, V):
+    """V of ``evaluate_mode`` alone for a forced stick set (the limit inside the singular band); returns
+    False if it is not finite."""
+    d = forced_velocity(geo, gp, t, th, mode, work, V)
+    if abs(d) < opt[OPT_SINGULAR_TOL]:
+        ok, tc, delta = locate_crossing(geo, gp, opt, t, mode, work)
+        if ok:
+            wts = np.empty(6)
+            x = _lagrange6(tc, delta, t, wts)
+            Vj = np.empty(3)
+            acc = np.zeros(3)
+            for j in range(6):
+                forced_velocity(geo, gp, x[j], th, mode, work, Vj)
+                for c_ in range(3):
+                    acc[c_] += wts[j] * Vj[c_]
+            V[0], V[1], V[2] = acc[0], acc[1], acc[2]
+        else:
+            forced_velocity(geo, gp, t, th, mode, work, V)
+    return math.isfinite(V[0]) and math.isfinite(V[1]) and math.isfinite(V[2])
+
+
+@njit
+def velocity_jump(geo, gp, y0, y1):
+    """max |qdot_b change| from y0 to y1, normalised (xdot, ydot by l omega, thetadot by omega)."""
+    w = gp[0]
+    lw = length_scale(geo) * w
+    return max(abs(y1[3] - y0[3]) / lw, abs(y1[4] - y0[4]) / lw, abs(y1[5] - y0[5]) / w)
+
+
+@njit
+def rhs_mode(geo, gp, opt, t, y, mode, f, out, work):
+    """ydot of ``mode`` as the drivers integrate it (``evaluate_mode``): (V, qddot_b) with V the body
+    velocity used - the state's own, or for a forced stick set the manifold's. NaN where singular."""
+    ok = evaluate_mode(geo, gp, opt, t, y, mode, out, work)
+    vb = work[0][ROW_VBODY]
+    f[0], f[1], f[2] = vb[0], vb[1], vb[2]
+    if ok:
+        f[3], f[4], f[5] = out[0, 0], out[0, 1], out[0, 2]
+    else:
+        f[3] = f[4] = f[5] = math.nan
+    return ok
+
+
 @njit
 def event_values(geo, mode, out, g):
     """Event functions (Eq. 18-19) from an evaluated ``out``: mu_i N_i - |lambda_i| for a sticking
@@ -347,9 +582,10 @@ def violation(geo, gp, opt, t, y, mode, rest, out, work):
 
     A sticking wheel's force must lie within its bound (slack force_tol); a wheel starting to slip
     from rest must accelerate along its slip, friction opposing it; a slipping wheel must move along
-    its slip direction. Inf where the mode's system is singular or inadmissible.
+    its slip direction. Inf where the mode's system is singular or inadmissible. The mode's dynamics
+    is ``evaluate_mode``'s (a forced stick set on its constraint manifold).
     """
-    if not evaluate(geo, gp, t, y, mode, out, work):
+    if not evaluate_mode(geo, gp, opt, t, y, mode, out, work):
         return math.inf
     N = geo.shape[0]
     ob = 3 * N + 1
@@ -375,9 +611,13 @@ def length_scale(geo):
 
 
 @njit
-def project_to_sticking(geo, gp, t, y, mode, work):
+def project_to_sticking(geo, gp, t, y, mode, work, opt=None):
     """y with qdot_b moved M_bb-orthogonally (the least kinetic-energy change) so that every sticking
-    wheel has v_i = 0 exactly: removes integration drift off the no-slip constraints."""
+    wheel has v_i = 0 exactly: removes integration drift off the no-slip constraints.
+
+    With ``opt`` given, a forced stick set (three sticking wheels) gets the manifold velocity of
+    ``evaluate_mode`` - the same point where the rows are independent, and the crossing's limit at a
+    singular shape, where the projection itself is ill-posed."""
     yo = y.copy()
     N = geo.shape[0]
     k = 0
@@ -386,6 +626,11 @@ def project_to_sticking(geo, gp, t, y, mode, work):
             k += 1
     if k == 0 or k > MAX_STICK:
         return yo
+    if opt is not None and k == 3:
+        V = np.empty(3)
+        if manifold_velocity(geo, gp, opt, t, y[2], mode, work, V):
+            yo[3], yo[4], yo[5] = V[0], V[1], V[2]
+            return yo
     terms(geo, gp, t, y, work)
     vec, W, M = work[0], work[2], work[3]
     qd = vec[ROW_QD]
@@ -413,16 +658,23 @@ def project_to_sticking(geo, gp, t, y, mode, work):
 
 
 @njit
-def rk4_lookahead(geo, gp, mode, t, y, dt, out, work):
-    """Two classical RK4 steps over dt in ``mode``: the look-ahead of mode selection."""
+def rk4_lookahead(geo, gp, mode, t, y, dt, out, work, opt=None):
+    """Two classical RK4 steps over dt in ``mode``: the look-ahead of mode selection (with ``opt``, the
+    mode's dynamics as the drivers integrate it: ``rhs_mode``)."""
     h = dt / 2
     k1, k2, k3, k4 = np.empty(6), np.empty(6), np.empty(6), np.empty(6)
     yy = y.copy()
     for _ in range(2):
-        rhs(geo, gp, t, yy, mode, k1, out, work)
-        rhs(geo, gp, t + h / 2, yy + h / 2 * k1, mode, k2, out, work)
-        rhs(geo, gp, t + h / 2, yy + h / 2 * k2, mode, k3, out, work)
-        rhs(geo, gp, t + h, yy + h * k3, mode, k4, out, work)
+        if opt is None:
+            rhs(geo, gp, t, yy, mode, k1, out, work)
+            rhs(geo, gp, t + h / 2, yy + h / 2 * k1, mode, k2, out, work)
+            rhs(geo, gp, t + h / 2, yy + h / 2 * k2, mode, k3, out, work)
+            rhs(geo, gp, t + h, yy + h * k3, mode, k4, out, work)
+        else:
+            rhs_mode(geo, gp, opt, t, yy, mode, k1, out, work)
+            rhs_mode(geo, gp, opt, t + h / 2, yy + h / 2 * k1, mode, k2, out, work)
+            rhs_mode(geo, gp, opt, t + h / 2, yy + h / 2 * k2, mode, k3, out, work)
+            rhs_mode(geo, gp, opt, t + h, yy + h * k3, mode, k4, out, work)
         yy = yy + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         t += h
     return yy
@@ -437,6 +689,9 @@ def select_mode(geo, gp, opt, t, y, prev, out, work, scale):
     stick set (at most MAX_STICK sticking wheels) are checked at t and, when nearly consistent, after
     a look-ahead of lookahead * scale * T with the candidate's own dynamics. The least-violating one
     is taken; ties go to more sticking wheels, then to the previous mode. prev[0] == NO_MODE: none.
+    A forced stick set (three sticking wheels) whose manifold velocity differs from the state's by more
+    than jump_tol is skipped: friction has no impulses here (constant normal forces), so it cannot be
+    entered - at a singular crossing the wheels are all at rest off the manifold too.
     Candidates run in itertools.product((0, 1, -1), repeat=k) order (last rest wheel fastest).
     """
     N = geo.shape[0]
@@ -480,10 +735,12 @@ def select_mode(geo, gp, opt, t, y, prev, out, work, scale):
                 diff = True
         if nstick > MAX_STICK:
             continue  # inadmissible stick set (module docstring)
-        y0 = project_to_sticking(geo, gp, t, y, cand, work)
+        y0 = project_to_sticking(geo, gp, t, y, cand, work, opt)
+        if nstick == 3 and velocity_jump(geo, gp, y, y0) > opt[OPT_JUMP_TOL]:
+            continue  # a forced stick set off its manifold: it would need an impulse (docs: the circle gait)
         bad = violation(geo, gp, opt, t, y0, cand, rest, out, work)
         if bad < opt[OPT_LOOKAHEAD_GATE]:
-            y1 = rk4_lookahead(geo, gp, cand, t, y0, delta, out, work)
+            y1 = rk4_lookahead(geo, gp, cand, t, y0, delta, out, work, opt)
             bad = max(bad, violation(geo, gp, opt, t + delta, y1, cand, rest, out, work))
         bad = max(bad, 0.0)
         better = (not found or bad < best_bad or (bad == best_bad and (nstick > best_nstick or (
@@ -510,8 +767,10 @@ def start_mode(geo, gp, opt, t, y, mode0, out, work):
         rest = np.zeros(N, np.bool_)
         for i in range(N):
             rest[i] = abs(out[2, i]) < opt[OPT_REST_TOL] * l * gp[0]
-        y0 = project_to_sticking(geo, gp, t, y, mode0, work)
+        y0 = project_to_sticking(geo, gp, t, y, mode0, work, opt)
         bad = violation(geo, gp, opt, t, y0, mode0, rest, out, work)
+        if n_sticking(mode0) == 3 and velocity_jump(geo, gp, y, y0) > opt[OPT_JUMP_TOL]:
+            bad = math.inf
         if bad <= opt[OPT_CONSISTENCY]:
             return mode0.copy(), max(bad, 0.0)
     return select_mode(geo, gp, opt, t, y, mode0, out, work, 1.0)
@@ -524,12 +783,16 @@ def consistent(opt, bad):
 
 
 @njit
-def sample_outputs(geo, gp, t, y, modes, lam, v, tau, work):
-    """Lambda, v and tau at recorded samples (rows of ``evaluate``); NaN where a mode is singular."""
+def sample_outputs(geo, gp, t, y, modes, lam, v, tau, work, opt=None):
+    """Lambda, v and tau at recorded samples (rows of ``evaluate``, or with ``opt`` of ``evaluate_mode``:
+    the dynamics the drivers integrated); NaN where a mode is singular."""
     N = geo.shape[0]
     out = np.empty((5, max(N, 3)))
     for s in range(len(t)):
-        ok = evaluate(geo, gp, t[s], y[s], modes[s], out, work)
+        if opt is None:
+            ok = evaluate(geo, gp, t[s], y[s], modes[s], out, work)
+        else:
+            ok = evaluate_mode(geo, gp, opt, t[s], y[s], modes[s], out, work)
         for i in range(N):
             lam[s, i] = out[1, i] if ok else math.nan
             v[s, i] = out[2, i]

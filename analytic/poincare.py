@@ -420,3 +420,105 @@ def find_orbits(robot: Robot, gait, starts: list[tuple[np.ndarray, Mode | None]]
                    and np.max(np.abs(np.array(r.info["section_state"]) - s)) < same for r in found):
             found.append(res)
     return found
+
+
+# ---- All coexisting orbits: multi-start over the section, mirror images from the gait's symmetry ----
+
+
+def reflection_symmetric(gait) -> bool:
+    """Whether the gait has the symmetry S: phi(t + T/2) = -phi(t) (no offsets, odd harmonics only; the
+    circle and the ellipse). S - a mirror reflection of the plane with a half-period shift - maps
+    solutions of the hybrid model to solutions, so an orbit is S-symmetric (straight-line motion,
+    Delta theta = 0) or has a mirror twin with the same Delta d and slip % and the opposite rotation."""
+    a, S, C = gait.fourier()
+    if np.any(a != 0.0):
+        return False
+    even = np.arange(S.shape[1]) % 2 == 1  # columns k = 2, 4, ...
+    return not (np.any(S[:, even] != 0.0) or np.any(C[:, even] != 0.0))
+
+
+def mirror_section(P: _Counter, xi: np.ndarray, mode: Mode) -> tuple[np.ndarray, Mode]:
+    """S applied to the section state (xi, mode) of an orbit: the state half a period on (from the orbit),
+    reflected - y-velocity and rotation rate change sign, and every wheel's slip direction."""
+    g = P.gait
+    run = P.sim(P.robot, g, 0.0, 0.5 * g.period, state_from_section(xi, P.robot, g.omega), mode, P.options,
+                record=False)
+    h = body_frame_velocity(run.y_end, P.robot, g.omega)
+    return np.array([h[0], -h[1], -h[2]]), tuple(-c for c in run.mode_end)
+
+
+def _same_orbit(a: PeriodicResult, b: PeriodicResult, same: float) -> bool:
+    return (a.info["section_mode"] == b.info["section_mode"]
+            and float(np.max(np.abs(np.array(a.info["section_state"]) - np.array(b.info["section_state"])))) < same)
+
+
+def all_orbits(robot: Robot, gait, n_starts: int = 16, seed: int = 0, tol: float = 1e-8, kernel: Kernel = "auto",
+               spread: float = 0.5, same: float = 1e-6) -> dict:
+    """Every periodic orbit that a multi-start search finds, each checked like any other (Coulomb law).
+
+    Starts: the paper's initial condition first (the orbit ``snake periodic`` returns: "periodic_branch"),
+    then n_starts - 1 section states xi_0 + spread |xi_0| N(0, 1) (seeded), each with a consistent
+    mode; and, for an S-symmetric gait (``reflection_symmetric``), the mirror image of every orbit found
+    (not counted as a start). An orbit's basin is the fraction of the n_starts starts that reached it.
+    A start that fails or reaches no orbit obeying the friction law is counted under "unresolved"
+    with its reason. Returns {"orbits": [(PeriodicResult, info)], "starts", "unresolved", "periodic_branch"}.
+    """
+    if n_starts < 1:
+        raise ValueError(f"--starts must be >= 1, got {n_starts}")
+    rng = np.random.default_rng(seed)
+    xi0 = body_frame_velocity(initial_state(robot, gait), robot, gait.omega)
+    starts: list[tuple[np.ndarray | None, Mode | None]] = [(None, None)]
+    starts += [(xi0 + spread * max(1.0, float(np.abs(xi0).max())) * rng.normal(size=3), None)
+               for _ in range(n_starts - 1)]
+    symmetric_gait = reflection_symmetric(gait)
+    orbits: list[list] = []  # [result, hits, extra]
+    unresolved: list[str] = []
+    branch = None
+
+    def reach(x, m) -> PeriodicResult | str:
+        try:
+            kw = {} if x is None else {"xi0": x, "mode0": m, "transient_periods": 1}
+            res = periodic_fixed_point(robot, gait, tol, kernel=kernel, **kw)
+        except HybridSimulationError as exc:
+            return f"HybridSimulationError: {exc}"
+        if not res.converged:
+            return res.info.get("reason") or f"not converged (residual {res.info.get('residual')})"
+        return res
+
+    def register(res: PeriodicResult, hit: bool, mirror_of: int | None = None) -> int:
+        for k, o in enumerate(orbits):
+            if _same_orbit(o[0], res, same):
+                o[1] += hit
+                return k
+        orbits.append([res, int(hit), {"mirror_of": mirror_of}])
+        return len(orbits) - 1
+
+    for j, (x, m) in enumerate(starts):
+        res = reach(x, m)
+        if isinstance(res, str):
+            unresolved.append(res)
+            continue
+        k = register(res, True)
+        if j == 0:
+            branch = k
+    if symmetric_gait:
+        P = _Counter(robot, gait, HybridOptions(), kernel)
+        for k in range(len(orbits)):
+            res = orbits[k][0]
+            mx, mm = mirror_section(P, np.array(res.info["section_state"]), tuple(res.info["section_mode"]))
+            twin = reach(mx, mm)
+            if isinstance(twin, str):
+                orbits[k][2]["mirror"] = f"the mirror image did not converge: {twin}"
+                continue
+            kk = register(twin, False, mirror_of=k)
+            orbits[k][2]["symmetric"] = kk == k
+            if kk != k:
+                orbits[kk][2]["symmetric"] = False
+                orbits[k][2].setdefault("mirror", kk)
+                orbits[kk][2]["mirror"] = k
+    out = []
+    for res, hits, extra in orbits:
+        info = {"basin": hits / n_starts, **extra}
+        out.append((res, info))
+    return {"orbits": out, "starts": n_starts, "unresolved": unresolved, "periodic_branch": branch,
+            "symmetric_gait": symmetric_gait}

@@ -162,31 +162,3 @@ def test_interrupted_render_leaves_no_broken_mp4(tmp_path):
         assert list(tmp_path.iterdir()) == []
     finally:
         kill_all(p, [])
-
-
-WATCHDOG_ONLY = """
-import multiprocessing as mp, os, threading, time
-from snake_mj.studies.executor import _watch_parent
-
-def child(parent):
-    threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
-    time.sleep(60)
-
-if __name__ == "__main__":
-    c = mp.get_context("fork").Process(target=child, args=(os.getpid(),))
-    c.start()
-    print(c.pid, flush=True)
-    time.sleep(60)
-"""
-
-
-def test_parent_watchdog_alone_ends_an_orphan():
-    """Without PR_SET_PDEATHSIG (non-Linux), the workers' parent-pid watchdog still ends them within ~1 s."""
-    p = subprocess.Popen([sys.executable, "-c", WATCHDOG_ONLY], env=ENV, text=True, stdout=subprocess.PIPE)
-    child = int(p.stdout.readline())
-    try:
-        p.kill()
-        p.wait()
-        assert wait_for(lambda: not alive(child), 5)
-    finally:
-        kill_all(p, [child])

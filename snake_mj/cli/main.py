@@ -1,5 +1,5 @@
-"""The `snake` command (contract: docs/design.md): periodic, sweep, optimize; studies.py adds compare, report,
-reproduce and render."""
+"""The `snake` command (contract: docs/design.md): periodic, sweep, optimize, map, orbits; studies.py adds compare,
+report, reproduce and render."""
 
 from __future__ import annotations
 
@@ -25,6 +25,8 @@ from snake_mj.studies.engines import PeriodicPoint, run_periodic
 
 
 def cmd_optimize(a: argparse.Namespace) -> int:
+    if a.over.strip() != "omega":
+        return cmd_optimize_gait(a)
     from analytic.optimize import optimal_frequency
 
     robot = robot_from_args(a)
@@ -34,6 +36,60 @@ def cmd_optimize(a: argparse.Namespace) -> int:
     res = optimal_frequency(robot, gait, a.objective, a.omega_min, a.omega_max)
     print(json.dumps(res if a.json else {k: res[k] for k in ("objective", "omega", "value", "at_boundary",
                                                              "bracket", "evaluations")}, indent=None if a.json else 1))
+    return 0
+
+
+def cmd_optimize_gait(a: argparse.Namespace) -> int:
+    """`snake optimize --over alpha1,...`: the best Eq. 9 gait in a box (snake_mj.studies.gait_optimize)."""
+    from analytic.gaits import Gait
+    from snake_mj.studies.engines import periodic_json
+    from snake_mj.studies.executor import available_cores
+    from snake_mj.studies.gait_optimize import (
+        METRIC,
+        GaitObjective,
+        best_preset,
+        kinematic_optimum,
+        optimise_gait,
+        parse_bounds,
+        parse_over,
+    )
+
+    over = parse_over(a.over)
+    robot = robot_from_args(a)
+    base = gait_from_args(a, a.omega_min)
+    if not isinstance(base, Gait):
+        raise ValueError("--over optimises the paper's gait (Eq. 9): use a preset --gait with --links 3")
+    bounds = parse_bounds(a.bounds, over)
+    if "omega" not in over:
+        bounds["omega"] = (a.omega_min, a.omega_max)
+    obj = GaitObjective(a.engine, robot, base, over, a.objective, a.method)
+    jobs = a.jobs if a.jobs is not None else available_cores()
+    res = optimise_gait(obj, bounds, budget=a.budget, jobs=jobs, scheduler=a.scheduler)
+    g, best = res["gait"], res["result"]
+    other = "mujoco" if a.engine == "analytic" else "analytic"
+    try:
+        cross = periodic_json(other, robot, g)
+        cross_value = cross[METRIC[a.objective]] if cross["converged"] else None
+    except (ArithmeticError, RuntimeError, ValueError) as exc:
+        cross, cross_value = {"error": f"{type(exc).__name__}: {exc}"}, None
+    preset = best_preset(robot, {k: v for k, v in bounds.items()}, a.objective) if a.engine == "analytic" else None
+    kin = kinematic_optimum(robot, bounds, over, base, a.objective, budget=max(100, a.budget // 2), jobs=jobs,
+                            scheduler=a.scheduler)
+    out = {"alpha1": g.alpha1, "alpha2": g.alpha2, "beta1": g.beta1, "beta2": g.beta2, "omega": g.omega,
+           a.objective: best.get(METRIC[a.objective]), "objective": a.objective, "engine": a.engine,
+           "converged": res["converged"], "slip_percent": best.get("slip_percent"), "floquet": best.get("floquet"),
+           "stable": best.get("stable"), "other_engine": {"engine": other, a.objective: cross_value,
+                                                           "converged": bool(cross.get("converged"))},
+           "best_preset": preset,
+           "no_slip_optimum": {"alpha1": kin["gait"].alpha1, "alpha2": kin["gait"].alpha2,
+                               "beta1": kin["gait"].beta1, "beta2": kin["gait"].beta2, "omega": kin["gait"].omega,
+                               a.objective: kin["value"]},
+           "evaluations": res["evaluations"], "failed": res["failed"], "infeasible": res["infeasible"],
+           "over": list(over), "bounds": {k: list(v) for k, v in bounds.items()}}
+    print(json.dumps(out, allow_nan=False, indent=None if a.json else 1))
+    if not res["converged"]:
+        print("snake: the best gait found has no converged periodic orbit", file=sys.stderr)
+        return EXIT_NOT_CONVERGED
     return 0
 
 
@@ -106,6 +162,44 @@ def cmd_map(a: argparse.Namespace) -> int:
     return 0 if not bad else EXIT_NOT_CONVERGED
 
 
+def cmd_orbits(a: argparse.Namespace) -> int:
+    """`snake orbits`: every periodic orbit a multi-start search finds (analytic.poincare.all_orbits)."""
+    robot = robot_from_args(a)
+    gait = gait_from_args(a, a.omega)
+    if a.engine == "mujoco":  # one start: MuJoCo's run from the paper's initial condition
+        res = run_periodic("mujoco", robot, gait)
+        found = {"orbits": [(res, {"basin": 1.0})] if res.converged else [], "starts": 1,
+                 "unresolved": [] if res.converged else [res.info.get("reason") or "not converged"],
+                 "periodic_branch": 0 if res.converged else None, "symmetric_gait": None}
+    else:
+        from analytic.poincare import all_orbits
+
+        found = all_orbits(robot, gait, n_starts=a.starts, seed=a.seed)
+    orbits = []
+    for k, (res, extra) in enumerate(found["orbits"]):
+        o = res.as_json()
+        o.update({"basin": extra["basin"], "branch": "periodic" if k == found["periodic_branch"] else f"start-{k}",
+                  "section_state": res.info.get("section_state"), "section_mode": res.info.get("section_mode"),
+                  "coulomb_violation": res.info.get("coulomb_violation")})
+        for key in ("symmetric", "mirror", "mirror_of"):
+            if key in extra:
+                o[key] = extra[key]
+        orbits.append(o)
+    out = {"orbits": orbits, "starts": found["starts"], "unresolved": found["unresolved"],
+           "symmetric_gait": found["symmetric_gait"]}
+    if a.json:
+        print(json.dumps(out, allow_nan=False))
+    else:
+        print(f"{len(orbits)} orbit(s) from {found['starts']} start(s); {len(found['unresolved'])} unresolved")
+        for o in orbits:
+            print(f"  [{o['branch']}] Delta d / l = {o['delta_d_over_l']:.8g}, Delta theta = {o['delta_theta']:.3g}, "
+                  f"slip % = {[round(x, 3) for x in o['slip_percent']]}, basin = {o['basin']:.3g}, "
+                  f"floquet = {o.get('floquet')}, stable = {o.get('stable')}")
+        for why in found["unresolved"]:
+            print(f"  unresolved start: {why}", file=sys.stderr)
+    return 0 if orbits else EXIT_NOT_CONVERGED
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="snake", description="Wheeled three-link snake with Coulomb stick-slip "
                                 "(Yona & Or): the paper's hybrid model and a MuJoCo physics model.")
@@ -131,10 +225,20 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--out", required=True)
     sw.set_defaults(fn=cmd_sweep)
 
-    op = sub.add_parser("optimize", help="the frequency maximising Delta d or mean speed (analytic, fixed point)")
+    op = sub.add_parser("optimize", help="the gait (or only the frequency) maximising Delta d or mean speed")
     add_gait_args(op, omega=False)
     add_robot_args(op)
     op.add_argument("--objective", choices=("delta_d", "mean_speed"), default="delta_d")
+    op.add_argument("--over", default="omega",
+                    help="what to optimise: omega (default: the frequency of the given gait), or a comma-separated "
+                         "subset of alpha1,alpha2,beta1,beta2,omega (global search + polish)")
+    op.add_argument("--bounds", default=None, help="NAME=LO:HI,... on top of the default box |alpha_j| <= 0.5 pi, "
+                                                  "0 <= beta_j <= 0.3 pi, 1 <= omega <= 10 (with --over)")
+    op.add_argument("--budget", type=int, default=1500, help="objective evaluations of the global search")
+    op.add_argument("--engine", choices=ENGINES, default="analytic", help="with --over: the engine optimised")
+    add_method_arg(op)
+    op.add_argument("--jobs", type=int, default=None, help="local dask workers (default: one per core)")
+    op.add_argument("--scheduler", default=None, metavar="ADDRESS", help="a dask scheduler to evaluate on")
     op.add_argument("--omega-min", type=float, default=2.0)
     op.add_argument("--omega-max", type=float, default=10.0)
     op.add_argument("--json", action="store_true")
@@ -154,6 +258,16 @@ def build_parser() -> argparse.ArgumentParser:
                     help="run on this dask scheduler (tcp://host:8786; workers started there with `dask worker`)")
     mp.add_argument("--out", required=True, help="output directory")
     mp.set_defaults(fn=cmd_map)
+
+    ob = sub.add_parser("orbits", help="every periodic orbit a multi-start search finds, with basins and mirrors")
+    ob.add_argument("--engine", choices=ENGINES, default="analytic",
+                    help="analytic: multi-start over the Poincare section; mujoco: its one run")
+    add_gait_args(ob)
+    add_robot_args(ob)
+    ob.add_argument("--starts", type=int, default=16, help="section states to start from (the first: the paper's)")
+    ob.add_argument("--seed", type=int, default=0, help="seed of the random starts")
+    ob.add_argument("--json", action="store_true", help='print {"orbits": [...], ...}')
+    ob.set_defaults(fn=cmd_orbits)
 
     studies.add_commands(sub)
     return p

@@ -12,14 +12,13 @@ from snake_mj.cli.args import add_gait_args, add_robot_args, gait_from_args, rob
 
 def _chain_plan(a: argparse.Namespace):
     """The ChainPlan of `snake compare --gait wave`: the chain of --links (robot options as everywhere), the
-    wave's --beta / --lag (defaults: CHAIN_PLANS' for that N, else the wave gait's), the plan's omega grid."""
-    from snake_mj.cli.args import WAVE_BETA, WAVE_LAG
+    wave's --beta / --lag (defaults: CHAIN_PLANS' for that N, else N = 4's), the plan's omega grids."""
     from snake_mj.studies.compare import CHAIN_PLANS, ChainPlan
 
     robot = robot_from_args(a)
     ref = CHAIN_PLANS.get(robot.n_links, CHAIN_PLANS[4])
-    beta = a.beta if a.beta is not None else (ref.beta if robot.n_links in CHAIN_PLANS else WAVE_BETA)
-    lag = a.lag if a.lag is not None else (ref.lag if robot.n_links in CHAIN_PLANS else WAVE_LAG)
+    beta = ref.beta if a.beta is None else a.beta
+    lag = ref.lag if a.lag is None else a.lag
     return ChainPlan(f"N{robot.n_links}", robot, beta, lag, ref.default, ref.full, ref.tiny, ref.method)
 
 

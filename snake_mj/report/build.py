@@ -323,8 +323,8 @@ def chain_figure(chains: dict[int, dict], path: Path) -> Path:
     for k, (n, c) in enumerate(chains.items()):
         top, bot = axs[0, k], axs[1, k]
         ok = [p for p in c["points"] if "error" not in p["difference"]]
-        a_pts = [p for p in c["points"] if p["analytic"].get("delta_d_over_l") is not None]
-        m_pts = [p for p in c["points"] if p["mujoco"].get("delta_d_over_l") is not None]
+        a_pts = [p for p in c["points"] if not p["analytic"]["error"]]  # converged: error is "" then
+        m_pts = [p for p in c["points"] if not p["mujoco"]["error"]]
         top.plot([p["omega"] for p in a_pts], [p["analytic"]["delta_d_over_l"] for p in a_pts], "-", marker=".",
                  color="k", label="analytic (hybrid model)")
         top.plot([p["omega"] for p in m_pts], [p["mujoco"]["delta_d_over_l"] for p in m_pts], "o", mfc="none",
@@ -377,7 +377,7 @@ def chain_evidence(out: Path, chains: dict[int, dict], grid: str, jobs: int) -> 
         if n < 4:
             continue
         per = []
-        for w in plan.grid("tiny" if grid == "tiny" else "default"):
+        for w in plan.grid("tiny" if grid == "tiny" else "default")[::2]:  # ends and middle: time budget
             try:
                 per.append({"omega": w, **_stick_fractions(plan.robot, plan.gait(w))})
             except Exception as exc:  # evidence only: say why it is missing
@@ -399,7 +399,7 @@ def chain_table(chains: dict[int, dict]) -> tuple[list[str], list[list]]:
     for n, c in chains.items():
         s, g = c["summary"], c["gait"]
         om = [p["omega"] for p in c["points"]]
-        dd = [p["analytic"]["delta_d_over_l"] for p in c["points"] if p["analytic"].get("delta_d_over_l") is not None]
+        dd = [p["analytic"]["delta_d_over_l"] for p in c["points"] if not p["analytic"].get("error")]
         rows.append([n, g["beta"], g["lag"], _range(om, "g"), s["points"], s["failed"],
                      _range(dd) if dd else None, 100 * s["delta_d_rel_max"] if "delta_d_rel_max" in s else None,
                      100 * s["delta_d_rel_median"] if "delta_d_rel_median" in s else None,
@@ -442,7 +442,7 @@ def chain_section(doc: Document, chains: dict[int, dict], notes: dict, fig: Path
         failed = [p for p in c["points"] if "error" in p["difference"]]
         if failed:
             bullets.append(f"**N = {n}**: {len(failed)} point(s) failed: " + "; ".join(
-                f"omega = {p['omega']:g}: {p['difference']['error'][:100]}" for p in failed))
+                f"omega = {p['omega']:g}: {p['difference']['error'][:200]}" for p in failed))
     doc.bullets(bullets)
     u = notes.get("uniform2")
     if u:

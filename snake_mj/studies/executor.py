@@ -169,6 +169,11 @@ class _Cluster:
                         pass
 
 
+def shutdown() -> None:
+    """Stop this process's embedded dask cluster(s) now (also done at exit)."""
+    _Cluster.stop()
+
+
 atexit.register(_Cluster.stop)
 
 
@@ -220,6 +225,9 @@ class PointPool:
         from dask.distributed import as_completed
 
         nw = self.workers()
+        warm = getattr(self.fn, "warm", None)
+        if warm is not None:  # every worker loads what the points need first, so batch sizing measures compute
+            self.client.run(warm)
         fn_future = self.fn
         probe, rest = points[:nw], points[nw:]
         self._futs = [self.client.submit(run_batch, fn_future, [p], pure=False) for p in probe]

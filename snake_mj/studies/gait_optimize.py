@@ -1,0 +1,216 @@
+"""Optimal gaits: the Eq. 9 gait (alpha1, alpha2, beta1, beta2, omega, or any subset) that maximises the
+net displacement per cycle or the mean speed, by a global search and a local polish.
+
+The global search is scipy's differential evolution, its population evaluated through the study
+executor (dask: snake_mj.studies.executor); the polish is a bounded Nelder-Mead from the best point.
+Both objectives are only piecewise smooth (kinks where the stick-slip pattern changes), hence no
+gradients. Constraint: the joint limit |alpha_j| + beta_j <= JOINT_LIMIT; an infeasible gait and a
+point whose orbit does not converge get a penalty (never a value), and are counted in the result.
+For comparison: the best of the paper's presets inside the box (each at its own best frequency) and
+the no-slip optimum (the kinematic Delta d of Eq. 6 alone), which friction pulls the optimum away from.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import differential_evolution, minimize
+
+from analytic.gaits import Gait
+from analytic.robot import Robot
+from snake_mj.studies.engines import periodic_json
+from snake_mj.studies.executor import PointPool
+
+PI = math.pi
+OVER = ("alpha1", "alpha2", "beta1", "beta2", "omega")
+#: The default box (the issue's): |alpha_j| <= 0.5 pi, 0 <= beta_j <= 0.3 pi, 1 <= omega <= 10 rad/s.
+DEFAULT_BOUNDS = {"alpha1": (-0.5 * PI, 0.5 * PI), "alpha2": (-0.5 * PI, 0.5 * PI), "beta1": (0.0, 0.3 * PI),
+                  "beta2": (0.0, 0.3 * PI), "omega": (1.0, 10.0)}
+JOINT_LIMIT = 0.6 * PI
+METRIC = {"delta_d": "delta_d_over_l", "mean_speed": "mean_speed"}
+#: Objective value of an infeasible or failed point (DE minimises -objective; real values are ~0.1 .. 10).
+PENALTY = 1e3
+
+
+def parse_bounds(text: str | None, over: tuple[str, ...]) -> dict[str, tuple[float, float]]:
+    """``alpha1=-1:1,omega=2:8`` on top of DEFAULT_BOUNDS; ValueError names --bounds."""
+    bounds = {k: DEFAULT_BOUNDS[k] for k in over}
+    for item in filter(None, (text or "").split(",")):
+        try:
+            name, rng = item.split("=")
+            lo, hi = (float(v) for v in rng.split(":"))
+        except ValueError:
+            raise ValueError(f"--bounds {item!r}: expected NAME=LO:HI") from None
+        if name not in over:
+            raise ValueError(f"--bounds {item!r}: {name!r} is not optimised (--over {','.join(over)})")
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+            raise ValueError(f"--bounds {item!r}: need finite LO < HI")
+        if name == "omega" and lo <= 0:
+            raise ValueError(f"--bounds {item!r}: omega must stay > 0")
+        bounds[name] = (lo, hi)
+    return bounds
+
+
+def parse_over(text: str) -> tuple[str, ...]:
+    names = tuple(dict.fromkeys(n.strip() for n in text.split(",") if n.strip()))
+    bad = [n for n in names if n not in OVER]
+    if not names or bad:
+        raise ValueError(f"--over {text!r}: choose a comma-separated subset of {', '.join(OVER)}")
+    return names
+
+
+def joint_excess(g: Gait) -> float:
+    """How far a gait exceeds the joint limit |alpha_j| + beta_j <= JOINT_LIMIT (0 inside) [rad]."""
+    return max(0.0, abs(g.alpha1) + abs(g.beta1) - JOINT_LIMIT, abs(g.alpha2) + abs(g.beta2) - JOINT_LIMIT)
+
+
+@dataclass(frozen=True)
+class GaitObjective:
+    """Picklable: the gait at a parameter vector, and the engine's objective there (a dict per point)."""
+
+    engine: str
+    robot: Robot
+    base: Gait
+    over: tuple[str, ...]
+    objective: str = "delta_d"
+    method: str = "fixed-point"
+
+    def gait(self, x) -> Gait:
+        vals = {k: getattr(self.base, k) for k in OVER}
+        vals.update({k: float(v) for k, v in zip(self.over, x)})
+        return Gait(vals["alpha1"], vals["alpha2"], vals["beta1"], vals["beta2"], vals["omega"], "optimised")
+
+    def warm(self) -> None:
+        if self.engine == "analytic":
+            from snake_mj.studies.engines import warm_kernel
+
+            warm_kernel()
+
+    def __call__(self, item) -> dict:
+        """item = (index, x): the periodic --json dict at x plus "cost" (what DE minimises)."""
+        _, x = item
+        g = self.gait(x)
+        excess = joint_excess(g)
+        if excess > 0:
+            return {"cost": PENALTY * (1 + excess), "infeasible": True}
+        try:
+            out = periodic_json(self.engine, self.robot, g, self.method)
+        except (ArithmeticError, RuntimeError) as exc:  # a failed simulation is a failed point, not a value
+            return {"cost": PENALTY, "converged": False, "error": f"{type(exc).__name__}: {exc}"[:300]}
+        ok = bool(out["converged"])
+        out["cost"] = -float(out[METRIC[self.objective]]) if ok else PENALTY
+        return out
+
+
+class _PoolMap:
+    """A map-like for scipy's ``workers=``: the population through one PointPool, results in input order."""
+
+    def __init__(self, pool: PointPool, counts: dict) -> None:
+        self.pool, self.counts = pool, counts
+
+    def __call__(self, func, xs) -> list[float]:
+        xs = [np.asarray(x, dtype=float) for x in xs]
+        costs = [PENALTY] * len(xs)
+        for (i, _), res, _err in self.pool.results(list(enumerate(xs))):
+            self.counts["evaluations"] += 1
+            if res is None:
+                self.counts["failed"] += 1
+            elif res.get("infeasible"):
+                self.counts["infeasible"] += 1
+            elif res["cost"] >= PENALTY:
+                self.counts["failed"] += 1
+            if res is not None:
+                costs[i] = res["cost"]
+        return costs
+
+
+def optimise_gait(obj: GaitObjective, bounds: dict[str, tuple[float, float]], *, budget: int = 1500,
+                  jobs: int = 1, scheduler: str | None = None, seed: int = 1, polish: int = 150) -> dict:
+    """The best gait in the box: differential evolution (about ``budget`` evaluations, population through
+    the executor), then a bounded Nelder-Mead polish (at most ``polish`` evaluations, here)."""
+    if budget < 10 * len(obj.over):
+        raise ValueError(f"--budget {budget} is too small for {len(obj.over)} parameters "
+                         f"(at least {10 * len(obj.over)})")
+    lo_hi = [bounds[k] for k in obj.over]
+    popsize = 10
+    maxiter = max(1, budget // (popsize * len(obj.over)) - 1)
+    counts = {"evaluations": 0, "failed": 0, "infeasible": 0}
+    with PointPool(obj, jobs, scheduler, quiet=True) as pool:
+        de = differential_evolution(lambda x: 0.0, lo_hi, popsize=popsize, maxiter=maxiter, seed=seed, tol=1e-6,
+                                    polish=False, updating="deferred", workers=_PoolMap(pool, counts), init="sobol")
+    seen: dict[tuple, dict] = {}
+
+    def cost(x) -> float:
+        key = tuple(np.round(x, 12))
+        if key not in seen:
+            seen[key] = obj((0, x))
+            counts["evaluations"] += 1
+        return seen[key]["cost"]
+
+    x0 = np.clip(de.x, [b[0] for b in lo_hi], [b[1] for b in lo_hi])
+    nm = minimize(cost, x0, method="Nelder-Mead", bounds=lo_hi,
+                  options={"maxfev": polish, "xatol": 1e-5, "fatol": 1e-8})
+    best_x = nm.x if nm.fun <= cost(x0) else x0
+    best = obj((0, best_x))
+    g = obj.gait(best_x)
+    converged = bool(best.get("converged")) and not best.get("infeasible")
+    return {"gait": g, "result": best, "converged": converged, "de_message": str(de.message),
+            "de_generations": int(de.nit), "polish_message": str(nm.message), **counts}
+
+
+@dataclass(frozen=True)
+class NoSlipObjective(GaitObjective):
+    """The objective of the no-slip motion (Eq. 6 alone): the hybrid model with friction so high that no wheel
+    can slip (forces scale with omega^2, Appendix A, and omega = 1 here); a gait whose orbit still slips
+    crosses a singularity that violates Eq. 8 - it has no no-slip motion - and gets the penalty."""
+
+    def __call__(self, item) -> dict:
+        out = super().__call__(item)
+        if not out.get("infeasible") and out["cost"] < PENALTY and max(out["slip_percent"]) > 0:
+            out["cost"] = PENALTY
+        return out
+
+
+def kinematic_optimum(robot: Robot, bounds: dict[str, tuple[float, float]], over: tuple[str, ...], base: Gait,
+                      objective: str, *, budget: int = 600, jobs: int = 1, scheduler: str | None = None) -> dict:
+    """The no-slip optimum: the shape maximising the kinematic Delta d (independent of omega and friction) in
+    the same box and joint limit; for the mean speed, that shape's Delta d omega / 2 pi at the largest omega."""
+    from snake_mj.studies.params import with_robot_param
+
+    shape = tuple(k for k in over if k != "omega")
+    omega_max = bounds["omega"][1] if "omega" in over else base.omega
+    if not shape:
+        g = base.with_omega(omega_max)
+        res = {"gait": g, "result": NoSlipObjective("analytic", with_robot_param(robot, "mu", 1e6),
+                                                    base.with_omega(1.0), ())((0, []))}
+    else:
+        obj = NoSlipObjective("analytic", with_robot_param(robot, "mu", 1e6), base.with_omega(1.0), shape)
+        res = optimise_gait(obj, bounds, budget=budget, jobs=jobs, scheduler=scheduler, polish=60)
+        g = res["gait"].with_omega(omega_max)
+    dd = -res["result"]["cost"] if res["result"]["cost"] < PENALTY else None
+    value = None if dd is None else (dd if objective == "delta_d" else dd * robot.l * g.omega / (2 * PI))
+    return {"gait": g, "value": value, "delta_d_over_l": dd}
+
+
+def best_preset(robot: Robot, bounds: dict[str, tuple[float, float]], objective: str) -> dict | None:
+    """The best of the paper's presets whose shape lies in the box and the joint limit, each at its best
+    frequency in the box's omega range (analytic.optimize.optimal_frequency)."""
+    from analytic.gaits import preset_gait
+    from analytic.optimize import optimal_frequency
+
+    lo, hi = bounds.get("omega", DEFAULT_BOUNDS["omega"])
+    best = None
+    for name in ("shifted-circle", "ellipse", "circle"):
+        g = preset_gait(name, lo)
+        inside = all(bounds[k][0] <= getattr(g, k) <= bounds[k][1] for k in bounds if k != "omega")
+        if not inside or joint_excess(g) > 0:
+            continue
+        try:
+            r = optimal_frequency(robot, g, objective, lo, hi, n_coarse=17)
+        except (RuntimeError, ArithmeticError) as exc:  # e.g. the circle gait's orbit does not converge somewhere
+            r = {"omega": None, "value": None, "error": f"{type(exc).__name__}: {exc}"}
+        if r.get("value") is not None and (best is None or r["value"] > best["value"]):
+            best = {"preset": name, "omega": r["omega"], "value": r["value"]}
+    return best

@@ -1,0 +1,289 @@
+"""`snake report` end to end on the tiny grid (build_report(grid="tiny")): report.md and index.html are
+written with every section, the prose's numbers are the run's, and index.html opened in headless Chromium
+loads every image and video with no console error (DevTools protocol over a small stdlib websocket client).
+
+Chromium is Debian's `chromium` (.ci/run installs it); without it the browser test is skipped, saying so.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import os
+import shutil
+import socket
+import struct
+import subprocess
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+SECTIONS = ("Headline agreement", "The paper's numbers, reproduced", "Hybrid model vs MuJoCo, gait by gait",
+            "Longer chains", "Videos", "Where the engines disagree and why")
+CHROMIUM = shutil.which("chromium") or ("/usr/bin/chromium" if Path("/usr/bin/chromium").exists() else None)
+
+
+@pytest.fixture(scope="module")
+def tiny_report(tmp_path_factory):
+    from snake_mj.report.build import build_report
+
+    out = tmp_path_factory.mktemp("report")
+    t0 = time.perf_counter()
+    summary = build_report(out, grid="tiny", jobs=2)
+    return out, summary, time.perf_counter() - t0
+
+
+@pytest.mark.slow
+def test_tiny_report_has_every_section(tiny_report):
+    """The tiny build writes report.md, index.html and summary.json; both documents have every section
+    (Longer chains included, with a table row per N = 2, 4, 5), say they are the tiny grid, and the HTML
+    inlines as many images as report.md links, plus at least one video. Fails if a section, figure or
+    video is missing or the tiny grid is not labelled as such."""
+    out, summary, _ = tiny_report
+    md, page = (out / "report.md").read_text(), (out / "index.html").read_text()
+    for title in SECTIONS:
+        assert f"## {title}" in md, title
+        assert f"<h2>{html.escape(title)}" in page, title
+    assert "tiny (--grid tiny)" in md and summary["grid"] == "tiny"
+    for n in (2, 4, 5):
+        assert f"### N = {n}: point by point" in md and f"wave N{n}" in summary
+    n_img = md.count("![")
+    assert n_img >= 8 and page.count("<img src='data:image/png;base64,") == n_img
+    assert page.count("<video ") >= 1 and md.count("[video: ") == page.count("<video ")
+    assert set(summary["phase_s"]) == {"paper", "compare", "chains", "figures_videos", "write"}
+
+
+@pytest.mark.slow
+def test_longer_chains_prose_is_the_runs_numbers(tiny_report):
+    """Every agreement number the 'Longer chains' prose states per N (median and max Delta d difference,
+    the worst point's Delta d of both engines) is the run's agreement.json value as formatted; a failed
+    point appears with its reason; the uniform two-link statement is there. Fails if prose is written from
+    frozen numbers or a failure is left out."""
+    out, _, _ = tiny_report
+    md = (out / "report.md").read_text()
+    section = md[md.index("## Longer chains"):md.index("## Videos")]
+    for n in (2, 4, 5):
+        c = json.loads((out / "chains" / f"N{n}" / "agreement.json").read_text())
+        s = c["summary"]
+        for p in c["points"]:
+            if "error" in p["difference"]:
+                assert f"omega = {p['omega']:g}: {p['difference']['error'][:200]}" in section
+        if not s["compared"]:
+            assert f"**N = {n}** (" in section and "no point could be compared" in section
+            continue
+        assert f"median {100 * s['delta_d_rel_median']:.3f}%, at most {100 * s['delta_d_rel_max']:.3f}%" in section
+        worst = max((p for p in c["points"] if "error" not in p["difference"]),
+                    key=lambda p: abs(p["difference"]["delta_d_rel"]))
+        assert (f"analytic {worst['analytic']['delta_d_over_l']:.5f} l, MuJoCo "
+                f"{worst['mujoco']['delta_d_over_l']:.5f} l") in section
+    assert "A uniform two-link chain" in section and "does not move in the hybrid model" in section
+
+
+@pytest.mark.slow
+def test_tiny_report_is_quick(tiny_report):
+    """The tiny grid exists so that the whole build can be tested: it must stay well below the default
+    build (measured 99-101 s on 2 cores shared at load 5-8, of which the paper reproduction's fixed figures
+    take about a third; the default build took 261 s there). Fails above 150 s."""
+    assert tiny_report[2] < 150
+
+
+# -- headless Chromium through the DevTools protocol ------------------------------------------------
+
+
+class _WebSocket:
+    """The client side of RFC 6455, text frames only: enough for the DevTools protocol."""
+
+    def __init__(self, url: str, timeout: float = 60.0) -> None:
+        assert url.startswith("ws://")
+        hostport, _, path = url[5:].partition("/")
+        host, _, port = hostport.partition(":")
+        self.sock = socket.create_connection((host, int(port)), timeout=timeout)
+        key = base64.b64encode(os.urandom(16)).decode()
+        self.sock.sendall((f"GET /{path} HTTP/1.1\r\nHost: {hostport}\r\nUpgrade: websocket\r\n"
+                           f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n\r\n"
+                           ).encode())
+        head = b""
+        while b"\r\n\r\n" not in head:
+            chunk = self.sock.recv(4096)
+            if not chunk:
+                raise ConnectionError("websocket handshake: connection closed")
+            head += chunk
+        if b" 101 " not in head.split(b"\r\n", 1)[0]:
+            raise ConnectionError(f"websocket handshake refused: {head[:200]!r}")
+        self.buf = head.split(b"\r\n\r\n", 1)[1]
+
+    def _read(self, n: int) -> bytes:
+        while len(self.buf) < n:
+            chunk = self.sock.recv(1 << 16)
+            if not chunk:
+                raise ConnectionError("websocket closed")
+            self.buf += chunk
+        out, self.buf = self.buf[:n], self.buf[n:]
+        return out
+
+    def send(self, text: str) -> None:
+        data = text.encode()
+        n = len(data)
+        head = bytes([0x81]) + (bytes([0x80 | n]) if n < 126 else
+                                bytes([0x80 | 126]) + struct.pack(">H", n) if n < 1 << 16 else
+                                bytes([0x80 | 127]) + struct.pack(">Q", n))
+        mask = os.urandom(4)
+        self.sock.sendall(head + mask + bytes(b ^ mask[i % 4] for i, b in enumerate(data)))
+
+    def recv(self) -> str:
+        parts = []
+        while True:
+            b0, b1 = self._read(2)
+            n = b1 & 0x7F
+            if n == 126:
+                n = struct.unpack(">H", self._read(2))[0]
+            elif n == 127:
+                n = struct.unpack(">Q", self._read(8))[0]
+            mask = self._read(4) if b1 & 0x80 else None
+            data = self._read(n)
+            if mask:
+                data = bytes(b ^ mask[i % 4] for i, b in enumerate(data))
+            op = b0 & 0x0F
+            if op == 8:
+                raise ConnectionError("websocket closed by the browser")
+            if op in (9, 10):  # ping / pong: not used by DevTools
+                continue
+            parts.append(data)
+            if b0 & 0x80:
+                return b"".join(parts).decode()
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class _DevTools:
+    """Commands and events of one page target."""
+
+    def __init__(self, ws_url: str) -> None:
+        self.ws, self.next_id, self.events = _WebSocket(ws_url), 0, []
+
+    def call(self, method: str, **params) -> dict:
+        self.next_id += 1
+        self.ws.send(json.dumps({"id": self.next_id, "method": method, "params": params}))
+        while True:
+            msg = json.loads(self.ws.recv())
+            if msg.get("id") == self.next_id:
+                if "error" in msg:
+                    raise RuntimeError(f"{method}: {msg['error']}")
+                return msg["result"]
+            self.events.append(msg)
+
+    def wait_for(self, method: str, timeout: float = 60.0) -> dict:
+        t_end = time.monotonic() + timeout
+        for e in self.events:
+            if e.get("method") == method:
+                return e
+        while time.monotonic() < t_end:
+            msg = json.loads(self.ws.recv())
+            self.events.append(msg)
+            if msg.get("method") == method:
+                return msg
+        raise TimeoutError(method)
+
+
+#: Waits for every <img> to decode and every <video> to have decoded data (or to fail), then reports each.
+_CHECK_MEDIA = """(async () => {
+  const wait = (v) => (v.readyState >= 2 || v.error) ? Promise.resolve() : new Promise((ok) => {
+      v.addEventListener('loadeddata', ok); v.addEventListener('error', ok); setTimeout(ok, 20000); });
+  const out = [];
+  for (const im of document.images) {
+    try { await im.decode(); } catch (e) {}
+    out.push({tag: 'img', ok: im.complete && im.naturalWidth > 0, w: im.naturalWidth});
+  }
+  for (const v of document.querySelectorAll('video')) {
+    await wait(v);
+    out.push({tag: 'video', ok: !v.error && v.readyState >= 2 && v.duration > 0 && v.videoWidth > 0,
+              readyState: v.readyState, duration: v.duration, w: v.videoWidth, error: v.error && v.error.message});
+  }
+  return JSON.stringify(out);
+})()"""
+
+
+def open_in_chromium(html: Path, tmp: Path) -> tuple[list[dict], list[str]]:
+    """(media, errors): each <img>/<video> of ``html`` as loaded by headless Chromium, and every console
+    error, uncaught exception and browser log error of the page."""
+    import tempfile
+
+    tmp.mkdir(parents=True, exist_ok=True)
+    profile = Path(tempfile.mkdtemp(prefix="chromium-profile-", dir=tmp))  # fresh: no stale DevToolsActivePort
+    proc = subprocess.Popen(
+        [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+         "--disable-background-networking", "--disable-component-update", "--disable-sync",
+         "--mute-audio", "--autoplay-policy=no-user-gesture-required", f"--user-data-dir={profile}",
+         "--remote-debugging-address=127.0.0.1", "--remote-debugging-port=0", "about:blank"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        port_file = profile / "DevToolsActivePort"
+        t_end = time.monotonic() + 60
+        while not (port_file.exists() and port_file.read_text().strip()):
+            if proc.poll() is not None:
+                raise RuntimeError(f"chromium exited: {proc.stderr.read().decode()[-2000:]}")
+            if time.monotonic() > t_end:
+                raise RuntimeError("chromium did not open its DevTools port within 60 s")
+            time.sleep(0.1)
+        port = int(port_file.read_text().split()[0])
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=30) as r:
+            pages = [t for t in json.load(r) if t.get("type") == "page"]
+        dt = _DevTools(pages[0]["webSocketDebuggerUrl"])
+        for domain in ("Page", "Runtime", "Log"):
+            dt.call(f"{domain}.enable")
+        dt.call("Page.navigate", url=html.resolve().as_uri())
+        dt.wait_for("Page.loadEventFired", timeout=120)
+        res = dt.call("Runtime.evaluate", expression=_CHECK_MEDIA, awaitPromise=True, returnByValue=True,
+                      timeout=120000)
+        media = json.loads(res["result"]["value"])
+        errors = []
+        for e in dt.events:
+            m, p = e.get("method"), e.get("params", {})
+            if m == "Runtime.consoleAPICalled" and p.get("type") in ("error", "assert"):
+                errors.append("console: " + " ".join(str(a.get("value", a.get("description"))) for a in p["args"]))
+            elif m == "Runtime.exceptionThrown":
+                errors.append("exception: " + json.dumps(p["exceptionDetails"])[:300])
+            elif m == "Log.entryAdded" and p["entry"]["level"] == "error":
+                errors.append(f"log ({p['entry'].get('source')}): {p['entry']['text']}")
+        dt.ws.close()
+        return media, errors
+    finally:
+        proc.kill()
+        proc.wait(timeout=30)
+
+
+needs_chromium = pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed "
+                                    "(.ci/run installs it: apt-get install chromium)")
+
+
+@pytest.mark.slow
+@needs_chromium
+def test_checker_catches_broken_media_and_console_errors(tmp_path):
+    """The browser check itself can fail: a page with a corrupt PNG, a corrupt MP4 and a console.error gives
+    two failed media entries and a console error (so a clean result on the report means something)."""
+    bad = tmp_path / "bad.html"
+    bad.write_text("<!doctype html><html><body><img src='data:image/png;base64,iVBORw0KGgoAAAA='>"
+                   "<video muted src='data:video/mp4;base64,AAAAIGZ0eXBpc29t'></video>"
+                   "<script>console.error('broken on purpose')</script></body></html>")
+    media, errors = open_in_chromium(bad, tmp_path)
+    assert [m["tag"] for m in media] == ["img", "video"] and not any(m["ok"] for m in media)
+    assert any("broken on purpose" in e for e in errors)
+
+
+@pytest.mark.slow
+@needs_chromium
+def test_report_html_loads_in_headless_chromium(tiny_report, tmp_path):
+    """index.html of the tiny build in headless Chromium: every <img> decodes (naturalWidth > 0), every
+    <video> decodes its H.264 data (readyState >= 2, duration > 0, videoWidth > 0, no media error), and the
+    page logs no console error, exception or failed resource. Fails on a broken figure, a video the browser
+    cannot play, or any page error."""
+    out, _, _ = tiny_report
+    media, errors = open_in_chromium(out / "index.html", tmp_path)
+    assert sum(m["tag"] == "img" for m in media) == (out / "report.md").read_text().count("![")
+    assert sum(m["tag"] == "video" for m in media) >= 1
+    assert [m for m in media if not m["ok"]] == []
+    assert errors == []
