@@ -192,10 +192,17 @@ def _crossing(geo, gp, opt, mode, t, y, f, h, i, g0, Gs, Kr, yk, tmp, out, wk, G
             ghi = gs if s == _NS else _g_at(geo, gp, opt, mode, t, y, f, hi, Kr, yk, tmp, out, wk, Gr, i)
             lo = pc * h
             glo = g0 if pc == 0.0 else _g_at(geo, gp, opt, mode, t, y, f, lo, Kr, yk, tmp, out, wk, Gr, i)
-            if ghi < -tol and glo >= -tol:
-                if glo < 0.0:
-                    return lo
-                return _root(geo, gp, opt, mode, t, y, f, lo, hi, glo, ghi, i, Kr, yk, tmp, out, wk, Gr)
+            if ghi < -tol:
+                if glo >= -tol:
+                    if glo < 0.0:
+                        return lo
+                    return _root(geo, gp, opt, mode, t, y, f, lo, hi, glo, ghi, i, Kr, yk, tmp, out, wk, Gr)
+                # The re-taken step is past zero already at lo (a stage value was too coarse): the zero
+                # lies between the step's start and lo.
+                if g0 >= 0.0 and pc > 0.0:
+                    return _root(geo, gp, opt, mode, t, y, f, 0.0, lo, g0, glo, i, Kr, yk, tmp, out, wk, Gr)
+                if g0 >= -tol:
+                    return 0.0
         pc, pg = c, gs
     return math.inf
 
@@ -322,7 +329,7 @@ def simulate_kernel(geo, gp, opt, t0, t1, y0, mode0, grid, rec_t, rec_y, rec_m, 
             for i in range(N):
                 g_old[i] = g_new[i]
             t = t_new
-            if not math.isfinite(y[3] + y[4] + y[5]):
+            if not (math.isfinite(y[0] + y[1] + y[2]) and math.isfinite(y[3] + y[4] + y[5])):
                 return NON_FINITE, t, y, mode, n_rec, n_ev, slip, h_abs
             if record and clipped_to_grid and clipped and t < t1:
                 k = _push(rec_t, rec_y, rec_m, n_rec, t, y, mode)
@@ -362,6 +369,7 @@ def simulate_kernel(geo, gp, opt, t0, t1, y0, mode0, grid, rec_t, rec_y, rec_m, 
         y = project_to_sticking(geo, gp, te, ye, new_mode, wk, opt)
         t = te
         mode[:] = new_mode
+        h_abs = min(opt[OPT_FIRST_STEP] * T, h_max)  # every segment starts afresh, as in the reference driver
         if t >= t1:  # the event fell on the end: nothing left to integrate (as the reference driver)
             if record:
                 k = _push(rec_t, rec_y, rec_m, n_rec, t1, y, mode)

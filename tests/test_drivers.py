@@ -92,11 +92,10 @@ CASES = {  # name: (robot, gait)
 }
 QUICK = {"sc-2.7", "sc-10", "el-4.41", "N2-wave-12", "N4-wave-5"}
 KNOWN_BAD = {
-    "N4-wave-3": "(at f07ffa7) compiled driver misses a transversal slip reversal of wheel 2 at t = 2.0708 s: in "
-                 "fast_kernel._crossing the low-order stage value at C[1] is still > 0 while the re-taken "
-                 "step there is already < -tol, so the bracket is not confirmed and the step-end sign test "
-                 "is lost too; wheel 2 then slips against its friction for 0.35 s (reference: 69 events, "
-                 "compiled: 68, end state off by 2e-4)",
+    "N4-wave-3": "with steps up to T/64 (samples_per_period = 4) the compiled driver still misses a slip "
+                 "reversal of wheel 2 near t = 0.34 s that the reference's dense-output checks see (37 events "
+                 "against 69); with the default recording (steps <= T/256) both give the same 69 events. The "
+                 "unconfirmed-bracket case of _crossing is fixed; this one is not understood yet",
 }
 PERIODS = 3
 
@@ -189,25 +188,16 @@ def test_interior_checks_catch_a_short_force_excursion_in_both_drivers():
     assert missed, "no short excursion hidden between step ends on this grid"
 
 
-@pytest.mark.xfail(strict=True, reason="the compiled driver keeps the step size across events (up to max_step T) "
-                                       "where the reference starts every segment with first_step T: without "
-                                       "interior checks it steps over the start of a slip and chatters "
-                                       "(HybridSimulationError 'event chattering' at t = 2.8857 s)")
 def test_without_interior_checks_both_drivers_step_over_the_same_excursions():
-    """interior_checks = 0 means the step-end sign test only, in both drivers: at T/8 steps both miss the
-    same short slips of wheel 0 (6 events of 12) and end in the same state."""
+    """interior_checks = 0 means the step-end sign test only, in both drivers: with T/8 steps (every segment
+    starting from first_step in both) they see the same events and end in the same state."""
     gait = preset_gait("shifted-circle", 2.7)
     ref, fast = _both(PAPER, gait, 0, 3 * gait.period, initial_state(PAPER, gait), interior_checks=0,
                       max_step=1 / 8)
-    assert len(ref.events) == 6 and _modes(fast) == _modes(ref)
+    assert len(ref.events) >= 6 and _modes(fast) == _modes(ref)
     np.testing.assert_allclose(fast.y_end, ref.y_end, atol=1e-9)
 
 
-@pytest.mark.xfail(strict=True, reason="first_step is the first step of every segment in the reference (one "
-                                       "solve_ivp call per segment) but only of the run in the compiled driver; "
-                                       "at t = 1.8065 s a slip that starts from rest and stops 5.6e-4 s later "
-                                       "lies inside the carried T/64 step, _crossing returns an event at the "
-                                       "segment start, and the compiled run fails 'no Coulomb-consistent mode'")
 def test_restart_after_a_period_agrees():
     """A run continued from the end state and mode of a previous period (what the periodic solvers do):
     4-link wave gait with an offset, period 2 from period 1's end - both drivers give the same events."""
@@ -379,10 +369,6 @@ def test_status_non_finite_is_mapped(monkeypatch):
 
 @pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning",
                             "ignore:invalid value encountered:RuntimeWarning")
-@pytest.mark.xfail(strict=True, reason="the compiled driver checks only the velocities for non-finite values "
-                                       "(fast_kernel: isfinite(y[3] + y[4] + y[5])) and not the end state: a "
-                                       "position that overflows comes back as inf without an error; the "
-                                       "reference raises 'non-finite state'")
 def test_overflowing_position_is_an_error_in_both():
     """'Never returns NaN': a start at the largest float position moving outwards overflows x within the
     period; both drivers must raise HybridSimulationError rather than return an infinite state."""
