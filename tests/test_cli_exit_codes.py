@@ -6,7 +6,7 @@ Fast by design: the analytic engine, one-point grids, `snake_mj.cli.main.main([.
 that raised would fail the test, so "no traceback" holds there too); the real processes run once, in
 parallel, for the no-traceback check. Where no cheap real case exists, monkeypatch makes the engine fail
 (HybridOptions with max_events_per_period = 0 gives a genuine HybridSimulationError) or stands in for the
-expensive study (report, reproduce). Behaviour that contradicts the README is an xfail(strict) test."""
+expensive study (report, reproduce). Each behaviour the README promises is a plain test."""
 
 from __future__ import annotations
 
@@ -156,8 +156,6 @@ def test_bad_input_exits_2_naming_the_parameter(workdir, capsys, argv, name):
     assert_bad_input(argv, name, workdir, capsys)
 
 
-@pytest.mark.xfail(strict=True, reason="bug: a bad grid exits 2 with 'bad range: min .., max .., step ..', naming "
-                                       "no flag (frange ignores its step_flag unless the grid is too large)")
 @pytest.mark.parametrize("argv, name", [
     (COMMANDS["sweep"] + ["--omega-step", "0"], "--omega-step"),
     (COMMANDS["compare"] + ["--omega-step", "0"], "--omega-step"),
@@ -170,16 +168,12 @@ def test_bad_grid_names_the_flag(workdir, capsys, argv, name):
     assert_bad_input(argv, name, workdir, capsys)
 
 
-@pytest.mark.xfail(strict=True, reason="bug: '--mu -0.1' is reported as 'mu0 must be > 0': names a wheel "
-                                       "option the user did not give, not --mu")
 @pytest.mark.parametrize("cmd", ["periodic", "sweep", "optimize", "render", "compare", "report"])
 def test_negative_mu_names_mu(workdir, capsys, cmd):
     """A negative --mu (all wheels) exits 2 naming --mu."""
     assert_bad_input(COMMANDS[cmd] + ["--mu", "-0.1"], "--mu", workdir, capsys)
 
 
-@pytest.mark.xfail(strict=True, reason="bug: optimize builds the gait at --omega-min before checking the range, "
-                                       "so the error says 'omega must be > 0', not --omega-min")
 def test_optimize_nonpositive_omega_min_names_it(workdir, capsys):
     """`snake optimize --omega-min 0` exits 2 naming --omega-min."""
     assert_bad_input(COMMANDS["optimize"][:1] + ["--omega-min", "0", "--omega-max", "3"], "--omega-min",
@@ -317,8 +311,6 @@ def test_compare_with_a_failed_simulation_exits_3(workdir, capsys, monkeypatch):
     assert row["error"].startswith("HybridSimulationError")
 
 
-@pytest.mark.xfail(strict=True, reason="bug: optimize turns a non-converged orbit into RuntimeError('no periodic "
-                                       "orbit found') and exits 4 'simulation failed' instead of 3")
 def test_optimize_not_converged_exits_3(workdir, capsys, monkeypatch):
     """`snake optimize` where no orbit converges exits 3 (ran, did not converge), not 4."""
     not_converging(monkeypatch)

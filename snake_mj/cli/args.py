@@ -14,6 +14,7 @@ import argparse
 
 from analytic.gaits import AnyGait, gait_from_file
 from analytic.robot import MAX_LINKS, ChainParams, LinkParams, Robot, RobotParams
+from analytic.validation import require_positive
 from snake_mj.studies.engines import ENGINES, METHODS
 from snake_mj.studies.params import GAITS, WAVE_BETA, GaitSpec
 
@@ -80,6 +81,9 @@ def robot_from_args(a: argparse.Namespace) -> Robot:
             raise ValueError(f"--{name}{extra[0]} names link {extra[0]}, but --links {n} has links 0 .. {n - 1}")
     m = [masses.get(i, 0.17) for i in range(n)]
     mu = [mus.get(i, a.mu) for i in range(n)]
+    for flag, v in [("--h", a.h), ("--l", a.l), ("--g", a.g), ("--mu", a.mu)] + \
+            [(f"--m{i}", x) for i, x in masses.items()] + [(f"--mu{i}", x) for i, x in mus.items()]:
+        require_positive(flag, v)  # name the option, not the field it fills
     if n == 3:
         return RobotParams(h=a.h, l=a.l, m0=m[0], m1=m[1], m2=m[2], mu0=mu[0], mu1=mu[1], mu2=mu[2], g=a.g)
     return ChainParams(tuple(LinkParams(a.h if i == 0 else a.l, m[i], mu[i]) for i in range(n)), a.g)

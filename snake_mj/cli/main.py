@@ -29,11 +29,17 @@ def cmd_optimize(a: argparse.Namespace) -> int:
         return cmd_optimize_gait(a)
     from analytic.optimize import optimal_frequency
 
-    robot = robot_from_args(a)
-    gait = gait_from_args(a, a.omega_min)
     if not (a.omega_min > 0 and a.omega_max > a.omega_min):
         raise ValueError(f"need 0 < --omega-min < --omega-max, got {a.omega_min}, {a.omega_max}")
-    res = optimal_frequency(robot, gait, a.objective, a.omega_min, a.omega_max)
+    robot = robot_from_args(a)
+    gait = gait_from_args(a, a.omega_min)
+    try:
+        res = optimal_frequency(robot, gait, a.objective, a.omega_min, a.omega_max)
+    except RuntimeError as exc:
+        if "no periodic orbit" not in str(exc):
+            raise
+        print(f"snake: not converged: {exc}", file=sys.stderr)
+        return EXIT_NOT_CONVERGED
     print(json.dumps(res if a.json else {k: res[k] for k in ("objective", "omega", "value", "at_boundary",
                                                              "bracket", "evaluations")}, indent=None if a.json else 1))
     return 0
@@ -55,6 +61,8 @@ def cmd_optimize_gait(a: argparse.Namespace) -> int:
     )
 
     over = parse_over(a.over)
+    if not (a.omega_min > 0 and a.omega_max > a.omega_min):
+        raise ValueError(f"need 0 < --omega-min < --omega-max, got {a.omega_min}, {a.omega_max}")
     robot = robot_from_args(a)
     base = gait_from_args(a, a.omega_min)
     if not isinstance(base, Gait):

@@ -211,8 +211,14 @@ MAX_POINTS = 100_000
 def frange(lo: float, hi: float, step: float, step_flag: str = "--omega-step",
            max_points: int = MAX_POINTS) -> list[float]:
     """lo, lo + step, ..., hi (inclusive, robust to float steps), rounded to 10 digits; at most max_points."""
-    if not (math.isfinite(lo) and math.isfinite(hi) and math.isfinite(step)) or step <= 0 or hi < lo:
-        raise ValueError(f"bad range: min {lo!r}, max {hi!r}, step {step!r}")
+    if not (math.isfinite(lo) and math.isfinite(hi) and math.isfinite(step)):
+        raise ValueError(f"{step_flag}: the range needs finite numbers, got min {lo!r}, max {hi!r}, step {step!r}")
+    if step <= 0:
+        raise ValueError(f"{step_flag} must be > 0, got {step!r}")
+    if hi < lo:
+        base = step_flag.removesuffix("-step")
+        raise ValueError(f"{base}-min {lo!r} > {base}-max {hi!r}: the range is empty" if base != step_flag else
+                         f"{step_flag}: min {lo!r} > max {hi!r}, the range is empty")
     count = math.floor((hi - lo) / step + 1e-9) + 1 if (hi - lo) / step < 1e18 else math.inf  # no int(inf)
     if count > max_points:
         raise ValueError(f"{step_flag} {step:g} from {lo:g} to {hi:g} gives {count:,} points; the limit is "
