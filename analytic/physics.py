@@ -326,15 +326,21 @@ def evaluate(geo, gp, t, y, mode, out, work):
 
 
 @njit
-def rhs(geo, gp, t, y, mode, f, out, work):
-    """ydot = (qdot_b, qddot_b) in ``mode`` into f; NaN where the mode's system is singular. Returns ok."""
-    ok = evaluate(geo, gp, t, y, mode, out, work)
-    f[0], f[1], f[2] = y[3], y[4], y[5]
+def state_derivative(f, vx, vy, vth, out, ok):
+    """f = (body velocity, qddot_b from an evaluated ``out``); NaN accelerations where not ``ok``. Returns ok."""
+    f[0], f[1], f[2] = vx, vy, vth
     if ok:
         f[3], f[4], f[5] = out[0, 0], out[0, 1], out[0, 2]
     else:
         f[3] = f[4] = f[5] = math.nan
     return ok
+
+
+@njit
+def rhs(geo, gp, t, y, mode, f, out, work):
+    """ydot = (qdot_b, qddot_b) in ``mode`` into f; NaN where the mode's system is singular. Returns ok."""
+    ok = evaluate(geo, gp, t, y, mode, out, work)
+    return state_derivative(f, y[3], y[4], y[5], out, ok)
 
 
 # ---- Forced stick sets: the all-stick mode on the constraint manifold, and its singular crossings ----
@@ -559,12 +565,7 @@ def rhs_mode(geo, gp, opt, t, y, mode, f, out, work):
     velocity used - the state's own, or for a forced stick set the manifold's. NaN where singular."""
     ok = evaluate_mode(geo, gp, opt, t, y, mode, out, work)
     vb = work[0][ROW_VBODY]
-    f[0], f[1], f[2] = vb[0], vb[1], vb[2]
-    if ok:
-        f[3], f[4], f[5] = out[0, 0], out[0, 1], out[0, 2]
-    else:
-        f[3] = f[4] = f[5] = math.nan
-    return ok
+    return state_derivative(f, vb[0], vb[1], vb[2], out, ok)
 
 
 @njit

@@ -1,0 +1,1 @@
+"""The report: figures (plotting), Markdown/HTML (document) and the main job (build)."""
