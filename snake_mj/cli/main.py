@@ -131,7 +131,7 @@ def cmd_sweep(a: argparse.Namespace) -> int:
 
         check_resolved(a.omega_max)
     fn = PeriodicPoint(a.engine, robot, gait, method=a.method)
-    res = sweep(fn, omegas, out, jobs=a.jobs, label=f"{a.engine} {a.gait}")
+    res = sweep(fn, omegas, out, jobs=a.jobs, label=f"{a.engine} {a.gait}", scheduler=a.scheduler)
     bad = [r for r in res.rows if str(r["converged"]).lower() != "true" or r["error"]]
     print(f"wrote {out}: {len(res.rows)} points asked, {res.computed} computed by this run, {res.reused} reused; "
           f"the file holds {res.held} points; {len(bad)} failed or not converged", file=sys.stderr)
@@ -228,7 +228,9 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--omega-min", type=float, default=2.0)
     sw.add_argument("--omega-max", type=float, default=10.0)
     sw.add_argument("--omega-step", type=float, default=0.1)
-    sw.add_argument("--jobs", type=int, default=1)
+    sw.add_argument("--jobs", type=int, default=1, help="local dask workers (1: in this process)")
+    sw.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="run on this dask scheduler (tcp://host:8786; workers started there with `dask worker`)")
     add_method_arg(sw)
     sw.add_argument("--out", required=True)
     sw.set_defaults(fn=cmd_sweep)
