@@ -48,17 +48,8 @@ def cmd_optimize(a: argparse.Namespace) -> int:
 def cmd_optimize_gait(a: argparse.Namespace) -> int:
     """`snake optimize --over alpha1,...`: the best Eq. 9 gait in a box (snake_mj.studies.gait_optimize)."""
     from analytic.gaits import Gait
-    from snake_mj.studies.engines import periodic_json
     from snake_mj.studies.executor import available_cores
-    from snake_mj.studies.gait_optimize import (
-        METRIC,
-        GaitObjective,
-        best_preset,
-        kinematic_optimum,
-        optimise_gait,
-        parse_bounds,
-        parse_over,
-    )
+    from snake_mj.studies.gait_optimize import optimal_gait, parse_bounds, parse_over
 
     over = parse_over(a.over)
     if not (a.omega_min > 0 and a.omega_max > a.omega_min):
@@ -70,32 +61,11 @@ def cmd_optimize_gait(a: argparse.Namespace) -> int:
     bounds = parse_bounds(a.bounds, over)
     if "omega" not in over:
         bounds["omega"] = (a.omega_min, a.omega_max)
-    obj = GaitObjective(a.engine, robot, base, over, a.objective, a.method)
     jobs = a.jobs if a.jobs is not None else available_cores()
-    res = optimise_gait(obj, bounds, budget=a.budget, jobs=jobs, scheduler=a.scheduler)
-    g, best = res["gait"], res["result"]
-    other = "mujoco" if a.engine == "analytic" else "analytic"
-    try:
-        cross = periodic_json(other, robot, g)
-        cross_value = cross[METRIC[a.objective]] if cross["converged"] else None
-    except (ArithmeticError, RuntimeError, ValueError) as exc:
-        cross, cross_value = {"error": f"{type(exc).__name__}: {exc}"}, None
-    preset = best_preset(robot, {k: v for k, v in bounds.items()}, a.objective) if a.engine == "analytic" else None
-    kin = kinematic_optimum(robot, bounds, over, base, a.objective, budget=max(100, a.budget // 2), jobs=jobs,
-                            scheduler=a.scheduler)
-    out = {"alpha1": g.alpha1, "alpha2": g.alpha2, "beta1": g.beta1, "beta2": g.beta2, "omega": g.omega,
-           a.objective: best.get(METRIC[a.objective]), "objective": a.objective, "engine": a.engine,
-           "converged": res["converged"], "slip_percent": best.get("slip_percent"), "floquet": best.get("floquet"),
-           "stable": best.get("stable"), "other_engine": {"engine": other, a.objective: cross_value,
-                                                           "converged": bool(cross.get("converged"))},
-           "best_preset": preset,
-           "no_slip_optimum": {"alpha1": kin["gait"].alpha1, "alpha2": kin["gait"].alpha2,
-                               "beta1": kin["gait"].beta1, "beta2": kin["gait"].beta2, "omega": kin["gait"].omega,
-                               a.objective: kin["value"]},
-           "evaluations": res["evaluations"], "failed": res["failed"], "infeasible": res["infeasible"],
-           "over": list(over), "bounds": {k: list(v) for k, v in bounds.items()}}
+    out = optimal_gait(a.engine, robot, base, over, a.objective, bounds, budget=a.budget, jobs=jobs,
+                       scheduler=a.scheduler, method=a.method)
     print(json.dumps(out, allow_nan=False, indent=None if a.json else 1))
-    if not res["converged"]:
+    if not out["converged"]:
         print("snake: the best gait found has no converged periodic orbit", file=sys.stderr)
         return EXIT_NOT_CONVERGED
     return 0

@@ -214,3 +214,34 @@ def best_preset(robot: Robot, bounds: dict[str, tuple[float, float]], objective:
         if r.get("value") is not None and (best is None or r["value"] > best["value"]):
             best = {"preset": name, "omega": r["omega"], "value": r["value"]}
     return best
+
+
+def optimal_gait(engine: str, robot: Robot, base: Gait, over: tuple[str, ...], objective: str,
+                 bounds: dict[str, tuple[float, float]], *, budget: int = 1500, jobs: int = 1,
+                 scheduler: str | None = None, method: str = "fixed-point") -> dict:
+    """Everything `snake optimize --over` reports, as one JSON-ready dict (docs/design.md): the optimal gait
+    and its objective, slip %, Floquet multipliers, the other engine's value there, the best preset in the
+    box and the no-slip optimum, with the evaluation counts."""
+    obj = GaitObjective(engine, robot, base, over, objective, method)
+    res = optimise_gait(obj, bounds, budget=budget, jobs=jobs, scheduler=scheduler)
+    g, best = res["gait"], res["result"]
+    other = "mujoco" if engine == "analytic" else "analytic"
+    try:
+        cross = periodic_json(other, robot, g)
+        cross_value = cross[METRIC[objective]] if cross["converged"] else None
+    except (ArithmeticError, RuntimeError, ValueError) as exc:
+        cross, cross_value = {"error": f"{type(exc).__name__}: {exc}"}, None
+    preset = best_preset(robot, bounds, objective) if engine == "analytic" else None
+    kin = kinematic_optimum(robot, bounds, over, base, objective, budget=max(100, budget // 2), jobs=jobs,
+                            scheduler=scheduler)
+    kg = kin["gait"]
+    return {"alpha1": g.alpha1, "alpha2": g.alpha2, "beta1": g.beta1, "beta2": g.beta2, "omega": g.omega,
+            objective: best.get(METRIC[objective]), "objective": objective, "engine": engine,
+            "converged": res["converged"], "slip_percent": best.get("slip_percent"), "floquet": best.get("floquet"),
+            "stable": best.get("stable"),
+            "other_engine": {"engine": other, objective: cross_value, "converged": bool(cross.get("converged"))},
+            "best_preset": preset,
+            "no_slip_optimum": {"alpha1": kg.alpha1, "alpha2": kg.alpha2, "beta1": kg.beta1, "beta2": kg.beta2,
+                                "omega": kg.omega, objective: kin["value"]},
+            "evaluations": res["evaluations"], "failed": res["failed"], "infeasible": res["infeasible"],
+            "over": list(over), "bounds": {k: list(v) for k, v in bounds.items()}}
