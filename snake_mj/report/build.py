@@ -22,6 +22,7 @@ import numpy as np
 from analytic.robot import ChainParams, RobotParams
 from snake_mj.report.document import Document
 from snake_mj.report.plotting import WHEEL_COLORS, save, subplots
+from snake_mj.report.studies_section import run_studies, studies_section
 from snake_mj.studies.compare import CHAIN_PLANS, GRIDS, compare, compare_chain, row_to_result
 from snake_mj.studies.frequencies import FREQUENCY_KEYS
 from snake_mj.studies.sweep import atomic_write_text, run_sweep
@@ -288,7 +289,10 @@ def build_report(out: Path, *, full: bool = False, jobs: int = 2, videos: bool =
               for n, plan in CHAIN_PLANS.items()}
     chain_notes = chain_evidence(out / "chains", chains, grid, jobs)
     t = lap("chains", t)
-    print("[4/5] figures and videos", file=sys.stderr)
+    print("[4/5] parameter map and optimal gait (analytic)", file=sys.stderr)
+    studies = run_studies(out, robot, grid, jobs)
+    t = lap("map_optimum", t)
+    print("[5/5] figures and videos", file=sys.stderr)
     figs = {}
     for gait, cmp in cmps.items():
         dense = _dense(out / "paper", gait, cmp["param"])
@@ -297,10 +301,10 @@ def build_report(out: Path, *, full: bool = False, jobs: int = 2, videos: bool =
     figs["chains"] = chain_figure(chains, out / "figures" / "chains_delta_d.png")
     vids, vid_problems = make_videos(out, robot, grid) if videos else ([], ["videos not requested (--no-videos)"])
     t = lap("figures_videos", t)
-    print("[5/5] writing the report", file=sys.stderr)
+    print("writing the report", file=sys.stderr)
     creep = creep_evidence(robot)
     doc = Document("Wheeled three-link snake: hybrid model vs MuJoCo physics")
-    _write_doc(doc, out, paper, cmps, figs, vids, vid_problems, creep, grid, robot, chains, chain_notes)
+    _write_doc(doc, out, paper, cmps, figs, vids, vid_problems, creep, grid, robot, chains, chain_notes, studies)
     atomic_write_text(out / "report.md", doc.markdown(out))
     atomic_write_text(out / "index.html", doc.html())
     lap("write", t)
@@ -503,7 +507,7 @@ def _robot_text(robot: RobotParams) -> str:
             + " / ".join(f"{m:g}" for m in mus) + f", g = {robot.g:g} m/s^2")
 
 
-def _write_doc(doc, out, paper, cmps, figs, vids, vid_problems, creep, grid, robot, chains, chain_notes):
+def _write_doc(doc, out, paper, cmps, figs, vids, vid_problems, creep, grid, robot, chains, chain_notes, studies):
     doc.para("Two independent implementations of the robot of Yona & Or: **analytic**, the paper's hybrid "
              "stick-slip model (ideal no-slip constraints until the Coulomb bound, Eq. 18-20), and **MuJoCo**, a 3D "
              "physics model with soft frictional contacts and position servos following the same gait "
@@ -541,6 +545,7 @@ def _write_doc(doc, out, paper, cmps, figs, vids, vid_problems, creep, grid, rob
         doc.table(*agreement_table(c))
     slips = [c["summary"]["slip_percent_abs_max"] for c in cmps.values() if "slip_percent_abs_max" in c["summary"]]
     chain_section(doc, chains, chain_notes, figs["chains"], max(slips) if slips else None)
+    studies_section(doc, studies)
     doc.heading("Videos")
     for p, cap in vids:
         doc.video(p, cap)

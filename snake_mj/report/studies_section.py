@@ -1,0 +1,86 @@
+"""The report's "Parameter map and optimal gait" section: an analytic map of the shifted circle over
+omega x mu (snake map) and the optimal Eq. 9 gait (snake optimize --over), both from this run.
+
+The map resumes from its own results file; the optimum is cached in OUT/optimal_gait.json beside the
+settings it was made with, so a rerun reuses it and a change of robot, grid or budget recomputes it.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from analytic.gaits import preset_gait
+from analytic.robot import Robot, robot_identity
+from snake_mj.report.document import Document
+from snake_mj.report.maps import map_fields, map_figures
+from snake_mj.studies.gait_optimize import DEFAULT_BOUNDS, OVER, optimal_gait
+from snake_mj.studies.maps import Axis, MapPoint, run_map
+from snake_mj.studies.params import GaitSpec
+from snake_mj.studies.store import atomic_write_text
+
+#: The map's axes and the search budget per report grid.
+MAP_AXES = {"tiny": (Axis("omega", 3.0, 4.0, 1.0), Axis("mu", 0.15, 0.25, 0.1)),
+            "default": (Axis("omega", 2.0, 10.0, 0.5), Axis("mu", 0.1, 0.4, 0.05)),
+            "full": (Axis("omega", 2.0, 10.0, 0.1), Axis("mu", 0.1, 0.4, 0.02))}
+SEARCH = {"tiny": (("beta1", "beta2"), 40), "default": (OVER, 400), "full": (OVER, 1500)}
+
+
+def run_studies(out: Path, robot: Robot, grid: str, jobs: int) -> dict:
+    """The map (rows and figures) and the optimal gait of this report."""
+    x, y = MAP_AXES[grid]
+    point = MapPoint("analytic", robot, GaitSpec("shifted-circle"), 1.0, x.name, y.name)
+    res = run_map(point, x, y, out / "map", jobs=jobs, progress=True)
+    figs = map_figures(res.rows, x.name, y.name, out / "map", title="analytic, shifted circle")
+    over, budget = SEARCH[grid]
+    key = {"robot": robot_identity(robot), "over": list(over), "budget": budget, "objective": "delta_d"}
+    cache = out / "optimal_gait.json"
+    opt = None
+    if cache.is_file():
+        try:
+            old = json.loads(cache.read_text())
+            opt = old["result"] if old.get("key") == key else None
+        except (ValueError, KeyError, TypeError):
+            opt = None
+    if opt is None:
+        base = preset_gait("shifted-circle", 2.0)
+        bounds = {k: DEFAULT_BOUNDS[k] for k in set(over) | {"omega"}}  # omega: also the presets' range
+        opt = optimal_gait("analytic", robot, base, over, "delta_d", bounds, budget=budget, jobs=jobs)
+        atomic_write_text(cache, json.dumps({"key": key, "result": opt}, indent=1, allow_nan=False))
+    return {"rows": res.rows, "x": x.name, "y": y.name, "figures": figs, "optimum": opt}
+
+
+def studies_section(doc: Document, st: dict) -> None:
+    """Write the section; every number in it comes from ``st``, this run's map and search."""
+    doc.heading("Parameter map and optimal gait")
+    m = map_fields(st["rows"], st["x"], st["y"])
+    dd = m["fields"]["delta_d_over_l"]
+    ok = dd[~np.isnan(dd)]
+    span = f"Delta d / l from {ok.min():.3g} to {ok.max():.3g}" if ok.size else "no point converged"
+    doc.para(f"An analytic map of the shifted circle over {st['x']} x {st['y']} ({len(m['x'])} x {len(m['y'])} "
+             f"points, {m['failed']} failed or not converged; `snake map`): {span}. With N_i = m_i g the friction "
+             "problem has one group, omega^2 l / (mu g), so the slip-onset frequency grows as sqrt(mu) (dashed).")
+    for p in st["figures"]:
+        doc.image(p, f"map: {p.stem.replace('_', ' ')}")
+    o = st["optimum"]
+    other = o["other_engine"]
+    rel = (None if other.get("delta_d") is None or not o.get("delta_d") else
+           100 * (other["delta_d"] - o["delta_d"]) / o["delta_d"])
+    rows = [["optimal gait (analytic)", f"alpha = ({o['alpha1']:.3f}, {o['alpha2']:.3f}), beta = ({o['beta1']:.3f}, "
+             f"{o['beta2']:.3f}), omega = {o['omega']:.3f}", o.get("delta_d"),
+             ", ".join(f"{s:.1f}" for s in o.get("slip_percent") or [])],
+            [f"the same gait, {other['engine']}", "", other.get("delta_d"),
+             "" if rel is None else f"{rel:+.2f}% vs analytic"]]
+    if o.get("best_preset"):
+        b = o["best_preset"]
+        rows.append([f"best paper preset in the box: {b['preset']}", f"omega = {b['omega']:.3f}", b["value"], ""])
+    k = o["no_slip_optimum"]
+    rows.append(["no-slip optimum (Eq. 6 alone)", f"alpha = ({k['alpha1']:.3f}, {k['alpha2']:.3f}), beta = "
+                 f"({k['beta1']:.3f}, {k['beta2']:.3f})", k.get("delta_d"), "no friction limit"])
+    doc.table(["", "gait", "Delta d / l", "slip % / note"], rows)
+    doc.para(f"Search over {', '.join(o['over'])} (`snake optimize --over`): {o['evaluations']} evaluations, "
+             f"{o['failed']} failed, {o['infeasible']} outside the joint limit |alpha_j| + beta_j <= 0.6 pi; "
+             f"converged: {o['converged']}. The no-slip optimum lies where the kinematic velocity of Eq. 6 is "
+             "largest, near the singular shapes (det W_b -> 0); friction is what keeps the real optimum finite.")
