@@ -61,23 +61,28 @@ class HybridOptions:
         of W_b, and all-stick is then open only on the manifold (docs/design.md, "The circle gait").
     """
 
+    # Stepping and recording.
     rtol: float = 1e-10
     atol: float = 1e-12
     samples_per_period: int = 256
+    max_step: float = 1.0 / 64
+    first_step: float = 1e-4
+    # Coulomb consistency and mode selection at events.
     rest_tol: float = 1e-7
     force_tol: float = 1e-9
     lookahead: float = 1e-8
-    max_events_per_period: int = 2000
-    max_step: float = 1.0 / 64
-    first_step: float = 1e-4
-    interior_checks: int = 3
     lookahead_gate: float = 1e-3
     consistency_tol: float = 1e-6
+    # Event detection inside steps.
+    interior_checks: int = 3
+    event_tol: float = 1e-12
+    # Guards against chattering and grazing contacts.
+    max_events_per_period: int = 2000
     progress_tol: float = 1e-12
     max_stalls: int = 50
     grazing_widening: float = 100.0
     grazing_widening_max: int = 3
-    event_tol: float = 1e-12
+    # Forced stick sets and singular crossings (the circle gait).
     singular_tol: float = 3e-3
     crossing_tol: float = 1e-6
     jump_tol: float = 1e-6

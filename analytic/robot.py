@@ -83,26 +83,16 @@ class _ChainProperties:
     def n_joints(self) -> int:
         return len(self.links) - 1
 
-    @property
-    def half_lengths(self) -> np.ndarray:
-        return np.array([k.half_length for k in self.links])
+    def per_link(self, field: str) -> np.ndarray:
+        """One LinkParams field (or property) of every link, in link order."""
+        return np.array([getattr(k, field) for k in self.links])
 
-    @property
-    def masses(self) -> np.ndarray:
-        return np.array([k.mass for k in self.links])
-
-    @property
-    def inertias(self) -> np.ndarray:
-        """Moments of inertia about the vertical through each link's centre."""
-        return np.array([k.rod_inertia for k in self.links])
-
-    @property
-    def mus(self) -> np.ndarray:
-        return np.array([k.mu for k in self.links])
-
-    @property
-    def axles(self) -> np.ndarray:
-        return np.array([k.axle for k in self.links])
+    half_lengths = property(lambda self: self.per_link("half_length"), doc="Half-lengths [m].")
+    masses = property(lambda self: self.per_link("mass"), doc="Link + wheel masses [kg].")
+    inertias = property(lambda self: self.per_link("rod_inertia"),
+                        doc="Moments of inertia about the vertical through each link's centre [kg m^2].")
+    mus = property(lambda self: self.per_link("mu"), doc="Friction coefficients of the wheels.")
+    axles = property(lambda self: self.per_link("axle"), doc="Wheel axle positions along the links [m].")
 
     @property
     def normal_forces(self) -> np.ndarray:
