@@ -231,3 +231,21 @@ def test_mirror_image_of_a_symmetric_orbit_is_itself_and_orbits_json_is_checked(
     assert len(periodic) == 1 and periodic[0]["symmetric"] is True
     assert abs(periodic[0]["delta_theta"]) < 1e-9
     assert periodic[0]["delta_d_over_l"] == pytest.approx(3.5438807, abs=1e-6)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("omega", [2.0, 7.0, 8.0])
+def test_circle_gait_cross_validates_against_mujoco(omega):
+    """Both engines on the circle gait, below its slip onset (2 rad/s: the exact no-slip orbit, which MuJoCo's
+    soft contacts follow with some slip near the singular crossing - issue 12, item 3) and above it (7, 8):
+    Delta d within 0.3 % (the agreement of the other gaits); above onset also slip % within 1.5 points."""
+    from snake_mj.studies.engines import run_periodic
+
+    a = run_periodic("analytic", RobotParams(), preset_gait("circle", omega))
+    m = run_periodic("mujoco", RobotParams(), preset_gait("circle", omega))
+    assert a.converged and m.converged
+    assert m.metrics.delta_d_over_l == pytest.approx(a.metrics.delta_d_over_l, rel=3e-3)
+    if omega > 5.6:
+        assert max(abs(x - y) for x, y in zip(a.metrics.slip_percent, m.metrics.slip_percent)) < 1.5
+    else:
+        assert max(a.metrics.slip_percent) == 0.0
