@@ -23,7 +23,7 @@ def test_api_guide_examples_run(tmp_path):
 
 
 def test_no_reference_outside_the_repository():
-    """Code and docs cite only files of this repository (no ../shared, no starting-design file)."""
+    """Code and docs cite only files of this repository (nothing beside or above its root)."""
     bad = []
     for p in ROOT.rglob("*"):
         if ".git" in p.parts or not p.is_file() or p.suffix not in (".py", ".md", ".toml", ".xml"):
