@@ -8,14 +8,15 @@ The on-disk cache. numba keys a cached function on its own file only, not on the
 functions it calls: after an edit of physics.py the compiled driver (fast_kernel.py) would load its old
 machine code, with the old physics inlined, and say nothing. So every compiled function of the
 package is cached in one directory named after a hash of all the compiled sources: any edit to any
-of them starts a fresh cache. Unless NUMBA_CACHE_DIR is set, the directory is analytic/__pycache__
-(or, where the package is not writable, the user's cache directory).
+of them starts a fresh cache (and removes the stale ones). Unless NUMBA_CACHE_DIR is set, the
+directory is analytic/__pycache__ (or, where the package is not writable, the user's cache directory).
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
+import shutil
 from pathlib import Path
 
 #: The modules whose functions are compiled, or that they read constants from.
@@ -50,6 +51,9 @@ def _cache_dir() -> str:
         except OSError:
             continue
         if os.access(d, os.W_OK):
+            for old in base.glob("numba-*"):  # caches of earlier sources can never be loaded again
+                if old != d:
+                    shutil.rmtree(old, ignore_errors=True)
             return str(d)
     return ""
 

@@ -228,9 +228,8 @@ class PointPool:
         warm = getattr(self.fn, "warm", None)
         if warm is not None:  # every worker loads what the points need first, so batch sizing measures compute
             self.client.run(warm)
-        fn_future = self.fn
         probe, rest = points[:nw], points[nw:]
-        self._futs = [self.client.submit(run_batch, fn_future, [p], pure=False) for p in probe]
+        self._futs = [self.client.submit(run_batch, self.fn, [p], pure=False) for p in probe]
         queue = as_completed(self._futs, loop=self.client.loop)
         costs: list[float] = []
         for fu in queue:
@@ -238,7 +237,7 @@ class PointPool:
             costs.append(took / max(1, len(out)))
             if rest and len(costs) == min(len(probe), 1):  # the first measured point sets the batch size
                 b = batch_size(sum(costs) / len(costs), len(rest), nw)
-                more = [self.client.submit(run_batch, fn_future, rest[i:i + b], pure=False)
+                more = [self.client.submit(run_batch, self.fn, rest[i:i + b], pure=False)
                         for i in range(0, len(rest), b)]
                 self._futs += more
                 queue.update(more)

@@ -99,4 +99,4 @@ def run_map(point: MapPoint, x: Axis, y: Axis, out_dir: Path, *, jobs: int = 1, 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     return sweep(point, grid, out_dir / "map.csv", key=(x.name, y.name), jobs=jobs, scheduler=scheduler,
-                 label=f"map {point.engine} {x.name} x {y.name}", progress=progress)
+                 label=f"map {point.engine} {x.name} x {y.name}", progress=progress, meta=out_dir / "map.meta.json")

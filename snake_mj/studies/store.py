@@ -235,9 +235,7 @@ class FileLock:
 
 
 def meta_path(out: Path) -> Path:
-    """The identity file beside a results file: FILE.meta.json (a map's DIR/map.csv: DIR/map.meta.json)."""
-    if out.name == "map.csv":
-        return out.with_name("map.meta.json")
+    """The identity file beside a results file, by default: FILE.meta.json."""
     return out.with_name(out.name + ".meta.json")
 
 
@@ -260,13 +258,14 @@ def _read_meta(meta: Path, out: Path) -> dict:
     return old
 
 
-def check_identity(out: Path, ident: dict) -> None:
-    """Refuse to resume ``out`` unless its identity file says it was written for the same settings.
+def check_identity(out: Path, ident: dict, meta: Path | None = None) -> None:
+    """Refuse to resume ``out`` unless its identity file (``meta``, default FILE.meta.json) says it was
+    written for the same settings.
 
     Call with the file's lock held. Without records in ``out`` an old identity file protects
     nothing and is replaced.
     """
-    meta = meta_path(out)
+    meta = Path(meta) if meta is not None else meta_path(out)
     if not _has_records(out):
         if meta.is_dir():
             raise ResultsFileError(f"{meta} is a directory; it should be the identity file of {out.name}: remove it")

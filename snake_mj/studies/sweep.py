@@ -10,7 +10,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from snake_mj.studies.executor import Interrupted, PointPool, cap_jobs, safe_call
+from snake_mj.studies.executor import Interrupted, PointPool, cap_jobs
 from snake_mj.studies.store import (
     FileLock,
     atomic_write_text,
@@ -101,8 +101,6 @@ def progress_bar(total: int, done: int, label: str, quiet: bool = False):
                 dynamic_ncols=True, leave=True)
 
 
-_safe_call = safe_call  # the old private name
-
 CACHE_VERSION = 2  # bump when engine results change, so old caches are not reused
 #: Seconds between rewrites of a sweep file while points finish (and always at the end or on a signal):
 #: one rewrite per point would make a long sweep quadratic in its size.
@@ -115,11 +113,11 @@ def identity_of(fn: Callable) -> dict | None:
     return None if ident_fn is None else {"cache_version": CACHE_VERSION, **ident_fn()}
 
 
-def _check_identity(out: Path, fn: Callable) -> None:
+def _check_identity(out: Path, fn: Callable, meta: Path | None = None) -> None:
     """Refuse to resume a sweep file written for other settings (robot, gait, engine, method, version)."""
     ident = identity_of(fn)
     if ident is not None:
-        check_identity(Path(out), ident)
+        check_identity(Path(out), ident, meta)
 
 
 @dataclass
@@ -144,11 +142,13 @@ def result_row(p, res: dict | None, err: str, key="omega", n_links: int = 3) -> 
 
 
 def sweep(fn: Callable, params: Sequence, out: Path, *, key="omega", jobs: int = 1, label: str = "sweep",
-          progress: bool = True, columns: Sequence[str] | None = None, scheduler: str | None = None) -> SweepOutcome:
+          progress: bool = True, columns: Sequence[str] | None = None, scheduler: str | None = None,
+          meta: Path | None = None) -> SweepOutcome:
     """:func:`run_sweep` with the bookkeeping: see there. ``columns``: the file's header (default
     ``columns_for(N, key)``, N = fn.robot.n_links or 3); every row read back must have exactly these fields.
     ``key`` may be a pair of names (a map): then each point is an (x, y) pair. ``scheduler``: a dask
-    scheduler address to run on (default: this machine, ``jobs`` workers)."""
+    scheduler address to run on (default: this machine, ``jobs`` workers). ``meta``: the identity file
+    (default FILE.meta.json)."""
     out = check_output_file(out)
     for p in params:
         if not all(math.isfinite(v) for v in (p if isinstance(p, tuple) else (p,))):
@@ -156,7 +156,7 @@ def sweep(fn: Callable, params: Sequence, out: Path, *, key="omega", jobs: int =
     n_links = getattr(getattr(fn, "robot", None), "n_links", 3)
     columns = tuple(columns or columns_for(n_links, key))
     with FileLock(out, quiet=not progress):
-        _check_identity(out, fn)
+        _check_identity(out, fn, meta)
         loaded = load_csv_rows(out, columns, key)
         rows = loaded.rows
         if loaded.rejected or loaded.duplicates:
