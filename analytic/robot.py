@@ -69,11 +69,39 @@ class LinkParams:
         return self.inertia if self.inertia is not None else self.mass * self.half_length**2 / 3.0
 
 
+@dataclass(frozen=True)
+class LoadGeometry:
+    """How the weight reaches the ground when N_i = m_i g is not assumed (the paper's Section 6).
+
+    The paper takes N_i = m_i g, exact when every centre of mass is on the ground (Delta z << l,
+    Section 4). With its centres of mass at a height above the ground, the chain is one rigid body
+    for roll and pitch (its joints are vertical hinges), and the normal forces follow its
+    centre-of-mass accelerations.
+
+    com_height: height of every link's centre of mass above the ground [m] (a prototype: wheel
+        radius + Delta z, the centre of mass above the axle).
+    track: distance between the two wheels of each link's axle [m] (a wheel pair centred on the
+        link's wheel point w_i, along its lateral direction u_i). Must be > 0: on one wheel per
+        link a straight chain stands on collinear contacts and cannot carry a roll moment.
+    """
+
+    com_height: float
+    track: float
+
+    def __post_init__(self) -> None:
+        h = require_finite("com_height", self.com_height)
+        if h < 0:
+            raise ValueError(f"com_height must be >= 0 (above the ground), got {h!r}")
+        object.__setattr__(self, "com_height", h)
+        object.__setattr__(self, "track", require_positive("track", self.track))
+
+
 class _ChainProperties:
     """Per-link arrays shared by RobotParams and ChainParams (link numbering of the module docstring)."""
 
     links: tuple[LinkParams, ...]
     g: float
+    load: LoadGeometry | None
 
     @property
     def n_links(self) -> int:
@@ -96,7 +124,8 @@ class _ChainProperties:
 
     @property
     def normal_forces(self) -> np.ndarray:
-        """N_i = m_i g (Section 4: each link's weight rests on its own wheel)."""
+        """N_i = m_i g (Section 4: each link's weight rests on its own wheel); with a ``load`` the static
+        value only (at rest, straight or not, the dynamic load split is the hybrid model's)."""
         return self.masses * self.g
 
     @property
@@ -119,6 +148,7 @@ class RobotParams(_ChainProperties):
     m0, m1, m2: link masses [kg]; each wheel sits at its link's centre (Fig. 1b).
     mu0, mu1, mu2: Coulomb friction coefficients of the wheels' lateral contact (Eq. 18-19).
     g: gravitational acceleration [m/s^2]; normal forces are N_i = m_i g (Section 4).
+    load: None (the paper's N_i = m_i g) or a LoadGeometry (see ChainParams).
 
     Defaults are the paper's robot (Section 3, 5): h = l = 0.1 m, 0.17 kg links, mu = 0.2.
     Links are uniform rods: I0 = m0 h^2/3, I1 = m1 l^2/3, I2 = m2 l^2/3 (Section 3).
@@ -134,10 +164,13 @@ class RobotParams(_ChainProperties):
     mu1: float = 0.2
     mu2: float = 0.2
     g: float = 9.81
+    load: LoadGeometry | None = None
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            object.__setattr__(self, f.name, require_positive(f.name, getattr(self, f.name)))
+            if f.name != "load":
+                object.__setattr__(self, f.name, require_positive(f.name, getattr(self, f.name)))
+        _check_load(self.load)
 
     @property
     def links(self) -> tuple[LinkParams, ...]:
@@ -150,7 +183,7 @@ class RobotParams(_ChainProperties):
         return self.h / self.l
 
     def chain(self) -> ChainParams:
-        return ChainParams(self.links, self.g)
+        return ChainParams(self.links, self.g, self.load)
 
     @classmethod
     def with_mu(cls, mu: float, **kw: float) -> RobotParams:
@@ -164,12 +197,16 @@ class ChainParams(_ChainProperties):
 
     links: LinkParams in link order (0 = body link, then head to tail; module docstring).
     g: gravitational acceleration [m/s^2].
+    load: None for N_i = m_i g (the paper's assumption), or the LoadGeometry of centres of mass above
+        the ground (normal forces coupled to the accelerations).
     """
 
     links: tuple[LinkParams, ...]
     g: float = 9.81
+    load: LoadGeometry | None = None
 
     def __post_init__(self) -> None:
+        _check_load(self.load)
         links = tuple(self.links)
         if not 2 <= len(links) <= MAX_LINKS:
             raise ValueError(f"a chain needs 2 to {MAX_LINKS} links, got {len(links)}")
@@ -203,10 +240,15 @@ class ChainParams(_ChainProperties):
 
         links = list(self.links)
         links[i] = replace(links[i], **kw)
-        return ChainParams(tuple(links), self.g)
+        return ChainParams(tuple(links), self.g, self.load)
 
 
 Robot = RobotParams | ChainParams
+
+
+def _check_load(load) -> None:
+    if load is not None and not isinstance(load, LoadGeometry):
+        raise TypeError(f"load must be a LoadGeometry or None, got {type(load).__name__}")
 
 
 def as_chain(robot: Robot) -> ChainParams:
@@ -221,8 +263,12 @@ def as_chain(robot: Robot) -> ChainParams:
 def robot_identity(robot: Robot) -> dict:
     """What results depend on, as plain JSON (cache identities): the 3-link fields, or per-link lists."""
     if isinstance(robot, RobotParams):
-        return dict(robot.__dict__)
-    return {"links": [dict(k.__dict__, inertia=k.rod_inertia) for k in robot.links], "g": robot.g}
+        out = {k: v for k, v in robot.__dict__.items() if k != "load"}
+    else:
+        out = {"links": [dict(k.__dict__, inertia=k.rod_inertia) for k in robot.links], "g": robot.g}
+    if robot.load is not None:  # absent for the paper's N_i = m_i g, so earlier caches stay valid
+        out["load"] = dict(robot.load.__dict__)
+    return out
 
 
 def link_geometry(robot: Robot) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -259,5 +305,5 @@ def link_geometry(robot: Robot) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return P, Pw, H
 
 
-__all__ = ["LinkParams", "RobotParams", "ChainParams", "Robot", "as_chain", "link_geometry", "robot_identity",
+__all__ = ["LinkParams", "LoadGeometry", "RobotParams", "ChainParams", "Robot", "as_chain", "link_geometry", "robot_identity",
            "spatial_order", "body_spatial_index", "MAX_LINKS"]

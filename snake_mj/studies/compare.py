@@ -296,7 +296,7 @@ def compare(gait: str, out: Path, *, robot: RobotParams | None = None, values: S
             frequency_failures[label] = {}
             frequencies[label] = characteristic_frequencies(ev, pts, xtol=xtol, full_slip_percent=FULL_SLIP_PERCENT,
                                                             failures=frequency_failures[label])
-    result = {"gait": gait, "param": plan.param, "omega": plan.omega, "robot": robot.__dict__,
+    result = {"gait": gait, "param": plan.param, "omega": plan.omega, "robot": robot_identity(robot),
               "engines": list(engines), "points": points, "frequencies": frequencies,
               "frequency_failures": frequency_failures,
               "summary": summarize(points, frequencies)}
