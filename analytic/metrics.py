@@ -57,6 +57,24 @@ def cycle_metrics(traj: Trajectory, t0: float, l: float) -> CycleMetrics:  # noq
     )
 
 
+def normal_force_ratio(traj: Trajectory, robot: Robot) -> list[list[float]]:
+    """[[min, max], ...] of N_i(t) / (m_i g) over the trajectory, one pair per wheel (axle).
+
+    [1, 1] where the engine keeps the paper's N_i = m_i g (``traj.normal`` is None).
+    """
+    if traj.normal is None:
+        return [[1.0, 1.0] for _ in range(traj.n_links)]
+    r = traj.normal / (robot.masses * robot.g)[None, :]
+    return [[float(lo), float(hi)] for lo, hi in zip(r.min(axis=0), r.max(axis=0))]
+
+
+def friction_bound_samples(traj: Trajectory, robot: Robot) -> np.ndarray:
+    """mu_i N_i(t) at every sample, (S, N): the Coulomb bound of Eq. 18 with the trajectory's normal forces."""
+    if traj.normal is None:
+        return np.broadcast_to(robot.friction_bounds, traj.lam.shape)
+    return robot.mus[None, :] * traj.normal
+
+
 #: Largest relative breach of the friction law a hybrid-model orbit may show (round-off is ~1e-15).
 COULOMB_TOL = 1e-6
 
@@ -65,7 +83,7 @@ def coulomb_violation(traj, robot: Robot, omega: float) -> float:
     """Largest breach of the friction law (Eq. 18-19) over a Trajectory's samples, relative:
     (|lambda_i| - mu_i N_i) / mu_i N_i for sticking wheels and -sgn_i v_i / (l omega) for slipping
     ones (sgn_i from lambda_i = -mu_i N_i sgn_i). 0 when none; > 0 flags a missed event."""
-    b = robot.friction_bounds
+    b = friction_bound_samples(traj, robot)
     over = np.where(traj.slipping, -np.inf, (np.abs(traj.lam) - b) / b)
     wrong = np.where(traj.slipping, np.sign(traj.lam) * traj.slip_velocity / (robot.length_scale * omega), -np.inf)
     return float(max(0.0, over.max(initial=-np.inf), wrong.max(initial=-np.inf)))

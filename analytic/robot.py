@@ -305,5 +305,5 @@ def link_geometry(robot: Robot) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return P, Pw, H
 
 
-__all__ = ["LinkParams", "LoadGeometry", "RobotParams", "ChainParams", "Robot", "as_chain", "link_geometry", "robot_identity",
-           "spatial_order", "body_spatial_index", "MAX_LINKS"]
+__all__ = ["LinkParams", "LoadGeometry", "RobotParams", "ChainParams", "Robot", "as_chain", "link_geometry",
+           "robot_identity", "spatial_order", "body_spatial_index", "MAX_LINKS"]

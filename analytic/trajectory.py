@@ -23,6 +23,8 @@ class Trajectory:
     slipping: (S, N) bool; sample k's flag holds on [t_k, t_{k+1}).
     period: the gait period T = 2 pi / omega [s].
     tau: (S, N - 1) joint torques [N m], or None if the engine does not report them.
+    normal: (S, N) normal force N_i(t) on wheel i [N] (with wheel pairs: the axle's total), or None
+         where it is the paper's constant m_i g (Section 4).
     engine: "analytic" or "mujoco".
     info: free-form engine details (event log, solver statistics).
     """
@@ -37,12 +39,14 @@ class Trajectory:
     tau: np.ndarray | None = None
     engine: str = "analytic"
     info: dict = field(default_factory=dict)
+    normal: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.t)
         wheels = self.lam.shape[1] if self.lam.ndim == 2 else -1
         shapes = [("q", wheels + 2), ("qd", wheels + 2), ("lam", wheels), ("slip_velocity", wheels),
-                  ("slipping", wheels)] + ([("tau", wheels - 1)] if self.tau is not None else [])
+                  ("slipping", wheels)] + ([("tau", wheels - 1)] if self.tau is not None else []) + \
+                 ([("normal", wheels)] if self.normal is not None else [])
         for name, cols in shapes:
             a = getattr(self, name)
             if wheels < 2 or a.shape != (n, cols):
@@ -61,7 +65,8 @@ class Trajectory:
         m = (self.t >= t0 - eps) & (self.t <= t1 + eps)
         return Trajectory(self.t[m], self.q[m], self.qd[m], self.lam[m], self.slip_velocity[m],
                           self.slipping[m], self.period,
-                          None if self.tau is None else self.tau[m], self.engine, dict(self.info))
+                          None if self.tau is None else self.tau[m], self.engine, dict(self.info),
+                          None if self.normal is None else self.normal[m])
 
 
 @dataclass(frozen=True)
@@ -119,7 +124,7 @@ class PeriodicResult:
         out = {"engine": self.engine, "omega": self.omega}
         out.update(self.metrics.as_dict())
         out.update({"periods": self.periods, "converged": bool(self.converged), "wall_s": self.wall_s})
-        for k in ("method", "floquet", "stable"):
+        for k in ("method", "floquet", "stable", "normal_force_ratio"):
             if k in self.info:
                 out[k] = self.info[k]
         return out
