@@ -93,7 +93,9 @@ def cmd_reproduce(a: argparse.Namespace) -> int:
 
 
 def add_commands(sub) -> None:
-    """Register compare, report, reproduce and render on the `snake` subparsers."""
+    """Register compare, report, reproduce, render and ladder on the `snake` subparsers."""
+    from snake_mj.cli import ladder
+
     c = sub.add_parser("compare", help="both engines on one gait's sweep -> DIR/agreement.json")
     c.add_argument("--gait", required=True, choices=["shifted-circle", "ellipse", "circle",
                                                      "amplitude-shifted-circle", "amplitude-ellipse", "wave"],
@@ -128,6 +130,7 @@ def add_commands(sub) -> None:
     p.set_defaults(fn=cmd_reproduce)
 
     add_render_command(sub)
+    ladder.add_parser(sub)
 
 
 # -- the `snake render` command ---------------------------------------------------------------------

@@ -131,11 +131,15 @@ class SweepOutcome:
     path: Path
 
 
-def result_row(p, res: dict | None, err: str, key="omega", n_links: int = 3) -> dict:
-    """The CSV row of one evaluated point (failures and non-converged points carry their reason)."""
+def result_row(p, res: dict | None, err: str, key="omega", n_links: int = 3, extra: Sequence[str] = ()) -> dict:
+    """The CSV row of one evaluated point (failures and non-converged points carry their reason).
+
+    extra: further columns, each the JSON of the result's key of that name (empty where it has none)."""
     if res is None:
-        return failed_row(p, err, key, n_links)
+        return dict(failed_row(p, err, key, n_links), **dict.fromkeys(extra, ""))
     row = row_from_json(p, res, key)
+    for k in extra:
+        row[k] = "" if res.get(k) is None else json.dumps(res[k])
     if not res["converged"]:
         row["error"] = "not converged: " + str(res.get("reason") or f"residual {res.get('residual')}")
     return row
@@ -145,7 +149,8 @@ def sweep(fn: Callable, params: Sequence, out: Path, *, key="omega", jobs: int =
           progress: bool = True, columns: Sequence[str] | None = None, scheduler: str | None = None,
           meta: Path | None = None) -> SweepOutcome:
     """:func:`run_sweep` with the bookkeeping: see there. ``columns``: the file's header (default
-    ``columns_for(N, key)``, N = fn.robot.n_links or 3); every row read back must have exactly these fields.
+    ``columns_for(N, key)``, N = fn.robot.n_links or 3); every row read back must have exactly these fields;
+    columns beyond the default hold the JSON of the result's key of that name (e.g. normal_force_ratio).
     ``key`` may be a pair of names (a map): then each point is an (x, y) pair. ``scheduler``: a dask
     scheduler address to run on (default: this machine, ``jobs`` workers). ``meta``: the identity file
     (default FILE.meta.json)."""
@@ -155,6 +160,7 @@ def sweep(fn: Callable, params: Sequence, out: Path, *, key="omega", jobs: int =
             raise ValueError(f"sweep parameter {p!r} is not finite")
     n_links = getattr(getattr(fn, "robot", None), "n_links", 3)
     columns = tuple(columns or columns_for(n_links, key))
+    extra = tuple(c for c in columns if c not in columns_for(n_links, key))
     with FileLock(out, quiet=not progress):
         _check_identity(out, fn, meta)
         loaded = load_csv_rows(out, columns, key)
@@ -176,7 +182,7 @@ def sweep(fn: Callable, params: Sequence, out: Path, *, key="omega", jobs: int =
         try:
             with bar, PointPool(fn, workers, scheduler, quiet=not progress) as pool:
                 for p, res, err in pool.results(todo):
-                    rows[grid_key(p)] = result_row(p, res, err, key, n_links)
+                    rows[grid_key(p)] = result_row(p, res, err, key, n_links, extra)
                     dirty, computed = True, computed + 1
                     bar.update(1)
                     if time.perf_counter() - last_flush >= FLUSH_EVERY_S:

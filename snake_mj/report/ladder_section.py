@@ -1,0 +1,221 @@
+"""The report's "Which predictions survive real physics" section: the assumption ladder's figures, the
+prediction x rung table, and prose written from the ladder's own numbers (snake_mj.studies.ladder)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from snake_mj.report.document import Document
+from snake_mj.report.plotting import save, subplots
+
+#: A prediction "survives" a rung when its shift from the ideal rung is within these bounds.
+SURVIVES_DELTA_D_REL = 0.05      # Delta d within 5 %
+SURVIVES_FREQUENCY = 0.25        # a characteristic frequency within 0.25 rad/s
+SURVIVES_SLIP = 5.0              # slip % within 5 points
+
+
+def _ok(p: dict) -> bool:
+    return bool(p.get("converged")) and not p.get("error") and p.get("delta_d_over_l") is not None
+
+
+def _curve(entry: dict, key: str):
+    pts = [p for p in entry["points"] if _ok(p)]
+    xs = [p["omega"] for p in pts]
+    if key == "slip0":
+        return xs, [p["slip_percent"][0] for p in pts]
+    if key == "slip_side":
+        return xs, [max(p["slip_percent"][1:]) for p in pts]
+    return xs, [p[key] for p in pts]
+
+
+def ladder_figure(ladder: dict, gait: str, path: Path) -> Path:
+    """Fig. 9's panels (Delta d / l, d_p / l, slip % of wheel 0 and of the side wheels) with one curve per rung,
+    the hybrid model (paper's N_i = m_i g) in black."""
+    per = ladder["gaits"][gait]
+    panels = (("delta_d_over_l", "Delta d / l"), ("d_p_over_l", "d_p / l"), ("slip0", "slip % wheel 0"),
+              ("slip_side", "slip % side wheels (max)"))
+    fig, axs = subplots(2, 2, figsize=(11, 7.5))
+    cmap = __import__("matplotlib").colormaps["viridis"]
+    names = list(per["rungs"])
+    for ax, (key, label) in zip(axs.flat, panels):
+        xs, ys = _curve(per["hybrid"]["paper"], key)
+        ax.plot(xs, ys, "k-", lw=2.2, label="hybrid model")
+        for k, name in enumerate(names):
+            xs, ys = _curve(per["rungs"][name], key)
+            ax.plot(xs, ys, "o-", ms=3, lw=1.1, color=cmap(k / max(1, len(names) - 1)), label=f"MuJoCo {name}")
+        ax.set_xlabel("omega [rad/s]")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axs[0, 0].legend(fontsize=7, ncol=2)
+    fig.suptitle(f"The assumption ladder, {gait}: one curve per rung")
+    return save(fig, path)
+
+
+def normal_force_figure(ladder: dict, path: Path) -> Path | None:
+    """N_i(t) / (m_i g) over one period at each recorded omega, a curve per Delta z (MuJoCo solid, the hybrid
+    model with coupled normal forces dashed)."""
+    recs = ladder.get("normal_forces") or []
+    omegas = sorted({r["omega"] for r in recs})
+    if not omegas:
+        return None
+    n = max((len(r["mujoco"]["ratio"][0]) for r in recs if "ratio" in r.get("mujoco", {})), default=3)
+    fig, axs = subplots(n, len(omegas), figsize=(5.5 * len(omegas), 2.4 * n), squeeze=False)
+    rungs = list(dict.fromkeys(r["rung"] for r in recs))
+    cmap = __import__("matplotlib").colormaps["plasma"]
+    for c, w in enumerate(omegas):
+        for k, name in enumerate(rungs):
+            rec = next((r for r in recs if r["omega"] == w and r["rung"] == name), None)
+            if rec is None:
+                continue
+            color = cmap(k / max(1, len(rungs)))
+            for src, style in (("mujoco", "-"), ("hybrid_coupled", "--")):
+                tr = rec.get(src) or {}
+                if "ratio" not in tr:
+                    continue
+                for i in range(n):
+                    axs[i, c].plot(tr["t_over_T"], [row[i] for row in tr["ratio"]], style, color=color, lw=1,
+                                   label=f"{name} ({'MuJoCo' if src == 'mujoco' else 'hybrid, coupled'})"
+                                   if i == 0 else None)
+        for i in range(n):
+            axs[i, c].set_ylabel(f"N_{i} / (m_{i} g)")
+            axs[i, c].grid(alpha=0.3)
+        axs[0, c].set_title(f"omega = {w:g} rad/s")
+        axs[-1, c].set_xlabel("t / T")
+    axs[0, 0].legend(fontsize=6, ncol=2)
+    fig.suptitle("Normal forces over one period of the shifted circle, per centre-of-mass height")
+    return save(fig, path)
+
+
+def _at(entry: dict, omega: float) -> dict | None:
+    return next((p for p in entry["points"] if abs(p["omega"] - omega) < 1e-9), None)
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:+.1f} %"
+
+
+def _hz(x: float | None) -> str:
+    return "-" if x is None else f"{x:+.2f}"
+
+
+def _val(x: float | None, fmt: str = ".3f") -> str:
+    return "-" if x is None else format(x, fmt)
+
+
+def prediction_table(ladder: dict) -> tuple[list[str], list[list]]:
+    """One row per rung: each prediction's value with its shift from the ideal rung."""
+    sc = ladder["gaits"].get("shifted-circle")
+    el = ladder["gaits"].get("ellipse")
+    header = ["rung", "relaxation"]
+    if sc:
+        header += ["slip onset [rad/s]", "reversal [rad/s]", "largest Delta d at [rad/s]",
+                   "Delta d / l (shifted circle, mean shift)"]
+    if el:
+        header += ["Delta d / l (ellipse, mean shift)", "ellipse slip % (max shift)"]
+    header.append("N_i / (m_i g) range")
+    rows = []
+    names = list((sc or el)["rungs"])
+    for name in names:
+        row: list = [name, (sc or el)["rungs"][name]["relaxation"]]
+        for g, kind in ((sc, "sc"), (el, "el")):
+            if not g:
+                continue
+            e = g["rungs"][name]
+            if kind == "sc":
+                for k in ("slip_onset", "reversal", "max_delta_d"):
+                    v, s = e["frequencies"].get(k), e["shift"]["frequencies"].get(k)
+                    row.append(f"{_val(v, '.2f')} ({_hz(s)})" if v is not None else "none in range")
+            rel = [p["delta_d_rel"] for p in e["shift"]["points"] if p["delta_d_rel"] is not None]
+            row.append(f"{_pct(sum(rel) / len(rel))} (max {_pct(max(rel, key=abs))})" if rel else "-")
+            if kind == "el":
+                ds = [abs(x) for p in e["shift"]["points"] if p["slip_percent"] for x in p["slip_percent"]]
+                row.append(f"{max(ds):.1f}" if ds else "-")
+        nr = (sc or el)["rungs"][name].get("normal_force_ratio")
+        row.append("-" if not nr else f"{min(a for a, _ in nr):.3f} .. {max(b for _, b in nr):.3f}")
+        rows.append(row)
+    return header, rows
+
+
+def survival_bullets(ladder: dict) -> list[str]:
+    """Which predictions survive which rung, from the shifts (bounds at the top of this module)."""
+    out = []
+    sc = ladder["gaits"].get("shifted-circle")
+    for gname, g in ladder["gaits"].items():
+        for name, e in g["rungs"].items():
+            if name == "ideal":
+                continue
+            rel = [abs(p["delta_d_rel"]) for p in e["shift"]["points"] if p["delta_d_rel"] is not None]
+            broke = []
+            if rel and max(rel) > SURVIVES_DELTA_D_REL:
+                worst = max(e["shift"]["points"], key=lambda p: abs(p["delta_d_rel"] or 0))
+                broke.append(f"Delta d moves by up to {_pct(worst['delta_d_rel'])} (omega = {worst['omega']:g})")
+            if g is sc:
+                for k, label in (("slip_onset", "the slip onset"), ("reversal", "the reversal"),
+                                 ("max_delta_d", "the frequency of largest Delta d")):
+                    s = e["shift"]["frequencies"].get(k)
+                    ref = g["rungs"]["ideal"]["frequencies"].get(k)
+                    if s is not None and abs(s) > SURVIVES_FREQUENCY:
+                        broke.append(f"{label} shifts by {s:+.2f} rad/s")
+                    elif ref is not None and e["frequencies"].get(k) is None:
+                        broke.append(f"{label} is no longer found in the range")
+            fails = len(e["failed"])
+            if fails:
+                broke.append(f"{fails} point(s) failed or did not converge ("
+                             + "; ".join(f"omega {f['omega']:g}: {f['reason']}" for f in e["failed"][:2]) + ")")
+            verdict = ("every prediction survives (Delta d within "
+                       f"{100 * SURVIVES_DELTA_D_REL:.0f} %, frequencies within {SURVIVES_FREQUENCY} rad/s)"
+                       if not broke else "; ".join(broke))
+            out.append(f"**{gname}, rung {name}** ({e['relaxation']}): {verdict}.")
+    return out
+
+
+def coupling_bullets(ladder: dict) -> list[str]:
+    """How much of MuJoCo's shift at each centre-of-mass height the hybrid model with coupled normal forces
+    explains: both shifts of Delta d against their own ideal reference, per gait."""
+    out = []
+    for gname, g in ladder["gaits"].items():
+        for name, h in g["hybrid"].items():
+            if name == "paper" or name not in g["rungs"]:
+                continue
+            m = g["rungs"][name]["shift"]["points"]
+            a = {p["omega"]: p for p in h["shift"]["points"]}
+            pairs = [(p["omega"], p["delta_d_rel"], a[p["omega"]]["delta_d_rel"]) for p in m
+                     if p["delta_d_rel"] is not None and p["omega"] in a and a[p["omega"]]["delta_d_rel"] is not None]
+            if not pairs:
+                out.append(f"**{gname}, rung {name}**: no point to compare ({len(h['failed'])} hybrid failures).")
+                continue
+            w, sm, sh = max(pairs, key=lambda x: abs(x[1]))
+            gap = max(abs(x[1] - x[2]) for x in pairs)
+            out.append(f"**{gname}, rung {name}**: MuJoCo's largest Delta d shift {_pct(sm)} at omega = {w:g}, "
+                       f"the coupled hybrid model's there {_pct(sh)}; over the sweep the two shifts differ by at "
+                       f"most {100 * gap:.1f} percentage points.")
+    return out
+
+
+def ladder_section(doc: Document, ladder: dict, figs: dict[str, Path]) -> None:
+    """Write the section; every number comes from ``ladder`` (this run's snake_mj.studies.ladder result)."""
+    doc.heading("Which predictions survive real physics")
+    doc.para("The validation model above shares the paper's idealisations. The assumption ladder removes them one "
+             "at a time on a prototype model (models/README.md, 'The prototype model'): rung a stands the chain "
+             "on a wheel pair per link, free to roll and pitch as one rigid body; rungs b raise the centres of mass "
+             "above the axles; c gives the wheels mass and spin inertia; d gives the servos a torque limit and a "
+             "finite bandwidth; e is the whole prototype. Each rung after a adds one relaxation to rung a. "
+             f"Characteristic frequencies are {ladder['frequency_method']}.")
+    doc.table(*prediction_table(ladder))
+    for g, p in figs.items():
+        if g.startswith("ladder_"):
+            doc.image(p, f"The assumption ladder, {g.removeprefix('ladder_')}: Fig. 9's quantities, one curve per "
+                         "rung, the hybrid model in black")
+    doc.bullets(survival_bullets(ladder))
+    if figs.get("normal_forces"):
+        doc.image(figs["normal_forces"], "N_i(t) / (m_i g) over one period of the shifted circle: MuJoCo solid, the "
+                                         "hybrid model with normal forces coupled to the accelerations dashed")
+    cb = coupling_bullets(ladder)
+    if cb:
+        doc.para("The hybrid model with normal forces coupled to the centre-of-mass accelerations (docs/design.md, "
+                 "'Normal forces coupled to the accelerations') against rung b, each engine's Delta d shift from its "
+                 "own reference (the hybrid model with N_i = m_i g; MuJoCo's ideal rung):")
+        doc.bullets(cb)
+    n_fail = ladder.get("failed_points", 0)
+    doc.para(f"Points that failed or did not converge on the ladder: {n_fail}; each is listed in ladder.json with "
+             "its reason, none is dropped.")

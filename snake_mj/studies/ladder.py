@@ -1,0 +1,302 @@
+"""The assumption ladder: from the paper's idealised robot to a prototype, one relaxation at a time.
+
+Each rung is a MuJoCo model (snake_mj.mujoco_engine.prototype.PrototypeOptions) run over the same gaits
+as the ideal model: the shifted circle's frequency sweep and the ellipse's. The rungs (issue 9):
+
+  ideal    today's validation model: a slide per link (N_i = m_i g), point wheels, stiff servos;
+  a        a free chain standing on a wheel pair per link, centres of mass at the axles (Delta z = 0);
+  b        rung a with the centres of mass Delta z above the axles, Delta z / l in DZ_OVER_L;
+  c        rung a with the prototype's wheel mass and spin inertia;
+  d        rung a with the prototype's servo torque limit and bandwidth;
+  e        the whole prototype (every relaxation at once).
+
+Every rung after a adds one relaxation to rung a (a free chain is what a raised centre of mass needs),
+so each shift from the ideal rung is that relaxation's (plus rung a's own). For every rung and gait:
+Delta d / l, slip %, the characteristic frequencies (slip onset, reversal of d_p, largest Delta d), each
+with its shift from the ideal rung, and the range of N_i(t) / (m_i g). The hybrid model runs alongside:
+as the paper has it (N_i = m_i g), and for rung b with its normal forces coupled to the accelerations
+(analytic.robot.LoadGeometry), which says how much of MuJoCo's shift that coupling explains.
+
+Sweeps are resumable CSVs (snake_mj.studies.sweep), one per rung and gait; the N_i(t) trajectories are
+cached as JSON. Nothing is dropped: a point that failed or did not converge is kept with its reason, and
+a characteristic frequency that cannot be located is None with the reason.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from analytic.gaits import preset_gait
+from analytic.robot import Robot, RobotParams, robot_identity
+from snake_mj.studies.compare import CachedEvaluate, row_to_result
+from snake_mj.studies.engines import PeriodicPoint
+from snake_mj.studies.frequencies import characteristic_frequencies
+from snake_mj.studies.store import atomic_write_text, check_output_dir
+from snake_mj.studies.sweep import columns_for, frange, run_sweep
+
+if TYPE_CHECKING:  # MuJoCo is imported only when a ladder runs (the CLI's parser stays light)
+    from snake_mj.mujoco_engine.prototype import PrototypeOptions
+
+#: Centre-of-mass heights of rung b, as Delta z / l.
+DZ_OVER_L = (0.05, 0.1, 0.2, 0.4)
+#: Frequencies whose N_i(t) over one period the ladder records (the paper's 3.6 and the sweep's end).
+NORMAL_FORCE_OMEGAS = (3.6, 10.0)
+#: The frequencies a ladder reports (snake_mj.studies.frequencies keys).
+LADDER_FREQUENCIES = ("slip_onset", "reversal", "max_delta_d")
+GRIDS = ("tiny", "default", "full")
+
+
+@dataclass(frozen=True)
+class Rung:
+    """One model on the ladder: name (a file-safe key), what it relaxes, and its PrototypeOptions."""
+
+    name: str
+    relaxation: str
+    prototype: PrototypeOptions
+
+
+@dataclass(frozen=True)
+class LadderGait:
+    """A gait of the ladder and its omega grids (tiny: a test of the pipeline, not a result)."""
+
+    gait: str
+    default: tuple[float, ...]
+    full: tuple[float, ...]
+    tiny: tuple[float, ...]
+
+    def grid(self, name: str) -> list[float]:
+        if name not in GRIDS:
+            raise ValueError(f"unknown grid {name!r}; choose one of {', '.join(GRIDS)}")
+        return list(getattr(self, name))
+
+
+#: The default grids bracket the shifted circle's features of the ideal model (slip onset near 3.5,
+#: Delta d largest near 3.6, the reversal near 6.6 rad/s) and the ellipse's range of Fig. 11.
+LADDER_GAITS = (
+    LadderGait("shifted-circle", (2.0, 3.0, 3.5, 4.0, 5.0, 6.0, 7.0, 8.0, 10.0), tuple(frange(2.0, 10.0, 0.25)),
+               (3.6, 10.0)),
+    LadderGait("ellipse", (3.4, 4.2, 4.8), tuple(frange(3.0, 5.2, 0.2)), (4.8,)),
+)
+
+
+def ladder_rungs(prototype: PrototypeOptions | None = None, dz_over_l: Sequence[float] = DZ_OVER_L,
+                 l: float = 0.1) -> list[Rung]:  # noqa: E741 - the paper's symbol
+    """The rungs of the module docstring, with the prototype's values (default: PrototypeOptions.prototype())."""
+    from snake_mj.mujoco_engine.prototype import PrototypeOptions
+
+    p = prototype or PrototypeOptions.prototype()
+    if p.track is None:
+        raise ValueError("the ladder's prototype needs wheel pairs (a track width): a free chain stands on them")
+    ideal = PrototypeOptions.ideal()
+    a = replace(ideal, free_chain=True, track=p.track, wheel_radius=p.wheel_radius)
+    rungs = [Rung("ideal", "the paper's idealisations (slides: N_i = m_i g; point wheels; stiff servos)", ideal),
+             Rung("a", f"free chain on wheel pairs (track {p.track:g} m), Delta z = 0", a)]
+    for r in dz_over_l:
+        rungs.append(Rung(f"b{r:g}", f"rung a, centre of mass Delta z = {r:g} l above the axle",
+                          replace(a, com_height=r * l)))
+    rungs.append(Rung("c", f"rung a, wheel mass {p.wheel_mass:g} kg and spin inertia", replace(
+        a, wheel_mass=p.wheel_mass, wheel_spin_inertia=p.wheel_spin_inertia)))
+    rungs.append(Rung("d", f"rung a, servo torque limit {p.servo_torque_limit} N m and bandwidth "
+                           f"{p.servo_bandwidth} rad/s", replace(
+                               a, servo_torque_limit=p.servo_torque_limit, servo_bandwidth=p.servo_bandwidth)))
+    rungs.append(Rung("e", "the whole prototype (every relaxation)", p))
+    return rungs
+
+
+def grid_frequencies(points: Sequence[dict]) -> dict[str, float | None]:
+    """Characteristic frequencies read off a grid alone (no refinement): the default ladder's estimate.
+
+    slip_onset: the middle of the first bracket where some wheel starts slipping; reversal: linear
+    interpolation of d_p = 0; max_delta_d: the vertex of the parabola through the grid maximum and its
+    neighbours. Each is good to about half the local grid step; None where the grid shows none.
+    """
+    pts = sorted((p for p in points if p.get("converged") and not p.get("error")), key=lambda p: p["omega"])
+    out: dict[str, float | None] = dict.fromkeys(LADDER_FREQUENCIES)
+    if len(pts) < 2:
+        return out
+    w = [float(p["omega"]) for p in pts]
+    slips = [max(p["slip_percent"]) > 1e-6 for p in pts]
+    for a, b, fa, fb in zip(w, w[1:], slips, slips[1:]):
+        if not fa and fb:
+            out["slip_onset"] = 0.5 * (a + b)
+            break
+    dp = [float(p["d_p_over_l"]) for p in pts]
+    for a, b, fa, fb in zip(w, w[1:], dp, dp[1:]):
+        if fa * fb < 0:
+            out["reversal"] = a + (b - a) * fa / (fa - fb)
+            break
+    dd = [float(p["delta_d_over_l"]) for p in pts]
+    i = int(np.argmax(dd))
+    if 0 < i < len(pts) - 1:
+        x, y = np.array(w[i - 1:i + 2]), np.array(dd[i - 1:i + 2])
+        c2, c1, _ = np.polyfit(x, y, 2)
+        out["max_delta_d"] = float(-c1 / (2 * c2)) if c2 < 0 else w[i]
+    return out
+
+
+def _point(engine: str, robot: Robot, gait: str, omega: float, rung: Rung | None) -> PeriodicPoint:
+    opts = (("prototype", rung.prototype),) if engine == "mujoco" and rung is not None else ()
+    return PeriodicPoint(engine, robot, preset_gait(gait, omega), options=opts)
+
+
+def _sweep(fn: PeriodicPoint, grid: list[float], path: Path, label: str, jobs: int, progress: bool,
+           refine: bool, scheduler: str | None) -> dict:
+    rows = run_sweep(fn, grid, path, key="omega", jobs=jobs, label=label, progress=progress, scheduler=scheduler,
+                     columns=columns_for(fn.robot.n_links) + ("normal_force_ratio",))
+    pts = [row_to_result(r, "omega") for r in rows]
+    failures: dict[str, str] = {}
+    if refine:
+        ev = CachedEvaluate(fn, path.with_name(path.stem + "_refine.jsonl"))
+        freq = characteristic_frequencies(ev, pts, xtol=2e-2, full_slip_percent=99.5, failures=failures)
+        freq = {k: freq[k] for k in LADDER_FREQUENCIES}
+    else:
+        freq = grid_frequencies(pts)
+    return {"points": pts, "frequencies": freq, "frequency_failures": failures,
+            "failed": [{"omega": p["omega"], "reason": p["error"] or "not converged"}
+                       for p in pts if p["error"] or not p["converged"]]}
+
+
+def _shift(value: float | None, ref: float | None) -> float | None:
+    return None if value is None or ref is None else value - ref
+
+
+def _shifts(entry: dict, ideal: dict) -> dict:
+    """Each quantity minus the ideal rung's at the same omega (Delta d relative), and frequency shifts."""
+    ref = {p["omega"]: p for p in ideal["points"]}
+    out = []
+    for p in entry["points"]:
+        r = ref.get(p["omega"])
+        ok = r is not None and not (p["error"] or r["error"]) and None not in (p["delta_d_over_l"],
+                                                                             r["delta_d_over_l"])
+        out.append({"omega": p["omega"],
+                    "delta_d_rel": (p["delta_d_over_l"] - r["delta_d_over_l"]) / abs(r["delta_d_over_l"])
+                    if ok and r["delta_d_over_l"] else None,
+                    "slip_percent": [a - b for a, b in zip(p["slip_percent"], r["slip_percent"])] if ok else None})
+    return {"points": out, "frequencies": {k: _shift(entry["frequencies"].get(k), ideal["frequencies"].get(k))
+                                           for k in LADDER_FREQUENCIES}}
+
+
+def _normal_force_traces(rung: Rung, robot: Robot, omega: float, cache: Path) -> dict:
+    """N_i(t) / (m_i g) over one measured period of MuJoCo and, with a load, of the coupled hybrid model."""
+    key = f"{rung.name}@{omega:g}"
+    store = json.loads(cache.read_text()) if cache.is_file() else {}
+    if key in store:
+        return store[key]
+    from analytic.poincare import periodic_fixed_point
+    from snake_mj.mujoco_engine.sim import SimOptions, periodic
+
+    gait = preset_gait("shifted-circle", omega)
+    weight = robot.masses * robot.g
+    rec: dict = {"rung": rung.name, "omega": omega}
+    try:
+        res = periodic(robot, gait, options=SimOptions(prototype=rung.prototype))
+        tr = res.trajectory
+        if tr.normal is None:
+            raise RuntimeError("the MuJoCo run recorded no normal forces")
+        step = max(1, len(tr.t) // 400)
+        rec["mujoco"] = {"t_over_T": ((tr.t[::step] - tr.t[0]) / tr.period).tolist(),
+                         "ratio": (tr.normal[::step] / weight).tolist(), "converged": res.converged}
+    except Exception as exc:  # a rung that tips over or fails: kept with its reason
+        rec["mujoco"] = {"error": f"{type(exc).__name__}: {exc}"}
+    load = rung.prototype.load_geometry()
+    if load is not None and rung.prototype.com_height > 0:
+        try:
+            res = periodic_fixed_point(replace(robot, load=load), gait)
+            tr = res.trajectory
+            rec["hybrid_coupled"] = {"t_over_T": ((tr.t - tr.t[0]) / tr.period).tolist(),
+                                     "ratio": (tr.normal / weight).tolist(), "converged": res.converged}
+        except Exception as exc:
+            rec["hybrid_coupled"] = {"error": f"{type(exc).__name__}: {exc}"}
+    store = json.loads(cache.read_text()) if cache.is_file() else {}
+    store[key] = rec
+    atomic_write_text(cache, json.dumps(store))
+    return rec
+
+
+def run_ladder(out: Path, *, robot: RobotParams | None = None, prototype: PrototypeOptions | None = None,
+               grid: str = "default", gaits: Sequence[str] | None = None, jobs: int = 2, progress: bool = True,
+               scheduler: str | None = None, traces: bool = True) -> dict:
+    """Every rung over every ladder gait (MuJoCo), the hybrid model alongside; writes OUT/ladder.json.
+
+    grid: "tiny" / "default" (frequencies read off the grid, +- half a step) / "full" (dense, with every
+    frequency refined on the engine to 0.02 rad/s). Resumable: rerun with the same arguments and every
+    finished point is reused (a rerun with other settings is refused by the sweep files' identity).
+    """
+    robot = robot or RobotParams()
+    out = check_output_dir(out)
+    rungs = ladder_rungs(prototype, l=robot.length_scale)
+    plans = [g for g in LADDER_GAITS if gaits is None or g.gait in gaits]
+    if not plans:
+        raise ValueError(f"no ladder gait among {list(gaits or [])}; choose from "
+                         f"{', '.join(g.gait for g in LADDER_GAITS)}")
+    # Each rung's sweep files carry its identity (a changed prototype is refused there, by name).
+    ident = {"robot": robot_identity(robot), "grid": grid, "rungs": [[r.name, r.prototype.identity()] for r in rungs]}
+    refine = grid == "full"
+    result: dict = {"robot": robot_identity(robot), "grid": grid,
+                    "frequency_method": "refined on the engine to 0.02 rad/s" if refine else
+                    "read off the grid (about half a grid step)", "gaits": {}}
+    for plan in plans:
+        g = plan.gait
+        xs = plan.grid(grid)
+        per: dict = {"rungs": {}, "hybrid": {}}
+        fn = _point("analytic", robot, g, xs[0], None)
+        per["hybrid"]["paper"] = _sweep(fn, xs, out / g / "hybrid.csv", f"hybrid {g}", jobs, progress, refine,
+                                        scheduler)
+        for rung in rungs:
+            fn = _point("mujoco", robot, g, xs[0], rung)
+            entry = _sweep(fn, xs, out / g / f"{rung.name}.csv", f"{rung.name} {g}", jobs, progress, refine,
+                           scheduler)
+            entry.update(name=rung.name, relaxation=rung.relaxation, prototype=rung.prototype.identity())
+            entry["normal_force_ratio"] = _ratio_range(out / g / f"{rung.name}.csv")
+            per["rungs"][rung.name] = entry
+            load = rung.prototype.load_geometry()
+            if rung.prototype.com_height > 0 and load is not None:
+                fn = _point("analytic", replace(robot, load=load), g, xs[0], None)
+                per["hybrid"][rung.name] = _sweep(fn, xs, out / g / f"hybrid_{rung.name}.csv",
+                                                  f"hybrid {rung.name} {g}", jobs, progress, refine, scheduler)
+        ideal = per["rungs"]["ideal"]
+        for entry in per["rungs"].values():
+            entry["shift"] = _shifts(entry, ideal)
+        for entry in per["hybrid"].values():
+            entry["shift"] = _shifts(entry, per["hybrid"]["paper"])
+        result["gaits"][g] = per
+    if traces:
+        cache = out / "normal_forces.json"
+        result["normal_forces"] = [_normal_force_traces(r, robot, w, cache) for r in rungs
+                                   if r.name == "ideal" or r.name.startswith("b") for w in NORMAL_FORCE_OMEGAS]
+    result["failed_points"] = sum(len(e["failed"]) for per in result["gaits"].values()
+                                  for group in (per["rungs"], per["hybrid"]) for e in group.values())
+    result["identity"] = ident
+    atomic_write_text(out / "ladder.json", json.dumps(result, indent=1, allow_nan=False, default=_json_default))
+    return result
+
+
+def _json_default(o):
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def _ratio_range(csv_path: Path) -> list[list[float]] | None:
+    """[[min, max], ...] of N_i / (m_i g) over every converged point of a sweep (its normal_force_ratio
+    column), or None where the sweep recorded none."""
+    import csv
+
+    lo: list[float] | None = None
+    hi: list[float] | None = None
+    with open(csv_path, newline="") as fh:
+        for row in csv.DictReader(fh):
+            raw = row.get("normal_force_ratio")
+            if not raw or row.get("error"):
+                continue
+            pairs = json.loads(raw)
+            lo = [p[0] for p in pairs] if lo is None else [min(a, p[0]) for a, p in zip(lo, pairs)]
+            hi = [p[1] for p in pairs] if hi is None else [max(a, p[1]) for a, p in zip(hi, pairs)]
+    return None if lo is None else [[a, b] for a, b in zip(lo, hi)]
