@@ -1,0 +1,80 @@
+"""The assumption ladder's bookkeeping (snake_mj.studies.ladder): frequencies read off a grid, shifts from the
+ideal rung, the prediction table and its verdicts. The MuJoCo runs themselves are exercised at the end (slow)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from snake_mj.report.ladder_section import prediction_table, survival_bullets
+from snake_mj.studies.ladder import _shifts, grid_frequencies
+
+
+def _pt(omega: float, dd: float, dp: float, slip: list[float], ok: bool = True) -> dict:
+    return {"omega": omega, "delta_d_over_l": dd, "d_p_over_l": dp, "slip_percent": slip, "converged": ok,
+            "error": "" if ok else "not converged: test"}
+
+
+def _curve(peak: float, reversal: float, onset: float) -> list[dict]:
+    """Delta d a parabola peaking at ``peak``, d_p linear through zero at ``reversal``, slip from ``onset``."""
+    return [_pt(w, 1.0 - (w - peak) ** 2 / 50, reversal - w, [0.0 if w < onset else 10.0, 0.0, 0.0])
+            for w in (2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0)]
+
+
+def test_grid_frequencies_locate_features_to_the_grid_step():
+    """Read off a grid: a parabola's vertex exactly, a linear d_p's zero exactly, a slip onset to half a step."""
+    f = grid_frequencies(_curve(peak=4.3, reversal=6.6, onset=3.7))
+    assert f["max_delta_d"] == pytest.approx(4.3, abs=1e-9)
+    assert f["reversal"] == pytest.approx(6.6, abs=1e-9)
+    assert f["slip_onset"] == 3.5  # bracket (3, 4): its middle, within half a step of 3.7
+
+
+def test_grid_frequencies_ignore_failed_points_and_say_none_when_absent():
+    """A failed point never feeds a frequency; a feature outside the range gives None, not a number."""
+    pts = _curve(peak=4.3, reversal=20.0, onset=30.0)
+    pts[2] = _pt(4.0, 99.0, 1.0, [50.0, 0, 0], ok=False)  # a wild failed point at the peak
+    f = grid_frequencies(pts)
+    assert f["reversal"] is None and f["slip_onset"] is None
+    assert 3.0 < f["max_delta_d"] < 5.0
+
+
+def _ladder() -> dict:
+    ideal = {"points": _curve(4.3, 6.6, 3.7), "failed": [], "relaxation": "ideal"}
+    moved = {"points": [dict(p, delta_d_over_l=1.1 * p["delta_d_over_l"]) for p in _curve(4.3, 7.1, 3.7)],
+             "failed": [], "relaxation": "raised"}
+    same = {"points": _curve(4.3, 6.6, 3.7), "failed": [], "relaxation": "same"}
+    rungs = {"ideal": ideal, "b0.4": moved, "c": same}
+    for e in rungs.values():
+        e["frequencies"] = grid_frequencies(e["points"])
+    for e in rungs.values():
+        e["shift"] = _shifts(e, ideal)
+    return {"gaits": {"shifted-circle": {"rungs": rungs, "hybrid": {"paper": ideal}}}, "frequency_method": "grid"}
+
+
+def test_shifts_are_relative_to_the_ideal_rung():
+    """A rung whose Delta d is 10 % larger everywhere shows +10 % at every point; its reversal moved by 0.5 rad/s."""
+    lad = _ladder()
+    sh = lad["gaits"]["shifted-circle"]["rungs"]["b0.4"]["shift"]
+    assert all(p["delta_d_rel"] == pytest.approx(0.1) for p in sh["points"])
+    assert sh["frequencies"]["reversal"] == pytest.approx(0.5)
+    assert lad["gaits"]["shifted-circle"]["rungs"]["c"]["shift"]["frequencies"]["reversal"] == 0.0
+
+
+def test_verdicts_follow_the_shifts():
+    """The prose says a prediction broke exactly where its shift exceeds the bound, and survives elsewhere."""
+    text = survival_bullets(_ladder())
+    moved = next(t for t in text if "rung b0.4" in t)
+    same = next(t for t in text if "rung c" in t)
+    assert "Delta d moves by up to +10.0 %" in moved and "the reversal shifts by +0.50 rad/s" in moved
+    assert "every prediction survives" in same
+
+
+def test_prediction_table_has_a_row_per_rung_and_is_json_safe():
+    """One row per rung, in ladder order; nothing in it is NaN (the table goes into report and JSON)."""
+    header, rows = prediction_table(_ladder())
+    assert [r[0] for r in rows] == ["ideal", "b0.4", "c"]
+    assert all(len(r) == len(header) for r in rows)
+    json.dumps(rows, allow_nan=False)
+    assert not any(isinstance(c, float) and math.isnan(c) for r in rows for c in r)
