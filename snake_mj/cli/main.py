@@ -250,6 +250,9 @@ def build_parser() -> argparse.ArgumentParser:
     ob.set_defaults(fn=cmd_orbits)
 
     studies.add_commands(sub)
+    from snake_mj.cli import torque  # `snake torque`: joint-torque input (Appendix C)
+
+    torque.add_parser(sub)
     return p
 
 
