@@ -420,7 +420,7 @@ def simulate_torque_hybrid(robot: Robot, torques: TorqueInput, q0: np.ndarray, q
             raise RuntimeError(f"more than max_events = {opts.max_events} mode changes before t = {t1:.9g} s")
         t = t1
         mode, bad, y = _select_mode(chain, torques, t, y, cur, fired, opts, delta)
-        events.append({"t": t, "wheels": list(fired), "from": list(cur), "to": list(mode), "violation": bad})
+        events.append({"t": t, "wheels": list(fired), "from": list(cur), "to": list(mode), "violation": float(bad)})
     ts.append(np.array([t_end]))
     ys.append(y[None, :])
     modes.append(mode)
