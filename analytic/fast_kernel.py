@@ -44,6 +44,7 @@ from analytic.physics import (
     event_values,
     length_scale,
     make_work,
+    n_events,
     n_sticking,
     pack_chain,
     pack_gait,
@@ -51,6 +52,7 @@ from analytic.physics import (
     rhs_mode,
     select_mode,
     start_mode,
+    unloaded_axle,
 )
 
 _NS = _dop.N_STAGES  # 12 stages; K has one more row for the FSAL derivative
@@ -63,20 +65,20 @@ _E5 = np.ascontiguousarray(_dop.E5)
 _SCAN = np.append(np.argsort(_C[1:], kind="stable") + 1, _NS)
 
 #: Status codes of ``simulate_kernel``.
-OK, STEP_TOO_SMALL, NON_FINITE, NO_CONSISTENT_MODE, CHATTERING, CAPACITY = 0, 1, 2, 3, 4, 5
+OK, STEP_TOO_SMALL, NON_FINITE, NO_CONSISTENT_MODE, CHATTERING, CAPACITY, UNLOADED = 0, 1, 2, 3, 4, 5, 6
 STATUS_TEXT = {
     STEP_TOO_SMALL: "integrator failed: step size too small",
     NON_FINITE: "non-finite state or singular mode dynamics",
     NO_CONSISTENT_MODE: "no Coulomb-consistent mode",
     CHATTERING: "event chattering (Zeno-like): no progress in time",
     CAPACITY: "record buffer overflow",
-}
+}  # UNLOADED (an axle's load reaches 0: the chain tips over) is reported by hybrid.unloaded_error, naming the axle
 
 
 @njit
 def output_buffer_nb(N):
     """physics.output_buffer inside compiled code."""
-    return np.zeros((5, max(N, 3)))
+    return np.zeros((7, max(N, 3)))
 
 
 @njit
@@ -229,20 +231,21 @@ def simulate_kernel(geo, gp, opt, t0, t1, y0, mode0, grid, rec_t, rec_y, rec_m, 
     rtol, atol = opt[OPT_RTOL], opt[OPT_ATOL]
     T = 2.0 * math.pi / gp[0]
     N = geo.shape[0]
+    NE = n_events(geo)  # N, plus N axle-load events with a LoadGeometry
     interior = opt[OPT_INTERIOR] > 0
     h_max = opt[OPT_MAX_STEP] * T
     record = len(grid) > 0
     out = output_buffer_nb(N)
-    Gs = np.zeros((_NS + 1, N))
-    Gr = np.zeros((_NS + 1, N))
+    Gs = np.zeros((_NS + 1, NE))
+    Gr = np.zeros((_NS + 1, NE))
     Ks = np.empty((_NS + 1, 6))
     Kr = np.empty((_NS + 1, 6))
     f = np.empty(6)
     ynew = np.empty(6)
     yk = np.empty(6)
     tmp = np.empty(6)
-    g_old = np.empty(N)
-    g_new = np.empty(N)
+    g_old = np.empty(NE)
+    g_new = np.empty(NE)
     slip = np.zeros(N)
     mode = np.empty(N, np.int64)
     n_rec, n_ev, zero_len = 0, 0, 0
@@ -251,8 +254,10 @@ def simulate_kernel(geo, gp, opt, t0, t1, y0, mode0, grid, rec_t, rec_y, rec_m, 
     m, bad = start_mode(geo, gp, opt, t0, y0, mode0, out, wk)
     mode[:] = m
     if not consistent(opt, bad):
-        return NO_CONSISTENT_MODE, t0, y0.copy(), mode, 0, 0, slip, h_init
-    ev_tol = np.empty(N)
+        evaluate_mode(geo, gp, opt, t0, y0, mode, out, wk)
+        status = UNLOADED if unloaded_axle(geo, out) >= 0 else NO_CONSISTENT_MODE
+        return status, t0, y0.copy(), mode, 0, 0, slip, h_init
+    ev_tol = np.empty(NE)
     v_scale = length_scale(geo) * gp[0]
     y = project_to_sticking(geo, gp, t0, y0, mode, wk, opt)
     t = t0
@@ -274,6 +279,8 @@ def simulate_kernel(geo, gp, opt, t0, t1, y0, mode0, grid, rec_t, rec_y, rec_m, 
         event_values(geo, mode, out, g_old)
         for i in range(N):  # the reference's interior-check slack (hybrid._first_hidden_event)
             ev_tol[i] = opt[OPT_FORCE_TOL] * geo[i, 3 * N + 1] if mode[i] == 0 else opt[OPT_EVENT_TOL] * v_scale
+        for i in range(N, NE):  # axle loads, in units of m_i g
+            ev_tol[i] = opt[OPT_FORCE_TOL]
         hit = False
         te, ye = t, y
         while True:
@@ -306,10 +313,10 @@ def simulate_kernel(geo, gp, opt, t0, t1, y0, mode0, grid, rec_t, rec_y, rec_m, 
                 else:
                     h_abs = h * max(0.2, 0.9 * err ** (-1.0 / 8.0))
                     rejected = True
-            for i in range(N):
+            for i in range(NE):
                 g_new[i] = Gs[_NS, i]  # the FSAL evaluation at (t + h, ynew)
             s_hit = math.inf
-            for i in range(N):
+            for i in range(NE):
                 s_hit = min(s_hit, _crossing(geo, gp, opt, mode, t, y, f, h, i, g_old[i], Gs, Kr, yk, tmp, out, wk,
                                              Gr, interior, ev_tol[i]))
             if s_hit < math.inf:
@@ -326,7 +333,7 @@ def simulate_kernel(geo, gp, opt, t0, t1, y0, mode0, grid, rec_t, rec_y, rec_m, 
             for c in range(6):
                 y[c] = ynew[c]
                 f[c] = Ks[_NS, c]
-            for i in range(N):
+            for i in range(NE):
                 g_old[i] = g_new[i]
             t = t_new
             if not (math.isfinite(y[0] + y[1] + y[2]) and math.isfinite(y[3] + y[4] + y[5])):
@@ -353,6 +360,10 @@ def simulate_kernel(geo, gp, opt, t0, t1, y0, mode0, grid, rec_t, rec_y, rec_m, 
             n_rec = k
         if not hit:
             return OK, te, ye, mode, n_rec, n_ev, slip, h_abs
+        if NE > N:  # an axle-load event: the chain tips over here, outside the model
+            evaluate_mode(geo, gp, opt, te, ye, mode, out, wk)
+            if unloaded_axle(geo, out) >= 0:
+                return UNLOADED, te, ye, mode, n_rec, n_ev, slip, h_abs
         zero_len = zero_len + 1 if te - seg_t0 < opt[OPT_PROGRESS] * T else 0
         if zero_len > opt[OPT_MAX_STALLS] or n_ev > max_events:
             return CHATTERING, te, ye, mode, n_rec, n_ev, slip, h_abs
@@ -404,6 +415,10 @@ def simulate_fast(robot, gait, t0: float, t1: float, y0: np.ndarray, mode0: tupl
     status, t_stop, y_end, mode_end, n_rec, n_ev, slip, _ = simulate_kernel(
         geo, gp, opt, float(t0), float(t1), y0, m0, grid, rec_t, rec_y, rec_m, ev_t, ev_m, ev_bad, 0.0, work)
     mode_end = tuple(int(c) for c in mode_end)
+    if status == UNLOADED:
+        from analytic.hybrid import unloaded_error
+
+        raise unloaded_error(robot, gait, t_stop, np.asarray(y_end), mode_end, options=opts)
     if status != OK:
         raise HybridSimulationError(STATUS_TEXT.get(status, f"kernel status {status}"), t_stop, y_end, mode_end)
     events = [{"t": float(ev_t[e]), "from": tuple(int(c) for c in ev_m[e, 0]),

@@ -10,7 +10,9 @@ the gait. A mode is a tuple of N wheel states: 0 = sticking, +1/-1 = slipping wi
 
 Within a mode the smooth dynamics is integrated with DOP853; terminal events are
   sticking wheel i:  mu_i N_i - |lambda_i| = 0  (the force reaches the Coulomb bound, Eq. 18),
-  slipping wheel i:  sgn_i * v_i = 0            (the slip velocity vanishes, Eq. 19).
+  slipping wheel i:  sgn_i * v_i = 0            (the slip velocity vanishes, Eq. 19),
+  and with a LoadGeometry (normal forces coupled to the accelerations, N_i = S_i(t)) one more per axle,
+  S_i / (m_i g) = 0: the axle unloads, the chain tips over - outside the model, the run fails there.
 At every event the new mode is chosen to be *consistent* (``select_mode``): every wheel at rest
 is tried as sticking (|lambda_i| <= mu_i N_i), slipping forwards or slipping backwards (slip
 acceleration along the slip, friction opposing it); a candidate must satisfy this both at the
@@ -42,7 +44,7 @@ ALL_STICK: Mode = (0, 0, 0)
 
 __all__ = ["HybridOptions", "HybridRun", "HybridSimulationError", "Mode", "ALL_STICK", "all_stick", "simulate",
            "select_mode", "project_to_sticking", "initial_state", "check_start",
-           "trajectory_from_samples", "sample_grid"]
+           "trajectory_from_samples", "sample_grid", "unloaded_error"]
 
 
 def all_stick(n_links: int) -> Mode:
@@ -90,9 +92,14 @@ class _Mode:
         self._key: tuple | None = None
         self._val: tuple | None = None
         bounds = dyn.robot.friction_bounds
+        loaded = dyn.robot.load is not None
         self.events = []
         for i in range(dyn.n_links):
-            if mode[i] == 0:
+            if mode[i] == 0 and loaded:  # mu_i S_i(t): the bound follows the accelerations
+                def ev(t, y, i=i):
+                    e = self.eval(t, y)
+                    return e[5][i] - abs(e[1][i])
+            elif mode[i] == 0:
                 def ev(t, y, i=i, b=bounds[i]):
                     return b - abs(self.eval(t, y)[1][i])
             else:
@@ -101,9 +108,18 @@ class _Mode:
             ev.terminal = True
             ev.direction = -1.0
             self.events.append(ev)
+        if loaded:  # physics.event_values: an axle's load reaching zero ends the run (unloaded_error)
+            weights = dyn.robot.normal_forces
+            for i in range(dyn.n_links):
+                def ev(t, y, i=i, w=weights[i]):
+                    return self.eval(t, y)[6][i] / w
+                ev.terminal = True
+                ev.direction = -1.0
+                self.events.append(ev)
 
     def eval(self, t: float, y: np.ndarray) -> tuple:
-        """(qddot_b, Lambda, v, vdot, body velocity used) at (t, y); NaN where the mode is singular."""
+        """(qddot_b, Lambda, v, vdot, body velocity used, mu_i N_i, N_i) at (t, y); NaN where the mode is
+        singular."""
         key = (t, y.tobytes())
         if key != self._key:
             d, N = self.dyn, self.dyn.n_links
@@ -112,12 +128,14 @@ class _Mode:
             out = d.out
             self._val = (out[0, :3].copy() if ok else np.full(3, np.nan),
                          out[1, :N].copy() if ok else np.full(N, np.nan),
-                         out[2, :N].copy(), out[3, :N].copy(), d.work[0][physics.ROW_VBODY, :3].copy())
+                         out[2, :N].copy(), out[3, :N].copy(), d.work[0][physics.ROW_VBODY, :3].copy(),
+                         out[5, :N].copy() if ok else np.full(N, np.nan),
+                         out[6, :N].copy() if ok else np.full(N, np.nan))
             self._key = key
         return self._val
 
     def rhs(self, t: float, y: np.ndarray) -> np.ndarray:
-        qdd, _, _, _, vb = self.eval(t, y)
+        qdd, _, _, _, vb, _, _ = self.eval(t, y)
         return np.array([vb[0], vb[1], vb[2], qdd[0], qdd[1], qdd[2]])
 
 
@@ -181,6 +199,7 @@ def _first_hidden_event(m: _Mode, sol, t: float, te: float, n_inner: int, v_scal
     bounds = m.dyn.robot.friction_bounds
     # The same slack as mode selection's, so what selection accepted is not flagged here.
     tol = [force_tol * bounds[i] if m.mode[i] == 0 else event_tol * v_scale for i in range(len(bounds))]
+    tol += [force_tol] * (len(m.events) - len(bounds))  # axle loads, in units of m_i g
     prev_t = t
     for tk in pts:
         yk = sol.sol(tk)
@@ -195,6 +214,30 @@ def _first_hidden_event(m: _Mode, sol, t: float, te: float, n_inner: int, v_scal
                                     rtol=4 * np.finfo(float).eps))
         prev_t = tk
     return te
+
+
+def unloaded_error(robot: Robot, gait, t: float, y: np.ndarray, mode: Mode,
+                   options: HybridOptions | None = None) -> HybridSimulationError:
+    """The error for a run whose axle loads reach zero at (t, y) in ``mode`` (both drivers): which axle,
+    and its load. Outside the model - the chain tips over that side (docs/design.md, "Normal forces")."""
+    dyn = BodyDynamics(robot, gait)
+    opt = (options or HybridOptions()).as_array()
+    physics.evaluate_mode(dyn.geo, dyn.gp, opt, float(t), np.asarray(y, dtype=float), dyn.mode_array(tuple(mode)),
+                          dyn.out, dyn.work)
+    ratio = dyn.out[6, :dyn.n_links] / robot.normal_forces
+    i = int(np.argmin(ratio))
+    return HybridSimulationError(f"axle {i} unloads (N_{i} = {ratio[i]:.3g} m_{i} g <= 0): the chain tips over, "
+                                 "outside the model", float(t), y, tuple(mode))
+
+
+def _check_loaded(m: _Mode, t: float, y: np.ndarray, opts: HybridOptions) -> None:
+    """Raise unloaded_error where an axle's load is down to zero (physics.unloaded_axle)."""
+    if m.dyn.robot.load is None:
+        return
+    physics.evaluate_mode(m.dyn.geo, m.dyn.gp, m.opt, float(t), np.asarray(y, dtype=float), m._marr, m.dyn.out,
+                          m.dyn.work)
+    if physics.unloaded_axle(m.dyn.geo, m.dyn.out) >= 0:
+        raise unloaded_error(m.dyn.robot, m.dyn.gait, t, y, m.mode, opts)
 
 
 def check_start(y0: np.ndarray, t0: float, t1: float) -> np.ndarray:
@@ -221,9 +264,10 @@ def simulate(robot: Robot, gait, t0: float, t1: float, y0: np.ndarray,
     T = gait.period
     tol_violation = opts.consistency_tol
     mode, bad = start_mode(dyn, t0, y0, mode0, opts)
-    if bad > tol_violation:
-        raise HybridSimulationError(f"no consistent initial mode (violation {bad:.2e})", t0, y0, mode)
     opt = opts.as_array()
+    if bad > tol_violation:
+        _check_loaded(_Mode(dyn, mode, opt), t0, y0, opts)
+        raise HybridSimulationError(f"no consistent initial mode (violation {bad:.2e})", t0, y0, mode)
     y = project_to_sticking(dyn, t0, y0, mode, opts)
     t = t0
     grid = sample_grid(t0, t1, T, opts.samples_per_period)
@@ -273,6 +317,7 @@ def simulate(robot: Robot, gait, t0: float, t1: float, y0: np.ndarray,
                 rec_y.append(ye[None, :])
                 rec_m.append(np.array([mode]))
             break
+        _check_loaded(m, te, ye, opts)
         zero_len = zero_len + 1 if te - t < opts.progress_tol * T else 0
         if zero_len > opts.max_stalls or len(events) > max_events:
             raise HybridSimulationError("event chattering (Zeno-like): no progress in time", te, ye, mode)
@@ -307,15 +352,16 @@ def sample_grid(t0: float, t1: float, T: float, per_period: int) -> np.ndarray:
 def trajectory_from_samples(robot: Robot, gait, t: np.ndarray, y: np.ndarray, modes: np.ndarray,
                             events: list[dict], kernel: str = "reference",
                             options: HybridOptions | None = None) -> Trajectory:
-    """A Trajectory from recorded body states and modes (both drivers); forces, slip velocities and
-    joint torques from physics.sample_outputs - with ``options``, of the dynamics the drivers
-    integrated (physics.evaluate_mode: a forced stick set on its constraint manifold)."""
+    """A Trajectory from recorded body states and modes (both drivers); forces, slip velocities,
+    joint torques and (with a LoadGeometry) the axle loads from physics.sample_outputs - with
+    ``options``, of the dynamics the drivers integrated (physics.evaluate_mode: a forced stick set on
+    its constraint manifold)."""
     geo, gp = physics.pack_chain(robot), physics.pack_gait(gait)
     n, N = len(t), robot.n_links
     modes = np.ascontiguousarray(modes, dtype=np.int64)
-    lam, v, tau = np.empty((n, N)), np.empty((n, N)), np.empty((n, N - 1))
+    lam, v, tau, normal = np.empty((n, N)), np.empty((n, N)), np.empty((n, N - 1)), np.empty((n, N))
     args = (geo, gp, np.ascontiguousarray(t, dtype=float), np.ascontiguousarray(y, dtype=float), modes, lam, v, tau,
-            physics.make_work(geo))
+            normal, physics.make_work(geo))
     if options is None:
         physics.sample_outputs(*args)
     else:
@@ -326,4 +372,5 @@ def trajectory_from_samples(robot: Robot, gait, t: np.ndarray, y: np.ndarray, mo
         info["kernel"] = kernel
     return Trajectory(t=t, q=np.column_stack([y[:, :3], np.atleast_2d(qs).T]),
                       qd=np.column_stack([y[:, 3:], np.atleast_2d(qds).T]), lam=lam, slip_velocity=v,
-                      slipping=modes != 0, period=gait.period, tau=tau, engine="analytic", info=info)
+                      slipping=modes != 0, period=gait.period, tau=tau, engine="analytic", info=info,
+                      normal=None if robot.load is None else normal)

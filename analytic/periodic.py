@@ -16,7 +16,7 @@ import numpy as np
 
 from analytic.gaits import Gait
 from analytic.hybrid import HybridOptions, initial_state, simulate
-from analytic.metrics import cycle_metrics, flag_coulomb
+from analytic.metrics import cycle_metrics, flag_coulomb, normal_force_ratio
 from analytic.robot import RobotParams
 from analytic.trajectory import PeriodicResult
 
@@ -62,9 +62,10 @@ def periodic_solution(robot: RobotParams, gait: Gait, tol: float = 1e-8, max_per
         if converged:
             break
     metrics = cycle_metrics(run.trajectory, (k - 1) * T, robot.l)
+    measured = run.trajectory.window((k - 1) * T, k * T)
     return flag_coulomb(PeriodicResult(
         metrics=metrics, periods=k, converged=converged, trajectory=run.trajectory,
         engine="analytic", omega=gait.omega, wall_s=time.perf_counter() - start,
         info={"residual": residual, "tol": tol, "method": "transient",
-              "events_last_period": len(run.events)},
+              "events_last_period": len(run.events), "normal_force_ratio": normal_force_ratio(measured, robot)},
     ), robot)

@@ -5,12 +5,17 @@ driver (analytic.hybrid) and the compiled driver (analytic.fast_kernel) both cal
 Here live: the gait's shape (Fourier series, Eq. 9 as a special case), the chain's M(q), B(q, qdot)
 from the kinetic energy (Eq. 11-13), the constraint rows W(q) and Wdot qdot (Eq. 3-4, 15), the
 per-mode linear solve (Eq. 14-16, 20), the event functions (Eq. 18-19), the Coulomb-consistency
-measure, the projection onto the sticking constraints and the mode selection at events.
+measure, the projection onto the sticking constraints and the mode selection at events, and the
+normal forces when they are coupled to the accelerations (``load_split``; docs/design.md, "Normal
+forces coupled to the accelerations").
 
 Packed inputs (``pack_chain``, ``pack_gait``, ``HybridOptions.as_array``):
-  geo (N, 3N + 2): columns [P | Pw | H | m | I | mu N] of analytic.robot.link_geometry:
+  geo (N, 3N + 6): columns [P | Pw | H | m | I | mu m g | mu | m g | h | t] of analytic.robot.link_geometry:
       centre r_i = r_0 + sum_k P[i, k] e(psi_k), wheel w_i = r_0 + sum_k Pw[i, k] e(psi_k),
-      psi_i = theta + sum_j H[i, j] phi_j; masses, inertias about the centres, Coulomb bounds.
+      psi_i = theta + sum_j H[i, j] phi_j; masses, inertias about the centres, the paper's Coulomb
+      bounds mu_i m_i g (Section 4), mu_i, the weights m_i g, and the robot's LoadGeometry - centre-of-mass
+      height h and track t of the wheel pairs - the same in every row; t = 0 where ``load`` is None
+      (N_i = m_i g). The first 3N + 2 columns do not depend on ``load``.
   gp: (omega, J, K, a_1..a_J, S (J x K), C (J x K)): phi_j = a_j + sum_k S_jk sin(k w t) + C_jk cos(k w t).
 State y = (x, y, theta, xdot, ydot, thetadot) of the body link; the shape phi(t) is prescribed.
 A mode is an int array of N wheel states: 0 sticking, +1 / -1 slipping with sgn(v_i) = +1 / -1.
@@ -46,6 +51,8 @@ from analytic.options import (
 MAX_STICK = 3
 #: mode[0] == NO_MODE: no previous mode (select_mode).
 NO_MODE = 99
+#: An axle whose total normal load S_i falls to UNLOAD_TOL m_i g counts as unloaded (``unloaded_axle``).
+UNLOAD_TOL = 1e-8
 
 
 def pack_chain(robot) -> np.ndarray:
@@ -53,7 +60,11 @@ def pack_chain(robot) -> np.ndarray:
     from analytic.robot import link_geometry
 
     P, Pw, H = link_geometry(robot)
-    cols = [P, Pw, H, robot.masses[:, None], robot.inertias[:, None], robot.friction_bounds[:, None]]
+    N = robot.n_links
+    load = robot.load
+    h, track = (0.0, 0.0) if load is None else (load.com_height, load.track)
+    cols = [P, Pw, H, robot.masses[:, None], robot.inertias[:, None], robot.friction_bounds[:, None],
+            robot.mus[:, None], robot.normal_forces[:, None], np.full((N, 1), h), np.full((N, 1), track)]
     return np.ascontiguousarray(np.hstack(cols))
 
 
@@ -67,6 +78,19 @@ def pack_gait(gait) -> np.ndarray:
 @njit
 def n_links(geo):
     return geo.shape[0]
+
+
+@njit
+def has_load(geo):
+    """Whether the normal forces follow the accelerations (the robot has a LoadGeometry: track > 0)."""
+    return geo[0, 3 * geo.shape[0] + 5] > 0.0
+
+
+@njit
+def n_events(geo):
+    """Event functions of a mode (``event_values``): one per wheel, plus one per axle load with a LoadGeometry."""
+    N = geo.shape[0]
+    return 2 * N if has_load(geo) else N
 
 
 @njit
@@ -92,7 +116,7 @@ def make_work(geo) -> tuple:
     """Scratch arrays for ``terms`` / ``evaluate`` (allocated once per run, not per call)."""
     N = geo.shape[0]
     n = N + 2
-    return (np.zeros((12, max(n, 4))),          # vec: shape, headings, B, Wdot qdot, f
+    return (np.zeros((16, max(n, 4))),          # vec: shape, headings, B, Wdot qdot, f, load split
             np.zeros((N, 2, n)),                 # Jc: link-centre Jacobians
             np.zeros((N, n)),                    # W: constraint rows
             np.zeros((n, n)),                    # M
@@ -103,6 +127,8 @@ def make_work(geo) -> tuple:
 # state's own, or for a forced stick set the one on the constraint manifold).
 ROW_PHI, ROW_PHID, ROW_PHIDD, ROW_PSI, ROW_PSID, ROW_COS, ROW_SIN, ROW_B, ROW_WDQ, ROW_QD, ROW_QDD = range(11)
 ROW_VBODY = 11
+# The axle loads S_i = S0_i + sum_c D[c, i] qddot_b[c] (``load_split``): S0 in ROW_S0, D[c] in ROW_D + c.
+ROW_S0, ROW_D = 12, 13
 
 
 @njit
@@ -215,6 +241,80 @@ def chain_terms(geo, th, work):
 
 
 @njit
+def load_split(geo, qdds, work):
+    """The axle loads as a linear function of qddot_b, S_i = S0_i + D_i . qddot_b, into vec[ROW_S0] and
+    vec[ROW_D + c] (c = x, y, theta), for the state ``chain_terms`` left in the workspace and the shape
+    accelerations qdds (docs/design.md, "Normal forces coupled to the accelerations").
+
+    Every link stands on a wheel pair of track t centred on its wheel point w_i along u_i; its centre of
+    mass is at height h above r_i. No vertical, roll or pitch motion, so the contact loads N_c balance
+    the weight and, about a point on the ground (r_0 here), the moments of gravity and of the horizontal
+    inertia forces (the horizontal contact forces act at ground level):
+        sum_c N_c = M g,   sum_c N_c (X_c, Y_c) = sum_i m_i (g (r_i - r_0) - h a_i),
+    with a_i = J_i qddot + Jdot_i qdot the acceleration of r_i. Of the loads satisfying these three,
+    the split of equal-stiffness contacts under a rigid chain is the plane N_c = p_c . lambda,
+    p_c = (1, X_c, Y_c) (the minimum-norm solution): G lambda = f, G = sum_c p_c p_c^T. A pair's two
+    contacts, w_i +- (t/2) u_i, give 2 (p_i p_i^T + t^2/4 (0, u_i)(0, u_i)^T) to G and S_i = 2 p_i . lambda,
+    p_i = (1, w_i - r_0). f is affine in qddot_b, hence S_i.
+    """
+    vec, Jc = work[0], work[1]
+    N = geo.shape[0]
+    oP, oW, om, omg = 0, N, 3 * N - 1, 3 * N + 3
+    h, track = geo[0, 3 * N + 4], geo[0, 3 * N + 5]
+    psid, c, s = vec[ROW_PSID], vec[ROW_COS], vec[ROW_SIN]
+    G = np.zeros((3, 3))
+    f0 = np.zeros(3)
+    F = np.zeros((3, 3))  # f = f0 + F qddot_b
+    pw = np.empty((N, 2))
+    q2 = 0.5 * track * track  # 2 (t / 2)^2
+    for i in range(N):
+        wx, wy, dx, dy, ax, ay = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        for k in range(N):
+            p, pk = geo[i, oP + k], geo[i, oW + k]
+            wx += pk * c[k]
+            wy += pk * s[k]
+            if p != 0.0:
+                dx += p * c[k]
+                dy += p * s[k]
+                w2 = psid[k] * psid[k]
+                ax -= p * w2 * c[k]
+                ay -= p * w2 * s[k]
+        for j in range(N - 1):
+            ax += Jc[i, 0, 3 + j] * qdds[j]
+            ay += Jc[i, 1, 3 + j] * qdds[j]
+        pw[i, 0], pw[i, 1] = wx, wy
+        ux, uy = -s[i], c[i]
+        G[0, 0] += 2.0
+        G[0, 1] += 2.0 * wx
+        G[0, 2] += 2.0 * wy
+        G[1, 1] += 2.0 * wx * wx + q2 * ux * ux
+        G[1, 2] += 2.0 * wx * wy + q2 * ux * uy
+        G[2, 2] += 2.0 * wy * wy + q2 * uy * uy
+        m, mg = geo[i, om], geo[i, omg]
+        f0[0] += mg
+        f0[1] += mg * dx - h * m * ax
+        f0[2] += mg * dy - h * m * ay
+        for col in range(3):
+            F[1, col] -= h * m * Jc[i, 0, col]
+            F[2, col] -= h * m * Jc[i, 1, col]
+    G[1, 0], G[2, 0], G[2, 1] = G[0, 1], G[0, 2], G[1, 2]
+    adj = np.empty((3, 3))
+    for a in range(3):
+        a1, a2 = (a + 1) % 3, (a + 2) % 3
+        for b in range(3):
+            b1, b2 = (b + 1) % 3, (b + 2) % 3
+            adj[a, b] = G[b1, a1] * G[b2, a2] - G[b1, a2] * G[b2, a1]
+    det = G[0, 0] * adj[0, 0] + G[0, 1] * adj[1, 0] + G[0, 2] * adj[2, 0]
+    for i in range(N):
+        g0 = 2.0 * (adj[0, 0] + adj[0, 1] * pw[i, 0] + adj[0, 2] * pw[i, 1]) / det  # 2 (G^-1 p_i), G symmetric
+        g1 = 2.0 * (adj[1, 0] + adj[1, 1] * pw[i, 0] + adj[1, 2] * pw[i, 1]) / det
+        g2 = 2.0 * (adj[2, 0] + adj[2, 1] * pw[i, 0] + adj[2, 2] * pw[i, 1]) / det
+        vec[ROW_S0, i] = g0 * f0[0] + g1 * f0[1] + g2 * f0[2]
+        for col in range(3):
+            vec[ROW_D + col, i] = g1 * F[1, col] + g2 * F[2, col]
+
+
+@njit
 def gauss_solve(K, n):
     """Solve K[:n, :n] z = K[:n, n] in place by partial pivoting; z in K[:n, n]. False if singular."""
     for c in range(n):
@@ -246,11 +346,15 @@ def gauss_solve(K, n):
 def evaluate(geo, gp, t, y, mode, out, work):
     """Body dynamics of ``mode`` at (t, y) (Eq. 14 + Eq. 20 with the shape prescribed).
 
-    out rows: 0 qddot_b (3), 1 Lambda (N), 2 v (N), 3 vdot (N), 4 tau (N - 1). Solves
+    out rows: 0 qddot_b (3), 1 Lambda (N), 2 v (N), 3 vdot (N), 4 tau (N - 1), 5 the Coulomb bound
+    mu_i N_i (N), 6 the normal load N_i (N: an axle's total). Solves
     M_bb qddot_b = -M_bs qddot_s - B_b + W_b^T Lambda with w_i . qddot = -wdot_i . qdot for sticking
     wheels and lambda_i = -mu_i N_i sgn(v_i) for slipping ones; tau = M_sb qddot_b + M_ss qddot_s + B_s
     - W_s^T Lambda (Eq. 14, rows of the joints). vdot_i = w_i . qddot + wdot_i . qdot is the slip
     acceleration. Returns False where the mode's system is singular or its stick set inadmissible.
+    N_i = m_i g (Section 4), or with a LoadGeometry the axle load S_i(qddot_b) of ``load_split``: affine
+    in qddot_b, so a slipping wheel's -sgn(v_i) mu_i S_i moves into the (then nonsymmetric) KKT matrix
+    and the system is still solved exactly, in one pass.
     """
     terms(geo, gp, t, y, work)
     vec, W, M, K = work[0], work[2], work[3], work[4]
@@ -259,6 +363,9 @@ def evaluate(geo, gp, t, y, mode, out, work):
     n = N + 2
     ob = 3 * N + 1
     phidd, wdq, B, qd, qdd = vec[ROW_PHIDD], vec[ROW_WDQ], vec[ROW_B], vec[ROW_QD], vec[ROW_QDD]
+    loaded = has_load(geo)
+    if loaded:
+        load_split(geo, phidd, work)
     k = 0
     for i in range(N):
         if mode[i] == 0:
@@ -283,6 +390,14 @@ def evaluate(geo, gp, t, y, mode, out, work):
         K[r, m] = f
     for i in range(N):
         if mode[i] != 0:
+            if loaded:  # lambda_i = cst (S0_i + D_i . qddot_b): the D part joins the left-hand side
+                cst = -geo[i, ob + 1] * mode[i]
+                lam = cst * vec[ROW_S0, i]
+                for r in range(3):
+                    K[r, m] += W[i, r] * lam
+                    for c_ in range(3):
+                        K[r, c_] -= W[i, r] * cst * vec[ROW_D + c_, i]
+                continue
             lam = -geo[i, ob] * mode[i]
             out[1, i] = lam
             for r in range(3):
@@ -310,6 +425,16 @@ def evaluate(geo, gp, t, y, mode, out, work):
         if mode[i] == 0:
             out[1, i] = K[row, m]
             row += 1
+    for i in range(N):
+        if loaded:
+            S = vec[ROW_S0, i] + vec[ROW_D, i] * qdd[0] + vec[ROW_D + 1, i] * qdd[1] + vec[ROW_D + 2, i] * qdd[2]
+            out[6, i] = S
+            out[5, i] = geo[i, ob + 1] * S
+            if mode[i] != 0:
+                out[1, i] = -out[5, i] * mode[i]
+        else:
+            out[5, i] = geo[i, ob]
+            out[6, i] = geo[i, ob + 2]
     for i in range(N):
         a = wdq[i]
         for col in range(n):
@@ -571,10 +696,31 @@ def rhs_mode(geo, gp, opt, t, y, mode, f, out, work):
 @njit
 def event_values(geo, mode, out, g):
     """Event functions (Eq. 18-19) from an evaluated ``out``: mu_i N_i - |lambda_i| for a sticking
-    wheel (its force reaches the Coulomb bound), sgn_i v_i for a slipping one (its slip stops)."""
-    ob = 3 * geo.shape[0] + 1
-    for i in range(geo.shape[0]):
+    wheel (its force reaches the Coulomb bound), sgn_i v_i for a slipping one (its slip stops). With a
+    LoadGeometry N_i is the axle load S_i(t) (out row 5 holds mu_i S_i), and g[N + i] = S_i / (m_i g)
+    is one more event per axle: it unloads (the chain tips, outside the model; ``unloaded_axle``)."""
+    N = geo.shape[0]
+    ob = 3 * N + 1
+    if has_load(geo):
+        for i in range(N):
+            g[i] = out[5, i] - abs(out[1, i]) if mode[i] == 0 else mode[i] * out[2, i]
+            g[N + i] = out[6, i] / geo[i, ob + 2]
+        return
+    for i in range(N):
         g[i] = geo[i, ob] - abs(out[1, i]) if mode[i] == 0 else mode[i] * out[2, i]
+
+
+@njit
+def unloaded_axle(geo, out):
+    """The first axle whose load in an evaluated ``out`` is down to UNLOAD_TOL m_i g (S_i <= 0: the chain
+    tips over that side, outside the model), or -1; always -1 without a LoadGeometry."""
+    if not has_load(geo):
+        return -1
+    N = geo.shape[0]
+    for i in range(N):
+        if not out[6, i] > UNLOAD_TOL * geo[i, 3 * N + 3]:
+            return i
+    return -1
 
 
 @njit
@@ -594,8 +740,13 @@ def violation(geo, gp, opt, t, y, mode, rest, out, work):
     l = length_scale(geo)  # noqa: E741
     scale_a = l * w * w
     bad = 0.0
+    loaded = has_load(geo)
     for i in range(N):
         b = geo[i, ob]
+        if loaded:
+            b = out[5, i]  # mu_i S_i at this instant
+            if not b > 0.0:
+                return math.inf  # an unloaded axle: outside the model
         if mode[i] == 0:
             bad = max(bad, (abs(out[1, i]) - b * (1.0 + opt[OPT_FORCE_TOL])) / b)
         elif rest[i]:
@@ -784,11 +935,11 @@ def consistent(opt, bad):
 
 
 @njit
-def sample_outputs(geo, gp, t, y, modes, lam, v, tau, work, opt=None):
-    """Lambda, v and tau at recorded samples (rows of ``evaluate``, or with ``opt`` of ``evaluate_mode``:
-    the dynamics the drivers integrated); NaN where a mode is singular."""
+def sample_outputs(geo, gp, t, y, modes, lam, v, tau, normal, work, opt=None):
+    """Lambda, v, tau and the normal loads N_i at recorded samples (rows of ``evaluate``, or with ``opt``
+    of ``evaluate_mode``: the dynamics the drivers integrated); NaN where a mode is singular."""
     N = geo.shape[0]
-    out = np.empty((5, max(N, 3)))
+    out = np.empty((7, max(N, 3)))
     for s in range(len(t)):
         if opt is None:
             ok = evaluate(geo, gp, t[s], y[s], modes[s], out, work)
@@ -797,6 +948,7 @@ def sample_outputs(geo, gp, t, y, modes, lam, v, tau, work, opt=None):
         for i in range(N):
             lam[s, i] = out[1, i] if ok else math.nan
             v[s, i] = out[2, i]
+            normal[s, i] = out[6, i] if ok else math.nan
         for j in range(N - 1):
             tau[s, j] = out[4, j] if ok else math.nan
 
@@ -818,4 +970,25 @@ def terms_at(robot, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 def output_buffer(geo) -> np.ndarray:
     """The ``out`` array of ``evaluate`` for this chain."""
-    return np.zeros((5, max(geo.shape[0], 3)))
+    return np.zeros((7, max(geo.shape[0], 3)))
+
+
+def axle_loads(robot, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+    """The normal loads N_i at any (q, qdot, qddot) of ``robot`` (``load_split``, called from Python):
+    each axle's total S_i with a LoadGeometry, m_i g without one (the paper's Section 4)."""
+    q, qd, qdd = (np.asarray(a, dtype=float) for a in (q, qd, qdd))
+    n = robot.n_links + 2
+    if q.shape != (n,) or qd.shape != (n,) or qdd.shape != (n,):
+        raise ValueError(f"q, qdot and qddot must have {n} entries for {robot.n_links} links, got {q.shape}, "
+                         f"{qd.shape}, {qdd.shape}")
+    if robot.load is None:
+        return robot.normal_forces.copy()
+    geo = pack_chain(robot)
+    work = make_work(geo)
+    vec = work[0]
+    vec[ROW_PHI, :n - 3] = q[3:]
+    vec[ROW_QD, :n] = qd
+    chain_terms(geo, q[2], work)
+    load_split(geo, np.ascontiguousarray(qdd[3:]), work)
+    N = robot.n_links
+    return vec[ROW_S0, :N] + vec[ROW_D:ROW_D + 3, :N].T @ qdd[:3]

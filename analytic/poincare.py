@@ -25,7 +25,7 @@ import numpy as np
 
 from analytic.body_dynamics import BodyDynamics
 from analytic.hybrid import HybridOptions, HybridRun, HybridSimulationError, Mode, initial_state, simulate
-from analytic.metrics import COULOMB_TOL, coulomb_violation, cycle_metrics, flag_coulomb
+from analytic.metrics import COULOMB_TOL, coulomb_violation, cycle_metrics, flag_coulomb, normal_force_ratio
 from analytic.periodic import body_frame_velocity
 from analytic.robot import Robot
 from analytic.trajectory import PeriodicResult
@@ -312,7 +312,8 @@ def _fixed_point(robot: Robot, gait, tol: float = 1e-8,
             "coulomb_violation": coulomb_violation(traj, robot, gait.omega),
             "newton_plain_steps": plain_steps,
             "section_mode": list(mode), "section_state": [float(c) for c in fixed],
-            "kernel": P.kernel, "events_last_period": len(run.events)}
+            "kernel": P.kernel, "events_last_period": len(run.events),
+            "normal_force_ratio": normal_force_ratio(traj, robot)}
     if floquet:
         Pt = _Counter(robot, gait, _tight(opts), kernel)
         mu, one_sided = _floquet(Pt, fixed, mode, 1e-5) if converged else (None, False)

@@ -47,7 +47,8 @@ def test_bad_tolerance_refused(robot):
 
 
 CONTRACT = {"engine", "omega", "delta_d_over_l", "delta_theta", "slip_percent", "d_p_over_l", "gamma",
-            "kappa", "mean_speed", "periods", "converged", "wall_s"}
+            "kappa", "mean_speed", "periods", "converged", "wall_s",
+            "normal_force_ratio"}  # [[min, max] of N_i / m_i g]: [1, 1] per wheel for the paper's N_i = m_i g
 
 
 def test_json_keys_are_the_cli_contract():
