@@ -30,14 +30,16 @@
          works in M alone and the servo damping leaves a creep that grows with kv (measured:
          2.5e-5 m/s at kv = 3, 6e-4 m/s at kv = 120), and stiff servos would be unstable.
        elliptic cone: the friction force is bounded by the true Coulomb disc |f_t| <= mu f_n.
-       impratio = 1e-4: the main solver's friction rows are made ~10^4 times softer than the
+       impratio = 1e-6: the main solver's friction rows are made ~10^6 times softer than the
          normal rows, so the main solve is in effect frictionless and cannot inflate the normal
-         force of a sliding wheel (at impratio = 1 a sliding wheel's N_i swings 0-7 m_i g).
+         force of a sliding wheel (at impratio = 1 a sliding wheel's N_i swings 0-7 m_i g; at 1e-4
+         a fast-sliding wheel of the circle gait still reached 1.2 m_i g at omega = 9 and lifted
+         off its 3 micron rest penetration; at 1e-6 N_i = m_i g to 4e-12).
        noslip: then re-solves the friction alone, with R = 0 and the normal forces held fixed: a
          time-stepping Coulomb law (stick if |f_t| < mu N is enough, else slide on the cone).
        The timestep here is nominal: snake_mj/sim.py sets dt = T / n so a gait period T is an
        integer number n of steps. -->
-  <option timestep="2e-4" integrator="discrete" cone="elliptic" impratio="1e-4"
+  <option timestep="2e-4" integrator="discrete" cone="elliptic" impratio="1e-6"
           iterations="100" tolerance="1e-10" noslip_iterations="50" noslip_tolerance="1e-12"
           gravity="0 0 -9.81"/>
 

@@ -234,11 +234,12 @@ def test_mirror_image_of_a_symmetric_orbit_is_itself_and_orbits_json_is_checked(
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("omega", [2.0, 7.0, 8.0])
+@pytest.mark.parametrize("omega", [2.0, 7.0, 8.0, 9.0])
 def test_circle_gait_cross_validates_against_mujoco(omega):
     """Both engines on the circle gait, below its slip onset (2 rad/s: the exact no-slip orbit, which MuJoCo's
-    soft contacts follow with some slip near the singular crossing - issue 12, item 3) and above it (7, 8):
-    Delta d within 0.3 % (the agreement of the other gaits); above onset also slip % within 1.5 points."""
+    soft contacts follow with some slip near the singular crossing - issue 12, item 3) and above it (7, 8, and 9,
+    where a fast-sliding wheel used to lift off through the main solver's normal-force inflation at impratio
+    1e-4): Delta d within 0.3 % (the agreement of the other gaits); above onset also slip % within 1.5 points."""
     from snake_mj.studies.engines import run_periodic
 
     a = run_periodic("analytic", RobotParams(), preset_gait("circle", omega))
