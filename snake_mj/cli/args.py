@@ -19,7 +19,8 @@ from snake_mj.studies.engines import ENGINES, METHODS
 from snake_mj.studies.params import GAITS, WAVE_BETA, GaitSpec
 
 __all__ = ["ENGINES", "METHODS", "GAITS", "add_robot_args", "add_gait_args", "add_method_arg", "robot_from_args",
-           "gait_from_args", "gait_spec_from_args", "EXIT_BAD_INPUT", "EXIT_NOT_CONVERGED", "EXIT_SIMULATION_FAILED"]
+           "gait_from_args", "gait_spec_from_args", "add_smooth_args", "smooth_options_from_args", "EXIT_BAD_INPUT",
+           "EXIT_NOT_CONVERGED", "EXIT_SIMULATION_FAILED"]
 
 #: Exit codes: 2 bad input, 3 ran but did not converge / some points failed, 4 a simulation failed.
 EXIT_BAD_INPUT, EXIT_NOT_CONVERGED, EXIT_SIMULATION_FAILED = 2, 3, 4
@@ -63,6 +64,48 @@ def add_method_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--method", choices=METHODS, default="fixed-point",
                    help="analytic engine: Newton on the Poincare map with Floquet multipliers (default), or "
                         "the transient method (period after period; the checked reference)")
+
+
+#: --friction-law choices and the defaults of --engine smooth (analytic.smooth's LAWS, DEFAULT_SLIP_VELOCITY,
+#: DEFAULT_CORNERING_STIFFNESS; written out so that building the parser does not import numba; tested equal).
+FRICTION_LAWS = ("coulomb", "slip-angle")
+SMOOTH_DEFAULTS = {"slip_velocity": 1e-4, "cornering_stiffness": 20.0}
+
+
+def add_smooth_args(p: argparse.ArgumentParser) -> None:
+    """The smooth-friction engine's options (--engine smooth; analytic.smooth)."""
+    g = p.add_argument_group("smooth-friction engine (--engine smooth: no stick-slip modes, a stiff integrator)")
+    g.add_argument("--friction-law", choices=FRICTION_LAWS, default=None,
+                   help="coulomb: lambda = -mu N v / sqrt(v^2 + VS^2) (default); slip-angle: cornering stiffness "
+                        "C times the slip angle, saturated at mu N")
+    g.add_argument("--slip-velocity", type=float, default=None, metavar="VS",
+                   help=f"regularisation velocity v_s [m/s] (default {SMOOTH_DEFAULTS['slip_velocity']:g}; the "
+                        "slip-angle law's floor on the rolling speed)")
+    g.add_argument("--cornering-stiffness", type=float, default=None, metavar="C",
+                   help=f"slip-angle law: C [N/rad] (default {SMOOTH_DEFAULTS['cornering_stiffness']:g})")
+
+
+def smooth_options_from_args(a: argparse.Namespace) -> tuple:
+    """PeriodicPoint.options of --engine smooth, every value written out (so it enters the cache identity), or
+    () for another engine; ValueError names a bad or misplaced flag."""
+    given = {k: getattr(a, k, None) for k in ("friction_law", "slip_velocity", "cornering_stiffness")}
+    if getattr(a, "engine", None) != "smooth":
+        for k, v in given.items():
+            if v is not None:
+                raise ValueError(f"--{k.replace('_', '-')} applies to --engine smooth only")
+        return ()
+    law = given["friction_law"] or "coulomb"
+    if law not in FRICTION_LAWS:
+        raise ValueError(f"--friction-law must be one of {', '.join(FRICTION_LAWS)}, got {law!r}")
+    if law == "coulomb" and given["cornering_stiffness"] is not None:
+        raise ValueError("--cornering-stiffness applies to --friction-law slip-angle only")
+    out = [("law", law)]
+    for k in ("slip_velocity", "cornering_stiffness"):
+        if k == "cornering_stiffness" and law == "coulomb":
+            continue
+        v = given[k] if given[k] is not None else SMOOTH_DEFAULTS[k]
+        out.append((k, require_positive(f"--{k.replace('_', '-')}", v)))
+    return tuple(out)
 
 
 def _given(a: argparse.Namespace, prefix: str) -> dict[int, float]:

@@ -17,9 +17,11 @@ from snake_mj.cli.args import (
     add_gait_args,
     add_method_arg,
     add_robot_args,
+    add_smooth_args,
     gait_from_args,
     gait_spec_from_args,
     robot_from_args,
+    smooth_options_from_args,
 )
 from snake_mj.studies.engines import PeriodicPoint, run_periodic
 
@@ -74,7 +76,7 @@ def cmd_optimize_gait(a: argparse.Namespace) -> int:
 def cmd_periodic(a: argparse.Namespace) -> int:
     robot = robot_from_args(a)
     gait = gait_from_args(a, a.omega)
-    res = run_periodic(a.engine, robot, gait, method=a.method)
+    res = run_periodic(a.engine, robot, gait, method=a.method, **dict(smooth_options_from_args(a)))
     out = res.as_json()
     if a.json:
         print(json.dumps(out, allow_nan=False))
@@ -100,7 +102,7 @@ def cmd_sweep(a: argparse.Namespace) -> int:
         from snake_mj.mujoco_engine.sim import check_resolved
 
         check_resolved(a.omega_max)
-    fn = PeriodicPoint(a.engine, robot, gait, method=a.method)
+    fn = PeriodicPoint(a.engine, robot, gait, method=a.method, options=smooth_options_from_args(a))
     res = sweep(fn, omegas, out, jobs=a.jobs, label=f"{a.engine} {a.gait}", scheduler=a.scheduler)
     bad = [r for r in res.rows if str(r["converged"]).lower() != "true" or r["error"]]
     print(f"wrote {out}: {len(res.rows)} points asked, {res.computed} computed by this run, {res.reused} reused; "
@@ -144,8 +146,8 @@ def cmd_orbits(a: argparse.Namespace) -> int:
     """`snake orbits`: every periodic orbit a multi-start search finds (analytic.poincare.all_orbits)."""
     robot = robot_from_args(a)
     gait = gait_from_args(a, a.omega)
-    if a.engine == "mujoco":  # one start: MuJoCo's run from the paper's initial condition
-        res = run_periodic("mujoco", robot, gait)
+    if a.engine in ("mujoco", "smooth"):  # one start: the engine's run from the paper's initial condition
+        res = run_periodic(a.engine, robot, gait)
         found = {"orbits": [(res, {"basin": 1.0})] if res.converged else [], "starts": 1,
                  "unresolved": [] if res.converged else [res.info.get("reason") or "not converged"],
                  "periodic_branch": 0 if res.converged else None, "symmetric_gait": None}
@@ -189,6 +191,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_robot_args(sp)
     sp.add_argument("--json", action="store_true", help="print one JSON object")
     add_method_arg(sp)
+    add_smooth_args(sp)
     sp.set_defaults(fn=cmd_periodic)
 
     sw = sub.add_parser("sweep", help="frequency sweep to CSV (written as it goes; resumes)")
@@ -202,6 +205,7 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--scheduler", default=None, metavar="ADDRESS",
                     help="run on this dask scheduler (tcp://host:8786; workers started there with `dask worker`)")
     add_method_arg(sw)
+    add_smooth_args(sw)
     sw.add_argument("--out", required=True)
     sw.set_defaults(fn=cmd_sweep)
 

@@ -12,7 +12,7 @@ from analytic.gaits import AnyGait
 from analytic.robot import Robot, robot_identity
 from analytic.trajectory import PeriodicResult
 
-ENGINES = ("analytic", "mujoco")
+ENGINES = ("analytic", "mujoco", "smooth")
 
 
 METHODS = ("fixed-point", "transient")
@@ -24,6 +24,8 @@ def run_periodic(engine: str, robot: Robot, gait: AnyGait, method: str = "fixed-
     method (analytic engine only): "fixed-point" - Newton on the hybrid Poincare map, with Floquet
     multipliers (analytic.poincare, the default); "transient" - period after period until the
     section state repeats (analytic.periodic, the paper's way; the checked reference).
+    The smooth-friction engine (analytic.smooth; ``kw``: SmoothOptions fields) takes the same two:
+    Newton on its Poincare map, or period after period.
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
@@ -35,6 +37,10 @@ def run_periodic(engine: str, robot: Robot, gait: AnyGait, method: str = "fixed-
         from analytic.poincare import periodic_fixed_point
 
         return periodic_fixed_point(robot, gait, **kw)
+    if engine == "smooth":
+        from analytic.smooth import smooth_periodic
+
+        return smooth_periodic(robot, gait, method="transient" if method == "transient" else "newton", **kw)
     if engine == "mujoco":
         from snake_mj.mujoco_engine.sim import periodic
 
@@ -59,7 +65,7 @@ class PeriodicPoint:
         if self.param == "omega":
             gait["omega"] = None
         ident = {"engine": self.engine, "robot": robot_identity(self.robot), "param": self.param, "gait": gait,
-                 "method": self.method if self.engine == "analytic" else None,
+                 "method": self.method if self.engine in ("analytic", "smooth") else None,
                  "options": [list(o) for o in self.options]}
         ident.update(engine_identity(self.engine))
         if self.param == "beta":  # amplitude presets: the betas are the sweep, not the identity
@@ -70,6 +76,10 @@ class PeriodicPoint:
         """Compile (or load) the analytic engine's kernels in this process before workers start."""
         if self.engine == "analytic":
             warm_kernel()
+        elif self.engine == "smooth":
+            from analytic.smooth import warm
+
+            warm()
 
     def __call__(self, value: float) -> dict:
         if self.param == "omega":
