@@ -233,3 +233,16 @@ def test_cli_json_and_figures(tmp_path, capsys):
     assert out["no_slip"]["holds"] is False
     assert (tmp_path / "torque_input.png").stat().st_size > 0
     assert json.loads((tmp_path / "torque.json").read_text())["t_singular"] == out["t_singular"]
+
+
+def test_mujoco_no_slip_difference_is_first_order_in_dt():
+    """Without slip MuJoCo reaches phi1 = phi2 slightly early (-5.8e-4 relative at dt = 2e-4): its sticking wheels
+    keep a residual lateral velocity O(dt) (the constraint is imposed with the start-of-step geometry; friction
+    deadbeat over each step). Halving dt halves the difference: a discretisation error, not a model difference."""
+    from snake_mj.mujoco_engine.torque import TorqueSimOptions, simulate_torque
+
+    robot = RobotParams.with_mu(10.0)
+    ref = simulate_torque_hybrid(robot, TAU, Q0, QD0, 0.6).t_singular
+    err = [simulate_torque(robot, TAU, 0.6, options=TorqueSimOptions(dt=dt)).t_singular - ref for dt in (2e-4, 1e-4)]
+    assert err[0] < 0 and err[1] < 0
+    assert 1.7 < err[0] / err[1] < 2.3

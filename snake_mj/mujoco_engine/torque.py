@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import mujoco
@@ -132,7 +132,11 @@ class TorqueSimOptions:
 
     dt: physics timestep [s]; slip_eps: slip rule slack (|F_t,i| >= (1 - slip_eps) mu_i N_i);
     settle_steps: steps of the still start pose that find the contacts' rest penetration;
-    model: solver / contact overrides (snake_mj.mujoco_engine.model.ModelOptions).
+    model: solver / contact overrides (snake_mj.mujoco_engine.model.ModelOptions). Unless it sets
+        solreffriction, the wheels' friction time constant follows dt as the model card prescribes
+        (2 dt / dmax: the noslip pass deadbeat, zero slip at the end of each step; the file's 0.00042 s
+        is that for dt = 2e-4). With the file's value at a smaller dt a sticking wheel keeps a residual
+        lateral velocity that no longer shrinks with dt.
     """
 
     dt: float = 2e-4
@@ -177,6 +181,18 @@ def initial_state(model: mujoco.MjModel, data: mujoco.MjData, ix: TorqueIndex, r
     return state
 
 
+#: dmax of the wheel contacts' solimp (MuJoCo's default, as in snake.xml).
+_DMAX = 0.95
+
+
+def _with_deadbeat_friction(options: ModelOptions | None, dt: float) -> ModelOptions:
+    """``options`` with solreffriction = (2 dt / dmax, 1) unless it sets one (TorqueSimOptions.model)."""
+    options = options or ModelOptions()
+    if options.solreffriction is not None:
+        return options
+    return replace(options, solreffriction=(2.0 * dt / _DMAX, 1.0))
+
+
 def first_crossing(t: np.ndarray, gap: np.ndarray) -> tuple[float | None, int | None]:
     """(time, index k) of the first sign change of gap between samples k and k + 1, interpolated linearly."""
     s = np.sign(gap)
@@ -212,7 +228,7 @@ def simulate_torque(robot: Robot, torques: TorqueInput, t_end: float, q0: np.nda
     if nstep > MAX_STEPS:
         raise ValueError(f"t_end = {t_end:g} s needs {nstep:,} steps of dt = {opts.dt:g} s (cap {MAX_STEPS:,})")
     start = time.perf_counter()
-    model = build_torque_model(robot, opts.model)
+    model = build_torque_model(robot, _with_deadbeat_friction(opts.model, opts.dt))
     model.opt.timestep = opts.dt
     data = mujoco.MjData(model)
     ix = TorqueIndex.of(model)
