@@ -226,7 +226,7 @@ def unloaded_error(robot: Robot, gait, t: float, y: np.ndarray, mode: Mode,
                           dyn.out, dyn.work)
     ratio = dyn.out[6, :dyn.n_links] / robot.normal_forces
     i = int(np.argmin(ratio))
-    return HybridSimulationError(f"axle {i} unloads (N_{i} = {ratio[i]:.3g} m_{i} g <= 0): the chain tips over, "
+    return HybridSimulationError(f"axle {i} unloads (N_{i} = {ratio[i]:.2g} m_{i} g, down to 0): the chain tips over, "
                                  "outside the model", float(t), y, tuple(mode))
 
 
