@@ -246,3 +246,20 @@ def test_mujoco_no_slip_difference_is_first_order_in_dt():
     err = [simulate_torque(robot, TAU, 0.6, options=TorqueSimOptions(dt=dt)).t_singular - ref for dt in (2e-4, 1e-4)]
     assert err[0] < 0 and err[1] < 0
     assert 1.7 < err[0] / err[1] < 2.3
+
+
+def test_four_link_chain_in_both_engines():
+    """The torque hybrid model and the motor model are written for N links: a four-link chain under constant
+    torques (mu = 0.2; wheels 0 and 2 slip from t = 0 and then stick) ends in the same shape in both engines
+    (within 0.01 rad) with the same slip shares (within one point)."""
+    from analytic.robot import ChainParams
+    from snake_mj.mujoco_engine.torque import simulate_torque
+
+    robot = ChainParams.uniform(4)
+    tq = TorqueInput((0.01, -0.01, 0.01))
+    q0, qd0 = np.array([0.0, 0.0, 0.0, 0.5, -0.5, 0.5]), np.zeros(6)
+    hyb = simulate_torque_hybrid(robot, tq, q0, qd0, 1.0)
+    mj = simulate_torque(robot, tq, 1.0, q0, qd0)
+    assert hyb.slipping.any() and not hyb.slipping.all()
+    np.testing.assert_allclose(mj.q[-1, 2:], hyb.q[-1, 2:], atol=0.01)
+    np.testing.assert_allclose(mj.slip_percent(), hyb.slip_percent(), atol=1.0)
