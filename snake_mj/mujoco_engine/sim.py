@@ -12,6 +12,10 @@ Quantities recorded, in the paper's coordinates and sign conventions (Section 2,
   v_i = w_i(q) . qd (Eq. 3): the lateral velocity of wheel i.
   slipping_i: the friction force has reached the Coulomb cone (see :func:`slip_flags`).
   tau = (tau_1 .. tau_{N-1}): the servos' total joint torques (Eq. 13) applied over each step.
+  normal: N_i, the ground's vertical force on wheel i (m_i g up to solver noise on the ideal model).
+On a prototype (SimOptions.prototype, snake_mj.mujoco_engine.prototype) with wheel pairs, lam_i, N_i and
+the slip flag are those of the axle's total force; on a free chain, (x, y) is link 0's centre projected
+on the ground and theta the heading of its axis projected on the ground, unwrapped (continuous).
 Sensor values of step k are evaluated at the state of t_k (before the step), so sample k's force
 and slip flag hold on [t_k, t_k+1), the Trajectory convention. The torque of step k is the servo law
 at the end-of-step state, where the discrete integrator applies it (:meth:`Runner.servo_torques`);
@@ -22,7 +26,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import mujoco
 import numpy as np
@@ -30,15 +34,20 @@ from mujoco import rollout
 
 from analytic.gaits import AnyGait, FourierGait, Gait
 from analytic.kinematics import initial_body_velocity, lateral_directions, lateral_velocities
-from analytic.metrics import cycle_metrics
+from analytic.metrics import cycle_metrics, normal_force_ratio
 from analytic.robot import Robot, as_chain
 from analytic.trajectory import CycleMetrics, PeriodicResult, Trajectory
 from analytic.validation import require_positive
-from snake_mj.mujoco_engine.model import ModelOptions, SnakeIndex, build_model, steps_per_period
+from snake_mj.mujoco_engine.model import ModelOptions, steps_per_period
+from snake_mj.mujoco_engine.prototype import ModelLayout, PrototypeOptions, build_prototype_model, yaw_and_rate
 
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
 #: One period is stepped and recorded in one rollout; ~200 B per recorded step.
 MAX_STEPS_PER_PERIOD = 2_000_000
+#: A free chain's wheel out of contact is lifted off (tip-over) once its lowest point is this far above the
+#: floor [m], 30 x the contacts' rest penetration (~3e-6 m); closer, it is a hop of the compliant contact
+#: (counted in Trajectory.info["wheel_hops"]), e.g. for one step after a stick-slip switch.
+LIFTOFF_CLEARANCE = 1e-4
 #: Fewest steps of dt_max one gait period must span: below that the step does not resolve the gait
 #: (and the servos' implicit update turns unstable: NaN accelerations at omega = 1e6).
 MIN_STEPS_PER_PERIOD = 20
@@ -67,12 +76,14 @@ class SimOptions:
         Coulomb bound, |F_t,i| >= (1 - slip_eps) mu_i N_i (N_i the measured normal force).
     settle_steps: steps of the static initial pose used to find the contacts' rest penetration.
     model: solver/contact overrides passed to build_model.
+    prototype: which of the paper's idealisations the model keeps (default: all, today's model).
     """
 
     dt_max: float = 2e-4
     slip_eps: float = 1e-3
     settle_steps: int = 400
     model: ModelOptions | None = None
+    prototype: PrototypeOptions = PrototypeOptions()
 
     def __post_init__(self) -> None:
         require_positive("dt_max", self.dt_max)
@@ -80,6 +91,8 @@ class SimOptions:
             raise ValueError(f"slip_eps must be in (0, 1), got {self.slip_eps!r}")
         if not isinstance(self.settle_steps, int) or self.settle_steps < 0:
             raise ValueError(f"settle_steps must be an integer >= 0, got {self.settle_steps!r}")
+        if not isinstance(self.prototype, PrototypeOptions):
+            raise ValueError(f"prototype must be a PrototypeOptions, got {type(self.prototype).__name__}")
 
 
 def slip_flags(friction: np.ndarray, normal: np.ndarray, mus: np.ndarray, eps: float) -> np.ndarray:
@@ -95,15 +108,16 @@ def slip_flags(friction: np.ndarray, normal: np.ndarray, mus: np.ndarray, eps: f
 class _Raw:
     """Per-sample arrays of one stretch: samples at steps k0 .. k0 + n (both ends included).
 
-    S samples, N wheels."""
+    S samples, N links, W wheels (W = N, or 2 N with wheel pairs)."""
 
     k: np.ndarray
     q: np.ndarray
     qd: np.ndarray
-    force: np.ndarray       # (S, N, 3) world-frame ground force on each wheel
-    found: np.ndarray       # (S, N) number of matched contacts per wheel
+    force: np.ndarray       # (S, W, 3) world-frame ground force on each wheel
+    found: np.ndarray       # (S, W) number of matched contacts per wheel
     tau: np.ndarray         # (S, N - 1)
-    lift: np.ndarray        # (S, N) vertical slide positions
+    lift: np.ndarray        # (S, N) vertical slide positions ((S, 0) on a free chain)
+    clearance: np.ndarray   # (S, W) height of a wheel's lowest point where it has no contact, else 0
 
 
 @dataclass
@@ -122,7 +136,7 @@ class Runner:
             raise ValueError(f"the gait drives {self.gait.n_joints} joints but the robot has {n_links} links "
                              f"({n_links - 1} joints)")
         check_resolved(self.gait.omega, self.options.dt_max)
-        self.model = build_model(self.robot, self.options.model)
+        self.model = build_prototype_model(self.robot, self.options.prototype, self.options.model)
         self.n = steps_per_period(self.gait.period, self.options.dt_max)
         if self.n > MAX_STEPS_PER_PERIOD:
             raise ValueError(f"omega = {self.gait.omega:g} rad/s needs {self.n:,} MuJoCo steps per period at "
@@ -130,15 +144,33 @@ class Runner:
         self.dt = self.gait.period / self.n
         self.model.opt.timestep = self.dt
         self.data = mujoco.MjData(self.model)
-        self.ix = SnakeIndex.of(self.model)
+        self.ix = ModelLayout.of(self.model)
         self.nstate = mujoco.mj_stateSize(self.model, _STATE)
         q = self.ix
         # Column slices of the full-physics state (time, qpos, qvel, ...).
-        self._qpos = 1 + q.q_qpos
-        self._qvel = 1 + self.model.nq + q.q_dof
+        self._qpos = 1 + np.r_[q.q_qpos, q.phi_qpos]
+        self._qvel = 1 + self.model.nq + np.r_[q.q_dof, q.phi_dof]
         self._lift = 1 + q.lift_qpos
         self._force = (q.force_adr[:, None] + np.arange(1, 4)[None, :])
         self._found = q.force_adr
+        self._theta_end = 0.0  # a free chain's unwrapped heading at the end of the last stretch
+
+    def coordinates(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(q, qd) of full-physics state rows in the paper's coordinates (Section 2).
+
+        Planar root: the joints' qpos/qvel. Free chain: x, y of link 0's frame origin (its centre) and
+        xdot, ydot from MuJoCo's free-joint qvel[0:3] (world frame); theta, thetadot from the orientation and
+        qvel[3:6] (body frame; prototype.yaw_and_rate), theta unwrapped continuously from the last stretch.
+        """
+        if not self.ix.free:
+            return states[:, self._qpos], states[:, self._qvel]
+        qpos = states[:, 1 + self.ix.root_qpos]
+        qvel = states[:, 1 + self.model.nq + self.ix.root_dof]
+        yaw, rate = yaw_and_rate(qpos[:, 3:], qvel[:, 3:])
+        theta = np.unwrap(np.r_[self._theta_end, yaw])[1:]  # no 2 pi jumps, also across stretches
+        q = np.column_stack([qpos[:, :2], theta, states[:, self._qpos]])
+        qd = np.column_stack([qvel[:, :2], rate, states[:, self._qvel]])
+        return q, qd
 
     # -- controls and initial state -------------------------------------------------------------
 
@@ -165,28 +197,39 @@ class Runner:
         q_b(0) = 0, the shape and its rate from the gait, qdot_b from the no-slip constraints
         (Eq. 6; other N: analytic.kinematics.initial_body_velocity), wheels rolling without
         longitudinal slip, each link resting at its contact's static penetration (found by holding
-        the initial pose still for settle_steps).
+        the initial pose still for settle_steps). A free chain keeps the settled height and tilt,
+        its heading reset to theta = 0 and its centre to x = y = 0.
         """
         m, d, ix = self.model, self.data, self.ix
         qs, qds, _ = self.gait.shape(0.0)
         mujoco.mj_resetData(m, d)
-        d.qpos[ix.q_qpos[3:]] = qs
+        d.qpos[ix.phi_qpos] = qs
         d.ctrl[ix.ctrl_pos] = qs
         for _ in range(self.options.settle_steps):
             mujoco.mj_step(m, d)
         lift = d.qpos[ix.lift_qpos].copy()
+        root = d.qpos[ix.root_qpos].copy()
         mujoco.mj_resetData(m, d)
-        d.qpos[ix.q_qpos[3:]] = qs
+        d.qpos[ix.phi_qpos] = qs
         d.qpos[ix.lift_qpos] = lift
-        d.qvel[ix.q_dof[3:]] = qds
-        d.qvel[ix.q_dof[:3]] = initial_body_velocity(np.r_[0.0, 0.0, 0.0, qs], qds, self.robot)
+        d.qvel[ix.phi_dof] = qds
+        qd_b = initial_body_velocity(np.r_[0.0, 0.0, 0.0, qs], qds, self.robot)
+        if ix.free:
+            d.qpos[ix.root_qpos] = _level_root(root)
+            d.qvel[ix.root_dof[:3]] = [qd_b[0], qd_b[1], 0.0]  # world frame
+            omega = np.zeros(3)  # thetadot about the world vertical, in the body frame
+            mujoco.mju_rotVecQuat(omega, np.array([0.0, 0.0, qd_b[2]]), _conjugate(d.qpos[ix.root_qpos[3:]]))
+            d.qvel[ix.root_dof[3:]] = omega
+        else:
+            d.qvel[ix.q_dof] = qd_b
         mujoco.mj_forward(m, d)
-        for i in range(ix.n_links):
+        for k in range(len(ix.wheels)):
             # Rolling: wheel spin s = (v_centre . x_link) / r (axle along the link's local y).
             vel = np.zeros(6)
-            mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_BODY, int(ix.wheel_body[i]), vel, 0)
-            x_axis = d.xmat[ix.link_body[i]].reshape(3, 3)[:, 0]
-            d.qvel[ix.spin_dof[i]] = vel[3:] @ x_axis / ix.wheel_radius[i]
+            mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_BODY, int(ix.wheel_body[k]), vel, 0)
+            x_axis = d.xmat[ix.link_body[ix.wheel_link[k]]].reshape(3, 3)[:, 0]
+            d.qvel[ix.spin_dof[k]] = vel[3:] @ x_axis / ix.wheel_radius[k]
+        self._theta_end = 0.0
         d.time = 0.0
         mujoco.mj_forward(m, d)
         state = np.empty(self.nstate)
@@ -222,16 +265,37 @@ class Runner:
         next_ctrl = d.ctrl.copy()
         d.qacc_warmstart[:] = ws
         mujoco.mj_step(m, d)
-        after = np.vstack([st[:, self._qpos], d.qpos[None, self.ix.q_qpos]])
-        after_d = np.vstack([st[:, self._qvel], d.qvel[None, self.ix.q_dof]])
+        phi, phid = self._qpos[-self.ix.phi_qpos.size:], self._qvel[-self.ix.phi_dof.size:]
+        after = np.vstack([st[:, phi], d.qpos[None, self.ix.phi_qpos]])
+        after_d = np.vstack([st[:, phid], d.qvel[None, self.ix.phi_dof]])
+        all_ctrl = np.vstack([ctrl, next_ctrl])
+        tau = self.servo_torques(all_ctrl, after, after_d)
+        if np.isfinite(self.ix.torque_limit).any():
+            tau = self.clamp_torques(tau, self.servo_torques(all_ctrl, states[:, phi], states[:, phid]))
+        q, qd = self.coordinates(states)
+        self._theta_end = float(q[-1, 2])
+        found = sens[:, self._found]
         raw = _Raw(
-            k=np.arange(k0, k0 + nstep + 1),
-            q=states[:, self._qpos], qd=states[:, self._qvel],
-            force=sens[:, self._force], found=sens[:, self._found],
-            tau=self.servo_torques(np.vstack([ctrl, next_ctrl]), after[:, 3:], after_d[:, 3:]),
-            lift=states[:, self._lift],
+            k=np.arange(k0, k0 + nstep + 1), q=q, qd=qd,
+            force=sens[:, self._force], found=found, tau=tau,
+            lift=states[:, self._lift], clearance=self.clearance(states, found),
         )
         return raw, end, ws
+
+    def clearance(self, states: np.ndarray, found: np.ndarray) -> np.ndarray:
+        """(S, W): the height of each wheel's lowest point above the floor where it has no contact, else 0."""
+        out = np.zeros(found.shape)
+        off = np.argwhere(found < 1)
+        if not len(off):
+            return out
+        m = self.model
+        d = mujoco.MjData(m)
+        for s in np.unique(off[:, 0]):
+            mujoco.mj_setState(m, d, states[s], _STATE)
+            mujoco.mj_kinematics(m, d)
+            for w in off[off[:, 0] == s, 1]:
+                out[s, w] = d.xpos[self.ix.wheel_body[w], 2] - self.ix.wheel_radius[w]
+        return out
 
     def servo_torques(self, ctrl: np.ndarray, phi: np.ndarray, phid: np.ndarray) -> np.ndarray:
         """tau_j of each servo pair: MuJoCo's affine law gain u + b0 + b1 phi_j + b2 phidot_j summed over
@@ -242,6 +306,17 @@ class Runner:
             b = m.actuator_biasprm[act]
             tau += m.actuator_gainprm[act, 0] * ctrl[:, act] + b[:, 0] + b[:, 1] * phi + b[:, 2] * phid
         return tau
+
+    def clamp_torques(self, implicit: np.ndarray, start: np.ndarray) -> np.ndarray:
+        """The torque a joint with a torque limit T (actfrcrange) gets over a step.
+
+        MuJoCo clamps the servo law at the start-of-step state; a clamped joint then gets sgn T with no
+        implicit servo terms, an unclamped one the implicit (end-of-step) law, which can pass T on the step
+        that enters the limit (measured with mujoco 4.0.1: J dqdot / dt of a lone hinge equals this to 1e-15).
+        implicit, start: the law at the end- and start-of-step state, (S, N - 1).
+        """
+        T = self.ix.torque_limit[None, :]
+        return np.where(np.abs(start) >= T, np.clip(start, -T, T), implicit)
 
     def warnings(self) -> dict[str, int]:
         """MuJoCo warning counters of the data (non-zero ones only)."""
@@ -256,13 +331,22 @@ class Runner:
     def trajectory(self, raw: _Raw, slip_eps: float | None = None) -> Trajectory:
         """The Trajectory of a stretch of samples (paper's coordinates, Section 2)."""
         eps = self.options.slip_eps if slip_eps is None else slip_eps
-        if np.any(raw.found < 1):
-            k = int(raw.k[np.argmax(np.any(raw.found < 1, axis=1))])
-            raise RuntimeError(f"a wheel lost contact with the floor at t = {self.times(k):.6g} s")
+        lost = raw.found < 1
+        if self.ix.free:  # standing on its wheels: lost contact below LIFTOFF_CLEARANCE is a hop
+            lost = raw.clearance > LIFTOFF_CLEARANCE
+        if np.any(lost):
+            s, w = np.argwhere(lost)[0]
+            what = (f" ({1e3 * raw.clearance[s, w]:.3g} mm above the floor: the prototype tips over)"
+                    if self.ix.free else "")
+            raise RuntimeError(f"wheel {self.ix.wheels[w]} (link {self.ix.wheel_link[w]}) lost contact with the "
+                               f"floor at t = {self.times(int(raw.k[s])):.6g} s{what}")
+        force = raw.force
+        if len(self.ix.wheels) != self.ix.n_links:  # wheel pairs: the axle's total force
+            force = np.stack([force[:, self.ix.wheel_link == i].sum(axis=1) for i in range(self.ix.n_links)], axis=1)
         u = lateral_directions(raw.q, self.robot)
-        fxy = raw.force[:, :, :2]
+        fxy = force[:, :, :2]
         lam = np.einsum("nij,nij->ni", fxy, u)
-        normal = raw.force[:, :, 2]
+        normal = force[:, :, 2]
         friction = np.linalg.norm(fxy, axis=2)
         slipping = slip_flags(friction, normal, self.robot.mus, eps)
         return Trajectory(
@@ -270,17 +354,41 @@ class Runner:
             slip_velocity=lateral_velocities(raw.q, raw.qd, self.robot), slipping=slipping,
             period=self.gait.period, tau=raw.tau, engine="mujoco",
             info={"dt": self.dt, "steps_per_period": self.n, "slip_eps": eps,
-                  "slip_rule": "|F_t,i| >= (1 - slip_eps) mu_i N_i"},
+                  "slip_rule": "|F_t,i| >= (1 - slip_eps) mu_i N_i",
+                  "prototype": self.options.prototype.identity(),
+                  "wheel_hops": {self.ix.wheels[w]: int(c) for w, c in enumerate((raw.found < 1).sum(axis=0)) if c}},
+            normal=normal.copy(),
         )
 
 
-def simulate(robot: Robot, gait: AnyGait, periods: float, *, options: SimOptions | None = None) -> Trajectory:
+def _options(options: SimOptions | None, prototype: PrototypeOptions | None) -> SimOptions:
+    """``options`` (default SimOptions()) with ``prototype`` in place of its own, if given."""
+    options = options or SimOptions()
+    return options if prototype is None else replace(options, prototype=prototype)
+
+
+def _conjugate(quat: np.ndarray) -> np.ndarray:
+    return np.array([quat[0], -quat[1], -quat[2], -quat[3]])
+
+
+def _level_root(root: np.ndarray) -> np.ndarray:
+    """A settled free joint's qpos moved to x = y = 0 and turned to heading 0, height and tilt kept."""
+    yaw, _ = yaw_and_rate(root[None, 3:], np.zeros((1, 3)))
+    turn = np.array([math.cos(-0.5 * yaw[0]), 0.0, 0.0, math.sin(-0.5 * yaw[0])])
+    quat = np.zeros(4)
+    mujoco.mju_mulQuat(quat, turn, root[3:])
+    return np.r_[0.0, 0.0, root[2], quat]
+
+
+def simulate(robot: Robot, gait: AnyGait, periods: float, *, options: SimOptions | None = None,
+             prototype: PrototypeOptions | None = None) -> Trajectory:
     """Run ``gait`` for ``periods`` periods from the paper's initial condition; every step recorded.
 
     The run has round(periods * n) steps of dt = T / n, so whole periods end exactly at t = kT.
+    prototype: overrides options.prototype (snake_mj.mujoco_engine.prototype.PrototypeOptions).
     """
     periods = require_positive("periods", periods)
-    runner = Runner(robot, gait, options or SimOptions())
+    runner = Runner(robot, gait, _options(options, prototype))
     nstep = max(1, round(periods * runner.n))
     raw, _, _ = runner.run(runner.initial_state(), None, 0, nstep)
     traj = runner.trajectory(raw)
@@ -289,13 +397,16 @@ def simulate(robot: Robot, gait: AnyGait, periods: float, *, options: SimOptions
 
 
 def periodic(robot: Robot, gait: AnyGait, *, tol: float = 1e-6, max_periods: int = 200,
-             min_periods: int = 3, options: SimOptions | None = None) -> PeriodicResult:
+             min_periods: int = 3, options: SimOptions | None = None,
+             prototype: PrototypeOptions | None = None) -> PeriodicResult:
     """Periodic steady state: run period after period until the per-period metrics repeat.
 
     Converged when two consecutive periods agree: |change of Delta d / l|, |change of Delta theta|
     [rad] and |change of slip %| / 100 all below ``tol``, after at least ``min_periods`` periods.
     The metrics reported are those of the last period simulated; if ``max_periods`` runs out first,
     ``converged`` is False and info["residual"] says how far the last two periods disagree.
+    info["normal_force_ratio"]: [min, max] of N_i / (m_i g) over the measured period, per link.
+    prototype: overrides options.prototype (snake_mj.mujoco_engine.prototype.PrototypeOptions).
     """
     tol = require_positive("tol", tol)
     if not isinstance(max_periods, int) or not isinstance(min_periods, int):
@@ -303,7 +414,7 @@ def periodic(robot: Robot, gait: AnyGait, *, tol: float = 1e-6, max_periods: int
     if min_periods < 2 or max_periods < min_periods:
         raise ValueError(f"need 2 <= min_periods <= max_periods, got {min_periods}, {max_periods}")
     start = time.perf_counter()
-    runner = Runner(robot, gait, options or SimOptions())
+    runner = Runner(robot, gait, _options(options, prototype))
     state, ws = runner.initial_state(), None
     prev: CycleMetrics | None = None
     history: list[dict] = []
@@ -328,7 +439,9 @@ def periodic(robot: Robot, gait: AnyGait, *, tol: float = 1e-6, max_periods: int
         info={"residual": residual, "tol": tol, "method": "transient",
               "criterion": "max(|d(delta_d/l)|, |d(delta_theta)|, |d(slip %)|/100) between periods",
               "dt": runner.dt, "steps_per_period": runner.n, "slip_eps": runner.options.slip_eps,
-              "history": history, "warnings": runner.warnings()},
+              "history": history, "warnings": runner.warnings(),
+              "normal_force_ratio": normal_force_ratio(traj, robot),
+              "prototype": runner.options.prototype.identity()},
     )
 
 

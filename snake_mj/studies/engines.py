@@ -6,7 +6,7 @@ without it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, is_dataclass
 
 from analytic.gaits import AnyGait
 from analytic.robot import Robot, robot_identity
@@ -66,7 +66,7 @@ class PeriodicPoint:
             gait["omega"] = None
         ident = {"engine": self.engine, "robot": robot_identity(self.robot), "param": self.param, "gait": gait,
                  "method": self.method if self.engine in ("analytic", "smooth") else None,
-                 "options": [list(o) for o in self.options]}
+                 "options": [[k, asdict(v) if is_dataclass(v) else v] for k, v in self.options]}
         ident.update(engine_identity(self.engine))
         if self.param == "beta":  # amplitude presets: the betas are the sweep, not the identity
             ident["gait"].update(beta1=None, beta2=None)
