@@ -45,7 +45,7 @@ from snake_mj.mujoco_engine.model import MODEL_PATH, ModelOptions, apply_robot, 
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
 #: Most steps of one torque run (memory: ~200 B a step and a rollout holds them all).
 MAX_STEPS = 5_000_000
-#: impratio of the motor variant (the gait model's file says 1e-4). Under torque input the wheels slide
+#: Largest impratio of the motor variant (the file's value if smaller). Under torque input the wheels slide
 #: far faster (Appendix C at mu = 0.2: lateral slip up to 1.3 m/s, against ~0.1 m/s for the gaits), and
 #: at 1e-4 the main solve's residual friction then inflates a sliding wheel's normal force (+4 % of
 #: m_i g at t = 0.32 s) until the wheel lifts off the floor; at 1e-5 N_i = m_i g holds to 1e-9.
@@ -60,13 +60,13 @@ def motor_name(joint: str) -> str:
 def torque_spec(robot: Robot | None = None, options: ModelOptions | None = None,
                 path: str | Path = MODEL_PATH) -> mujoco.MjSpec:
     """snake.xml for ``robot`` (any N links) with one motor per joint in place of the servo pair, and
-    impratio = TORQUE_IMPRATIO unless ``options`` sets one."""
+    impratio at most TORQUE_IMPRATIO unless ``options`` sets one."""
     robot = robot if robot is not None else RobotParams()
     n = as_chain(robot).n_links
     spec = load_spec(path, n, True if options is not None and options.rebuild else None)
     apply_robot(spec, robot, options)  # also writes the servo gains, which are deleted next
     if options is None or options.impratio is None:
-        spec.option.impratio = TORQUE_IMPRATIO
+        spec.option.impratio = min(spec.option.impratio, TORQUE_IMPRATIO)
     for act in list(spec.actuators):
         spec.delete(act)
     for j in shape_joints(n):
