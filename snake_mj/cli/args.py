@@ -20,7 +20,7 @@ from snake_mj.studies.params import GAITS, WAVE_BETA, GaitSpec
 
 __all__ = ["ENGINES", "METHODS", "GAITS", "add_robot_args", "add_gait_args", "add_method_arg", "robot_from_args",
            "gait_from_args", "gait_spec_from_args", "add_smooth_args", "smooth_options_from_args", "EXIT_BAD_INPUT",
-           "EXIT_NOT_CONVERGED", "EXIT_SIMULATION_FAILED"]
+           "EXIT_NOT_CONVERGED", "EXIT_SIMULATION_FAILED", "add_model_args", "prototype_from_args", "model_from_args"]
 
 #: Exit codes: 2 bad input, 3 ran but did not converge / some points failed, 4 a simulation failed.
 EXIT_BAD_INPUT, EXIT_NOT_CONVERGED, EXIT_SIMULATION_FAILED = 2, 3, 4
@@ -106,6 +106,80 @@ def smooth_options_from_args(a: argparse.Namespace) -> tuple:
         v = given[k] if given[k] is not None else SMOOTH_DEFAULTS[k]
         out.append((k, require_positive(f"--{k.replace('_', '-')}", v)))
     return tuple(out)
+
+
+#: The prototype knobs (--model ...; snake_mj.mujoco_engine.prototype.PrototypeOptions field each sets).
+MODEL_KNOBS = {"com_height": "com_height", "wheel_pairs": "track", "wheel_radius": "wheel_radius",
+               "wheel_mass": "wheel_mass", "servo_torque_limit": "servo_torque_limit",
+               "servo_bandwidth": "servo_bandwidth"}
+#: Knobs the hybrid model has no counterpart of (--engine analytic / smooth refuse them).
+MUJOCO_ONLY_KNOBS = ("wheel_mass", "servo_torque_limit", "servo_bandwidth")
+
+
+def add_model_args(p: argparse.ArgumentParser) -> None:
+    """The MuJoCo model's idealisations (snake_mj.mujoco_engine.prototype; models/README.md)."""
+    g = p.add_argument_group("model idealisations (--engine mujoco; --com-height, --wheel-pairs, --wheel-radius also "
+                             "set the hybrid model's load geometry)")
+    g.add_argument("--model", choices=("ideal", "prototype"), default="ideal",
+                   help="ideal: the paper's assumptions (N_i = m_i g, point wheels, exact servos); prototype: a "
+                        "tabletop build (free chain on wheel pairs, raised centre of mass, real wheels, hobby servos)")
+    g.add_argument("--com-height", type=float, default=None, metavar="DZ",
+                   help="centre of mass above the axle [m] (needs wheel pairs)")
+    g.add_argument("--wheel-pairs", type=float, default=None, metavar="TRACK",
+                   help="a wheel pair per link, TRACK apart [m]: the chain stands free on its wheels")
+    g.add_argument("--wheel-radius", type=float, default=None, metavar="R", help="wheel radius [m]")
+    g.add_argument("--wheel-mass", type=float, default=None, metavar="M", help="mass of each wheel [kg]")
+    g.add_argument("--servo-torque-limit", type=float, default=None, metavar="T",
+                   help="bound on each joint's servo torque [N m] (needs a servo bandwidth)")
+    g.add_argument("--servo-bandwidth", type=float, default=None, metavar="W",
+                   help="servo bandwidth [rad/s]: kp = J W^2, kv = 2 zeta J W")
+
+
+def prototype_from_args(a: argparse.Namespace):
+    """The PrototypeOptions of --model and its knobs (each overriding the preset); ValueError names a bad option."""
+    from dataclasses import replace
+
+    from snake_mj.mujoco_engine.prototype import PrototypeOptions
+
+    model = getattr(a, "model", "ideal")
+    if model not in ("ideal", "prototype"):
+        raise ValueError(f"--model must be ideal or prototype, got {model!r}")
+    p = PrototypeOptions.prototype() if model == "prototype" else PrototypeOptions.ideal()
+    changes = {}
+    for knob, fld in MODEL_KNOBS.items():
+        v = getattr(a, knob, None)
+        if v is None:
+            continue
+        flag = f"--{knob.replace('_', '-')}"
+        v = require_positive(flag, v) if knob != "com_height" else v
+        if knob == "com_height" and not v >= 0:
+            raise ValueError(f"{flag} must be >= 0, got {v!r}")
+        changes[fld] = v
+    if "track" in changes:
+        changes["free_chain"] = True
+    try:
+        return replace(p, **changes)
+    except ValueError as exc:
+        given = ", ".join(f"--{k.replace('_', '-')}" for k in MODEL_KNOBS if getattr(a, k, None) is not None)
+        raise ValueError(f"--model {model}{' with ' + given if given else ''}: {exc}") from None
+
+
+def model_from_args(a: argparse.Namespace, robot: Robot) -> tuple[Robot, tuple]:
+    """(robot, PeriodicPoint options) of the --model options for the engine: --engine mujoco gets
+    (("prototype", P),) unless P is the ideal model (then (), so default runs keep their identity); the
+    hybrid engines get P's load geometry (analytic.robot.LoadGeometry) on the robot and refuse the
+    MuJoCo-only knobs (no servo, no wheel inertia)."""
+    from dataclasses import replace
+
+    p = prototype_from_args(a)
+    if getattr(a, "engine", "analytic") == "mujoco":
+        return robot, (() if p.is_ideal else (("prototype", p),))
+    for knob in MUJOCO_ONLY_KNOBS:
+        if getattr(a, knob, None) is not None:
+            raise ValueError(f"--{knob.replace('_', '-')} applies to --engine mujoco only: the hybrid model has no "
+                             "servo or wheel inertia (its shape is prescribed exactly, Eq. 9)")
+    load = p.load_geometry()
+    return (robot if load is None else replace(robot, load=load)), ()
 
 
 def _given(a: argparse.Namespace, prefix: str) -> dict[int, float]:

@@ -16,10 +16,12 @@ from snake_mj.cli.args import (
     EXIT_SIMULATION_FAILED,
     add_gait_args,
     add_method_arg,
+    add_model_args,
     add_robot_args,
     add_smooth_args,
     gait_from_args,
     gait_spec_from_args,
+    model_from_args,
     robot_from_args,
     smooth_options_from_args,
 )
@@ -74,9 +76,9 @@ def cmd_optimize_gait(a: argparse.Namespace) -> int:
 
 
 def cmd_periodic(a: argparse.Namespace) -> int:
-    robot = robot_from_args(a)
+    robot, model_options = _model(a, robot_from_args(a))
     gait = gait_from_args(a, a.omega)
-    res = run_periodic(a.engine, robot, gait, method=a.method, **dict(smooth_options_from_args(a)))
+    res = run_periodic(a.engine, robot, gait, method=a.method, **dict(smooth_options_from_args(a) + model_options))
     out = res.as_json()
     if a.json:
         print(json.dumps(out, allow_nan=False))
@@ -90,19 +92,28 @@ def cmd_periodic(a: argparse.Namespace) -> int:
     return 0
 
 
+def _model(a: argparse.Namespace, robot):
+    """(robot, options) of --model and its knobs (snake_mj.cli.args.model_from_args), with a note on stderr where
+    the hybrid model takes only the prototype's load geometry."""
+    if a.engine != "mujoco" and a.model == "prototype":
+        print("snake: note: the hybrid model takes the prototype's load geometry (centre-of-mass height, track) "
+              "only; it has no servo or wheel inertia", file=sys.stderr)
+    return model_from_args(a, robot)
+
+
 def cmd_sweep(a: argparse.Namespace) -> int:
     from snake_mj.studies.store import check_output_file
     from snake_mj.studies.sweep import frange, sweep
 
     out = check_output_file(a.out)
-    robot = robot_from_args(a)
+    robot, model_options = _model(a, robot_from_args(a))
     gait = gait_from_args(a, a.omega_min)
     omegas = frange(a.omega_min, a.omega_max, a.omega_step)
     if a.engine == "mujoco":
         from snake_mj.mujoco_engine.sim import check_resolved
 
         check_resolved(a.omega_max)
-    fn = PeriodicPoint(a.engine, robot, gait, method=a.method, options=smooth_options_from_args(a))
+    fn = PeriodicPoint(a.engine, robot, gait, method=a.method, options=smooth_options_from_args(a) + model_options)
     res = sweep(fn, omegas, out, jobs=a.jobs, label=f"{a.engine} {a.gait}", scheduler=a.scheduler)
     bad = [r for r in res.rows if str(r["converged"]).lower() != "true" or r["error"]]
     print(f"wrote {out}: {len(res.rows)} points asked, {res.computed} computed by this run, {res.reused} reused; "
@@ -192,6 +203,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--json", action="store_true", help="print one JSON object")
     add_method_arg(sp)
     add_smooth_args(sp)
+    add_model_args(sp)
     sp.set_defaults(fn=cmd_periodic)
 
     sw = sub.add_parser("sweep", help="frequency sweep to CSV (written as it goes; resumes)")
@@ -206,6 +218,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="run on this dask scheduler (tcp://host:8786; workers started there with `dask worker`)")
     add_method_arg(sw)
     add_smooth_args(sw)
+    add_model_args(sw)
     sw.add_argument("--out", required=True)
     sw.set_defaults(fn=cmd_sweep)
 
