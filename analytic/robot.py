@@ -124,8 +124,9 @@ class _ChainProperties:
 
     @property
     def normal_forces(self) -> np.ndarray:
-        """N_i = m_i g (Section 4: each link's weight rests on its own wheel); with a ``load`` the static
-        value only (at rest, straight or not, the dynamic load split is the hybrid model's)."""
+        """N_i = m_i g (Section 4: each link's weight rests on its own wheel). With a ``load`` the normal forces
+        are the hybrid model's axle loads (analytic.physics.axle_loads): a rigid chain splits its weight by
+        the contact geometry, m_i g only for equal masses and centred axles, and they follow the accelerations."""
         return self.masses * self.g
 
     @property

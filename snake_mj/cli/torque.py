@@ -15,16 +15,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import time
-from pathlib import Path
 
-import numpy as np
-
-from analytic.robot import Robot
-from analytic.torque_hybrid import APPENDIX_C_TAU, TorqueInput, TorqueTrajectory, appendix_c_start
+from analytic.torque_hybrid import APPENDIX_C_TAU, TorqueInput
 from snake_mj.cli.args import add_robot_args, robot_from_args
+from snake_mj.studies.torque import TORQUE_ENGINES, run_torque
 
-TORQUE_ENGINES = ("analytic", "mujoco", "both")
 #: Default run length: Appendix C's Fig. 13 spans 0.8 s; periodic torques run PERIODS periods.
 T_END_CONSTANT, PERIODS = 0.8, 5
 #: Longest run accepted [s] (MuJoCo records every step).
@@ -85,134 +80,9 @@ def _t_end(a: argparse.Namespace, torques: TorqueInput) -> float:
     return t_end
 
 
-def engine_summary(tr: TorqueTrajectory, robot: Robot, wall_s: float) -> dict:
-    """The JSON of one engine's run (docs/design.md, "Torque input")."""
-    d = tr.q[-1, :2] - tr.q[0, :2]
-    ratio = tr.coulomb_ratio()
-    out = {
-        "t_singular": tr.t_singular,
-        "crossed": tr.t_singular is not None,
-        "qd_singular": None if tr.qd_singular is None else [float(x) for x in tr.qd_singular],
-        "slip_percent": [float(x) for x in tr.slip_percent()],
-        "max_qdot": tr.max_speed(),
-        "max_abs_lambda": tr.max_force(),
-        "coulomb_ratio": [float(x) for x in ratio],
-        "bounded": bool(np.all(np.isfinite(tr.qd)) and np.all(np.isfinite(tr.lam))),
-        "delta_d_over_l": float(np.hypot(*d) / robot.length_scale),
-        "delta_theta": float(tr.q[-1, 2] - tr.q[0, 2]),
-        "end_q": [float(x) for x in tr.q[-1]],
-        "wall_s": wall_s,
-    }
-    if tr.engine == "analytic":
-        out["events"] = len(tr.info["events"])
-    else:
-        out["dt"] = tr.info["dt"]
-        out["warnings"] = tr.info["warnings"]
-    return out
-
-
-def relative_difference(a: float | None, b: float | None) -> float | None:
-    """|b - a| / |a| (b the MuJoCo value, a the hybrid model's), None unless both exist."""
-    if a is None or b is None or a == 0:
-        return None
-    return abs(b - a) / abs(a)
-
-
-def run_torque(engine: str, robot: Robot, torques: TorqueInput, t_end: float, dt: float = 2e-4
-               ) -> tuple[dict, dict[str, TorqueTrajectory]]:
-    """(JSON object, trajectories by engine) of `snake torque` from Appendix C's start."""
-    from analytic.torque_hybrid import simulate_torque_hybrid
-
-    if engine not in TORQUE_ENGINES:
-        raise ValueError(f"--engine must be one of {', '.join(TORQUE_ENGINES)}, got {engine!r}")
-    if robot.n_links != 3:
-        raise ValueError(f"--links: Appendix C's start and phi1 = phi2 are the three-link robot's, got {robot.n_links}")
-    q0, qd0 = appendix_c_start()
-    trajs: dict[str, TorqueTrajectory] = {}
-    engines: dict[str, dict] = {}
-    if engine in ("analytic", "both"):
-        start = time.perf_counter()
-        n_samples = int(min(20001, max(801, round(t_end / 1e-3) + 1)))
-        trajs["analytic"] = simulate_torque_hybrid(robot, torques, q0, qd0, t_end, n_samples=n_samples)
-        engines["analytic"] = engine_summary(trajs["analytic"], robot, time.perf_counter() - start)
-    if engine in ("mujoco", "both"):
-        from snake_mj.mujoco_engine.torque import TorqueSimOptions, simulate_torque
-
-        start = time.perf_counter()
-        trajs["mujoco"] = simulate_torque(robot, torques, t_end, q0, qd0, TorqueSimOptions(dt=dt))
-        engines["mujoco"] = engine_summary(trajs["mujoco"], robot, time.perf_counter() - start)
-    out: dict = {
-        "t_singular": {k: v["t_singular"] for k, v in engines.items()},
-        "torques": {"bias": list(torques.bias), "amplitude": list(torques.amplitude), "phase": list(torques.phase),
-                    "omega": torques.omega if torques.periodic else None},
-        "mu": [float(x) for x in robot.mus], "t_end": t_end, "engines": engines,
-    }
-    if len(engines) == 2:
-        a, m = engines["analytic"], engines["mujoco"]
-        out["agreement"] = relative_difference(a["t_singular"], m["t_singular"])
-        out["delta_d_difference"] = m["delta_d_over_l"] - a["delta_d_over_l"]
-        out["slip_percent_difference"] = [y - x for x, y in zip(a["slip_percent"], m["slip_percent"])]
-    if not torques.periodic:
-        out["no_slip"] = no_slip_check(robot, torques, q0, qd0, t_end)
-    return out, trajs
-
-
-def no_slip_check(robot: Robot, torques: TorqueInput, q0: np.ndarray, qd0: np.ndarray, t_end: float) -> dict:
-    """Appendix C's no-slip run (analytic.torque_input) and its forces against the Coulomb bounds mu_i N_i."""
-    from analytic.dynamics import torque_input_accelerations
-    from analytic.torque_input import simulate_torque_input
-
-    tau = np.asarray(torques.bias)
-    run = simulate_torque_input(robot, tuple(tau), q0, qd0, t_end, n_samples=401)
-    lam = np.array([torque_input_accelerations(q, qd, tau, robot)[1] for q, qd in zip(run.q, run.qd)])
-    ratio = np.abs(lam) / robot.friction_bounds[None, :]
-    over = np.any(ratio > 1.0, axis=1)
-    return {"t_singular": run.t_singular, "coulomb_ratio": [float(x) for x in ratio.max(axis=0)],
-            "holds": bool(not over.any()), "first_violation_t": float(run.t[np.argmax(over)]) if over.any() else None,
-            "mu_needed": [float(x) for x in ratio.max(axis=0) * robot.mus]}
-
-
-def torque_figure(trajs: dict[str, TorqueTrajectory], out: Path) -> Path:
-    """Fig. 13's panels for each engine (hybrid solid, MuJoCo dashed): phi1, phi2; body velocities; joint rates
-    phi1dot, -phi2dot; wheel forces lambda_i with +-mu_i N_i; |qdot|; the crossing phi1 = phi2 marked."""
-    from snake_mj.report.plotting import WHEEL_COLORS, save, subplots
-
-    fig, axs = subplots(2, 3, figsize=(15, 7.5))
-    axs = axs.ravel()
-    style = {"analytic": "-", "mujoco": "--"}
-    for eng, tr in trajs.items():
-        ls, tag = style[eng], "hybrid" if eng == "analytic" else "MuJoCo"
-        axs[0].plot(tr.t, tr.q[:, 3], ls, color="tab:blue", label=f"phi1 ({tag})")
-        axs[0].plot(tr.t, tr.q[:, 4], ls, color="tab:orange", label=f"phi2 ({tag})")
-        for c, (k, name) in enumerate(((0, "xdot [m/s]"), (1, "ydot [m/s]"), (2, "thetadot [rad/s]"))):
-            axs[1].plot(tr.t, tr.qd[:, k], ls, color=f"C{c}", label=f"{name} ({tag})")
-        axs[2].plot(tr.t, tr.qd[:, 3], ls, color="tab:blue", label=f"phi1dot ({tag})")
-        axs[2].plot(tr.t, -tr.qd[:, 4], ls, color="tab:orange", label=f"-phi2dot ({tag})")
-        for i in range(tr.lam.shape[1]):
-            axs[3].plot(tr.t, tr.lam[:, i], ls, color=WHEEL_COLORS[i % 3], label=f"lambda_{i} ({tag})")
-        axs[4].plot(tr.t, np.linalg.norm(tr.qd, axis=1), ls, color="k", label=tag)
-        for i in range(tr.slipping.shape[1]):
-            axs[5].step(tr.t, i + 0.8 * tr.slipping[:, i], ls, where="post", color=WHEEL_COLORS[i % 3],
-                        label=f"wheel {i} ({tag})")
-    first = next(iter(trajs.values()))
-    for i in range(first.lam.shape[1]):
-        b = first.mus[i] * first.normal[0, i]
-        axs[3].axhline(b, color=WHEEL_COLORS[i % 3], lw=0.6, ls=":")
-        axs[3].axhline(-b, color=WHEEL_COLORS[i % 3], lw=0.6, ls=":")
-    titles = ("(a) joint angles [rad]", "(b) body velocities", "(c) joint rates [rad/s]",
-              "(d) wheel forces lambda_i [N] (dotted: +-mu_i N_i)", "(e) |qdot| (Fig. 13c)",
-              "(f) slipping (wheel i: i + 0.8 while slipping)")
-    for ax, title in zip(axs, titles):
-        for eng, tr in trajs.items():
-            if tr.t_singular is not None:
-                ax.axvline(tr.t_singular, ls=":" if eng == "analytic" else "-.", color="gray", lw=0.8)
-        ax.set(xlabel="t [s]", title=title)
-        ax.legend(fontsize=6)
-    return save(fig, out / "torque_input.png")
-
-
 def cmd_torque(a: argparse.Namespace) -> int:
     """`snake torque` (module docstring)."""
+    from snake_mj.report.torque_section import torque_figure
     from snake_mj.studies.store import atomic_write_text, check_output_dir
 
     torques = torques_from_args(a)
