@@ -22,7 +22,8 @@ from pathlib import Path
 import pytest
 
 SECTIONS = ("Headline agreement", "The paper's numbers, reproduced", "Hybrid model vs MuJoCo, gait by gait",
-            "Longer chains", "Parameter map and optimal gait", "Videos", "Where the engines disagree and why")
+            "Longer chains", "Parameter map and optimal gait", "Which predictions survive real physics", "Videos",
+            "Where the engines disagree and why")
 CHROMIUM = shutil.which("chromium") or ("/usr/bin/chromium" if Path("/usr/bin/chromium").exists() else None)
 
 
@@ -53,7 +54,8 @@ def test_tiny_report_has_every_section(tiny_report):
     n_img = md.count("![")
     assert n_img >= 8 and page.count("<img src='data:image/png;base64,") == n_img
     assert page.count("<video ") >= 1 and md.count("[video: ") == page.count("<video ")
-    assert set(summary["phase_s"]) == {"paper", "compare", "chains", "map_optimum", "figures_videos", "write"}
+    assert set(summary["phase_s"]) == {"paper", "compare", "chains", "map_optimum", "real_physics", "figures_videos",
+                                      "write"}
     assert (out / "map" / "map.csv").is_file() and (out / "optimal_gait.json").is_file()
 
 

@@ -21,8 +21,10 @@ import numpy as np
 
 from analytic.robot import ChainParams, RobotParams
 from snake_mj.report.document import Document
+from snake_mj.report.ladder_section import ladder_section, run_ladder_stage
 from snake_mj.report.plotting import WHEEL_COLORS, save, subplots
 from snake_mj.report.studies_section import run_studies, studies_section
+from snake_mj.report.torque_section import torque_section, torque_study
 from snake_mj.studies.compare import CHAIN_PLANS, GRIDS, compare, compare_chain, row_to_result
 from snake_mj.studies.frequencies import FREQUENCY_KEYS
 from snake_mj.studies.sweep import atomic_write_text, run_sweep
@@ -275,24 +277,27 @@ def build_report(out: Path, *, full: bool = False, jobs: int = 2, videos: bool =
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     robot = robot or RobotParams()
-    print("[1/5] paper reproduction (analytic engine)", file=sys.stderr)
+    print("[1/6] paper reproduction (analytic engine)", file=sys.stderr)
     paper = reproduce(out / "paper", jobs=jobs, robot=robot, step=PAPER_STEP[grid])
     t = lap("paper", t0)
     cmps: dict[str, dict] = {}
-    print("[2/5] both engines on the same gaits", file=sys.stderr)
+    print("[2/6] both engines on the same gaits", file=sys.stderr)
     for gait in SWEEP_GAITS:
         cmps[gait] = compare(gait, out / gait, robot=robot, grid=grid, jobs=jobs)
     t = lap("compare", t)
-    print("[3/5] longer chains: both engines on a wave gait, N = " + ", ".join(map(str, CHAIN_PLANS)),
+    print("[3/6] longer chains: both engines on a wave gait, N = " + ", ".join(map(str, CHAIN_PLANS)),
           file=sys.stderr)
     chains = {n: compare_chain(plan, out / "chains" / plan.name, grid=grid, jobs=jobs)
               for n, plan in CHAIN_PLANS.items()}
     chain_notes = chain_evidence(out / "chains", chains, grid, jobs)
     t = lap("chains", t)
-    print("[4/5] parameter map and optimal gait (analytic)", file=sys.stderr)
+    print("[4/6] parameter map and optimal gait (analytic)", file=sys.stderr)
     studies = run_studies(out, robot, grid, jobs)
     t = lap("map_optimum", t)
-    print("[5/5] figures and videos", file=sys.stderr)
+    print("[5/6] real physics: the assumption ladder (MuJoCo prototype), torque input", file=sys.stderr)
+    physics = {"ladder": run_ladder_stage(out, robot, grid, jobs), "torque": torque_study(out / "torque", robot)}
+    t = lap("real_physics", t)
+    print("[6/6] figures and videos", file=sys.stderr)
     figs = {}
     for gait, cmp in cmps.items():
         dense = _dense(out / "paper", gait, cmp["param"])
@@ -304,13 +309,15 @@ def build_report(out: Path, *, full: bool = False, jobs: int = 2, videos: bool =
     print("writing the report", file=sys.stderr)
     creep = creep_evidence(robot)
     doc = Document("Wheeled three-link snake: hybrid model vs MuJoCo physics")
-    _write_doc(doc, out, paper, cmps, figs, vids, vid_problems, creep, grid, robot, chains, chain_notes, studies)
+    _write_doc(doc, out, paper, cmps, figs, vids, vid_problems, creep, grid, robot, chains, chain_notes, studies,
+               physics)
     atomic_write_text(out / "report.md", doc.markdown(out))
     atomic_write_text(out / "index.html", doc.html())
     lap("write", t)
     summary = {g: c["summary"] for g, c in cmps.items()}
     summary.update({f"wave {c['chain']}": c["summary"] for c in chains.values()})
     summary["paper_failed_points"] = paper["failed_points"]
+    summary["ladder_failed_points"] = physics["ladder"][0]["failed_points"]
     summary["grid"] = grid
     summary["phase_s"] = phase
     summary["wall_s"] = time.perf_counter() - t0
@@ -507,7 +514,8 @@ def _robot_text(robot: RobotParams) -> str:
             + " / ".join(f"{m:g}" for m in mus) + f", g = {robot.g:g} m/s^2")
 
 
-def _write_doc(doc, out, paper, cmps, figs, vids, vid_problems, creep, grid, robot, chains, chain_notes, studies):
+def _write_doc(doc, out, paper, cmps, figs, vids, vid_problems, creep, grid, robot, chains, chain_notes, studies,
+               physics):
     doc.para("Two independent implementations of the robot of Yona & Or: **analytic**, the paper's hybrid "
              "stick-slip model (ideal no-slip constraints until the Coulomb bound, Eq. 18-20), and **MuJoCo**, a 3D "
              "physics model with soft frictional contacts and position servos following the same gait "
@@ -546,6 +554,9 @@ def _write_doc(doc, out, paper, cmps, figs, vids, vid_problems, creep, grid, rob
     slips = [c["summary"]["slip_percent_abs_max"] for c in cmps.values() if "slip_percent_abs_max" in c["summary"]]
     chain_section(doc, chains, chain_notes, figs["chains"], max(slips) if slips else None)
     studies_section(doc, studies)
+    ladder, ladder_figs = physics["ladder"]
+    ladder_section(doc, ladder, ladder_figs)
+    torque_section(doc, physics["torque"])
     doc.heading("Videos")
     for p, cap in vids:
         doc.video(p, cap)

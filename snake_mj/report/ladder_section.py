@@ -82,7 +82,7 @@ def normal_force_figure(ladder: dict, path: Path) -> Path | None:
         axs[0, c].set_title(f"omega = {w:g} rad/s")
         axs[-1, c].set_xlabel("t / T")
     axs[0, 0].legend(fontsize=6, ncol=2)
-    fig.suptitle("Normal forces over one period of the shifted circle, per centre-of-mass height")
+    fig.suptitle("N_i(t) over one period, shifted circle", fontsize=10)
     return save(fig, path)
 
 
@@ -219,3 +219,16 @@ def ladder_section(doc: Document, ladder: dict, figs: dict[str, Path]) -> None:
     n_fail = ladder.get("failed_points", 0)
     doc.para(f"Points that failed or did not converge on the ladder: {n_fail}; each is listed in ladder.json with "
              "its reason, none is dropped.")
+
+
+def run_ladder_stage(out: Path, robot, grid: str, jobs: int) -> tuple[dict, dict[str, Path]]:
+    """The report's ladder (snake_mj.studies.ladder on the report's grid) and its figures, in OUT/ladder."""
+    from snake_mj.studies.ladder import run_ladder
+
+    lad = run_ladder(out / "ladder", robot=robot, grid=grid, jobs=jobs)
+    figs: dict[str, Path] = {f"ladder_{g}": ladder_figure(lad, g, out / "figures" / f"ladder_{g}.png")
+                             for g in lad["gaits"]}
+    nf = normal_force_figure(lad, out / "figures" / "ladder_normal_forces.png")
+    if nf is not None:
+        figs["normal_forces"] = nf
+    return lad, figs

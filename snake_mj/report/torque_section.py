@@ -46,3 +46,51 @@ def torque_figure(trajs: dict[str, TorqueTrajectory], out: Path) -> Path:
         ax.set(xlabel="t [s]", title=title)
         ax.legend(fontsize=6)
     return save(fig, out / "torque_input.png")
+
+
+def torque_study(out: Path, robot, mu_no_slip: float = 10.0) -> dict:
+    """Appendix C's constant torques from its start in both engines: at the robot's mu (slip allowed) and at
+    ``mu_no_slip`` (every wheel sticks: the paper's own no-slip setting); writes OUT/torque_*.png."""
+    from dataclasses import replace
+
+    from analytic.torque_hybrid import APPENDIX_C_TAU, TorqueInput
+    from snake_mj.studies.torque import run_torque
+
+    torques = TorqueInput.constant(APPENDIX_C_TAU)
+    runs = {}
+    for label, rob in (("paper mu", robot), ("no slip", replace(robot, mu0=mu_no_slip, mu1=mu_no_slip,
+                                                                     mu2=mu_no_slip))):
+        res, trajs = run_torque("both", rob, torques, 0.8)
+        res["figure"] = str(torque_figure(trajs, out / ("torque_" + label.replace(" ", "_"))))
+        runs[label] = res
+    return {"runs": runs, "mu_no_slip": mu_no_slip}
+
+
+def torque_section(doc, st: dict) -> None:
+    """The report's paragraph on torque input (Appendix C); every number from ``st`` (:func:`torque_study`)."""
+    doc.heading("Torque input (Appendix C)", 3)
+    rows = []
+    for label, r in st["runs"].items():
+        ts = r["t_singular"]
+        e = r["engines"]
+        rows.append([label, ", ".join(f"{m:g}" for m in sorted(set(r["mu"]))), ts.get("analytic"), ts.get("mujoco"),
+                     r.get("agreement"), " / ".join(f"{x:.1f}" for x in e["analytic"]["slip_percent"]),
+                     " / ".join(f"{x:.1f}" for x in e["mujoco"]["slip_percent"])])
+    doc.table(["run", "mu", "t_singular hybrid [s]", "t_singular MuJoCo [s]", "relative difference",
+               "slip % hybrid", "slip % MuJoCo"], rows)
+    ns = st["runs"]["paper mu"].get("no_slip") or {}
+    if ns:
+        ratio = ", ".join(f"{x:.2f}" for x in ns["coulomb_ratio"])
+        need = ", ".join(f"{x:.3f}" for x in ns["mu_needed"])
+        verdict = ("holds" if ns["holds"] else
+                   f"does not hold: max |lambda_i| / (mu_i N_i) = {ratio} along its own run (from t = "
+                   f"{ns['first_violation_t']:.3g} s), sticking would need mu >= {need}")
+        doc.para(f"Appendix C drives the robot with constant torques tau1 = tau2 = 0.05 N m from phi1 = -phi2 = pi/4 "
+                 f"at rest and assumes no slip; at the paper's friction that assumption {verdict}. With slip both "
+                 "engines (the torque-input hybrid model, analytic.torque_hybrid, and MuJoCo with motors instead of "
+                 "servos) reach the singular configuration phi1 = phi2 at the time in the first row; with every "
+                 f"wheel sticking (mu = {st['mu_no_slip']:g}) at the second row's, the paper's t_s. Under torque "
+                 "input the singular configuration is crossed with bounded velocities and forces in both engines "
+                 "(docs/design.md, 'Torque input').")
+    for label, r in st["runs"].items():
+        doc.image(Path(r["figure"]), f"Torque input, {label}: Fig. 13's panels, hybrid model solid, MuJoCo dashed")

@@ -48,6 +48,9 @@ if TYPE_CHECKING:  # MuJoCo is imported only when a ladder runs (the CLI's parse
 DZ_OVER_L = (0.05, 0.1, 0.2, 0.4)
 #: Frequencies whose N_i(t) over one period the ladder records (the paper's 3.6 and the sweep's end).
 NORMAL_FORCE_OMEGAS = (3.6, 10.0)
+#: Periods a MuJoCo ladder point may take to settle: the ideal model needs at most ~20 on these grids; a
+#: rung still changing by more than the tolerance after this many is reported as not converged.
+LADDER_MAX_PERIODS = 60
 #: The frequencies a ladder reports (snake_mj.studies.frequencies keys).
 LADDER_FREQUENCIES = ("slip_onset", "reversal", "max_delta_d")
 GRIDS = ("tiny", "default", "full")
@@ -80,8 +83,8 @@ class LadderGait:
 #: The default grids bracket the shifted circle's features of the ideal model (slip onset near 3.5,
 #: Delta d largest near 3.6, the reversal near 6.6 rad/s) and the ellipse's range of Fig. 11.
 LADDER_GAITS = (
-    LadderGait("shifted-circle", (2.0, 3.0, 3.5, 4.0, 5.0, 6.0, 7.0, 8.0, 10.0), tuple(frange(2.0, 10.0, 0.25)),
-               (3.6, 10.0)),
+    LadderGait("shifted-circle", (2.0, 3.0, 3.5, 4.0, 5.5, 7.0, 10.0), tuple(frange(2.0, 10.0, 0.25)),
+               (3.0, 4.0)),
     LadderGait("ellipse", (3.4, 4.2, 4.8), tuple(frange(3.0, 5.2, 0.2)), (4.8,)),
 )
 
@@ -142,7 +145,7 @@ def grid_frequencies(points: Sequence[dict]) -> dict[str, float | None]:
 
 
 def _point(engine: str, robot: Robot, gait: str, omega: float, rung: Rung | None) -> PeriodicPoint:
-    opts = (("prototype", rung.prototype),) if engine == "mujoco" and rung is not None else ()
+    opts = (("prototype", rung.prototype), ("max_periods", LADDER_MAX_PERIODS)) if engine == "mujoco" else ()
     return PeriodicPoint(engine, robot, preset_gait(gait, omega), options=opts)
 
 
@@ -196,7 +199,7 @@ def _normal_force_traces(rung: Rung, robot: Robot, omega: float, cache: Path) ->
     weight = robot.masses * robot.g
     rec: dict = {"rung": rung.name, "omega": omega}
     try:
-        res = periodic(robot, gait, options=SimOptions(prototype=rung.prototype))
+        res = periodic(robot, gait, max_periods=LADDER_MAX_PERIODS, options=SimOptions(prototype=rung.prototype))
         tr = res.trajectory
         if tr.normal is None:
             raise RuntimeError("the MuJoCo run recorded no normal forces")
@@ -225,13 +228,15 @@ def run_ladder(out: Path, *, robot: RobotParams | None = None, prototype: Protot
                scheduler: str | None = None, traces: bool = True) -> dict:
     """Every rung over every ladder gait (MuJoCo), the hybrid model alongside; writes OUT/ladder.json.
 
-    grid: "tiny" / "default" (frequencies read off the grid, +- half a step) / "full" (dense, with every
-    frequency refined on the engine to 0.02 rad/s). Resumable: rerun with the same arguments and every
+    grid: "tiny" (a test of the pipeline: one raised height, N_i(t) at one frequency) / "default"
+    (frequencies read off the grid, +- half a step) / "full" (dense, with every frequency refined on the
+    engine to 0.02 rad/s). Resumable: rerun with the same arguments and every
     finished point is reused (a rerun with other settings is refused by the sweep files' identity).
     """
     robot = robot or RobotParams()
     out = check_output_dir(out)
-    rungs = ladder_rungs(prototype, l=robot.length_scale)
+    tiny = grid == "tiny"  # a test of the pipeline: one raised height, one trace frequency
+    rungs = ladder_rungs(prototype, dz_over_l=(0.2,) if tiny else DZ_OVER_L, l=robot.length_scale)
     plans = [g for g in LADDER_GAITS if gaits is None or g.gait in gaits]
     if not plans:
         raise ValueError(f"no ladder gait among {list(gaits or [])}; choose from "
@@ -262,6 +267,7 @@ def run_ladder(out: Path, *, robot: RobotParams | None = None, prototype: Protot
                 per["hybrid"][rung.name] = _sweep(fn, xs, out / g / f"hybrid_{rung.name}.csv",
                                                   f"hybrid {rung.name} {g}", jobs, progress, refine, scheduler)
         ideal = per["rungs"]["ideal"]
+        per["ideal_vs_hybrid"] = _shifts(ideal, per["hybrid"]["paper"])
         for entry in per["rungs"].values():
             entry["shift"] = _shifts(entry, ideal)
         for entry in per["hybrid"].values():
@@ -270,7 +276,8 @@ def run_ladder(out: Path, *, robot: RobotParams | None = None, prototype: Protot
     if traces:
         cache = out / "normal_forces.json"
         result["normal_forces"] = [_normal_force_traces(r, robot, w, cache) for r in rungs
-                                   if r.name == "ideal" or r.name.startswith("b") for w in NORMAL_FORCE_OMEGAS]
+                                   if r.name == "ideal" or r.name.startswith("b")
+                                   for w in (NORMAL_FORCE_OMEGAS[:1] if tiny else NORMAL_FORCE_OMEGAS)]
     result["failed_points"] = sum(len(e["failed"]) for per in result["gaits"].values()
                                   for group in (per["rungs"], per["hybrid"]) for e in group.values())
     result["identity"] = ident
