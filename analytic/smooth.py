@@ -121,7 +121,7 @@ class SmoothOptions:
     atol: float = 1e-12
     max_step: float = 1.0 / 64
     tol: float = 1e-7
-    max_periods: int = 60
+    max_periods: int = 100
     transient_periods: int = 2
     fd_step: float = 1e-5
     samples_per_period: int = 256
@@ -240,7 +240,7 @@ def smooth_rhs(geo, gp, lp, t, y, out, work):
 @njit
 def smooth_jacobian(geo, gp, lp, t, y, scale, out, work):
     """d ydot / d y (6 x 6) by forward differences, compiled (the stiff part is d Lambda / d v ~ mu N / v_s:
-    the steps on the velocities are 1e-3 v_s or less, so it is resolved). scale: per-component step."""
+    the steps on the velocities are 1e-3 of the law's velocity scale, so it is resolved). scale: the steps."""
     jac = np.zeros((6, 6))
     f0 = np.empty(6)
     smooth_evaluate(geo, gp, lp, t, y, out, work)
@@ -291,7 +291,11 @@ class SmoothDynamics:
         self.work = physics.make_work(self.geo)
         self.out = np.zeros((6, max(robot.n_links, 3)))
         lw = robot.length_scale * gait.omega
-        dv = min(1e-7 * lw, 1e-3 * options.slip_velocity)
+        # The smallest velocity scale of the law: v_s, or for the slip-angle law mu_i N_i v_s / C (a wheel rolling
+        # at the floor speed v_s); the Jacobian's steps on the velocities are a thousandth of it.
+        v_law = options.slip_velocity * (1.0 if options.law == "coulomb" else
+                                         min(1.0, float(np.min(robot.friction_bounds)) / options.cornering_stiffness))
+        dv = min(1e-7 * lw, 1e-3 * v_law)
         self.fd_scale = np.array([1e-7 * robot.length_scale] * 2 + [1e-7, dv, dv, dv / robot.length_scale])
         self.nfev = 0
 
@@ -401,27 +405,47 @@ def smooth_periodic(robot: Robot, gait, options: SmoothOptions | None = None, **
         fx, sol = P(xi)
         residual = float(np.max(np.abs(fx - xi)))
     if residual >= opts.tol and opts.method == "newton" and periods + 4 <= opts.max_periods:
-        # Newton with dP by forward differences once, then Broyden's rank-one updates (one period an iteration).
+        # Newton on P(xi) - xi with dP by forward differences, updated by Broyden's rank-one formula (one period
+        # an iteration), steps capped at 50 x the residual. A step that does not lower the residual: dP is
+        # differenced afresh; if a fresh dP fails too (P far from linear: a wheel's stick/slip pattern still
+        # changing), plain iterations of P (which contracts near a stable orbit) until the residual has fallen
+        # tenfold, then Newton again.
         method = "smooth-newton"
-        jac = np.empty((3, 3))
-        for c_ in range(3):
-            e = xi.copy()
-            e[c_] += opts.fd_step
-            jac[:, c_] = (P(e)[0] - fx) / opts.fd_step
+
+        def differenced(xi: np.ndarray, fx: np.ndarray) -> np.ndarray:
+            jac = np.empty((3, 3))
+            for c_ in range(3):
+                e = xi.copy()
+                e[c_] += opts.fd_step
+                jac[:, c_] = (P(e)[0] - fx) / opts.fd_step
+            return jac
+
+        jac, fresh, plain_until = differenced(xi, fx), True, math.inf
         while residual >= opts.tol and periods < opts.max_periods:
-            try:
-                cand = xi + np.linalg.solve(jac - np.eye(3), xi - fx)
-            except np.linalg.LinAlgError:
-                cand = fx
+            cand = fx
+            if residual < plain_until:
+                try:
+                    step = np.linalg.solve(jac - np.eye(3), xi - fx)
+                except np.linalg.LinAlgError:
+                    step = fx - xi
+                size = float(np.max(np.abs(step)))
+                if size > 50.0 * residual:
+                    step *= 50.0 * residual / size
+                cand = xi + step
             fc, sc = P(cand)
-            if np.max(np.abs(fc - cand)) >= residual and periods < opts.max_periods:
-                cand = fx  # no progress: one plain iteration of P instead (it contracts near a stable orbit)
-                fc, sc = P(cand)
+            rc = float(np.max(np.abs(fc - cand)))
+            if rc >= residual and cand is not fx:
+                if not fresh and periods + 3 < opts.max_periods:
+                    jac, fresh = differenced(xi, fx), True
+                    continue
+                plain_until = residual / 10.0
+                continue
             dx = cand - xi
             if np.dot(dx, dx) > 0:
                 jac += np.outer(fc - fx - jac @ dx, dx) / np.dot(dx, dx)
-            xi, fx, sol = cand, fc, sc
-            residual = float(np.max(np.abs(fx - xi)))
+            if rc < plain_until:
+                plain_until = math.inf
+            xi, fx, sol, residual, fresh = cand, fc, sc, rc, False
     converged = residual < opts.tol
     traj = _trajectory(dyn, sol, 0.0, T)
     metrics = cycle_metrics(traj, 0.0, robot.length_scale)
