@@ -10,17 +10,24 @@ from __future__ import annotations
 
 import json
 from dataclasses import replace
+from types import SimpleNamespace
 
 import mujoco
 import numpy as np
 import pytest
 
 from analytic import RobotParams, preset_gait
+from analytic.poincare import periodic_fixed_point
 from analytic.robot import ChainParams, LinkParams
 from snake_mj.cli.main import main
 from snake_mj.mujoco_engine.model import build_model
-from snake_mj.mujoco_engine.prototype import ModelLayout, PrototypeOptions, build_prototype_model
-from snake_mj.mujoco_engine.sim import Runner, SimOptions, periodic, simulate
+from snake_mj.mujoco_engine.prototype import (
+    FREE_CHAIN_IMPEDANCE,
+    ModelLayout,
+    PrototypeOptions,
+    build_prototype_model,
+)
+from snake_mj.mujoco_engine.sim import Runner, SimOptions, normal_force_summary, periodic, simulate
 from snake_mj.studies.engines import PeriodicPoint, run_periodic
 from tests.conftest import cached_periodic
 
@@ -230,3 +237,57 @@ def test_chains_of_n_links():
     t = simulate(chain, wave_gait(3, 0.5, 1.0, 3.0), 1.0, prototype=PrototypeOptions.prototype())
     assert t.normal.shape == (len(t.t), 4)
     assert t.normal.sum(axis=1) == pytest.approx(chain.masses.sum() * chain.g, rel=0.05)
+
+
+def test_free_chain_at_omega_10_follows_the_coupled_hybrid_model():
+    """Rung (a) with the prototype's 0.02 m wheels (H = 0.02 m), shifted circle at omega = 10: the free chain's
+    normal forces follow the rigid-body load transfer of the coupled hybrid model (robot.load, docs/design.md),
+    with no wheel leaving the floor and no one-step spikes (the split solve's artefact that FREE_CHAIN_IMPEDANCE
+    removes: before, N_i / (m_i g) spiked to 0.46 .. 1.76 and periodic did not converge in 200 periods). Delta d
+    agrees with the coupled model at least as well as the two engines agree on the ideal model at this gait."""
+    robot, gait = RobotParams(), preset_gait("shifted-circle", 10.0)
+    p = replace(RUNG_A, wheel_radius=0.02)
+    a = periodic(robot, gait, prototype=p, max_periods=60)
+    assert a.converged
+    assert a.trajectory.info["wheel_hops"] == {}
+    s = normal_force_summary(a.trajectory, robot)
+    assert s.spikes == [0, 0, 0]
+    np.testing.assert_allclose(s.filtered, s.raw, atol=0.01)
+    hybrid = periodic_fixed_point(replace(robot, load=p.load_geometry()), gait)
+    swing_mj = max(abs(x - 1.0) for pair in s.raw for x in pair)
+    swing_hy = max(abs(x - 1.0) for pair in hybrid.info["normal_force_ratio"] for x in pair)
+    assert 0.5 * swing_hy < swing_mj < 2.0 * swing_hy
+    ideal_gap = abs(periodic(robot, gait).metrics.delta_d_over_l
+                    - cached_periodic("shifted-circle", 10.0).metrics.delta_d_over_l)
+    assert abs(a.metrics.delta_d_over_l - hybrid.metrics.delta_d_over_l) <= ideal_gap
+
+
+def test_free_chain_contacts_only_in_the_free_chain():
+    """The split-solve impedance (FREE_CHAIN_IMPEDANCE) and its solreffriction scaling reach a free chain's wheel
+    contacts only; the ideal model keeps the XML's contacts; the product dmax x solreffriction timeconst (the
+    noslip pass's deadbeat damping b = 2 / (dmax tc)) is the XML's in both."""
+    robot = RobotParams()
+    ideal, free = build_model(robot), build_prototype_model(robot, replace(RUNG_A, wheel_radius=0.02))
+    np.testing.assert_array_equal(free.pair_solimp[:, :2], FREE_CHAIN_IMPEDANCE)
+    assert not np.any(ideal.pair_solimp[:, :2] == FREE_CHAIN_IMPEDANCE)
+    b_ideal = ideal.pair_solimp[0, 1] * ideal.pair_solreffriction[0, 0]
+    np.testing.assert_allclose(free.pair_solimp[:, 1] * free.pair_solreffriction[:, 0], b_ideal, rtol=1e-12)
+
+
+def test_normal_force_summary_ignores_isolated_spikes():
+    """normal_force_summary: a one-step spike is counted and left out of the filtered range, a lasting step of the
+    load (a real load transfer) is kept; hops are summed per link from the wheel names."""
+    robot = RobotParams()
+    t = np.arange(101) * 2e-4
+    normal = np.tile(robot.masses * robot.g, (101, 1))
+    normal[40:, 1] *= 1.03            # a load transfer that lasts
+    normal[20, 0] *= 1.7              # one-step spikes
+    normal[70, 2] *= 0.5
+    traj = SimpleNamespace(t=t, normal=normal, n_links=3, info={"contact_timeconst": 2e-3,
+                                                                "wheel_hops": {"wheel2l": 1, "wheel2r": 2}})
+    s = normal_force_summary(traj, robot)
+    assert s.window_steps == 10 and s.spikes == [1, 0, 1] and s.hops == [0, 0, 3]
+    assert s.raw[0][1] == pytest.approx(1.7) and s.raw[2][0] == pytest.approx(0.5)
+    np.testing.assert_allclose(s.filtered, [[1, 1], [1, 1.03], [1, 1]], atol=1e-12)
+    with pytest.raises(ValueError, match="threshold"):
+        normal_force_summary(traj, robot, threshold=0.0)

@@ -169,8 +169,36 @@ def build_prototype_model(robot: Robot, prototype: PrototypeOptions | None = Non
     model = spec.compile()
     if prototype.free_chain:
         _equal_tyres(spec, model)
+        _split_solve_impedance(spec, model)
         model = spec.compile()
     return model
+
+
+#: solimp dmin = dmax of a free chain's wheel contacts (MuJoCo's default, kept by the XML: 0.9 .. 0.95).
+FREE_CHAIN_IMPEDANCE = 0.5
+
+
+def _split_solve_impedance(spec: mujoco.MjSpec, model: mujoco.MjModel) -> None:
+    """A free chain's wheel contacts at constant impedance d = FREE_CHAIN_IMPEDANCE, in place.
+
+    The main solve is in effect frictionless (impratio 1e-6) and the noslip pass adds the friction with
+    the normal forces held, so the roll/pitch moment of the friction about the raised centres of mass
+    (H = r + Delta z) never reaches that step's normal forces. They catch up through the penetrations
+    only: a soft row gives f = d (m a_ref - ...) (a_ref = -b v - k r), so a load transfer dN that the
+    solve does not see needs a penetration difference dr ~ (dN / N) d / (1 - d) r_0 across the track
+    (r_0: the rest penetration). At d = 0.95 that is 19 x dN / N: on the shifted circle at omega = 10
+    (rung a, H = 0.02 m) the lighter wheels sat at 0.01 um of their 3-5 um, left the floor for a step
+    now and then ("wheel_hops") and the others took their load (N_i / (m_i g) 0.46 .. 1.76 in one-step
+    spikes; models/README.md, scripts/study_free_chain_contacts.py). At d = 0.5 the factor is 1: hops
+    need dN ~ N. solreffriction's time constant is scaled by d_xml / d so b = 2 / (dmax tc) of the
+    friction rows, and with it the noslip pass's deadbeat target, stays the XML's.
+    """
+    d = FREE_CHAIN_IMPEDANCE
+    for k in range(model.npair):
+        pair = spec.pair(model.pair(k).name)
+        dmax = float(pair.solimp[1])
+        pair.solimp = [d, d, *list(pair.solimp)[2:]]
+        pair.solreffriction = [pair.solreffriction[0] * dmax / d, pair.solreffriction[1]]
 
 
 def _equal_tyres(spec: mujoco.MjSpec, model: mujoco.MjModel) -> None:
@@ -373,4 +401,4 @@ def yaw_and_rate(quat: np.ndarray, omega_local: np.ndarray) -> tuple[np.ndarray,
 
 
 __all__ = ["PrototypeOptions", "ModelLayout", "build_prototype_model", "pair_wheel_names", "yaw_and_rate",
-           "xml_wheel_radius", "SERVO_DAMPING_RATIO", "ROOT_JOINT"]
+           "xml_wheel_radius", "SERVO_DAMPING_RATIO", "ROOT_JOINT", "FREE_CHAIN_IMPEDANCE"]

@@ -356,6 +356,7 @@ class Runner:
             info={"dt": self.dt, "steps_per_period": self.n, "slip_eps": eps,
                   "slip_rule": "|F_t,i| >= (1 - slip_eps) mu_i N_i",
                   "prototype": self.options.prototype.identity(),
+                  "contact_timeconst": float(self.model.pair_solref[:, 0].min()),
                   "wheel_hops": {self.ix.wheels[w]: int(c) for w, c in enumerate((raw.found < 1).sum(axis=0)) if c}},
             normal=normal.copy(),
         )
@@ -443,6 +444,67 @@ def periodic(robot: Robot, gait: AnyGait, *, tol: float = 1e-6, max_periods: int
               "normal_force_ratio": normal_force_ratio(traj, robot),
               "prototype": runner.options.prototype.identity()},
     )
+
+
+#: A sample whose N_i / (m_i g) is this far from its running median is a spike (:func:`normal_force_summary`).
+SPIKE_THRESHOLD = 0.05
+
+
+@dataclass(frozen=True)
+class NormalForceSummary:
+    """N_i(t) / (m_i g) over a trajectory, per link (axle), read robustly (:func:`normal_force_summary`).
+
+    raw: [min, max] of the recorded samples (analytic.metrics.normal_force_ratio).
+    filtered: [min, max] of the centred running median over ``window_steps`` samples (the contacts' time
+        constant): the rigid-body load transfer, without the one-step spikes of the compliant contact.
+    spikes: samples farther than ``threshold`` from that median.
+    hops: steps with a wheel of the link out of contact (Trajectory.info["wheel_hops"]).
+    """
+
+    raw: list[list[float]]
+    filtered: list[list[float]]
+    spikes: list[int]
+    hops: list[int]
+    window_steps: int
+    threshold: float
+
+    def as_dict(self) -> dict:
+        return {"raw": self.raw, "filtered": self.filtered, "spikes": self.spikes, "hops": self.hops,
+                "window_steps": self.window_steps, "threshold": self.threshold}
+
+
+def normal_force_summary(traj: Trajectory, robot: Robot, window: float | None = None,
+                         threshold: float = SPIKE_THRESHOLD) -> NormalForceSummary:
+    """The range of N_i(t) / (m_i g) over a trajectory, robust to isolated one-step spikes.
+
+    A rigid chain's normal forces follow its centre-of-mass accelerations, smooth on the scale of the
+    contacts' time constant between stick-slip events; a compliant contact can add spikes a step long
+    where a wheel leaves or regains the floor. The range is read off the centred running median over
+    ``window`` seconds (default: the contacts' solref time constant, Trajectory.info["contact_timeconst"],
+    else 2 ms; edges padded with the end values), which ignores a spike shorter than half the window and
+    keeps any step of the load; the spikes and hops are counted apart. [1, 1], no spikes, where the
+    engine keeps N_i = m_i g (``traj.normal`` is None).
+    """
+    threshold = require_positive("threshold", threshold)
+    n = traj.n_links
+    if traj.normal is None:
+        return NormalForceSummary([[1.0, 1.0]] * n, [[1.0, 1.0]] * n, [0] * n, [0] * n, 1, threshold)
+    window = traj.info.get("contact_timeconst", 2e-3) if window is None else require_positive("window", window)
+    dt = float(np.median(np.diff(traj.t))) if len(traj.t) > 1 else window
+    w = max(1, int(round(window / dt)))
+    r = traj.normal / (robot.masses * robot.g)[None, :]
+    med = np.empty_like(r)
+    for i in range(n):  # column by column: (S, w) windows of one link at a time
+        col = np.pad(r[:, i], (w // 2, w - 1 - w // 2), mode="edge")
+        med[:, i] = np.median(np.lib.stride_tricks.sliding_window_view(col, w), axis=1)
+    hops = [0] * n
+    for name, count in traj.info.get("wheel_hops", {}).items():  # wheel{i}, wheel{i}l, wheel{i}r
+        hops[int(name[len("wheel"):].rstrip("lr"))] += int(count)
+    return NormalForceSummary(
+        raw=[[float(lo), float(hi)] for lo, hi in zip(r.min(axis=0), r.max(axis=0))],
+        filtered=[[float(lo), float(hi)] for lo, hi in zip(med.min(axis=0), med.max(axis=0))],
+        spikes=[int(x) for x in (np.abs(r - med) > threshold).sum(axis=0)], hops=hops, window_steps=w,
+        threshold=threshold)
 
 
 def metric_change(a: CycleMetrics, b: CycleMetrics) -> float:
