@@ -121,8 +121,12 @@ class PrototypeOptions:
                 or self.wheel_mass is not None or self.wheel_spin_inertia is not None)
 
     def identity(self) -> dict:
-        """Plain JSON: what a result depends on (sweep caches)."""
-        return asdict(self)
+        """Plain JSON: what a result depends on (sweep caches), with the build's own settings that are not
+        options (a free chain's contact impedance), so caches of an earlier build are not reused."""
+        out = asdict(self)
+        if self.free_chain:
+            out["contact_impedance"] = FREE_CHAIN_IMPEDANCE
+        return out
 
     def radius(self, path: str | Path = MODEL_PATH) -> float:
         """The wheel radius [m]: the given one, else the XML's."""

@@ -45,7 +45,7 @@ _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
 #: One period is stepped and recorded in one rollout; ~200 B per recorded step.
 MAX_STEPS_PER_PERIOD = 2_000_000
 #: A free chain's wheel out of contact is lifted off (tip-over) once its lowest point is this far above the
-#: floor [m], 30 x the contacts' rest penetration (~3e-6 m); closer, it is a hop of the compliant contact
+#: floor [m], about 10 x the free chain's rest penetration (~1.1e-5 m); closer, it is a hop of the compliant contact
 #: (counted in Trajectory.info["wheel_hops"]), e.g. for one step after a stick-slip switch.
 LIFTOFF_CLEARANCE = 1e-4
 #: Fewest steps of dt_max one gait period must span: below that the step does not resolve the gait
