@@ -58,17 +58,28 @@ def smooth_paragraph(study) -> str:
               f"{c['vs_at_1pct']:.1e} m/s" + (" (extrapolated)" if c["vs_at_1pct_extrapolated"] else ""))
         parts.append(f"{_label(c)}: hybrid Delta d / l = {c['hybrid_delta_d_over_l']:.4f}, smooth "
                      f"{last['delta_d_over_l']:.4f} at v_s = {last['slip_velocity']:.0e} m/s "
-                     f"(error {100 * last['rel_error']:+.3f} %, slip % off by at most {last['slip_error']:.2f} "
+                     f"(error {100 * last['rel_error']:+.2g} %, slip % off by at most {last['slip_error']:.2f} "
                      f"points); error ~ v_s^{c['rate']:.2f}, slip % error ~ v_s^{c['slip_rate']:.2f}; 1 % "
                      f"disagreement at v_s = {at}")
-    bad = [n for n in st.get("notes", [])]
+    bad = list(st.get("notes", []))
+
+    def falls(c: dict, key: str) -> bool:
+        pts = sorted(c["points"], key=lambda p: p["slip_velocity"])
+        return abs(pts[0][key]) < abs(pts[-1][key])
+
+    fall_d = [_label(c) for c in cases if falls(c, "rel_error")]
+    fall_s = [_label(c) for c in cases if falls(c, "slip_error")]
     text = (f"**Smooth friction.** The smooth-friction engine (`--engine smooth`: lambda_i = -mu_i N_i v_i / "
             f"sqrt(v_i^2 + v_s^2), no stick-slip modes, a stiff integrator) was run at v_s = {largest:.0e} .. "
             f"{smallest:.0e} m/s and held against the hybrid model's periodic orbit. " + "; ".join(parts) + ". ")
-    text += ("Delta d converges to the hybrid model's value in every case, so the two models agree where the "
-             "hybrid one is well posed; slip % converges more slowly, because the smooth law has no sharp "
-             "stick/slip boundary and a wheel counts as slipping only above a threshold that itself shrinks "
-             "with v_s (analytic/smooth.py). ")
+    n = len(cases)
+    text += (f"The Delta d error falls with v_s in {len(fall_d)} of {n} cases"
+             + ("" if len(fall_d) == n else f" (only {', '.join(fall_d) or 'none'})")
+             + f", the slip % error in {len(fall_s)} of {n}. ")
+    if all(c["slip_rate"] is not None and c["rate"] is not None and c["slip_rate"] < c["rate"] for c in cases):
+        text += ("Slip % converges more slowly than Delta d: the smooth law has no sharp stick/slip boundary, and "
+                 "a wheel counts as slipping only above a threshold that itself shrinks with v_s "
+                 "(analytic/smooth.py). ")
     if bad:
         text += "Not converged: " + "; ".join(bad) + ". "
     text += f"({st['wall_s']:.0f} s.)"
