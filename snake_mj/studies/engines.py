@@ -66,7 +66,7 @@ class PeriodicPoint:
             gait["omega"] = None
         ident = {"engine": self.engine, "robot": robot_identity(self.robot), "param": self.param, "gait": gait,
                  "method": self.method if self.engine in ("analytic", "smooth") else None,
-                 "options": [[k, asdict(v) if is_dataclass(v) else v] for k, v in self.options]}
+                 "options": [[k, _option_identity(v)] for k, v in self.options]}
         ident.update(engine_identity(self.engine))
         if self.param == "beta":  # amplitude presets: the betas are the sweep, not the identity
             ident["gait"].update(beta1=None, beta2=None)
@@ -93,6 +93,14 @@ class PeriodicPoint:
         out = periodic_json(self.engine, self.robot, gait, self.method, self.options)
         out[self.param] = value
         return out
+
+
+def _option_identity(v):
+    """An engine option as plain JSON: its own identity() where it has one (e.g. PrototypeOptions), a
+    dataclass's fields, or the value."""
+    if hasattr(v, "identity"):
+        return v.identity()
+    return asdict(v) if is_dataclass(v) else v
 
 
 def periodic_json(engine: str, robot: Robot, gait: AnyGait, method: str = "fixed-point", options: tuple = ()) -> dict:
