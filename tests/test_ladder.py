@@ -78,3 +78,82 @@ def test_prediction_table_has_a_row_per_rung_and_is_json_safe():
     assert all(len(r) == len(header) for r in rows)
     json.dumps(rows, allow_nan=False)
     assert not any(isinstance(c, float) and math.isnan(c) for r in rows for c in r)
+
+
+# -- one rung of each kind against what it must reduce to (MuJoCo; CI runs the slow tests) -----------------
+
+def _rung_a(**kw):
+    from snake_mj.mujoco_engine.prototype import PrototypeOptions
+
+    return PrototypeOptions(free_chain=True, track=0.08, wheel_radius=0.02, **kw)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("gait, omega", [("shifted-circle", 10.0), ("ellipse", 4.8)])
+def test_rung_b_follows_the_coupled_hybrid_model(gait, omega):
+    """Rung b at its largest height (centre of mass 0.4 l above the axle): MuJoCo's free chain and the hybrid model
+    with normal forces coupled to the accelerations (robot.load, the zero-moment-point balance on equal springs)
+    agree on each link's range of N_i / (m_i g) to 0.01 and on Delta d to 0.3 % (the engines' agreement on the
+    ideal model). Fails if either engine's load transfer is wrong in size or sign."""
+    from dataclasses import replace
+
+    from analytic.gaits import preset_gait
+    from analytic.poincare import periodic_fixed_point
+    from analytic.robot import RobotParams
+    from snake_mj.mujoco_engine.sim import periodic
+
+    robot, g = RobotParams(), preset_gait(gait, omega)
+    p = _rung_a(com_height=0.04)
+    m = periodic(robot, g, prototype=p, max_periods=60)
+    h = periodic_fixed_point(replace(robot, load=p.load_geometry()), g)
+    assert m.converged and h.converged
+    for mp, hp in zip(m.info["normal_force_ratio"], h.info["normal_force_ratio"]):
+        assert mp == pytest.approx(hp, abs=0.01)
+    swing = max(abs(x - 1) for pair in h.info["normal_force_ratio"] for x in pair)
+    assert swing > 0.03  # the coupling is really exercised
+    assert m.metrics.delta_d_over_l == pytest.approx(h.metrics.delta_d_over_l, rel=3e-3)
+
+
+@pytest.mark.slow
+def test_rung_c_and_d_reduce_to_rung_a():
+    """Rungs c (wheel mass and spin inertia) and d (a servo of finite bandwidth w) are continuous relaxations of
+    rung a (shifted circle, omega = 3.6): nearly massless wheels give rung a's Delta d to 1e-4; a servo's tracking
+    lag is ~ 1/w, so Delta d's departure from rung a falls about threefold from w = 1000 to 3000 rad/s and is
+    below 0.3 % at 3000. Fails if a relaxation changes the model beyond its own parameter."""
+    from analytic.gaits import preset_gait
+    from analytic.robot import RobotParams
+    from snake_mj.mujoco_engine.sim import periodic
+
+    robot, g = RobotParams(), preset_gait("shifted-circle", 3.6)
+
+    def dd(**kw) -> float:
+        res = periodic(robot, g, prototype=_rung_a(**kw))
+        assert res.converged
+        return res.metrics.delta_d_over_l
+
+    a = dd()
+    assert dd(wheel_mass=1e-6) == pytest.approx(a, rel=1e-4)
+    dev = {w: dd(servo_bandwidth=w) - a for w in (1000.0, 3000.0)}
+    assert 2.0 < dev[1000.0] / dev[3000.0] < 5.0
+    assert abs(dev[3000.0]) < 3e-3 * a
+
+
+@pytest.mark.slow
+def test_snake_ladder_command_writes_and_resumes(tmp_path):
+    """`snake ladder --gait ellipse --grid tiny`: every rung in ladder.json with its point (failures listed, never
+    dropped), the figures; a rerun recomputes nothing (every sweep file unchanged)."""
+    from snake_mj.cli.main import main
+
+    out = tmp_path / "lad"
+    argv = ["ladder", "--gait", "ellipse", "--grid", "tiny", "--out", str(out), "--jobs", "1", "--no-traces"]
+    code = main(argv)
+    lad = json.loads((out / "ladder.json").read_text())
+    rungs = lad["gaits"]["ellipse"]["rungs"]
+    assert set(rungs) == {"ideal", "a", "b0.2", "c", "d", "e"}
+    assert code == (3 if lad["failed_points"] else 0)
+    for e in rungs.values():
+        assert len(e["points"]) == 1 and (e["points"][0]["converged"] or e["failed"])
+    assert (out / "figures" / "ladder_ellipse.png").is_file()
+    stamps = {p: p.stat().st_mtime_ns for p in out.rglob("*.csv")}
+    assert main(argv) == code
+    assert {p: p.stat().st_mtime_ns for p in out.rglob("*.csv")} == stamps

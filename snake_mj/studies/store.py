@@ -28,6 +28,8 @@ from pathlib import Path
 
 #: Fields of a sweep row that are not numbers (everything else must parse as a float).
 TEXT_FIELDS = ("converged", "method", "stable", "floquet", "error")
+#: Optional columns holding a JSON list of [min, max] pairs (snake_mj.studies.sweep's extra columns).
+PAIR_FIELDS = ("normal_force_ratio",)
 
 
 class ResultsFileError(ValueError):
@@ -326,6 +328,15 @@ def _float(v: str) -> float | None:
         return None
 
 
+def _pairs(text: str) -> bool:
+    try:
+        v = json.loads(text)
+    except ValueError:
+        return False
+    return isinstance(v, list) and all(isinstance(p, list) and len(p) == 2 and all(
+        isinstance(x, (int, float)) and math.isfinite(x) for x in p) for p in v)
+
+
 def check_row(row: dict, key) -> str:
     """Why ``row`` (one CSV record as a dict of strings) is not a valid sweep result, or "" if it is."""
     keys = key_columns(key)
@@ -340,6 +351,10 @@ def check_row(row: dict, key) -> str:
         return "converged and error disagree" if row["error"] else "not converged but no error recorded"
     for k, v in row.items():
         if k in TEXT_FIELDS or k in keys or (v == "" and conv == "False"):
+            continue
+        if k in PAIR_FIELDS:
+            if v and not _pairs(v):
+                return f"{k} is not a JSON list of [min, max] pairs"
             continue
         if _float(v) is None:
             return f"{k} {v!r} is not a number"
