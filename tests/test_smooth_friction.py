@@ -218,3 +218,21 @@ def test_cli_periodic_smooth_json(capsys):
     out = json.loads(capsys.readouterr().out)
     assert out["engine"] == "smooth" and out["converged"] and out["method"].startswith("smooth-")
     assert len(out["slip_percent"]) == 3
+
+
+def test_convergence_study_figure_and_paragraph(tmp_path):
+    """The study's function, its figure and its paragraph on a two-point grid: the Delta d error falls from
+    v_s = 1e-3 to 1e-4 m/s (shifted circle, 3.6 rad/s), the JSON form holds the numbers the paragraph quotes."""
+    import json
+
+    from snake_mj.report.smooth_section import convergence_figure, smooth_paragraph
+    from snake_mj.studies.smooth_convergence import smooth_convergence
+
+    st = smooth_convergence(slip_velocities=(1e-3, 1e-4), cases=(("shifted-circle", 3.6),))
+    c = st.cases[0]
+    assert abs(c.points[1].rel_error) < abs(c.points[0].rel_error) and c.rate > 0
+    d = json.loads(json.dumps(st.as_dict(), allow_nan=False))
+    assert convergence_figure(d, tmp_path / "f.png").stat().st_size > 1000
+    text = smooth_paragraph(st)
+    assert f"{c.hybrid_delta_d_over_l:.4f}" in text and f"{c.points[1].delta_d_over_l:.4f}" in text
+    assert "falls with v_s in 1 of 1" in text

@@ -115,11 +115,11 @@ def crossing_velocity(xs, ys, target: float = TARGET) -> tuple[float | None, boo
 
 
 def convergence_case(robot: Robot, gait_name: str, omega: float, slip_velocities, law: str = "coulomb",
-                     **smooth_kw) -> CaseResult:
-    """The hybrid reference and the smooth engine at each v_s for one preset gait (``smooth_kw``:
-    further SmoothOptions fields, e.g. cornering_stiffness for law="slip-angle")."""
+                     ref=None, **smooth_kw) -> CaseResult:
+    """The hybrid reference (``ref``, or computed: analytic engine, fixed point) and the smooth engine at each
+    v_s for one preset gait (``smooth_kw``: further SmoothOptions fields, e.g. cornering_stiffness)."""
     gait = preset_gait(gait_name, omega)
-    ref = run_periodic("analytic", robot, gait)
+    ref = ref or run_periodic("analytic", robot, gait)
     if not ref.converged:
         raise RuntimeError(f"the hybrid reference did not converge ({gait_name}, omega = {omega}): "
                            f"{ref.info.get('reason')}")
@@ -174,6 +174,6 @@ def circle_limit(omega: float = 6.0, slip_velocities=(1e-3, 1e-4, 1e-5, 1e-6), r
     """The circle gait at ``omega``, where the rigid Coulomb model had a Painleve-type difficulty (docs/design.md,
     "The circle gait"): what the smooth engine gives as v_s -> 0, against the hybrid model's orbit."""
     robot = robot or RobotParams()
-    case = convergence_case(robot, "circle", omega, slip_velocities)
-    hyb = run_periodic("analytic", robot, preset_gait("circle", omega)).as_json()
-    return CircleLimit(omega=omega, hybrid=hyb, points=case.points, rate=case.rate)
+    ref = run_periodic("analytic", robot, preset_gait("circle", omega))
+    case = convergence_case(robot, "circle", omega, slip_velocities, ref=ref)
+    return CircleLimit(omega=omega, hybrid=ref.as_json(), points=case.points, rate=case.rate)
