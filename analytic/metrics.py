@@ -75,6 +75,14 @@ def friction_bound_samples(traj: Trajectory, robot: Robot) -> np.ndarray:
     return robot.mus[None, :] * traj.normal
 
 
+def friction_usage(traj: Trajectory, robot: Robot) -> list[float]:
+    """max over the trajectory of |lambda_i| / (mu_i N_i(t)) per wheel: 1 for a wheel that slips, the margin to
+    the Coulomb bound for one that sticks all along. Along a no-slip motion the constraint forces scale as
+    omega^2 (Appendix A), so a gait that sticks at omega_0 with usage u first slips near omega_0 / sqrt(max u)."""
+    usage = np.abs(traj.lam) / friction_bound_samples(traj, robot)
+    return [float(u) for u in usage.max(axis=0)]
+
+
 #: Largest relative breach of the friction law a hybrid-model orbit may show (round-off is ~1e-15).
 COULOMB_TOL = 1e-6
 

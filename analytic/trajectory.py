@@ -124,7 +124,7 @@ class PeriodicResult:
         out = {"engine": self.engine, "omega": self.omega}
         out.update(self.metrics.as_dict())
         out.update({"periods": self.periods, "converged": bool(self.converged), "wall_s": self.wall_s})
-        for k in ("method", "floquet", "stable", "normal_force_ratio"):
+        for k in ("method", "floquet", "stable", "normal_force_ratio", "friction_usage"):
             if k in self.info:
                 out[k] = self.info[k]
         return out

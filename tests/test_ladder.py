@@ -157,3 +157,28 @@ def test_snake_ladder_command_writes_and_resumes(tmp_path):
     stamps = {p: p.stat().st_mtime_ns for p in out.rglob("*.csv")}
     assert main(argv) == code
     assert {p: p.stat().st_mtime_ns for p in out.rglob("*.csv")} == stamps
+
+
+def test_slip_onset_from_the_omega_squared_law():
+    """Below the slip onset the constraint forces scale as omega^2 (Appendix A): from a grid point without slip at
+    omega_0 with friction usage u, the onset is omega_0 / sqrt(max u) when that lies in the bracket of the first
+    slip; outside the bracket (the law broken) the bracket's middle is kept."""
+    pts = _curve(peak=4.3, reversal=6.6, onset=3.7)
+    pts[1]["friction_usage"] = [(3.0 / 3.4) ** 2, 0.2, 0.2]  # a no-slip point at 3.0 whose forces reach mu N at 3.4
+    assert grid_frequencies(pts)["slip_onset"] == pytest.approx(3.4, abs=1e-12)
+    pts[1]["friction_usage"] = [0.1, 0.1, 0.1]  # would say 9.5: outside (3, 4]
+    assert grid_frequencies(pts)["slip_onset"] == 3.5
+
+
+def test_friction_usage_scales_as_omega_squared_without_slip():
+    """The hybrid model's friction usage max |lambda_i| / (mu_i N_i) of a gait that never slips grows exactly as
+    omega^2 (Appendix A: the no-slip motion's accelerations are omega^2 times a function of the phase)."""
+    from analytic.gaits import preset_gait
+    from analytic.robot import RobotParams
+    from snake_mj.studies.engines import run_periodic
+
+    u = {w: run_periodic("analytic", RobotParams(), preset_gait("shifted-circle", w)).info["friction_usage"]
+         for w in (1.0, 2.0)}
+    assert max(u[2.0]) < 1.0
+    for a, b in zip(u[1.0], u[2.0]):
+        assert b == pytest.approx(4.0 * a, rel=1e-6)

@@ -29,6 +29,15 @@ def run_periodic(engine: str, robot: Robot, gait: AnyGait, method: str = "fixed-
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    res = _run(engine, robot, gait, method, kw)
+    if "friction_usage" not in res.info:
+        from analytic.metrics import friction_usage
+
+        res.info["friction_usage"] = friction_usage(res.trajectory, robot)
+    return res
+
+
+def _run(engine: str, robot: Robot, gait: AnyGait, method: str, kw: dict) -> PeriodicResult:
     if engine == "analytic":
         if method == "transient":
             from analytic.periodic import periodic_solution

@@ -116,7 +116,10 @@ def ladder_rungs(prototype: PrototypeOptions | None = None, dz_over_l: Sequence[
 def grid_frequencies(points: Sequence[dict]) -> dict[str, float | None]:
     """Characteristic frequencies read off a grid alone (no refinement): the default ladder's estimate.
 
-    slip_onset: the middle of the first bracket where some wheel starts slipping; reversal: linear
+    slip_onset: from the last point without slip, omega_0 / sqrt(max_i u_i) with u_i its friction usage
+    max |lambda_i| / (mu_i N_i) (constraint forces of a no-slip motion scale as omega^2, Appendix A: exact
+    for the hybrid model, up to servo lag and compliance for MuJoCo), where that lands in the bracket of the
+    first slip; else the bracket's middle; reversal: linear
     interpolation of d_p = 0; max_delta_d: the vertex of the parabola through the grid maximum and its
     neighbours. Each is good to about half the local grid step; None where the grid shows none.
     """
@@ -126,9 +129,14 @@ def grid_frequencies(points: Sequence[dict]) -> dict[str, float | None]:
         return out
     w = [float(p["omega"]) for p in pts]
     slips = [max(p["slip_percent"]) > 1e-6 for p in pts]
-    for a, b, fa, fb in zip(w, w[1:], slips, slips[1:]):
+    for k, (a, b, fa, fb) in enumerate(zip(w, w[1:], slips, slips[1:])):
         if not fa and fb:
             out["slip_onset"] = 0.5 * (a + b)
+            usage = pts[k].get("friction_usage")
+            if usage:  # no slip at a: the forces grow as omega^2 (Appendix A) until the first reaches mu N
+                est = a / math.sqrt(max(usage))
+                if a < est <= b:
+                    out["slip_onset"] = est
             break
     dp = [float(p["d_p_over_l"]) for p in pts]
     for a, b, fa, fb in zip(w, w[1:], dp, dp[1:]):
@@ -152,8 +160,10 @@ def _point(engine: str, robot: Robot, gait: str, omega: float, rung: Rung | None
 def _sweep(fn: PeriodicPoint, grid: list[float], path: Path, label: str, jobs: int, progress: bool,
            refine: bool, scheduler: str | None) -> dict:
     rows = run_sweep(fn, grid, path, key="omega", jobs=jobs, label=label, progress=progress, scheduler=scheduler,
-                     columns=columns_for(fn.robot.n_links) + ("normal_force_ratio",))
+                     columns=columns_for(fn.robot.n_links) + ("normal_force_ratio", "friction_usage"))
     pts = [row_to_result(r, "omega") for r in rows]
+    for p, r in zip(pts, rows):
+        p["friction_usage"] = json.loads(r["friction_usage"]) if r.get("friction_usage") else None
     failures: dict[str, str] = {}
     if refine:
         ev = CachedEvaluate(fn, path.with_name(path.stem + "_refine.jsonl"))

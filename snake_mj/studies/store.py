@@ -28,8 +28,10 @@ from pathlib import Path
 
 #: Fields of a sweep row that are not numbers (everything else must parse as a float).
 TEXT_FIELDS = ("converged", "method", "stable", "floquet", "error")
-#: Optional columns holding a JSON list of [min, max] pairs (snake_mj.studies.sweep's extra columns).
+#: Optional columns holding JSON (snake_mj.studies.sweep's extra columns): a list of [min, max] pairs, a list
+#: of numbers.
 PAIR_FIELDS = ("normal_force_ratio",)
+LIST_FIELDS = ("friction_usage",)
 
 
 class ResultsFileError(ValueError):
@@ -328,13 +330,21 @@ def _float(v: str) -> float | None:
         return None
 
 
-def _pairs(text: str) -> bool:
+def _json_list(text: str, pairs: bool) -> bool:
+    """Whether ``text`` is a JSON list of finite numbers, or of [min, max] pairs of them."""
     try:
         v = json.loads(text)
     except ValueError:
         return False
-    return isinstance(v, list) and all(isinstance(p, list) and len(p) == 2 and all(
-        isinstance(x, (int, float)) and math.isfinite(x) for x in p) for p in v)
+
+    def num(x) -> bool:
+        return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+    if not isinstance(v, list):
+        return False
+    if pairs:
+        return all(isinstance(p, list) and len(p) == 2 and all(num(x) for x in p) for p in v)
+    return all(num(x) for x in v)
 
 
 def check_row(row: dict, key) -> str:
@@ -352,9 +362,9 @@ def check_row(row: dict, key) -> str:
     for k, v in row.items():
         if k in TEXT_FIELDS or k in keys or (v == "" and conv == "False"):
             continue
-        if k in PAIR_FIELDS:
-            if v and not _pairs(v):
-                return f"{k} is not a JSON list of [min, max] pairs"
+        if k in PAIR_FIELDS or k in LIST_FIELDS:
+            if v and not _json_list(v, pairs=k in PAIR_FIELDS):
+                return f"{k} is not a JSON list of " + ("[min, max] pairs" if k in PAIR_FIELDS else "numbers")
             continue
         if _float(v) is None:
             return f"{k} {v!r} is not a number"
