@@ -49,11 +49,12 @@ crossings, which are located on the dense output (brentq), so slip % is not limi
 
 Periodic steady state (``smooth_periodic``): the state at the section t = kT is the normalised body-frame
 velocity xi (analytic.periodic.body_frame_velocity; positions follow by SE(2) symmetry, and no mode is
-needed). ``method="newton"``: a short transient, then Newton on the Poincare map P(xi) - xi = 0 with dP by
-forward differences (its eigenvalues are the Floquet multipliers); ``"transient"``: period after period
-until xi repeats (analytic.periodic's criterion). Either way the result is an
-analytic.trajectory.PeriodicResult with engine "smooth" and analytic.metrics' metrics. Works for chains
-of N links (the body state has three velocities for any N).
+needed). ``method="newton"``: a short transient, then Newton on the Poincare map P(xi) - xi = 0 with dP
+by forward differences and Broyden's updates (its eigenvalues: the Floquet multipliers), safeguarded for
+maps far from linear (the circle gait); ``"transient"``: period after period until xi repeats
+(analytic.periodic's criterion). Either way the result is an analytic.trajectory.PeriodicResult with
+engine "smooth" and analytic.metrics' metrics. Works for chains of N links (the body state has three
+velocities for any N).
 
 Packed law parameters (``SmoothOptions.law_array``): lp = (law code, v_s, C).
 """
@@ -62,7 +63,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -83,8 +84,8 @@ SMOOTH_METHODS = ("newton", "transient")
 INTEGRATORS = ("Radau", "BDF")
 #: The slip threshold's exponent: slipping where |s_i| > eps^(-SLIP_EXPONENT) (module docstring).
 SLIP_EXPONENT = 0.2
-#: Default slip velocity [m/s]: ~1e-4 of the robot's velocity scale l omega (0.1 m x 3.6 rad/s); see the
-#: convergence study (snake_mj.studies.smooth_convergence) for the error it leaves.
+#: Default slip velocity [m/s], 3e-4 of l omega at 3.6 rad/s: Delta d within 0.7 % of the hybrid model's in the
+#: convergence study's three cases (snake_mj.studies.smooth_convergence; docs/design.md), at ~1 s a point.
 DEFAULT_SLIP_VELOCITY = 1e-4
 #: Default cornering stiffness [N/rad]: an assumption, not a measured value - about ten times the paper's
 #: wheel load m_i g = 1.67 N per radian, the order of a rubber tyre's cornering stiffness per unit load.
@@ -101,7 +102,8 @@ class SmoothOptions:
     law: "coulomb" (regularised Coulomb, v_s) or "slip-angle" (cornering stiffness C, saturated at mu N).
     slip_velocity: v_s [m/s], the Coulomb law's regularisation; the slip-angle law's floor on |v_long|.
     cornering_stiffness: C [N/rad] of the slip-angle law (unused by "coulomb").
-    method: "newton" (Newton on the Poincare map, Floquet multipliers) or "transient" (period after period).
+    method: "newton" (Newton, then Broyden, on the Poincare map; Floquet multipliers from the updated dP) or
+        "transient" (period after period).
     integrator: scipy's stiff solve_ivp method, "Radau" (default) or "BDF".
     rtol, atol: its tolerances (atol on m, rad, m/s, rad/s).
     max_step: largest step, a fraction of T (a short slip cannot hide inside one step).
@@ -148,13 +150,6 @@ class SmoothOptions:
         if self.law == "coulomb":
             return np.full(robot.n_links, self.slip_velocity / (robot.length_scale * omega))
         return robot.friction_bounds / self.cornering_stiffness
-
-    def identity(self) -> dict:
-        """What a result depends on (the law's parameters and the numerics)."""
-        d = asdict(self)
-        if self.law == "coulomb":
-            d.pop("cornering_stiffness")
-        return d
 
 
 # ---- The law and the body dynamics (compiled) ----
@@ -377,7 +372,7 @@ def smooth_periodic(robot: Robot, gait, options: SmoothOptions | None = None, **
 
     ``overrides``: SmoothOptions fields (e.g. slip_velocity=1e-5), applied on top of ``options``.
     Starts from the paper's initial condition (q_b = 0, the no-slip body velocity of Eq. 6). The metrics
-    are those of one period from the (approximate) fixed point, recorded once more. info: method, residual,
+    are those of the period from the final section state (its dense solution, kept). info: method, residual,
     tol, law, slip_velocity, cornering_stiffness (slip-angle), floquet + stable (newton), the trajectory's
     slip threshold, max_friction_power (<= 0: friction dissipates), dissipated_per_period [J], function
     evaluations.
