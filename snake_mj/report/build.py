@@ -19,10 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from analytic.robot import ChainParams, RobotParams
+from analytic.robot import ChainParams, RobotParams, robot_identity
 from snake_mj.report.document import Document
 from snake_mj.report.ladder_section import ladder_section, run_ladder_stage
 from snake_mj.report.plotting import WHEEL_COLORS, save, subplots
+from snake_mj.report.smooth_section import smooth_paragraph
 from snake_mj.report.studies_section import run_studies, studies_section
 from snake_mj.report.torque_section import torque_section, torque_study
 from snake_mj.studies.compare import CHAIN_PLANS, GRIDS, compare, compare_chain, row_to_result
@@ -295,7 +296,8 @@ def build_report(out: Path, *, full: bool = False, jobs: int = 2, videos: bool =
     studies = run_studies(out, robot, grid, jobs)
     t = lap("map_optimum", t)
     print("[5/6] real physics: the assumption ladder (MuJoCo prototype), torque input", file=sys.stderr)
-    physics = {"ladder": run_ladder_stage(out, robot, grid, jobs), "torque": torque_study(out / "torque", robot)}
+    physics = {"ladder": run_ladder_stage(out, robot, grid, jobs), "torque": torque_study(out / "torque", robot),
+               "smooth": smooth_study(out, robot, grid)}
     t = lap("real_physics", t)
     print("[6/6] figures and videos", file=sys.stderr)
     figs = {}
@@ -557,6 +559,10 @@ def _write_doc(doc, out, paper, cmps, figs, vids, vid_problems, creep, grid, rob
     ladder, ladder_figs = physics["ladder"]
     ladder_section(doc, ladder, ladder_figs)
     torque_section(doc, physics["torque"])
+    doc.heading("Smooth friction: the hybrid model as the limit", 3)
+    doc.para(smooth_paragraph(physics["smooth"]))
+    doc.image(physics["smooth"]["figure"], "The smooth-friction engine against the hybrid model as v_s falls: "
+                                           "|Delta d error| (left) and slip % error (right), the 1 % line dotted")
     doc.heading("Videos")
     for p, cap in vids:
         doc.video(p, cap)
@@ -568,6 +574,32 @@ def _write_doc(doc, out, paper, cmps, figs, vids, vid_problems, creep, grid, rob
     doc.para("Evidence from the MuJoCo runs (soft contacts never hold a wheel exactly still):")
     doc.bullets(creep)
     doc.para(WHY_TEXT.format(spin=_spin_inertia_ratio(robot)))
+
+
+def smooth_study(out: Path, robot: RobotParams, grid: str) -> dict:
+    """The smooth engine's convergence to the hybrid model (snake_mj.studies.smooth_convergence), cached in
+    OUT/smooth/convergence.json with the settings it was made with; the tiny grid runs one case at two v_s."""
+    from snake_mj.report.smooth_section import convergence_figure
+    from snake_mj.studies.smooth_convergence import CASES, smooth_convergence
+
+    kw = {"full": grid == "full"}
+    if grid == "tiny":
+        kw.update(slip_velocities=(1e-3, 1e-4), cases=CASES[:1])
+    key = {"robot": robot_identity(robot), "grid": grid, "cases": [list(c) for c in kw.get("cases", CASES)]}
+    cache = out / "smooth" / "convergence.json"
+    st = None
+    if cache.is_file():
+        try:
+            old = json.loads(cache.read_text())
+            st = old["study"] if old.get("key") == key else None
+        except (ValueError, KeyError, TypeError):
+            st = None
+    if st is None:
+        st = smooth_convergence(robot=robot, **kw).as_dict()
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(cache, json.dumps({"key": key, "study": st}, indent=1, allow_nan=False))
+    st["figure"] = convergence_figure(st, out / "figures" / "smooth_convergence.png")
+    return st
 
 
 def _spin_inertia_ratio(robot: RobotParams) -> str:
