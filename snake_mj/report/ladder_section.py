@@ -175,7 +175,7 @@ def coupling_bullets(ladder: dict) -> list[str]:
     out = []
     for gname, g in ladder["gaits"].items():
         for name, h in g["hybrid"].items():
-            if name == "paper" or name not in g["rungs"]:
+            if not name.startswith("b") or name not in g["rungs"]:  # rung b alone isolates the load transfer
                 continue
             m = g["rungs"][name]["shift"]["points"]
             a = {p["omega"]: p for p in h["shift"]["points"]}
