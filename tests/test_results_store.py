@@ -14,7 +14,7 @@ import pytest
 
 from snake_mj.cli.main import main
 from snake_mj.studies.store import FileLock, ResultsFileError, atomic_write_text, clean_stale_temps, load_csv_rows
-from snake_mj.studies.sweep import COLUMNS, MAX_POINTS, frange, run_sweep, sweep
+from snake_mj.studies.sweep import COLUMNS, MAX_POINTS, frange, identity_of, run_sweep, sweep
 
 GRID = [1.0, 2.0, 3.0, 4.0, 5.0]
 
@@ -289,3 +289,26 @@ def test_render_frame_limits(tmp_path):
     with pytest.raises(ValueError, match="frames"):
         video.render_video(RobotParams(), g, 1e6, tmp_path / "v.mp4")
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("breakage", ["other", "deleted", "garbage"])
+def test_a_managed_directory_sets_stale_results_aside(done, capsys, breakage):
+    """Inside set_aside_stale_results (the report's directory, which the tool owns): a sweep file of other
+    settings, without an identity or with a broken one is moved to FILE.stale with its identity file, said once
+    on stderr, and recomputed in full; outside it the same file is refused (test above)."""
+    from snake_mj.studies.store import set_aside_stale_results
+
+    out, text = done
+    meta = out.parent / "s.csv.meta.json"
+    if breakage == "deleted":
+        meta.unlink()
+    else:
+        meta.write_text({"garbage": "{nope", "other": json.dumps({"engine": "other"})}[breakage])
+    with set_aside_stale_results():
+        eng, res = rerun(out)
+    assert res.computed == len(GRID) and eng.calls == GRID
+    assert (out.parent / "s.csv.stale").read_text() == text
+    assert json.loads(meta.read_text()) == identity_of(Line())
+    assert capsys.readouterr().err.count("moved aside") == 1
+    eng, res = rerun(out)  # outside the block, the fresh file resumes as usual
+    assert res.computed == 0

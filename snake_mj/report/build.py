@@ -28,6 +28,7 @@ from snake_mj.report.studies_section import run_studies, studies_section
 from snake_mj.report.torque_section import torque_section, torque_study
 from snake_mj.studies.compare import CHAIN_PLANS, GRIDS, compare, compare_chain, row_to_result
 from snake_mj.studies.frequencies import FREQUENCY_KEYS
+from snake_mj.studies.store import set_aside_stale_results
 from snake_mj.studies.sweep import atomic_write_text, run_sweep
 
 SWEEP_GAITS = ("shifted-circle", "ellipse", "amplitude-shifted-circle", "amplitude-ellipse")
@@ -262,6 +263,14 @@ def build_report(out: Path, *, full: bool = False, jobs: int = 2, videos: bool =
     every stage on two points a sweep with one short video, so a test can build the whole report quickly;
     its numbers are not the report's. The summary's ``phase_s`` gives each stage's wall time.
     """
+    # The report owns its directory: results of other settings (an older model, say) are set aside and
+    # recomputed rather than refused.
+    with set_aside_stale_results():
+        return _build_report(out, full=full, jobs=jobs, videos=videos, robot=robot, grid=grid)
+
+
+def _build_report(out: Path, *, full: bool, jobs: int, videos: bool, robot: RobotParams | None,
+                  grid: str | None) -> dict:
     from snake_mj.paper.reproduce import reproduce
 
     grid = grid or ("full" if full else "default")

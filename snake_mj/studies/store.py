@@ -12,6 +12,7 @@ after every record has been checked.
 
 from __future__ import annotations
 
+import contextvars
 import csv
 import fcntl
 import io
@@ -276,14 +277,48 @@ def check_identity(out: Path, ident: dict, meta: Path | None = None) -> None:
         if not meta.exists() or _read_meta_quietly(meta) != ident:
             atomic_write_text(meta, json.dumps(ident, indent=1))
         return
-    if not meta.exists():
-        raise ResultsFileError(f"{out} has no identity file {meta.name} (deleted, or written by an older version): "
-                               f"its rows cannot be vouched for; delete {out.name} or use another --out")
-    old = _read_meta(meta, out)
-    if old != ident:
-        diff = sorted(k for k in set(old) | set(ident) if old.get(k) != ident.get(k))
-        raise ResultsFileError(f"{out} holds a sweep for other settings ({', '.join(diff)} differ, per {meta.name}); "
-                               f"use another --out or delete {out.name} and {meta.name}")
+    try:
+        if not meta.exists():
+            raise ResultsFileError(f"{out} has no identity file {meta.name} (deleted, or written by an older "
+                                   f"version): its rows cannot be vouched for; delete {out.name} or use another --out")
+        old = _read_meta(meta, out)
+        if old != ident:
+            diff = sorted(k for k in set(old) | set(ident) if old.get(k) != ident.get(k))
+            raise ResultsFileError(f"{out} holds a sweep for other settings ({', '.join(diff)} differ, per "
+                                   f"{meta.name}); use another --out or delete {out.name} and {meta.name}")
+    except ResultsFileError as exc:
+        if not _SET_ASIDE_STALE.get() or meta.is_dir():
+            raise
+        _set_aside(out, meta, exc)
+        atomic_write_text(meta, json.dumps(ident, indent=1))
+
+
+#: Set by :func:`set_aside_stale_results`: results that cannot be resumed are moved aside, not refused.
+_SET_ASIDE_STALE: contextvars.ContextVar[bool] = contextvars.ContextVar("set_aside_stale", default=False)
+
+
+@contextmanager
+def set_aside_stale_results() -> Iterator[None]:
+    """Within this block, a results file written for other settings (or without an identity) is renamed
+    FILE.stale with its identity file, reported on stderr, and computed afresh instead of refused.
+
+    For result directories the caller owns whole, such as the report's: after an upgrade that changes the
+    model (its hash is in every MuJoCo identity), ``snake report --out DIR`` recomputes what is stale and
+    reuses the rest. A user's own ``--out`` keeps the refusal.
+    """
+    token = _SET_ASIDE_STALE.set(True)
+    try:
+        yield
+    finally:
+        _SET_ASIDE_STALE.reset(token)
+
+
+def _set_aside(out: Path, meta: Path, why: Exception) -> None:
+    for p in (out, meta):
+        if p.is_file():
+            os.replace(p, p.with_name(p.name + ".stale"))
+    reason = str(why).split(";")[0]
+    print(f"snake: {reason}: moved aside to {out.name}.stale, computed afresh", file=sys.stderr)
 
 
 def _read_meta_quietly(meta: Path) -> object:
