@@ -191,11 +191,12 @@ class Runner:
         ctrl[:, self.ix.ctrl_vel] = qds.T
         return ctrl
 
-    def initial_state(self) -> np.ndarray:
+    def initial_state(self, body_velocity: np.ndarray | None = None) -> np.ndarray:
         """The paper's initial condition (Section 3) as a MuJoCo full-physics state at t = 0.
 
         q_b(0) = 0, the shape and its rate from the gait, qdot_b from the no-slip constraints
-        (Eq. 6; other N: analytic.kinematics.initial_body_velocity), wheels rolling without
+        (Eq. 6; other N: analytic.kinematics.initial_body_velocity) or ``body_velocity`` (xdot, ydot,
+        thetadot: e.g. the hybrid model's periodic orbit at its section, :func:`hybrid_start`), wheels rolling without
         longitudinal slip, each link resting at its contact's static penetration (found by holding
         the initial pose still for settle_steps). A free chain keeps the settled height and tilt,
         its heading reset to theta = 0 and its centre to x = y = 0.
@@ -213,7 +214,11 @@ class Runner:
         d.qpos[ix.phi_qpos] = qs
         d.qpos[ix.lift_qpos] = lift
         d.qvel[ix.phi_dof] = qds
-        qd_b = initial_body_velocity(np.r_[0.0, 0.0, 0.0, qs], qds, self.robot)
+        qd_b = (initial_body_velocity(np.r_[0.0, 0.0, 0.0, qs], qds, self.robot) if body_velocity is None
+                else np.asarray(body_velocity, dtype=float))
+        if qd_b.shape != (3,) or not np.all(np.isfinite(qd_b)):
+            raise ValueError(f"body_velocity must be three finite numbers (xdot, ydot, thetadot), got "
+                             f"{body_velocity!r}")
         if ix.free:
             d.qpos[ix.root_qpos] = _level_root(root)
             d.qvel[ix.root_dof[:3]] = [qd_b[0], qd_b[1], 0.0]  # world frame
@@ -397,9 +402,29 @@ def simulate(robot: Robot, gait: AnyGait, periods: float, *, options: SimOptions
     return traj
 
 
+#: Where a MuJoCo periodic run starts: the paper's initial condition, or the hybrid model's periodic orbit.
+STARTS = ("paper", "hybrid")
+
+
+def hybrid_start(robot: Robot, gait: AnyGait) -> np.ndarray:
+    """The body velocity (xdot, ydot, thetadot) at t = 0 of the hybrid model's periodic orbit, in the frame of
+    q_b(0) = 0: where MuJoCo lands after its transient if the two models agree (issue 10: fewer transient
+    periods). Raises RuntimeError if the hybrid model finds no converged orbit."""
+    from dataclasses import replace as _replace
+
+    from analytic.poincare import periodic_fixed_point
+
+    res = periodic_fixed_point(_replace(robot, load=None), gait)
+    if not res.converged:
+        raise RuntimeError(f"no hybrid periodic orbit to start MuJoCo from: {res.info.get('reason', 'not converged')}")
+    q, qd = res.trajectory.q[0], res.trajectory.qd[0]
+    c, s_ = math.cos(q[2]), math.sin(q[2])
+    return np.array([c * qd[0] + s_ * qd[1], -s_ * qd[0] + c * qd[1], qd[2]])  # rotated to heading 0
+
+
 def periodic(robot: Robot, gait: AnyGait, *, tol: float = 1e-6, max_periods: int = 200,
              min_periods: int = 3, options: SimOptions | None = None,
-             prototype: PrototypeOptions | None = None) -> PeriodicResult:
+             prototype: PrototypeOptions | None = None, start: str = "paper") -> PeriodicResult:
     """Periodic steady state: run period after period until the per-period metrics repeat.
 
     Converged when two consecutive periods agree: |change of Delta d / l|, |change of Delta theta|
@@ -408,15 +433,19 @@ def periodic(robot: Robot, gait: AnyGait, *, tol: float = 1e-6, max_periods: int
     ``converged`` is False and info["residual"] says how far the last two periods disagree.
     info["normal_force_ratio"]: [min, max] of N_i / (m_i g) over the measured period, per link.
     prototype: overrides options.prototype (snake_mj.mujoco_engine.prototype.PrototypeOptions).
+    start: "paper" (the paper's initial condition, Section 3) or "hybrid" (:func:`hybrid_start`: the hybrid
+        model's periodic orbit; the same criterion then decides, so a different attractor still shows).
     """
+    if start not in STARTS:
+        raise ValueError(f"start must be one of {', '.join(STARTS)}, got {start!r}")
     tol = require_positive("tol", tol)
     if not isinstance(max_periods, int) or not isinstance(min_periods, int):
         raise TypeError("max_periods and min_periods must be integers")
     if min_periods < 2 or max_periods < min_periods:
         raise ValueError(f"need 2 <= min_periods <= max_periods, got {min_periods}, {max_periods}")
-    start = time.perf_counter()
+    t_start = time.perf_counter()
     runner = Runner(robot, gait, _options(options, prototype))
-    state, ws = runner.initial_state(), None
+    state, ws = runner.initial_state(hybrid_start(robot, gait) if start == "hybrid" else None), None
     prev: CycleMetrics | None = None
     history: list[dict] = []
     residual, converged, k = math.inf, False, 0
@@ -436,11 +465,11 @@ def periodic(robot: Robot, gait: AnyGait, *, tol: float = 1e-6, max_periods: int
     traj.info["warnings"] = runner.warnings()
     return PeriodicResult(
         metrics=cur, periods=k, converged=converged, trajectory=traj, engine="mujoco",
-        omega=gait.omega, wall_s=time.perf_counter() - start,
+        omega=gait.omega, wall_s=time.perf_counter() - t_start,
         info={"residual": residual, "tol": tol, "method": "transient",
               "criterion": "max(|d(delta_d/l)|, |d(delta_theta)|, |d(slip %)|/100) between periods",
               "dt": runner.dt, "steps_per_period": runner.n, "slip_eps": runner.options.slip_eps,
-              "history": history, "warnings": runner.warnings(),
+              "history": history, "warnings": runner.warnings(), "start": start,
               "normal_force_ratio": normal_force_ratio(traj, robot),
               "prototype": runner.options.prototype.identity()},
     )

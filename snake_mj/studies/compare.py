@@ -35,6 +35,10 @@ from snake_mj.studies.store import (
 from snake_mj.studies.sweep import frange, identity_of, run_sweep, slip_columns
 
 ENGINE_PAIR = ("analytic", "mujoco")
+#: MuJoCo starts from the hybrid model's periodic orbit (snake_mj.mujoco_engine.sim.hybrid_start) and may stop
+#: after two periods: the same convergence test decides, in fewer transient periods (shifted circle omega =
+#: 10: 6 instead of 14, Delta d within 1e-6 relative; issue 10). `snake periodic` keeps the paper's start.
+MUJOCO_START = (("start", "hybrid"), ("min_periods", 2))
 COMPARED = ("delta_d_over_l", "delta_theta", "d_p_over_l")
 FULL_SLIP_PERCENT = 99.5
 #: Grid names: "tiny" (two points a sweep: tests of the whole pipeline), "default", "full" (--full).
@@ -281,8 +285,8 @@ def compare(gait: str, out: Path, *, robot: RobotParams | None = None, values: S
     else:
         base = preset_gait(gait, plan.omega, beta=xs[0])
     out = check_output_dir(out)
-    fns = {label: PeriodicPoint(eng, robot, base, param=plan.param) for label, eng in zip(("analytic", "mujoco"),
-                                                                                         engines)}
+    fns = {label: PeriodicPoint(eng, robot, base, param=plan.param, options=MUJOCO_START if eng == "mujoco" else ())
+           for label, eng in zip(("analytic", "mujoco"), engines)}
     points, rows = compare_points(fns, xs, out, key=plan.param, label=gait, jobs=jobs, progress=progress)
     frequencies = None
     frequency_failures: dict[str, dict[str, str]] = {}

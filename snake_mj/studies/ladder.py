@@ -35,7 +35,7 @@ import numpy as np
 
 from analytic.gaits import preset_gait
 from analytic.robot import Robot, RobotParams, robot_identity
-from snake_mj.studies.compare import CachedEvaluate, row_to_result
+from snake_mj.studies.compare import MUJOCO_START, CachedEvaluate, row_to_result
 from snake_mj.studies.engines import PeriodicPoint
 from snake_mj.studies.frequencies import characteristic_frequencies
 from snake_mj.studies.store import atomic_write_text, check_output_dir
@@ -153,7 +153,8 @@ def grid_frequencies(points: Sequence[dict]) -> dict[str, float | None]:
 
 
 def _point(engine: str, robot: Robot, gait: str, omega: float, rung: Rung | None) -> PeriodicPoint:
-    opts = (("prototype", rung.prototype), ("max_periods", LADDER_MAX_PERIODS)) if engine == "mujoco" else ()
+    opts = ((("prototype", rung.prototype), ("max_periods", LADDER_MAX_PERIODS)) + MUJOCO_START
+            if engine == "mujoco" else ())
     return PeriodicPoint(engine, robot, preset_gait(gait, omega), options=opts)
 
 
@@ -209,7 +210,8 @@ def _normal_force_traces(rung: Rung, robot: Robot, omega: float, cache: Path) ->
     weight = robot.masses * robot.g
     rec: dict = {"rung": rung.name, "omega": omega}
     try:
-        res = periodic(robot, gait, max_periods=LADDER_MAX_PERIODS, options=SimOptions(prototype=rung.prototype))
+        res = periodic(robot, gait, max_periods=LADDER_MAX_PERIODS, options=SimOptions(prototype=rung.prototype),
+                       **dict(MUJOCO_START))
         tr = res.trajectory
         if tr.normal is None:
             raise RuntimeError("the MuJoCo run recorded no normal forces")
