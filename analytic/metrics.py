@@ -78,7 +78,9 @@ def friction_bound_samples(traj: Trajectory, robot: Robot) -> np.ndarray:
 def friction_usage(traj: Trajectory, robot: Robot) -> list[float]:
     """max over the trajectory of |lambda_i| / (mu_i N_i(t)) per wheel: 1 for a wheel that slips, the margin to
     the Coulomb bound for one that sticks all along. Along a no-slip motion the constraint forces scale as
-    omega^2 (Appendix A), so a gait that sticks at omega_0 with usage u first slips near omega_0 / sqrt(max u)."""
+    omega^2 (Appendix A), so with constant normal forces a gait that sticks at omega_0 with usage u first slips
+    at omega_0 / sqrt(max u) (exactly, for the hybrid model without a load; approximately with coupled normal
+    forces, whose bound mu (S_static + omega^2 c) does not scale so)."""
     usage = np.abs(traj.lam) / friction_bound_samples(traj, robot)
     return [float(u) for u in usage.max(axis=0)]
 

@@ -108,6 +108,9 @@ class TorqueHybridOptions:
         time scale, :func:`time_scale`), integrated with the candidate's own dynamics.
     max_events: most mode changes in one run; min_segment: segments shorter than this [s] count
         towards the chattering guard (more than ``max_short`` in a row: RuntimeError).
+    consistency_tol: the least-violating mode at an event must be Coulomb-consistent to this (relative,
+        :func:`_violation`); beyond it no stick/slip assignment satisfies Eq. 18-20 and the run stops
+        (RuntimeError) rather than carry on in the least-bad one.
     """
 
     rtol: float = 1e-10
@@ -118,9 +121,10 @@ class TorqueHybridOptions:
     max_events: int = 10_000
     min_segment: float = 1e-12
     max_short: int = 50
+    consistency_tol: float = 1e-6
 
     def __post_init__(self) -> None:
-        for name in ("rtol", "atol", "rest_tol", "force_tol", "lookahead", "min_segment"):
+        for name in ("rtol", "atol", "rest_tol", "force_tol", "lookahead", "min_segment", "consistency_tol"):
             require_positive(name, getattr(self, name))
         for name in ("max_events", "max_short"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
@@ -332,6 +336,9 @@ def _select_mode(chain: _Chain, torques: TorqueInput, t: float, y: np.ndarray, p
             best = (key, cand, y0)
     if best is None:
         raise RuntimeError(f"no stick-slip mode has a regular system at t = {t:.9g} s")
+    if best[0][0] > opts.consistency_tol:
+        raise RuntimeError(f"no Coulomb-consistent stick-slip mode at t = {t:.9g} s: the least violation is "
+                           f"{best[0][0]:.3g} (mode {best[1]}; consistency_tol {opts.consistency_tol:g})")
     return best[1], best[0][0], best[2]
 
 

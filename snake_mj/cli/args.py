@@ -179,6 +179,9 @@ def model_from_args(a: argparse.Namespace, robot: Robot) -> tuple[Robot, tuple]:
             raise ValueError(f"--{knob.replace('_', '-')} applies to --engine mujoco only: the hybrid model has no "
                              "servo or wheel inertia (its shape is prescribed exactly, Eq. 9)")
     load = p.load_geometry()
+    if load is not None and getattr(a, "engine", "analytic") == "smooth":
+        raise ValueError("--com-height / --wheel-pairs / --model prototype: the smooth-friction engine keeps "
+                         "N_i = m_i g (coupled normal forces are the hybrid model's, --engine analytic)")
     return (robot if load is None else replace(robot, load=load)), ()
 
 

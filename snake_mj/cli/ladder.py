@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from snake_mj.cli.args import EXIT_NOT_CONVERGED
+from snake_mj.cli.args import EXIT_NOT_CONVERGED, add_model_args, prototype_from_args
 
 
 def add_parser(sub) -> None:
@@ -24,17 +24,8 @@ def add_parser(sub) -> None:
     p.add_argument("--scheduler", default=None, help="a dask scheduler address (default: this machine)")
     p.add_argument("--no-traces", action="store_true", help="skip the N_i(t) trajectories at omega = 3.6 and 10")
     p.add_argument("--json", action="store_true", help="print the ladder's summary table as JSON")
-    add_prototype_args = _prototype_arg_adder()
-    if add_prototype_args is not None:
-        add_prototype_args(p)
+    add_model_args(p)
     p.set_defaults(fn=cmd_ladder)
-
-
-def _prototype_arg_adder():
-    """The prototype's knobs (--com-height, --wheel-pairs, ...): they set the prototype the rungs take values from."""
-    from snake_mj.cli import args
-
-    return getattr(args, "add_model_args", None)
 
 
 def cmd_ladder(a: argparse.Namespace) -> int:
@@ -43,13 +34,11 @@ def cmd_ladder(a: argparse.Namespace) -> int:
     from snake_mj.studies.ladder import run_ladder
 
     grid = a.grid or ("full" if a.full else "default")
-    prototype = None
-    from snake_mj.cli import args as cli_args
-
-    if hasattr(cli_args, "prototype_from_args") and getattr(a, "model", None) is not None:
-        prototype = cli_args.prototype_from_args(a)
-        if prototype.is_ideal:
-            prototype = None
+    if a.full and a.grid not in (None, "full"):
+        raise ValueError(f"--full and --grid {a.grid} contradict each other")
+    # The rungs take their values from a prototype: the preset, with any knob given overriding it.
+    a.model = "prototype"
+    prototype = prototype_from_args(a)
     jobs = a.jobs if a.jobs is not None else available_cores()
     res = run_ladder(a.out, prototype=prototype, grid=grid, gaits=None if a.gait == "all" else [a.gait],
                      jobs=jobs, scheduler=a.scheduler, traces=not a.no_traces)

@@ -320,10 +320,15 @@ def _run(argv: list[str] | None) -> int:
 
 def _failure(exc: Exception) -> int:
     """One stderr line and the exit code for a command that failed with ``exc`` (re-raised if unexpected)."""
+    import numpy as np
+
     from analytic.dynamics import DynamicsSingularError
     from analytic.hybrid import HybridSimulationError
     from analytic.kinematics import KinematicSingularityError
 
+    if isinstance(exc, np.linalg.LinAlgError):  # a ValueError subclass, but a numerical failure, not bad input
+        print(f"snake: simulation failed: LinAlgError: {exc}", file=sys.stderr)
+        return EXIT_SIMULATION_FAILED
     if isinstance(exc, ValueError):
         print(f"snake: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

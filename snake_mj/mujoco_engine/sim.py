@@ -434,7 +434,8 @@ def periodic(robot: Robot, gait: AnyGait, *, tol: float = 1e-6, max_periods: int
     info["normal_force_ratio"]: [min, max] of N_i / (m_i g) over the measured period, per link.
     prototype: overrides options.prototype (snake_mj.mujoco_engine.prototype.PrototypeOptions).
     start: "paper" (the paper's initial condition, Section 3) or "hybrid" (:func:`hybrid_start`: the hybrid
-        model's periodic orbit; the same criterion then decides, so a different attractor still shows).
+        model's periodic orbit; the same criterion then decides, so a different attractor still shows; where
+        the hybrid model has no orbit, the paper's start, said in info["start"]).
     """
     if start not in STARTS:
         raise ValueError(f"start must be one of {', '.join(STARTS)}, got {start!r}")
@@ -445,7 +446,13 @@ def periodic(robot: Robot, gait: AnyGait, *, tol: float = 1e-6, max_periods: int
         raise ValueError(f"need 2 <= min_periods <= max_periods, got {min_periods}, {max_periods}")
     t_start = time.perf_counter()
     runner = Runner(robot, gait, _options(options, prototype))
-    state, ws = runner.initial_state(hybrid_start(robot, gait) if start == "hybrid" else None), None
+    v0, started = None, start
+    if start == "hybrid":
+        try:
+            v0 = hybrid_start(robot, gait)
+        except (RuntimeError, ArithmeticError) as exc:  # no hybrid orbit: MuJoCo still runs, from the paper's start
+            started = f"paper (no hybrid orbit to start from: {exc})"
+    state, ws = runner.initial_state(v0), None
     prev: CycleMetrics | None = None
     history: list[dict] = []
     residual, converged, k = math.inf, False, 0
@@ -469,7 +476,7 @@ def periodic(robot: Robot, gait: AnyGait, *, tol: float = 1e-6, max_periods: int
         info={"residual": residual, "tol": tol, "method": "transient",
               "criterion": "max(|d(delta_d/l)|, |d(delta_theta)|, |d(slip %)|/100) between periods",
               "dt": runner.dt, "steps_per_period": runner.n, "slip_eps": runner.options.slip_eps,
-              "history": history, "warnings": runner.warnings(), "start": start,
+              "history": history, "warnings": runner.warnings(), "start": started,
               "normal_force_ratio": normal_force_ratio(traj, robot),
               "prototype": runner.options.prototype.identity()},
     )

@@ -594,7 +594,14 @@ def smooth_study(out: Path, robot: RobotParams, grid: str) -> dict:
     kw = {"full": grid == "full"}
     if grid == "tiny":
         kw.update(slip_velocities=(1e-3, 1e-4), cases=CASES[:1])
-    key = {"robot": robot_identity(robot), "grid": grid, "cases": [list(c) for c in kw.get("cases", CASES)]}
+    from dataclasses import asdict
+
+    from analytic.smooth import SLIP_EXPONENT, SmoothOptions
+
+    # What the study depends on: the robot, grid, cases and the smooth engine's settings (its defaults, the
+    # slip threshold's exponent).
+    key = {"robot": robot_identity(robot), "grid": grid, "cases": [list(c) for c in kw.get("cases", CASES)],
+           "smooth_options": asdict(SmoothOptions()), "slip_exponent": SLIP_EXPONENT}
     cache = out / "smooth" / "convergence.json"
     st = None
     if cache.is_file():

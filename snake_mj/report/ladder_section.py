@@ -149,6 +149,10 @@ def survival_bullets(ladder: dict) -> list[str]:
             if rel and max(rel) > SURVIVES_DELTA_D_REL:
                 worst = max(e["shift"]["points"], key=lambda p: abs(p["delta_d_rel"] or 0))
                 broke.append(f"Delta d moves by up to {_pct(worst['delta_d_rel'])} (omega = {worst['omega']:g})")
+            slips = [(abs(x), p["omega"]) for p in e["shift"]["points"] if p["slip_percent"] for x in p["slip_percent"]]
+            if slips and max(slips)[0] > SURVIVES_SLIP:
+                ds, w = max(slips)
+                broke.append(f"slip % moves by up to {ds:.1f} points (omega = {w:g})")
             if g is sc:
                 for k, label in (("slip_onset", "the slip onset"), ("reversal", "the reversal"),
                                  ("max_delta_d", "the frequency of largest Delta d")):
@@ -163,7 +167,8 @@ def survival_bullets(ladder: dict) -> list[str]:
                 broke.append(f"{fails} point(s) failed or did not converge ("
                              + "; ".join(f"omega {f['omega']:g}: {f['reason']}" for f in e["failed"][:2]) + ")")
             verdict = ("every prediction survives (Delta d within "
-                       f"{100 * SURVIVES_DELTA_D_REL:.0f} %, frequencies within {SURVIVES_FREQUENCY} rad/s)"
+                       f"{100 * SURVIVES_DELTA_D_REL:.0f} %, slip % within {SURVIVES_SLIP:g} points, frequencies "
+                       f"within {SURVIVES_FREQUENCY} rad/s)"
                        if not broke else "; ".join(broke))
             out.append(f"**{gname}, rung {name}** ({e['relaxation']}): {verdict}.")
     return out

@@ -17,6 +17,11 @@ def _as_dict(study) -> dict:
     return study if isinstance(study, dict) else study.as_dict()
 
 
+def _power(rate) -> str:
+    """v_s^rate, or why there is no rate (fewer than two non-zero errors: e.g. no slip in either engine)."""
+    return "(no rate: fewer than two non-zero errors)" if rate is None else f"v_s^{rate:.2f}"
+
+
 def _label(c: dict) -> str:
     return f"{c['gait']}, omega = {c['omega']:g}"
 
@@ -59,7 +64,7 @@ def smooth_paragraph(study) -> str:
         parts.append(f"{_label(c)}: hybrid Delta d / l = {c['hybrid_delta_d_over_l']:.4f}, smooth "
                      f"{last['delta_d_over_l']:.4f} at v_s = {last['slip_velocity']:.0e} m/s "
                      f"(error {100 * last['rel_error']:+.2g} %, slip % off by at most {last['slip_error']:.2f} "
-                     f"points); error ~ v_s^{c['rate']:.2f}, slip % error ~ v_s^{c['slip_rate']:.2f}; 1 % "
+                     f"points); error ~ {_power(c['rate'])}, slip % error ~ {_power(c['slip_rate'])}; 1 % "
                      f"disagreement at v_s = {at}")
     bad = list(st.get("notes", []))
 

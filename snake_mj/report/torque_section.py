@@ -86,11 +86,17 @@ def torque_section(doc, st: dict) -> None:
                    f"does not hold: max |lambda_i| / (mu_i N_i) = {ratio} along its own run (from t = "
                    f"{ns['first_violation_t']:.3g} s), sticking would need mu >= {need}")
         doc.para(f"Appendix C drives the robot with constant torques tau1 = tau2 = 0.05 N m from phi1 = -phi2 = pi/4 "
-                 f"at rest and assumes no slip; at the paper's friction that assumption {verdict}. With slip both "
-                 "engines (the torque-input hybrid model, analytic.torque_hybrid, and MuJoCo with motors instead of "
-                 "servos) reach the singular configuration phi1 = phi2 at the time in the first row; with every "
-                 f"wheel sticking (mu = {st['mu_no_slip']:g}) at the second row's, the paper's t_s. Under torque "
-                 "input the singular configuration is crossed with bounded velocities and forces in both engines "
-                 "(docs/design.md, 'Torque input').")
+                 f"at rest and assumes no slip; at the paper's friction that assumption {verdict}.")
+    bits = []
+    for label, r in st["runs"].items():
+        for eng, e in r["engines"].items():
+            name = "the torque-input hybrid model" if eng == "analytic" else "MuJoCo (motors instead of servos)"
+            if e["t_singular"] is None:
+                bits.append(f"{label}: {name} does not reach phi1 = phi2 within {r['t_end']:g} s")
+            else:
+                bits.append(f"{label}: {name} reaches phi1 = phi2 at {e['t_singular']:.5g} s with "
+                            + ("bounded" if e["bounded"] else "UNBOUNDED") + f" velocities and forces (max |qdot| "
+                            f"{e['max_qdot']:.3g}, max |lambda| {e['max_abs_lambda']:.3g} N)")
+    doc.bullets(bits)
     for label, r in st["runs"].items():
         doc.image(Path(r["figure"]), f"Torque input, {label}: Fig. 13's panels, hybrid model solid, MuJoCo dashed")

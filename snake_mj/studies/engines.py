@@ -30,10 +30,10 @@ def run_periodic(engine: str, robot: Robot, gait: AnyGait, method: str = "fixed-
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
     res = _run(engine, robot, gait, method, kw)
-    if "friction_usage" not in res.info:
-        from analytic.metrics import friction_usage
+    from analytic.metrics import friction_usage, normal_force_ratio
 
-        res.info["friction_usage"] = friction_usage(res.trajectory, robot)
+    res.info.setdefault("normal_force_ratio", normal_force_ratio(res.trajectory, robot))
+    res.info.setdefault("friction_usage", friction_usage(res.trajectory, robot))
     return res
 
 

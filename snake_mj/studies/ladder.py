@@ -36,7 +36,7 @@ import numpy as np
 from analytic.gaits import preset_gait
 from analytic.robot import Robot, RobotParams, robot_identity
 from snake_mj.studies.compare import MUJOCO_START, CachedEvaluate, row_to_result
-from snake_mj.studies.engines import PeriodicPoint
+from snake_mj.studies.engines import PeriodicPoint, engine_identity
 from snake_mj.studies.frequencies import characteristic_frequencies
 from snake_mj.studies.store import atomic_write_text, check_output_dir
 from snake_mj.studies.sweep import columns_for, frange, run_sweep
@@ -97,6 +97,9 @@ def ladder_rungs(prototype: PrototypeOptions | None = None, dz_over_l: Sequence[
     p = prototype or PrototypeOptions.prototype()
     if p.track is None:
         raise ValueError("the ladder's prototype needs wheel pairs (a track width): a free chain stands on them")
+    missing = [f for f in ("wheel_mass", "servo_torque_limit", "servo_bandwidth") if getattr(p, f) is None]
+    if missing:
+        raise ValueError(f"the ladder's prototype needs {', '.join(missing)} (rungs c and d relax them)")
     ideal = PrototypeOptions.ideal()
     a = replace(ideal, free_chain=True, track=p.track, wheel_radius=p.wheel_radius)
     rungs = [Rung("ideal", "the paper's idealisations (slides: N_i = m_i g; point wheels; stiff servos)", ideal),
@@ -118,7 +121,8 @@ def grid_frequencies(points: Sequence[dict]) -> dict[str, float | None]:
 
     slip_onset: from the last point without slip, omega_0 / sqrt(max_i u_i) with u_i its friction usage
     max |lambda_i| / (mu_i N_i) (constraint forces of a no-slip motion scale as omega^2, Appendix A: exact
-    for the hybrid model, up to servo lag and compliance for MuJoCo), where that lands in the bracket of the
+    for the hybrid model with N_i = m_i g; up to the load transfer with coupled normal forces, and up to servo
+    lag and compliance for MuJoCo), where that lands in the bracket of the
     first slip; else the bracket's middle; reversal: linear
     interpolation of d_p = 0; max_delta_d: the vertex of the parabola through the grid maximum and its
     neighbours. Each is good to about half the local grid step; None where the grid shows none.
@@ -200,15 +204,18 @@ def _shifts(entry: dict, ideal: dict) -> dict:
 def _normal_force_traces(rung: Rung, robot: Robot, omega: float, cache: Path) -> dict:
     """N_i(t) / (m_i g) over one measured period of MuJoCo and, with a load, of the coupled hybrid model."""
     key = f"{rung.name}@{omega:g}"
+    # What a trace depends on: the robot, the rung's build, MuJoCo's version and the model file.
+    ident = {"robot": robot_identity(robot), "prototype": rung.prototype.identity(), **engine_identity("mujoco"),
+             "start": dict(MUJOCO_START), "max_periods": LADDER_MAX_PERIODS}
     store = json.loads(cache.read_text()) if cache.is_file() else {}
-    if key in store:
+    if key in store and store[key].get("identity") == ident:
         return store[key]
     from analytic.poincare import periodic_fixed_point
     from snake_mj.mujoco_engine.sim import SimOptions, periodic
 
     gait = preset_gait("shifted-circle", omega)
     weight = robot.masses * robot.g
-    rec: dict = {"rung": rung.name, "omega": omega}
+    rec: dict = {"rung": rung.name, "omega": omega, "identity": ident}
     try:
         res = periodic(robot, gait, max_periods=LADDER_MAX_PERIODS, options=SimOptions(prototype=rung.prototype),
                        **dict(MUJOCO_START))
@@ -230,8 +237,8 @@ def _normal_force_traces(rung: Rung, robot: Robot, omega: float, cache: Path) ->
         except Exception as exc:
             rec["hybrid_coupled"] = {"error": f"{type(exc).__name__}: {exc}"}
     store = json.loads(cache.read_text()) if cache.is_file() else {}
-    store[key] = rec
-    atomic_write_text(cache, json.dumps(store))
+    store[key] = rec = _json_safe(rec)
+    atomic_write_text(cache, json.dumps(store, allow_nan=False))
     return rec
 
 
@@ -293,14 +300,20 @@ def run_ladder(out: Path, *, robot: RobotParams | None = None, prototype: Protot
     result["failed_points"] = sum(len(e["failed"]) for per in result["gaits"].values()
                                   for group in (per["rungs"], per["hybrid"]) for e in group.values())
     result["identity"] = ident
-    atomic_write_text(out / "ladder.json", json.dumps(result, indent=1, allow_nan=False, default=_json_default))
+    result = _json_safe(result)
+    atomic_write_text(out / "ladder.json", json.dumps(result, indent=1, allow_nan=False))
     return result
 
 
-def _json_default(o):
-    if isinstance(o, float) and not math.isfinite(o):
-        return None
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+def _json_safe(o):
+    """``o`` with every non-finite float replaced by None (JSON null), recursively."""
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {k: _json_safe(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_json_safe(v) for v in o]
+    return o
 
 
 def _ratio_range(csv_path: Path) -> list[list[float]] | None:

@@ -124,6 +124,9 @@ def convergence_case(robot: Robot, gait_name: str, omega: float, slip_velocities
         raise RuntimeError(f"the hybrid reference did not converge ({gait_name}, omega = {omega}): "
                            f"{ref.info.get('reason')}")
     d0, s0 = ref.metrics.delta_d_over_l, np.array(ref.metrics.slip_percent)
+    if not d0 > 0:
+        raise ValueError(f"{gait_name} at omega = {omega} does not move in the hybrid model (Delta d = {d0!r}): "
+                         "no relative error to measure")
     points = []
     for vs in slip_velocities:
         res = run_periodic("smooth", robot, gait, law=law, slip_velocity=vs, **smooth_kw)
@@ -132,12 +135,13 @@ def convergence_case(robot: Robot, gait_name: str, omega: float, slip_velocities
             slip_velocity=float(vs), delta_d_over_l=m.delta_d_over_l, rel_error=(m.delta_d_over_l - d0) / d0,
             slip_percent=list(m.slip_percent), slip_error=float(np.max(np.abs(np.array(m.slip_percent) - s0))),
             converged=res.converged, periods=res.periods, wall_s=res.wall_s, floquet=res.info.get("floquet")))
-    xs = [p.slip_velocity for p in points]
-    vs1, extrap = crossing_velocity(xs, [abs(p.rel_error) for p in points])
+    good = [p for p in points if p.converged]  # a non-converged point is listed, never fitted
+    xs = [p.slip_velocity for p in good]
+    vs1, extrap = crossing_velocity(xs, [abs(p.rel_error) for p in good])
     return CaseResult(gait=gait_name, omega=omega, hybrid_delta_d_over_l=d0, hybrid_slip_percent=list(s0),
                       hybrid_floquet=ref.info.get("floquet"), points=points,
-                      rate=loglog_slope(xs, [abs(p.rel_error) for p in points]),
-                      slip_rate=loglog_slope(xs, [p.slip_error for p in points]),
+                      rate=loglog_slope(xs, [abs(p.rel_error) for p in good]),
+                      slip_rate=loglog_slope(xs, [p.slip_error for p in good]),
                       vs_at_1pct=vs1, vs_at_1pct_extrapolated=extrap)
 
 
