@@ -182,3 +182,38 @@ def test_friction_usage_scales_as_omega_squared_without_slip():
     assert max(u[2.0]) < 1.0
     for a, b in zip(u[1.0], u[2.0]):
         assert b == pytest.approx(4.0 * a, rel=1e-6)
+
+
+def test_normal_force_range_skips_failed_rows(tmp_path):
+    """A rung's N_i / (m_i g) range is the envelope over its converged points only: a failed row (with junk in
+    the column) and a point without the column do not enter it."""
+    from snake_mj.studies.ladder import _ratio_range
+
+    path = tmp_path / "r.csv"
+    path.write_text('omega,normal_force_ratio,error\n'
+                    '2.0,"[[0.9, 1.1], [0.95, 1.05]]",\n'
+                    '3.0,"[[0.8, 1.0], [0.99, 1.2]]",\n'
+                    '4.0,"[[0.0, 9.0], [0.0, 9.0]]",not converged: test\n'
+                    '5.0,,\n')
+    assert _ratio_range(path) == [[0.8, 1.1], [0.95, 1.2]]
+
+
+def test_coupling_bullets_compare_the_engines_shifts_on_rung_b_only():
+    """The coupled hybrid model is held against rung b (a raised centre of mass alone): each engine's Delta d shift
+    from its own reference at the point of MuJoCo's largest shift, and the largest gap over the sweep; rung e
+    (mostly the servo) is not compared."""
+    from snake_mj.report.ladder_section import coupling_bullets
+
+    lad = _ladder()
+    g = lad["gaits"]["shifted-circle"]
+    hyb = {"points": [dict(p, delta_d_over_l=1.05 * p["delta_d_over_l"]) for p in _curve(4.3, 6.6, 3.7)],
+           "failed": []}
+    hyb["frequencies"] = grid_frequencies(hyb["points"])
+    hyb["shift"] = _shifts(hyb, g["hybrid"]["paper"])
+    g["hybrid"]["b0.4"] = hyb
+    g["hybrid"]["e"] = hyb
+    g["rungs"]["e"] = g["rungs"]["b0.4"]
+    text = coupling_bullets(lad)
+    assert len(text) == 1 and "rung b0.4" in text[0]
+    assert "MuJoCo's largest Delta d shift +10.0 %" in text[0] and "the coupled hybrid model's there +5.0 %" in text[0]
+    assert "differ by at most 5.0 percentage points" in text[0]

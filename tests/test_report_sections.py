@@ -1,0 +1,42 @@
+"""Report prose from numbers (torque input, smooth friction): every sentence follows the run's fields, including
+the cases where a run does not cross the singularity or a convergence rate cannot be fitted."""
+
+from __future__ import annotations
+
+from snake_mj.report.document import Document
+from snake_mj.report.smooth_section import smooth_paragraph
+from snake_mj.report.torque_section import torque_section
+
+
+def _engine(t_s, bounded=True):
+    return {"t_singular": t_s, "bounded": bounded, "max_qdot": 3.0, "max_abs_lambda": 0.05,
+            "slip_percent": [100.0, 0.0, 0.0]}
+
+
+def test_torque_prose_follows_each_engines_run():
+    """A run that never reaches phi1 = phi2 is said so (not 'reaches'), one with NaN speeds is UNBOUNDED, and the
+    no-slip verdict quotes the run's own force ratios."""
+    st = {"mu_no_slip": 10.0, "runs": {
+        "paper mu": {"t_singular": {"analytic": 0.3, "mujoco": None}, "mu": [0.2, 0.2, 0.2], "agreement": None,
+                     "t_end": 0.8, "figure": "x.png",
+                     "engines": {"analytic": _engine(0.3), "mujoco": _engine(None, bounded=False)},
+                     "no_slip": {"coulomb_ratio": [3.61, 2.3, 2.3], "mu_needed": [0.722, 0.46, 0.46], "holds": False,
+                                 "first_violation_t": 0.0}}}}
+    doc = Document("t")
+    torque_section(doc, st)
+    text = " ".join(str(b) for b in doc.blocks)
+    assert "MuJoCo (motors instead of servos) does not reach phi1 = phi2 within 0.8 s" in text
+    assert "the torque-input hybrid model reaches phi1 = phi2 at 0.3 s with bounded" in text
+    assert "3.61, 2.30, 2.30" in text and "mu >= 0.722" in text
+
+
+def test_smooth_paragraph_without_a_rate():
+    """A case with no slip in either engine has slip errors of 0, so no slip-% rate: the paragraph says so instead
+    of failing on None."""
+    pts = [{"slip_velocity": v, "delta_d_over_l": 1.0 + v, "rel_error": v, "slip_error": 0.0, "converged": True}
+           for v in (1e-3, 1e-4)]
+    study = {"law": "coulomb", "full": False, "notes": [], "wall_s": 1.0, "cases": [
+        {"gait": "g", "omega": 2.0, "hybrid_delta_d_over_l": 1.0, "points": pts, "rate": 1.0, "slip_rate": None,
+         "vs_at_1pct": None, "vs_at_1pct_extrapolated": False}]}
+    text = smooth_paragraph(study)
+    assert "slip % error ~ (no rate: fewer than two non-zero errors)" in text and "error ~ v_s^1.00" in text
