@@ -257,7 +257,8 @@ def _fixed_point(robot: Robot, gait, tol: float = 1e-8,
     Convergence: max |P(xi) - xi| < tol with the same section mode (periodic.py's criterion).
     The metrics are those of the period from the fixed point, recorded once more.
 
-    info: method, residual, tol, newton_iterations, section_mode, section_state, map_evaluations,
+    info: method, residual, tol, newton_iterations, branch ("periodic" from the paper's initial condition,
+    "start" from xi0), section_mode, section_state, map_evaluations,
     kernel, floquet (JSON list: reals or [re, im]), stable (max |multiplier| < 1).
     ``periods`` counts every period integrated (transient, Newton, differences, recording).
     """
@@ -308,7 +309,10 @@ def _fixed_point(robot: Robot, gait, tol: float = 1e-8,
             fixed = xi
     traj = run.trajectory
     metrics = cycle_metrics(traj, 0.0, robot.l)
+    # "periodic": the orbit reached from the paper's initial condition (the one `snake periodic` reports);
+    # "start": one reached from a given section state (all_orbits' other starts, mirror images, continuation).
     info = {"method": method, "residual": residual, "tol": tol, "newton_iterations": newton_iterations,
+            "branch": "periodic" if xi0 is None else "start",
             "coulomb_violation": coulomb_violation(traj, robot, gait.omega),
             "newton_plain_steps": plain_steps,
             "section_mode": list(mode), "section_state": [float(c) for c in fixed],

@@ -124,7 +124,9 @@ class PeriodicResult:
         out = {"engine": self.engine, "omega": self.omega}
         out.update(self.metrics.as_dict())
         out.update({"periods": self.periods, "converged": bool(self.converged), "wall_s": self.wall_s})
-        for k in ("method", "floquet", "stable", "normal_force_ratio", "friction_usage"):
+        for k in ("method", "floquet", "stable", "normal_force_ratio", "friction_usage", "branch"):
             if k in self.info:
                 out[k] = self.info[k]
+        if self.engine == "analytic" and "branch" not in out and self.info.get("method") == "transient":
+            out["branch"] = "periodic"  # periodic.periodic_solution always starts from the paper's initial condition
         return out
