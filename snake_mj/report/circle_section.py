@@ -242,7 +242,8 @@ def engine_bullets(study: dict) -> list[str]:
         rel = [abs(m["delta_d_rel"]) * 100 for m in good]
         worst = max(good, key=lambda m: abs(m["delta_d_rel"]))
         text = (f"MuJoCo at {len(good)} frequencies ({_range([m['omega'] for m in good], 'g')} rad/s) picks "
-                f"{' / '.join(repr(b) for b in picks)} (the branch of the nearest hybrid orbit; at most {max(m['candidates'] for m in good)} "
+                f"{' / '.join(repr(b) for b in picks)} (the branch of the nearest hybrid orbit; at most "
+                f"{max(m['candidates'] for m in good)} "
                 f"orbit(s) to choose from at any of them). Delta d differs by median {statistics.median(rel):.2f} %, "
                 f"at most {max(rel):.2f} % (omega = {worst['omega']:g}: hybrid {worst['hybrid_delta_d_over_l']:.4f} l, "
                 f"MuJoCo {worst['mujoco_delta_d_over_l']:.4f} l).")
