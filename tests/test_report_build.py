@@ -22,8 +22,8 @@ from pathlib import Path
 import pytest
 
 SECTIONS = ("Headline agreement", "The paper's numbers, reproduced", "Hybrid model vs MuJoCo, gait by gait",
-            "Longer chains", "Parameter map and optimal gait", "Which predictions survive real physics", "Videos",
-            "Where the engines disagree and why")
+            "Longer chains", "Parameter map and optimal gait", "Which predictions survive real physics",
+            "The circle gait", "Videos", "Where the engines disagree and why")
 CHROMIUM = shutil.which("chromium") or ("/usr/bin/chromium" if Path("/usr/bin/chromium").exists() else None)
 
 

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from analytic.robot import ChainParams, RobotParams, robot_identity
+from snake_mj.report.circle_section import circle_section, run_circle_stage
 from snake_mj.report.document import Document
 from snake_mj.report.ladder_section import ladder_section, run_ladder_stage
 from snake_mj.report.plotting import WHEEL_COLORS, save, subplots
@@ -32,7 +33,8 @@ from snake_mj.studies.store import set_aside_stale_results
 from snake_mj.studies.sweep import atomic_write_text, run_sweep
 
 SWEEP_GAITS = ("shifted-circle", "ellipse", "amplitude-shifted-circle", "amplitude-ellipse")
-VIDEOS = (("shifted-circle", 2.0, 1), ("shifted-circle", 3.6, 2), ("shifted-circle", 10.0, 3), ("ellipse", 4.8, 2))
+VIDEOS = (("shifted-circle", 2.0, 1), ("shifted-circle", 3.6, 2), ("shifted-circle", 10.0, 3), ("ellipse", 4.8, 2),
+          ("circle", 6.0, 2))  # the circle just above its slip onset: its slowest orbit, MuJoCo's largest gap
 #: The tiny grid's one video: short and small (a test that videos are made and embedded, not a result).
 TINY_VIDEOS = (("shifted-circle", 10.0, 1),)
 #: Step of the paper reproduction's omega sweeps per grid (the tiny grid: 2, 6, 10 rad/s).
@@ -304,9 +306,10 @@ def _build_report(out: Path, *, full: bool, jobs: int, videos: bool, robot: Robo
     print("[4/6] parameter map and optimal gait (analytic)", file=sys.stderr)
     studies = run_studies(out, robot, grid, jobs)
     t = lap("map_optimum", t)
-    print("[5/6] real physics: the assumption ladder (MuJoCo prototype), torque input", file=sys.stderr)
+    print("[5/6] real physics: the assumption ladder (MuJoCo prototype), torque input; the circle gait",
+          file=sys.stderr)
     physics = {"ladder": run_ladder_stage(out, robot, grid, jobs), "torque": torque_study(out / "torque", robot),
-               "smooth": smooth_study(out, robot, grid)}
+               "smooth": smooth_study(out, robot, grid), "circle": run_circle_stage(out, robot, grid, jobs)}
     t = lap("real_physics", t)
     print("[6/6] figures and videos", file=sys.stderr)
     figs = {}
@@ -329,6 +332,7 @@ def _build_report(out: Path, *, full: bool, jobs: int, videos: bool, robot: Robo
     summary.update({f"wave {c['chain']}": c["summary"] for c in chains.values()})
     summary["paper_failed_points"] = paper["failed_points"]
     summary["ladder_failed_points"] = physics["ladder"][0]["failed_points"]
+    summary["circle_failed_points"] = len(physics["circle"][0]["failed"])
     summary["grid"] = grid
     summary["phase_s"] = phase
     summary["wall_s"] = time.perf_counter() - t0
@@ -572,6 +576,7 @@ def _write_doc(doc, out, paper, cmps, figs, vids, vid_problems, creep, grid, rob
     doc.para(smooth_paragraph(physics["smooth"]))
     doc.image(physics["smooth"]["figure"], "The smooth-friction engine against the hybrid model as v_s falls: "
                                            "|Delta d error| (left) and slip % error (right), the 1 % line dotted")
+    circle_section(doc, *physics["circle"])
     doc.heading("Videos")
     for p, cap in vids:
         doc.video(p, cap)
