@@ -72,9 +72,10 @@ def cmd_report(a: argparse.Namespace) -> int:
                      videos=not a.no_videos, robot=robot)
     print(f"wrote {Path(a.out) / 'index.html'} and report.md in {s['wall_s']:.0f} s", file=sys.stderr)
     failed = {g: v["failed"] for g, v in s.items() if isinstance(v, dict) and v.get("failed")}
-    if failed or s.get("paper_failed_points"):
-        print(f"snake: failed or non-converged points: {failed}, paper sweeps: {s.get('paper_failed_points')} "
-              "(listed in the report)", file=sys.stderr)
+    studies = {k: s[k] for k in ("paper_failed_points", "ladder_failed_points", "circle_failed_points") if s.get(k)}
+    if failed or studies:
+        print(f"snake: failed or non-converged points: {failed}, studies: {studies} (listed in the report)",
+              file=sys.stderr)
         return 3
     return 0
 
