@@ -236,3 +236,24 @@ def test_convergence_study_figure_and_paragraph(tmp_path):
     text = smooth_paragraph(st)
     assert f"{c.hybrid_delta_d_over_l:.4f}" in text and f"{c.points[1].delta_d_over_l:.4f}" in text
     assert "falls with v_s in 1 of 1" in text
+
+
+@pytest.mark.slow
+def test_compare_against_the_smooth_engine(tmp_path):
+    """`snake compare --against smooth`: the hybrid model against the smooth-friction engine on the ellipse (two
+    points): agreement.json names the engines, the smooth sweep file carries its law and slip velocity in its
+    identity, and Delta d agrees to the default v_s's measured error (well under 1 %)."""
+    import json
+
+    from snake_mj.cli.main import main
+
+    out = tmp_path / "cmp"
+    code = main(["compare", "--gait", "ellipse", "--against", "smooth", "--omega-min", "4.4", "--omega-max", "4.8",
+                 "--omega-step", "0.4", "--jobs", "1", "--out", str(out)])
+    res = json.loads((out / "agreement.json").read_text())
+    assert code == 0 and res["engines"] == ["analytic", "smooth"]
+    assert res["summary"]["compared"] == 2 and res["summary"]["delta_d_rel_max"] < 0.01
+    ident = json.loads((out / "smooth.csv.meta.json").read_text())
+    assert ["law", "coulomb"] in ident["options"] and any(o[0] == "slip_velocity" for o in ident["options"])
+    with pytest.raises(SystemExit):
+        main(["compare", "--gait", "ellipse", "--against", "nothing", "--out", str(out)])

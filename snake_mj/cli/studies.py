@@ -30,6 +30,8 @@ def cmd_compare(a: argparse.Namespace) -> int:
     check_output_dir(a.out)
     values = None
     if a.gait == "wave":
+        if a.against != "mujoco":
+            raise ValueError("--against smooth: the chain comparison (--gait wave) is against MuJoCo only")
         if a.omega_min is not None or a.omega_max is not None:
             if a.omega_min is None or a.omega_max is None:
                 raise ValueError("give both --omega-min and --omega-max (or neither, for the default grid)")
@@ -51,7 +53,8 @@ def cmd_compare(a: argparse.Namespace) -> int:
         if a.omega_min is None or a.omega_max is None:
             raise ValueError("give both --omega-min and --omega-max (or neither, for the gait's default grid)")
         values = frange(a.omega_min, a.omega_max, a.omega_step)
-    res = compare(a.gait, Path(a.out), robot=robot_from_args(a), values=values, full=a.full, jobs=a.jobs)
+    res = compare(a.gait, Path(a.out), robot=robot_from_args(a), values=values, full=a.full, jobs=a.jobs,
+                  engines=("analytic", a.against))
     print(json.dumps(res["summary"], indent=1))
     print(f"wrote {Path(a.out) / 'agreement.json'}", file=sys.stderr)
     return 0 if res["summary"]["failed"] == 0 else 3
@@ -108,6 +111,9 @@ def add_commands(sub) -> None:
     c.add_argument("--omega-max", type=float, default=None)
     c.add_argument("--omega-step", type=float, default=0.1)
     c.add_argument("--full", action="store_true", help="the dense grid")
+    c.add_argument("--against", choices=("mujoco", "smooth"), default="mujoco",
+                   help="the engine held against the hybrid model: MuJoCo (default) or the smooth-friction engine "
+                        "(its default slip velocity)")
     c.add_argument("--jobs", type=int, default=2)
     c.add_argument("--out", required=True)
     add_robot_args(c)

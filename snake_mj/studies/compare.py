@@ -268,10 +268,27 @@ def compare_points(fns: dict[str, PeriodicPoint], grid: Sequence[float], out: Pa
     return points, rows
 
 
+def engine_options(engine: str) -> tuple:
+    """The PeriodicPoint options a comparison gives an engine: MuJoCo's hybrid start; the smooth engine's law and
+    slip velocity written out (so they enter the cache identity); none for the hybrid model."""
+    if engine == "mujoco":
+        return MUJOCO_START
+    if engine == "smooth":
+        from analytic.smooth import SmoothOptions
+
+        d = SmoothOptions()
+        return (("law", d.law), ("slip_velocity", d.slip_velocity))
+    return ()
+
+
 def compare(gait: str, out: Path, *, robot: RobotParams | None = None, values: Sequence[float] | None = None,
             full: bool = False, jobs: int = 2, xtol: float = 2e-3, engines: tuple[str, str] = ENGINE_PAIR,
             progress: bool = True, grid: str | None = None) -> dict:
     """Run ``gait`` through both engines over its sweep plan; write and return OUT/agreement.json.
+
+    ``engines``: the hybrid model and the engine held against it ("mujoco", or "smooth" for the smooth-friction
+    engine at its default slip velocity); agreement.json keeps the keys "analytic" and "mujoco" for the two
+    sides and names the engines in "engines".
 
     ``grid``: "tiny" / "default" / "full" (None: "full" if ``full`` else "default"); ``values`` overrides it.
     """
@@ -285,7 +302,7 @@ def compare(gait: str, out: Path, *, robot: RobotParams | None = None, values: S
     else:
         base = preset_gait(gait, plan.omega, beta=xs[0])
     out = check_output_dir(out)
-    fns = {label: PeriodicPoint(eng, robot, base, param=plan.param, options=MUJOCO_START if eng == "mujoco" else ())
+    fns = {label: PeriodicPoint(eng, robot, base, param=plan.param, options=engine_options(eng))
            for label, eng in zip(("analytic", "mujoco"), engines)}
     points, rows = compare_points(fns, xs, out, key=plan.param, label=gait, jobs=jobs, progress=progress)
     frequencies = None
