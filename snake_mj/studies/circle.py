@@ -70,11 +70,11 @@ class CirclePlan:
 PLANS = {
     "tiny": CirclePlan(hybrid=(2.0, 8.0, 10.0), mujoco=(2.0, 10.0), search=(2.0, 8.0), starts=2,
                        others=(("ellipse", 4.8),), other_starts=2, above_onset=False),
-    "default": CirclePlan(hybrid=tuple(frange(0.5, 10.0, 0.25)), mujoco=tuple(frange(1.0, 10.0, 1.0)),
+    "default": CirclePlan(hybrid=tuple(frange(0.5, 10.0, 0.25)), mujoco=(0.5,) + tuple(frange(1.0, 10.0, 1.0)),
                           search=(5.0, 6.0, 8.0, 10.0), starts=8,
                           others=(("shifted-circle", 3.6), ("shifted-circle", 10.0), ("ellipse", 4.8)),
                           other_starts=8),
-    "full": CirclePlan(hybrid=tuple(frange(0.5, 10.0, 0.05)), mujoco=tuple(frange(1.0, 10.0, 0.5)),
+    "full": CirclePlan(hybrid=tuple(frange(0.5, 10.0, 0.05)), mujoco=tuple(frange(0.5, 10.0, 0.5)),
                        search=(2.0, 5.0, 5.5, 6.0, 6.5, 7.0, 8.0, 9.0, 10.0), starts=32,
                        others=(("shifted-circle", 3.6), ("shifted-circle", 10.0), ("ellipse", 4.8)),
                        other_starts=32),
