@@ -31,6 +31,7 @@ the wheels at rest slip, by Coulomb consistency (docs/design.md, "Stick sets").
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -56,7 +57,18 @@ UNLOAD_TOL = 1e-8
 
 
 def pack_chain(robot) -> np.ndarray:
-    """geo of the module docstring from a RobotParams or ChainParams."""
+    """geo of the module docstring from a RobotParams or ChainParams (a fresh copy: callers may write to it).
+
+    Robots are frozen dataclasses, so the packing is cached per robot: a Newton step on the Poincare map
+    packs the same robot for every kernel call, and rebuilding its LinkParams was 14 % of a fixed point."""
+    try:
+        return _pack_chain(robot).copy()
+    except TypeError:  # an unhashable robot-like object: pack it afresh
+        return _pack_chain.__wrapped__(robot)
+
+
+@functools.lru_cache(maxsize=64)
+def _pack_chain(robot) -> np.ndarray:
     from analytic.robot import link_geometry
 
     P, Pw, H = link_geometry(robot)

@@ -48,7 +48,8 @@ def test_bad_tolerance_refused(robot):
 
 CONTRACT = {"engine", "omega", "delta_d_over_l", "delta_theta", "slip_percent", "d_p_over_l", "gamma",
             "kappa", "mean_speed", "periods", "converged", "wall_s",
-            "normal_force_ratio"}  # [[min, max] of N_i / m_i g]: [1, 1] per wheel for the paper's N_i = m_i g
+            "normal_force_ratio",  # [[min, max] of N_i / m_i g]: [1, 1] per wheel for the paper's N_i = m_i g
+            "branch"}  # "periodic": the orbit reached from the paper's initial condition
 
 
 def test_json_keys_are_the_cli_contract():
@@ -59,6 +60,11 @@ def test_json_keys_are_the_cli_contract():
 
     fp = periodic_fixed_point(RobotParams(), preset_gait("shifted-circle", 10.0)).as_json()
     assert set(fp) == CONTRACT | {"method", "floquet", "stable"}
+    from snake_mj.studies.engines import run_periodic
+
+    # every engine's entry point adds the friction usage max |lambda_i| / (mu_i N_i) (docs/design.md)
+    cli = run_periodic("analytic", RobotParams(), preset_gait("shifted-circle", 10.0)).as_json()
+    assert set(cli) == CONTRACT | {"method", "floquet", "stable", "friction_usage"}
 
 
 def test_ellipse_symmetry_zero_rotation():
