@@ -312,3 +312,25 @@ def test_a_managed_directory_sets_stale_results_aside(done, capsys, breakage):
     assert capsys.readouterr().err.count("moved aside") == 1
     eng, res = rerun(out)  # outside the block, the fresh file resumes as usual
     assert res.computed == 0
+
+
+def test_keyed_result_reuses_only_its_own_key(tmp_path):
+    """A study cached as one JSON object (keyed_result): reused for the same key, recomputed for another key or a
+    broken file, and written atomically (no temp file left)."""
+    from snake_mj.studies.store import keyed_result
+
+    path, calls = tmp_path / "sub" / "opt.json", []
+
+    def compute(v):
+        def f():
+            calls.append(v)
+            return {"value": v}
+        return f
+
+    assert keyed_result(path, {"a": 1}, compute(1)) == {"value": 1}
+    assert keyed_result(path, {"a": 1}, compute(2)) == {"value": 1} and calls == [1]
+    assert keyed_result(path, {"a": 2}, compute(3)) == {"value": 3} and calls == [1, 3]
+    path.write_text("{broken")
+    assert keyed_result(path, {"a": 2}, compute(4)) == {"value": 4}
+    assert json.loads(path.read_text()) == {"key": {"a": 2}, "result": {"value": 4}}
+    assert not list(path.parent.glob("*.tmp"))

@@ -29,7 +29,7 @@ from snake_mj.report.studies_section import run_studies, studies_section
 from snake_mj.report.torque_section import torque_section, torque_study
 from snake_mj.studies.compare import CHAIN_PLANS, GRIDS, compare, compare_chain, row_to_result
 from snake_mj.studies.frequencies import FREQUENCY_KEYS
-from snake_mj.studies.store import set_aside_stale_results
+from snake_mj.studies.store import keyed_result, set_aside_stale_results
 from snake_mj.studies.sweep import atomic_write_text, run_sweep
 
 SWEEP_GAITS = ("shifted-circle", "ellipse", "amplitude-shifted-circle", "amplitude-ellipse")
@@ -607,18 +607,8 @@ def smooth_study(out: Path, robot: RobotParams, grid: str) -> dict:
     # slip threshold's exponent).
     key = {"robot": robot_identity(robot), "grid": grid, "cases": [list(c) for c in kw.get("cases", CASES)],
            "smooth_options": asdict(SmoothOptions()), "slip_exponent": SLIP_EXPONENT}
-    cache = out / "smooth" / "convergence.json"
-    st = None
-    if cache.is_file():
-        try:
-            old = json.loads(cache.read_text())
-            st = old["study"] if old.get("key") == key else None
-        except (ValueError, KeyError, TypeError):
-            st = None
-    if st is None:
-        st = smooth_convergence(robot=robot, **kw).as_dict()
-        cache.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(cache, json.dumps({"key": key, "study": st}, indent=1, allow_nan=False))
+    st = keyed_result(out / "smooth" / "convergence.json", key,
+                      lambda: smooth_convergence(robot=robot, **kw).as_dict(), field="study")
     st["figure"] = convergence_figure(st, out / "figures" / "smooth_convergence.png")
     return st
 

@@ -7,7 +7,6 @@ settings it was made with, so a rerun reuses it and a change of robot, grid or b
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +18,7 @@ from snake_mj.report.maps import map_fields, map_figures
 from snake_mj.studies.gait_optimize import DEFAULT_BOUNDS, OVER, optimal_gait
 from snake_mj.studies.maps import Axis, MapPoint, run_map
 from snake_mj.studies.params import GaitSpec
-from snake_mj.studies.store import atomic_write_text
+from snake_mj.studies.store import keyed_result
 
 #: The map's axes and the search budget per report grid.
 MAP_AXES = {"tiny": (Axis("omega", 3.0, 4.0, 1.0), Axis("mu", 0.15, 0.25, 0.1)),
@@ -36,19 +35,9 @@ def run_studies(out: Path, robot: Robot, grid: str, jobs: int) -> dict:
     figs = map_figures(res.rows, x.name, y.name, out / "map", title="analytic, shifted circle")
     over, budget = SEARCH[grid]
     key = {"robot": robot_identity(robot), "over": list(over), "budget": budget, "objective": "delta_d"}
-    cache = out / "optimal_gait.json"
-    opt = None
-    if cache.is_file():
-        try:
-            old = json.loads(cache.read_text())
-            opt = old["result"] if old.get("key") == key else None
-        except (ValueError, KeyError, TypeError):
-            opt = None
-    if opt is None:
-        base = preset_gait("shifted-circle", 2.0)
-        bounds = {k: DEFAULT_BOUNDS[k] for k in set(over) | {"omega"}}  # omega: also the presets' range
-        opt = optimal_gait("analytic", robot, base, over, "delta_d", bounds, budget=budget, jobs=jobs)
-        atomic_write_text(cache, json.dumps({"key": key, "result": opt}, indent=1, allow_nan=False))
+    bounds = {k: DEFAULT_BOUNDS[k] for k in set(over) | {"omega"}}  # omega: also the presets' range
+    opt = keyed_result(out / "optimal_gait.json", key, lambda: optimal_gait(
+        "analytic", robot, preset_gait("shifted-circle", 2.0), over, "delta_d", bounds, budget=budget, jobs=jobs))
     return {"rows": res.rows, "x": x.name, "y": y.name, "figures": figs, "optimum": opt}
 
 

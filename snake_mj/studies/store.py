@@ -293,6 +293,24 @@ def check_identity(out: Path, ident: dict, meta: Path | None = None) -> None:
         atomic_write_text(meta, json.dumps(ident, indent=1))
 
 
+def keyed_result(path: Path, key: dict, compute: Callable[[], dict], field: str = "result") -> dict:
+    """The JSON result cached in ``path`` under ``key`` (what it depends on), or ``compute()`` written there
+    atomically: for a study that is one object, not rows (an optimum, a convergence study). A file that is
+    unreadable, or was made for another key, is recomputed."""
+    path = Path(path)
+    if path.is_file():
+        try:
+            old = json.loads(path.read_text())
+            if old.get("key") == key:
+                return old[field]
+        except (ValueError, KeyError, TypeError, AttributeError):
+            pass
+    result = compute()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(path, json.dumps({"key": key, field: result}, indent=1, allow_nan=False))
+    return result
+
+
 #: Set by :func:`set_aside_stale_results`: results that cannot be resumed are moved aside, not refused.
 _SET_ASIDE_STALE: contextvars.ContextVar[bool] = contextvars.ContextVar("set_aside_stale", default=False)
 
