@@ -257,3 +257,20 @@ def test_compare_against_the_smooth_engine(tmp_path):
     assert ["law", "coulomb"] in ident["options"] and any(o[0] == "slip_velocity" for o in ident["options"])
     with pytest.raises(SystemExit):
         main(["compare", "--gait", "ellipse", "--against", "nothing", "--out", str(out)])
+
+
+@pytest.mark.slow
+def test_convergence_study_on_workers_equals_the_serial_one():
+    """The smooth convergence study run on two dask workers gives the serial study's numbers (the same orbits, only
+    elsewhere: another process's round-off moves a Newton fixed point within the engine's tolerance, tol = 1e-7 on
+    the section state; measured 2e-11 relative in Delta d), and a point's result lands in its own case."""
+    from snake_mj.studies.smooth_convergence import smooth_convergence
+
+    kw = dict(slip_velocities=(1e-3, 1e-4), cases=(("shifted-circle", 3.6), ("ellipse", 4.8)))
+    a = smooth_convergence(jobs=1, **kw).as_dict()
+    b = smooth_convergence(jobs=2, **kw).as_dict()
+    for ca, cb in zip(a["cases"], b["cases"]):
+        assert ca["gait"] == cb["gait"]
+        assert [p["delta_d_over_l"] for p in cb["points"]] == pytest.approx(
+            [p["delta_d_over_l"] for p in ca["points"]], rel=1e-8)
+        assert cb["rate"] == pytest.approx(ca["rate"], rel=1e-6)

@@ -309,7 +309,7 @@ def _build_report(out: Path, *, full: bool, jobs: int, videos: bool, robot: Robo
     print("[5/6] real physics: the assumption ladder (MuJoCo prototype), torque input; the circle gait",
           file=sys.stderr)
     physics = {"ladder": run_ladder_stage(out, robot, grid, jobs), "torque": torque_study(out / "torque", robot),
-               "smooth": smooth_study(out, robot, grid), "circle": run_circle_stage(out, robot, grid, jobs)}
+               "smooth": smooth_study(out, robot, grid, jobs), "circle": run_circle_stage(out, robot, grid, jobs)}
     t = lap("real_physics", t)
     print("[6/6] figures and videos", file=sys.stderr)
     figs = {}
@@ -590,7 +590,7 @@ def _write_doc(doc, out, paper, cmps, figs, vids, vid_problems, creep, grid, rob
     doc.para(WHY_TEXT.format(spin=_spin_inertia_ratio(robot)))
 
 
-def smooth_study(out: Path, robot: RobotParams, grid: str) -> dict:
+def smooth_study(out: Path, robot: RobotParams, grid: str, jobs: int = 1) -> dict:
     """The smooth engine's convergence to the hybrid model (snake_mj.studies.smooth_convergence), cached in
     OUT/smooth/convergence.json with the settings it was made with; the tiny grid runs one case at two v_s."""
     from snake_mj.report.smooth_section import convergence_figure
@@ -608,7 +608,7 @@ def smooth_study(out: Path, robot: RobotParams, grid: str) -> dict:
     key = {"robot": robot_identity(robot), "grid": grid, "cases": [list(c) for c in kw.get("cases", CASES)],
            "smooth_options": asdict(SmoothOptions()), "slip_exponent": SLIP_EXPONENT}
     st = keyed_result(out / "smooth" / "convergence.json", key,
-                      lambda: smooth_convergence(robot=robot, **kw).as_dict(), field="study")
+                      lambda: smooth_convergence(robot=robot, jobs=jobs, **kw).as_dict(), field="study")
     st["figure"] = convergence_figure(st, out / "figures" / "smooth_convergence.png")
     return st
 

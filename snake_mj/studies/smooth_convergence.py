@@ -114,10 +114,28 @@ def crossing_velocity(xs, ys, target: float = TARGET) -> tuple[float | None, boo
     return float(math.exp((math.log(target) - icpt) / slope)), True
 
 
+@dataclass(frozen=True)
+class SmoothRun:
+    """Picklable (gait, omega, v_s) -> the smooth engine's orbit as a plain dict (for the study's executor)."""
+
+    robot: Robot
+    law: str = "coulomb"
+    smooth_kw: tuple = ()
+
+    def __call__(self, point: tuple) -> dict:
+        gait_name, omega, vs = point
+        res = run_periodic("smooth", self.robot, preset_gait(gait_name, omega), law=self.law, slip_velocity=vs,
+                           **dict(self.smooth_kw))
+        return {"delta_d_over_l": res.metrics.delta_d_over_l, "slip_percent": list(res.metrics.slip_percent),
+                "converged": bool(res.converged), "periods": res.periods, "wall_s": res.wall_s,
+                "floquet": res.info.get("floquet")}
+
+
 def convergence_case(robot: Robot, gait_name: str, omega: float, slip_velocities, law: str = "coulomb",
-                     ref=None, **smooth_kw) -> CaseResult:
+                     ref=None, runs: dict | None = None, **smooth_kw) -> CaseResult:
     """The hybrid reference (``ref``, or computed: analytic engine, fixed point) and the smooth engine at each
-    v_s for one preset gait (``smooth_kw``: further SmoothOptions fields, e.g. cornering_stiffness)."""
+    v_s for one preset gait (``smooth_kw``: further SmoothOptions fields, e.g. cornering_stiffness); ``runs``:
+    the smooth orbits already computed ({v_s: SmoothRun's dict, or an error string}), else run here."""
     gait = preset_gait(gait_name, omega)
     ref = ref or run_periodic("analytic", robot, gait)
     if not ref.converged:
@@ -127,14 +145,18 @@ def convergence_case(robot: Robot, gait_name: str, omega: float, slip_velocities
     if not d0 > 0:
         raise ValueError(f"{gait_name} at omega = {omega} does not move in the hybrid model (Delta d = {d0!r}): "
                          "no relative error to measure")
+    run = SmoothRun(robot, law, tuple(sorted(smooth_kw.items())))
     points = []
     for vs in slip_velocities:
-        res = run_periodic("smooth", robot, gait, law=law, slip_velocity=vs, **smooth_kw)
-        m = res.metrics
+        r = runs[vs] if runs is not None else run((gait_name, omega, vs))
+        if isinstance(r, str):  # the run failed: kept as a non-converged point with no numbers
+            r = {"delta_d_over_l": math.nan, "slip_percent": [math.nan] * len(s0), "converged": False, "periods": 0,
+                 "wall_s": 0.0, "floquet": None, "error": r}
         points.append(SmoothPoint(
-            slip_velocity=float(vs), delta_d_over_l=m.delta_d_over_l, rel_error=(m.delta_d_over_l - d0) / d0,
-            slip_percent=list(m.slip_percent), slip_error=float(np.max(np.abs(np.array(m.slip_percent) - s0))),
-            converged=res.converged, periods=res.periods, wall_s=res.wall_s, floquet=res.info.get("floquet")))
+            slip_velocity=float(vs), delta_d_over_l=r["delta_d_over_l"], rel_error=(r["delta_d_over_l"] - d0) / d0,
+            slip_percent=list(r["slip_percent"]),
+            slip_error=float(np.max(np.abs(np.array(r["slip_percent"]) - s0))),
+            converged=r["converged"], periods=r["periods"], wall_s=r["wall_s"], floquet=r["floquet"]))
     good = [p for p in points if p.converged]  # a non-converged point is listed, never fitted
     xs = [p.slip_velocity for p in good]
     vs1, extrap = crossing_velocity(xs, [abs(p.rel_error) for p in good])
@@ -146,14 +168,22 @@ def convergence_case(robot: Robot, gait_name: str, omega: float, slip_velocities
 
 
 def smooth_convergence(full: bool = False, robot: Robot | None = None, law: str = "coulomb",
-                       slip_velocities=None, cases=CASES) -> ConvergenceStudy:
-    """The convergence study over ``cases`` (module docstring); ``slip_velocities`` overrides the grid."""
+                       slip_velocities=None, cases=CASES, jobs: int = 1) -> ConvergenceStudy:
+    """The convergence study over ``cases`` (module docstring); ``slip_velocities`` overrides the grid; ``jobs``
+    > 1 runs the smooth orbits on the study executor (snake_mj.studies.executor: dask workers)."""
     start = time.perf_counter()
     robot = robot or RobotParams()
     vs = tuple(slip_velocities or (FULL_SLIP_VELOCITIES if full else DEFAULT_SLIP_VELOCITIES))
     if not vs or any(not (math.isfinite(v) and v > 0) for v in vs):
         raise ValueError(f"slip_velocities must be finite and > 0, got {vs!r}")
-    out = [convergence_case(robot, g, w, vs, law=law) for g, w in cases]
+    runs: dict = {}
+    if jobs > 1:
+        from snake_mj.studies.executor import PointPool
+
+        with PointPool(SmoothRun(robot, law), jobs, quiet=True) as pool:
+            for p, res, err in pool.results([(g, w, v) for g, w in cases for v in vs]):
+                runs.setdefault((p[0], p[1]), {})[p[2]] = res if res is not None else err
+    out = [convergence_case(robot, g, w, vs, law=law, runs=runs.get((g, w))) for g, w in cases]
     notes = [f"{c.gait} omega = {c.omega}: v_s = {p.slip_velocity:g} did not converge"
              for c in out for p in c.points if not p.converged]
     return ConvergenceStudy(law=law, full=full, cases=out, wall_s=time.perf_counter() - start, notes=notes)
