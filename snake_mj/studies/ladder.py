@@ -201,45 +201,70 @@ def _shifts(entry: dict, ideal: dict) -> dict:
                                            for k in LADDER_FREQUENCIES}}
 
 
-def _normal_force_traces(rung: Rung, robot: Robot, omega: float, cache: Path) -> dict:
-    """N_i(t) / (m_i g) over one measured period of MuJoCo and, with a load, of the coupled hybrid model."""
-    key = f"{rung.name}@{omega:g}"
-    # What a trace depends on: the robot, the rung's build, MuJoCo's version and the model file.
-    ident = {"robot": robot_identity(robot), "prototype": rung.prototype.identity(), **engine_identity("mujoco"),
-             "start": dict(MUJOCO_START), "max_periods": LADDER_MAX_PERIODS}
-    store = json.loads(cache.read_text()) if cache.is_file() else {}
-    if key in store and store[key].get("identity") == ident:
-        return store[key]
-    from analytic.poincare import periodic_fixed_point
-    from snake_mj.mujoco_engine.sim import SimOptions, periodic
+def _trace_identity(rung: Rung, robot: Robot) -> dict:
+    """What a trace depends on: the robot, the rung's build, MuJoCo's version and the model file, the start."""
+    return {"robot": robot_identity(robot), "prototype": rung.prototype.identity(), **engine_identity("mujoco"),
+            "start": dict(MUJOCO_START), "max_periods": LADDER_MAX_PERIODS}
 
-    gait = preset_gait("shifted-circle", omega)
-    weight = robot.masses * robot.g
-    rec: dict = {"rung": rung.name, "omega": omega, "identity": ident}
-    try:
-        res = periodic(robot, gait, max_periods=LADDER_MAX_PERIODS, options=SimOptions(prototype=rung.prototype),
-                       **dict(MUJOCO_START))
-        tr = res.trajectory
-        if tr.normal is None:
-            raise RuntimeError("the MuJoCo run recorded no normal forces")
-        step = max(1, len(tr.t) // 400)
-        rec["mujoco"] = {"t_over_T": ((tr.t[::step] - tr.t[0]) / tr.period).tolist(),
-                         "ratio": (tr.normal[::step] / weight).tolist(), "converged": res.converged}
-    except Exception as exc:  # a rung that tips over or fails: kept with its reason
-        rec["mujoco"] = {"error": f"{type(exc).__name__}: {exc}"}
-    load = rung.prototype.load_geometry()
-    if load is not None and rung.prototype.com_height > 0:
+
+@dataclass(frozen=True)
+class NormalForceTrace:
+    """Picklable (rung, omega) -> N_i(t) / (m_i g) over one measured period of MuJoCo and, with a raised centre
+    of mass, of the coupled hybrid model (a failure is kept with its reason)."""
+
+    robot: Robot
+
+    def __call__(self, point: tuple) -> dict:
+        from analytic.poincare import periodic_fixed_point
+        from snake_mj.mujoco_engine.sim import SimOptions, periodic
+
+        rung, omega = point
+        robot = self.robot
+        gait = preset_gait("shifted-circle", omega)
+        weight = robot.masses * robot.g
+        rec: dict = {"rung": rung.name, "omega": omega, "identity": _trace_identity(rung, robot)}
         try:
-            res = periodic_fixed_point(replace(robot, load=load), gait)
+            res = periodic(robot, gait, max_periods=LADDER_MAX_PERIODS,
+                           options=SimOptions(prototype=rung.prototype), **dict(MUJOCO_START))
             tr = res.trajectory
-            rec["hybrid_coupled"] = {"t_over_T": ((tr.t - tr.t[0]) / tr.period).tolist(),
-                                     "ratio": (tr.normal / weight).tolist(), "converged": res.converged}
-        except Exception as exc:
-            rec["hybrid_coupled"] = {"error": f"{type(exc).__name__}: {exc}"}
+            if tr.normal is None:
+                raise RuntimeError("the MuJoCo run recorded no normal forces")
+            step = max(1, len(tr.t) // 400)
+            rec["mujoco"] = {"t_over_T": ((tr.t[::step] - tr.t[0]) / tr.period).tolist(),
+                             "ratio": (tr.normal[::step] / weight).tolist(), "converged": res.converged}
+        except Exception as exc:  # a rung that tips over or fails: kept with its reason
+            rec["mujoco"] = {"error": f"{type(exc).__name__}: {exc}"}
+        load = rung.prototype.load_geometry()
+        if load is not None and rung.prototype.com_height > 0:
+            try:
+                res = periodic_fixed_point(replace(robot, load=load), gait)
+                tr = res.trajectory
+                rec["hybrid_coupled"] = {"t_over_T": ((tr.t - tr.t[0]) / tr.period).tolist(),
+                                         "ratio": (tr.normal / weight).tolist(), "converged": res.converged}
+            except Exception as exc:
+                rec["hybrid_coupled"] = {"error": f"{type(exc).__name__}: {exc}"}
+        return _json_safe(rec)
+
+
+def _normal_force_traces(points: list[tuple], robot: Robot, cache: Path, jobs: int,
+                         scheduler: str | None) -> list[dict]:
+    """The traces of (rung, omega) ``points``, cached in ``cache`` with their identities; the missing ones run
+    on the study executor."""
     store = json.loads(cache.read_text()) if cache.is_file() else {}
-    store[key] = rec = _json_safe(rec)
-    atomic_write_text(cache, json.dumps(store, allow_nan=False))
-    return rec
+
+    def key(p) -> str:
+        return f"{p[0].name}@{p[1]:g}"
+
+    todo = [p for p in points if store.get(key(p), {}).get("identity") != _trace_identity(p[0], robot)]
+    if todo:
+        from snake_mj.studies.executor import PointPool
+
+        with PointPool(NormalForceTrace(robot), jobs, scheduler, quiet=True) as pool:
+            for p, rec, err in pool.results(todo):
+                store[key(p)] = rec if rec is not None else {"rung": p[0].name, "omega": p[1], "mujoco": {
+                    "error": err}}
+        atomic_write_text(cache, json.dumps(store, allow_nan=False))
+    return [store[key(p)] for p in points]
 
 
 def run_ladder(out: Path, *, robot: RobotParams | None = None, prototype: PrototypeOptions | None = None,
@@ -294,9 +319,9 @@ def run_ladder(out: Path, *, robot: RobotParams | None = None, prototype: Protot
         result["gaits"][g] = per
     if traces:
         cache = out / "normal_forces.json"
-        result["normal_forces"] = [_normal_force_traces(r, robot, w, cache) for r in rungs
-                                   if r.name == "ideal" or r.name.startswith("b")
-                                   for w in (NORMAL_FORCE_OMEGAS[:1] if tiny else NORMAL_FORCE_OMEGAS)]
+        pts = [(r, w) for r in rungs if r.name == "ideal" or r.name.startswith("b")
+               for w in (NORMAL_FORCE_OMEGAS[:1] if tiny else NORMAL_FORCE_OMEGAS)]
+        result["normal_forces"] = _normal_force_traces(pts, robot, cache, jobs, scheduler)
     result["failed_points"] = sum(len(e["failed"]) for per in result["gaits"].values()
                                   for group in (per["rungs"], per["hybrid"]) for e in group.values())
     result["identity"] = ident
