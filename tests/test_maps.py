@@ -134,3 +134,30 @@ def test_map_on_a_real_scheduler_survives_a_killed_worker(tmp_path):
     finally:
         for p in procs:
             _stop(p)
+
+
+@pytest.mark.slow
+def test_compare_on_a_real_scheduler(tmp_path):
+    """`snake compare --scheduler`: both engines' sweeps of the ellipse run on a `dask scheduler` with one
+    `dask worker` started here, and agree exactly with the same comparison run on this machine."""
+    sched_file = tmp_path / "scheduler.json"
+    procs = [_start([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", "0",
+                     "--no-dashboard", "--scheduler-file", str(sched_file)], tmp_path / "scheduler.log")]
+    try:
+        for _ in range(300):
+            if sched_file.exists() and sched_file.stat().st_size:
+                break
+            time.sleep(0.1)
+        address = json.loads(sched_file.read_text())["address"]
+        procs.append(_start([sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1",
+                             "--nworkers", "1", "--no-dashboard", "--name", "w0"], tmp_path / "w0.log"))
+        grid = ["compare", "--gait", "ellipse", "--omega-min", "4.4", "--omega-max", "4.8", "--omega-step", "0.4"]
+        assert main([*grid, "--scheduler", address, "--out", str(tmp_path / "remote")]) == 0
+        assert main([*grid, "--jobs", "1", "--out", str(tmp_path / "local")]) == 0
+        remote, local = (json.loads((tmp_path / d / "agreement.json").read_text()) for d in ("remote", "local"))
+        assert [p["mujoco"]["delta_d_over_l"] for p in remote["points"]] == \
+            [p["mujoco"]["delta_d_over_l"] for p in local["points"]]
+        assert remote["summary"]["points"] == 2 and remote["summary"]["failed"] == 0
+    finally:
+        for p in procs:
+            _stop(p)

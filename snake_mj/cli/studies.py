@@ -37,7 +37,7 @@ def cmd_compare(a: argparse.Namespace) -> int:
                 raise ValueError("give both --omega-min and --omega-max (or neither, for the default grid)")
             values = frange(a.omega_min, a.omega_max, a.omega_step)
         res = compare_chain(_chain_plan(a), Path(a.out), values=values, grid="full" if a.full else "default",
-                            jobs=a.jobs)
+                            jobs=a.jobs, scheduler=a.scheduler)
         print(json.dumps(res["summary"], indent=1))
         print(f"wrote {Path(a.out) / 'agreement.json'}", file=sys.stderr)
         return 0 if res["summary"]["failed"] == 0 else 3
@@ -54,7 +54,7 @@ def cmd_compare(a: argparse.Namespace) -> int:
             raise ValueError("give both --omega-min and --omega-max (or neither, for the gait's default grid)")
         values = frange(a.omega_min, a.omega_max, a.omega_step)
     res = compare(a.gait, Path(a.out), robot=robot_from_args(a), values=values, full=a.full, jobs=a.jobs,
-                  engines=("analytic", a.against))
+                  engines=("analytic", a.against), scheduler=a.scheduler)
     print(json.dumps(res["summary"], indent=1))
     print(f"wrote {Path(a.out) / 'agreement.json'}", file=sys.stderr)
     return 0 if res["summary"]["failed"] == 0 else 3
@@ -115,6 +115,8 @@ def add_commands(sub) -> None:
                    help="the engine held against the hybrid model: MuJoCo (default) or the smooth-friction engine "
                         "(its default slip velocity)")
     c.add_argument("--jobs", type=int, default=2)
+    c.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run both sweeps on this dask scheduler (tcp://host:8786; workers started with `dask worker`)")
     c.add_argument("--out", required=True)
     add_robot_args(c)
     c.set_defaults(fn=cmd_compare)

@@ -250,17 +250,19 @@ def summarize(points: Sequence[dict], frequencies: dict | None) -> dict:
 
 
 def compare_points(fns: dict[str, PeriodicPoint], grid: Sequence[float], out: Path, *, key: str = "omega",
-                   label: str = "", jobs: int = 2, progress: bool = True) -> tuple[list[dict], dict[str, list[dict]]]:
+                   label: str = "", jobs: int = 2, progress: bool = True, scheduler: str | None = None
+                   ) -> tuple[list[dict], dict[str, list[dict]]]:
     """Both engines' resumable sweeps (OUT/<engine>.csv) -> one point per grid value, failures kept.
 
     ``fns``: {"analytic": fn, "mujoco": fn} in that order (any picklable x -> periodic --json callables;
     the file name is the engine's name). Each point is {key: x, "analytic": .., "mujoco": .., "difference":
-    difference(a, m)}; a point that failed in either engine has difference {"error": reason}.
+    difference(a, m)}; a point that failed in either engine has difference {"error": reason}. ``scheduler``: a
+    dask scheduler address the sweeps run on (default: this machine, ``jobs`` workers).
     """
     rows: dict[str, list[dict]] = {}
     for eng, fn in fns.items():
         raw = run_sweep(fn, list(grid), out / f"{getattr(fn, 'engine', eng)}.csv", key=key, jobs=jobs,
-                        label=f"{getattr(fn, 'engine', eng)} {label}".strip(), progress=progress)
+                        label=f"{getattr(fn, 'engine', eng)} {label}".strip(), progress=progress, scheduler=scheduler)
         rows[eng] = [row_to_result(r, key) for r in raw]
     a_eng, m_eng = fns
     points = [{key: x, "analytic": a, "mujoco": m, "difference": difference(a, m)}
@@ -283,7 +285,7 @@ def engine_options(engine: str) -> tuple:
 
 def compare(gait: str, out: Path, *, robot: RobotParams | None = None, values: Sequence[float] | None = None,
             full: bool = False, jobs: int = 2, xtol: float = 2e-3, engines: tuple[str, str] = ENGINE_PAIR,
-            progress: bool = True, grid: str | None = None) -> dict:
+            progress: bool = True, grid: str | None = None, scheduler: str | None = None) -> dict:
     """Run ``gait`` through both engines over its sweep plan; write and return OUT/agreement.json.
 
     ``engines``: the hybrid model and the engine held against it ("mujoco", or "smooth" for the smooth-friction
@@ -304,7 +306,8 @@ def compare(gait: str, out: Path, *, robot: RobotParams | None = None, values: S
     out = check_output_dir(out)
     fns = {label: PeriodicPoint(eng, robot, base, param=plan.param, options=engine_options(eng))
            for label, eng in zip(("analytic", "mujoco"), engines)}
-    points, rows = compare_points(fns, xs, out, key=plan.param, label=gait, jobs=jobs, progress=progress)
+    points, rows = compare_points(fns, xs, out, key=plan.param, label=gait, jobs=jobs, progress=progress,
+                                  scheduler=scheduler)
     frequencies = None
     frequency_failures: dict[str, dict[str, str]] = {}
     if plan.param == "omega":
@@ -326,7 +329,7 @@ def compare(gait: str, out: Path, *, robot: RobotParams | None = None, values: S
 
 
 def compare_chain(plan: ChainPlan, out: Path, *, values: Sequence[float] | None = None, grid: str = "default",
-                  jobs: int = 2, progress: bool = True) -> dict:
+                  jobs: int = 2, progress: bool = True, scheduler: str | None = None) -> dict:
     """A chain's wave gait through both engines over an omega grid; write and return OUT/agreement.json.
 
     Same point structure and summary as :func:`compare` (slip % per wheel, N of them); no characteristic
@@ -340,7 +343,8 @@ def compare_chain(plan: ChainPlan, out: Path, *, values: Sequence[float] | None 
     base = plan.gait(xs[0])
     fns = {"analytic": PeriodicPoint("analytic", plan.robot, base, method=plan.method),
            "mujoco": PeriodicPoint("mujoco", plan.robot, base)}
-    points, _ = compare_points(fns, xs, out, key="omega", label=f"wave {plan.name}", jobs=jobs, progress=progress)
+    points, _ = compare_points(fns, xs, out, key="omega", label=f"wave {plan.name}", jobs=jobs, progress=progress,
+                               scheduler=scheduler)
     summary = summarize(points, None)
     summary["n_links"] = plan.n_links
     result = {"chain": plan.name, "n_links": plan.n_links, "param": "omega", "robot": robot_identity(plan.robot),
