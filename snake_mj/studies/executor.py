@@ -177,6 +177,26 @@ def shutdown() -> None:
 atexit.register(_Cluster.stop)
 
 
+@contextmanager
+def _quiet_dask_teardown() -> Iterator[None]:
+    """dask's loggers silenced while we stop the embedded cluster on purpose, then restored: its scheduler logs a
+    CRITICAL traceback ("Closed comm ... while trying to write") when a task finishes just as the client goes,
+    which is the stop we asked for, not an error the user should read (the job's own 'stopped by' line says what
+    happened)."""
+    import logging
+
+    loggers = [logging.getLogger(n) for n in list(logging.root.manager.loggerDict)
+               if n == "distributed" or n.startswith("distributed.")]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.CRITICAL + 1)
+    try:
+        yield
+    finally:
+        for lg, level in zip(loggers, levels):
+            lg.setLevel(level)
+
+
 class PointPool:
     """``fn`` over points, results ``(p, result or None, error)`` in completion order.
 
@@ -255,13 +275,19 @@ class PointPool:
     def kill(self) -> None:
         """Cancel what has not run; stop the embedded cluster's workers now (a remote cluster is left running)."""
         futs, self._futs = self._futs, []
-        try:
-            if futs:
-                self.client.cancel(futs, force=True)
-        except Exception:  # noqa: BLE001 - the cluster may already be gone
-            pass
         if self._own_client:
+            try:
+                if futs:
+                    self.client.cancel(futs, force=True)
+            except Exception:  # noqa: BLE001 - the cluster may already be gone
+                pass
             self.client.close(timeout=2)
         else:
-            _Cluster.stop(self.jobs)
+            with _quiet_dask_teardown():
+                try:
+                    if futs:
+                        self.client.cancel(futs, force=True)
+                except Exception:  # noqa: BLE001 - the cluster may already be gone
+                    pass
+                _Cluster.stop(self.jobs)
         self.client = None
