@@ -971,13 +971,21 @@ def terms_at(robot, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarr
     n = robot.n_links + 2
     if q.shape != (n,) or qd.shape != (n,):
         raise ValueError(f"q and qdot must have {n} entries for {robot.n_links} links, got {q.shape}, {qd.shape}")
+    geo, work = _terms_workspace(robot, q, qd)
+    vec = work[0]
+    return work[3].copy(), vec[ROW_B, :n].copy(), work[2].copy(), vec[ROW_WDQ, :n - 2].copy()
+
+
+def _terms_workspace(robot, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, tuple]:
+    """(geo, workspace) with ``chain_terms`` evaluated at (q, qdot): the Python entry to the compiled terms."""
+    n = robot.n_links + 2
     geo = pack_chain(robot)
     work = make_work(geo)
     vec = work[0]
     vec[ROW_PHI, :n - 3] = q[3:]
     vec[ROW_QD, :n] = qd
     chain_terms(geo, q[2], work)
-    return work[3].copy(), vec[ROW_B, :n].copy(), work[2].copy(), vec[ROW_WDQ, :n - 2].copy()
+    return geo, work
 
 
 def output_buffer(geo) -> np.ndarray:
@@ -995,12 +1003,8 @@ def axle_loads(robot, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndar
                          f"{qd.shape}, {qdd.shape}")
     if robot.load is None:
         return robot.normal_forces.copy()
-    geo = pack_chain(robot)
-    work = make_work(geo)
+    geo, work = _terms_workspace(robot, q, qd)
     vec = work[0]
-    vec[ROW_PHI, :n - 3] = q[3:]
-    vec[ROW_QD, :n] = qd
-    chain_terms(geo, q[2], work)
     load_split(geo, np.ascontiguousarray(qdd[3:]), work)
     N = robot.n_links
     return vec[ROW_S0, :N] + vec[ROW_D:ROW_D + 3, :N].T @ qdd[:3]
