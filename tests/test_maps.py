@@ -94,11 +94,9 @@ def _stop(p: subprocess.Popen) -> None:
     p.wait(timeout=10)
 
 
-@pytest.mark.slow
-def test_map_on_a_real_scheduler_survives_a_killed_worker(tmp_path):
-    """A `dask scheduler` and two `dask worker`s on 127.0.0.1 started here; `snake map --scheduler` runs on them;
-    one worker (nanny and process) is SIGKILLed mid-map. The map completes (exit 0) with every grid point
-    exactly once, and its values equal the same map run on this machine."""
+def _real_cluster(tmp_path: Path, n_workers: int) -> tuple[list, str]:
+    """A `dask scheduler` on 127.0.0.1 and ``n_workers`` single-threaded `dask worker`s, started here:
+    (processes, scheduler first, then the workers w0, w1, ...; the scheduler's address)."""
     sched_file = tmp_path / "scheduler.json"
     procs = [_start([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", "0",
                      "--no-dashboard", "--scheduler-file", str(sched_file)], tmp_path / "scheduler.log")]
@@ -108,9 +106,23 @@ def test_map_on_a_real_scheduler_survives_a_killed_worker(tmp_path):
                 break
             time.sleep(0.1)
         address = json.loads(sched_file.read_text())["address"]
-        for k in range(2):
+        for k in range(n_workers):
             procs.append(_start([sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1",
                                  "--nworkers", "1", "--no-dashboard", "--name", f"w{k}"], tmp_path / f"w{k}.log"))
+    except BaseException:  # nothing left running if the cluster does not come up
+        for p in procs:
+            _stop(p)
+        raise
+    return procs, address
+
+
+@pytest.mark.slow
+def test_map_on_a_real_scheduler_survives_a_killed_worker(tmp_path):
+    """A `dask scheduler` and two `dask worker`s on 127.0.0.1 started here; `snake map --scheduler` runs on them;
+    one worker (nanny and process) is SIGKILLed mid-map. The map completes (exit 0) with every grid point
+    exactly once, and its values equal the same map run on this machine."""
+    procs, address = _real_cluster(tmp_path, 2)
+    try:
         out = tmp_path / "remote"
         grid = ["--x", "omega=2:10:0.5", "--y", "mu=0.1:0.3:0.05", "--gait", "shifted-circle"]  # 17 x 5 = 85
         snake = subprocess.Popen([sys.executable, "-m", "snake_mj.cli", "map", *grid, "--scheduler", address,
@@ -140,17 +152,8 @@ def test_map_on_a_real_scheduler_survives_a_killed_worker(tmp_path):
 def test_compare_on_a_real_scheduler(tmp_path):
     """`snake compare --scheduler`: both engines' sweeps of the ellipse run on a `dask scheduler` with one
     `dask worker` started here, and agree exactly with the same comparison run on this machine."""
-    sched_file = tmp_path / "scheduler.json"
-    procs = [_start([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", "0",
-                     "--no-dashboard", "--scheduler-file", str(sched_file)], tmp_path / "scheduler.log")]
+    procs, address = _real_cluster(tmp_path, 1)
     try:
-        for _ in range(300):
-            if sched_file.exists() and sched_file.stat().st_size:
-                break
-            time.sleep(0.1)
-        address = json.loads(sched_file.read_text())["address"]
-        procs.append(_start([sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1",
-                             "--nworkers", "1", "--no-dashboard", "--name", "w0"], tmp_path / "w0.log"))
         grid = ["compare", "--gait", "ellipse", "--omega-min", "4.4", "--omega-max", "4.8", "--omega-step", "0.4"]
         assert main([*grid, "--scheduler", address, "--out", str(tmp_path / "remote")]) == 0
         assert main([*grid, "--jobs", "1", "--out", str(tmp_path / "local")]) == 0

@@ -87,12 +87,17 @@ class SimOptions:
 
     def __post_init__(self) -> None:
         require_positive("dt_max", self.dt_max)
-        if not (0.0 < self.slip_eps < 1.0):
-            raise ValueError(f"slip_eps must be in (0, 1), got {self.slip_eps!r}")
-        if not isinstance(self.settle_steps, int) or self.settle_steps < 0:
-            raise ValueError(f"settle_steps must be an integer >= 0, got {self.settle_steps!r}")
+        check_recording(self.slip_eps, self.settle_steps)
         if not isinstance(self.prototype, PrototypeOptions):
             raise ValueError(f"prototype must be a PrototypeOptions, got {type(self.prototype).__name__}")
+
+
+def check_recording(slip_eps: float, settle_steps: int) -> None:
+    """ValueError unless 0 < slip_eps < 1 and settle_steps is an integer >= 0 (every MuJoCo runner's settings)."""
+    if not (0.0 < slip_eps < 1.0):
+        raise ValueError(f"slip_eps must be in (0, 1), got {slip_eps!r}")
+    if not isinstance(settle_steps, int) or settle_steps < 0:
+        raise ValueError(f"settle_steps must be an integer >= 0, got {settle_steps!r}")
 
 
 def slip_flags(friction: np.ndarray, normal: np.ndarray, mus: np.ndarray, eps: float) -> np.ndarray:

@@ -41,6 +41,7 @@ from snake_mj.mujoco_engine.chain_model import (
     wheel_names,
 )
 from snake_mj.mujoco_engine.model import MODEL_PATH, ModelOptions, apply_robot, load_spec
+from snake_mj.mujoco_engine.sim import check_recording
 
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
 #: Most steps of one torque run (memory: ~200 B a step and a rollout holds them all).
@@ -146,10 +147,7 @@ class TorqueSimOptions:
 
     def __post_init__(self) -> None:
         require_positive("dt", self.dt)
-        if not (0.0 < self.slip_eps < 1.0):
-            raise ValueError(f"slip_eps must be in (0, 1), got {self.slip_eps!r}")
-        if not isinstance(self.settle_steps, int) or self.settle_steps < 0:
-            raise ValueError(f"settle_steps must be an integer >= 0, got {self.settle_steps!r}")
+        check_recording(self.slip_eps, self.settle_steps)
 
 
 def initial_state(model: mujoco.MjModel, data: mujoco.MjData, ix: TorqueIndex, robot: Robot, q0: np.ndarray,
