@@ -164,3 +164,30 @@ def test_compare_on_a_real_scheduler(tmp_path):
     finally:
         for p in procs:
             _stop(p)
+
+
+def _finished_batches(address: str) -> int:
+    """How many point batches (executor.run_batch tasks) the scheduler at ``address`` has seen finish."""
+    from dask.distributed import Client
+
+    with Client(address, timeout="10s", set_as_default=False) as client:
+        return client.run_on_scheduler(
+            lambda dask_scheduler: dask_scheduler.task_prefixes["run_batch"].state_counts["memory"]
+            if "run_batch" in dask_scheduler.task_prefixes else 0)
+
+
+@pytest.mark.slow
+def test_report_on_a_real_scheduler(tmp_path):
+    """`snake report --scheduler`: the tiny report's sweeps (paper, compare, chains, ladder, smooth, circle) run as
+    tasks on a `dask scheduler` with one `dask worker` started here, and the build completes with no failed
+    point; a scheduler that cannot be reached exits 2 naming --scheduler before anything is computed."""
+    procs, address = _real_cluster(tmp_path, 1)
+    try:
+        out = tmp_path / "report"
+        assert main(["report", "--grid", "tiny", "--no-videos", "--scheduler", address, "--out", str(out)]) == 0
+        assert (out / "index.html").exists()
+        assert _finished_batches(address) >= 10  # every stage's sweeps, not one
+    finally:
+        for p in procs:
+            _stop(p)
+    assert main(["report", "--grid", "tiny", "--scheduler", "tcp://127.0.0.1:1", "--out", str(tmp_path / "x")]) == 2

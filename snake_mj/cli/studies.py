@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from snake_mj.cli.args import add_gait_args, add_robot_args, gait_from_args, robot_from_args
+from snake_mj.studies.executor import on_scheduler
 
 
 def _chain_plan(a: argparse.Namespace):
@@ -71,8 +72,9 @@ def cmd_report(a: argparse.Namespace) -> int:
     if robot.n_links != 3:
         raise ValueError("snake report is about the paper's three-link robot (its 'Longer chains' section covers "
                          "N = 2, 4, 5): leave --links at 3")
-    s = build_report(Path(a.out), grid=a.grid or ("full" if a.full else "default"), jobs=a.jobs,
-                     videos=not a.no_videos, robot=robot)
+    with on_scheduler(a.scheduler):  # every stage's points on that cluster (its dashboard printed once)
+        s = build_report(Path(a.out), grid=a.grid or ("full" if a.full else "default"), jobs=a.jobs,
+                         videos=not a.no_videos, robot=robot)
     print(f"wrote {Path(a.out) / 'index.html'} and report.md in {s['wall_s']:.0f} s", file=sys.stderr)
     failed = {g: v["failed"] for g, v in s.items() if isinstance(v, dict) and v.get("failed")}
     studies = {k: s[k] for k in ("paper_failed_points", "ladder_failed_points", "circle_failed_points") if s.get(k)}
@@ -90,7 +92,8 @@ def cmd_reproduce(a: argparse.Namespace) -> int:
 
     check_output_dir(a.out)
     frange(2.0, 10.0, a.step, "--step")  # the grid limit, before anything is written
-    t = reproduce(Path(a.out), jobs=a.jobs, step=a.step)
+    with on_scheduler(a.scheduler):
+        t = reproduce(Path(a.out), jobs=a.jobs, step=a.step)
     print((Path(a.out) / "paper_table.md").read_text())
     print(f"{t['failed_points']} failed sweep points; {t['wall_s']:.1f} s", file=sys.stderr)
     return 3 if t["failed_points"] else 0
@@ -128,6 +131,9 @@ def add_commands(sub) -> None:
                    help="tiny: two points a sweep and one short video, to test the whole build in well under a "
                         "minute (its numbers are not the report's)")
     r.add_argument("--jobs", type=int, default=2)
+    r.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run every stage's points on this dask scheduler (tcp://host:8786; workers started with "
+                        "`dask worker`, each with this package installed); default: --jobs workers on this machine")
     r.add_argument("--no-videos", action="store_true")
     add_robot_args(r)
     r.set_defaults(fn=cmd_report)
@@ -136,6 +142,7 @@ def add_commands(sub) -> None:
     p.add_argument("--out", default="results/paper")
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--step", type=float, default=0.1)
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS", help="run the sweeps on this dask scheduler")
     p.set_defaults(fn=cmd_reproduce)
 
     add_render_command(sub)

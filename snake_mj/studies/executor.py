@@ -5,7 +5,8 @@ one. Otherwise they run on a dask cluster: an embedded ``LocalCluster`` (one sin
 process per job, reused by every study of this process), or an existing scheduler given by address
 (``snake map --scheduler tcp://host:8786``; workers started there with ``dask worker``). Guarantees:
   - points go out in batches sized so that dask's per-task cost stays under 5 % of the compute
-    (the first task per worker measures a point's cost: ``batch_size``);
+    (the first task per worker measures a point's cost), large batches first and small ones last so
+    that the workers finish together (``batch_sizes``);
   - a worker that dies mid-task loses nothing finished: the scheduler reruns its tasks elsewhere,
     and the caller records each result as it arrives;
   - SIGINT / SIGTERM raise :class:`Interrupted` in the main process (:func:`stop_on_signals`);
@@ -26,6 +27,8 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
+from contextvars import ContextVar
+from itertools import accumulate
 
 
 class Interrupted(BaseException):
@@ -96,19 +99,40 @@ def safe_call(fn: Callable[[float], dict], p: float) -> tuple[float, dict | None
         return p, None, f"{type(exc).__name__}: {exc}".replace("\n", " ")[:500]
 
 
-#: dask's cost of one task, measured here (~2.5 ms on 2 cores; bench_executor.py prints it): the batch rule's unit.
+#: dask's cost of one task in core-seconds, scheduler, client and worker together (~5 ms on 2 cores, where they share
+#: the cores with the workers: 800 empty tasks through two workers): the batch rule's unit.
 TASK_OVERHEAD_S = 5e-3
 #: Largest share of the compute that task overhead may take.
 OVERHEAD_SHARE = 0.05
+#: Most compute one task should hold [s]: a lost worker or a Ctrl-C costs at most this much work per worker,
+#: and the progress bar moves at least this often.
+MAX_BATCH_S = 5.0
 
 
 def batch_size(point_cost_s: float, n_points: int, workers: int) -> int:
-    """Points per task so that TASK_OVERHEAD_S is at most OVERHEAD_SHARE of a task's compute, but with
-    at least four tasks per worker left (load balance; a lost worker costs little)."""
+    """Fewest points per task so that TASK_OVERHEAD_S is at most OVERHEAD_SHARE of a task's compute."""
     if not (point_cost_s > 0 and math.isfinite(point_cost_s)):
         return 1
-    want = math.ceil(TASK_OVERHEAD_S / (OVERHEAD_SHARE * point_cost_s))
-    return max(1, min(want, n_points // max(1, 4 * workers)))
+    return max(1, min(n_points, math.ceil(TASK_OVERHEAD_S / (OVERHEAD_SHARE * point_cost_s))))
+
+
+def batch_sizes(point_cost_s: float, n_points: int, workers: int) -> list[int]:
+    """Points per task, in submission order (guided self-scheduling): each task takes 1 / (2 workers) of the
+    points left, at least :func:`batch_size` and at most MAX_BATCH_S of compute (a smaller remainder joins the task
+    before it). Large tasks first keep the
+    per-task cost far below OVERHEAD_SHARE; small ones last let the workers finish together."""
+    if n_points <= 0:
+        return []
+    lo = batch_size(point_cost_s, n_points, workers)
+    hi = max(lo, math.floor(MAX_BATCH_S / point_cost_s)) if point_cost_s > 0 and math.isfinite(point_cost_s) else lo
+    sizes, left = [], n_points
+    while left > 0:
+        b = min(left, max(lo, min(hi, math.ceil(left / (2 * max(1, workers))))))
+        if left - b < lo:  # a remainder below the overhead rule's size goes with this task
+            b = left
+        sizes.append(b)
+        left -= b
+    return sizes
 
 
 def run_batch(fn: Callable, points: list) -> tuple[list[tuple], float]:
@@ -132,6 +156,10 @@ def _sigint_ignored() -> Iterator[None]:
         signal.signal(signal.SIGINT, old)
 
 
+#: dask settings of the embedded cluster's workers (a cluster given by --scheduler keeps its own).
+EMBEDDED_WORKER_CONFIG = {"distributed.worker.profile.enabled": False}
+
+
 class _Cluster:
     """The embedded LocalCluster of this process (one per worker count), started on first use."""
 
@@ -140,11 +168,14 @@ class _Cluster:
 
     @classmethod
     def client(cls, workers: int, quiet: bool):
+        import dask
         from dask.distributed import Client, LocalCluster
 
         with cls.lock:
             if workers not in cls.clusters:
-                with _sigint_ignored():  # the workers inherit SIG_IGN: a terminal's Ctrl-C is the parent's to handle
+                # The workers inherit SIG_IGN (a terminal's Ctrl-C is the parent's to handle) and, through their
+                # nannies, this config: no statistical profiler sampling each task's stack every 10 ms.
+                with _sigint_ignored(), dask.config.set(EMBEDDED_WORKER_CONFIG):
                     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                            dashboard_address="127.0.0.1:0", silence_logs=50, memory_limit=0)
                 cls.clusters[workers] = (cluster, Client(cluster, set_as_default=False))
@@ -197,6 +228,39 @@ def _quiet_dask_teardown() -> Iterator[None]:
             lg.setLevel(level)
 
 
+def connect(address: str, quiet: bool = False):
+    """A dask Client of the scheduler at ``address``; ValueError naming --scheduler when it cannot be reached."""
+    from dask.distributed import Client
+
+    try:
+        client = Client(address, timeout="10s", set_as_default=False)
+    except (OSError, ValueError, TypeError) as exc:  # refused, timed out, or not an address at all
+        raise ValueError(f"--scheduler {address}: cannot connect ({exc})") from None
+    if not quiet:
+        print(f"snake: dask scheduler {address}; dashboard {client.dashboard_link}", file=sys.stderr)
+    return client
+
+
+_SCHEDULER: ContextVar[tuple[str, object] | None] = ContextVar("snake_scheduler", default=None)
+
+
+@contextmanager
+def on_scheduler(address: str | None, quiet: bool = False) -> Iterator[None]:
+    """Every :class:`PointPool` opened in the block without an address of its own runs on the dask scheduler at
+    ``address``, through one client (None: no change). How one option reaches every stage of a long job
+    (``snake report --scheduler``) without each stage passing it on."""
+    if not address:
+        yield
+        return
+    client = connect(address, quiet)
+    token = _SCHEDULER.set((address, client))
+    try:
+        yield
+    finally:
+        _SCHEDULER.reset(token)
+        client.close(timeout=2)
+
+
 class PointPool:
     """``fn`` over points, results ``(p, result or None, error)`` in completion order.
 
@@ -210,20 +274,17 @@ class PointPool:
         self.fn, self.jobs, self.scheduler, self.quiet = fn, jobs, scheduler, quiet
         self.client = None
         self._own_client = False
+        self._shared = False  # the client of an enclosing on_scheduler block: used, never closed here
         self._futs: list = []
 
     def __enter__(self) -> PointPool:
+        shared = _SCHEDULER.get()
         if self.scheduler:
-            from dask.distributed import Client
-
-            try:
-                self.client = Client(self.scheduler, timeout="10s", set_as_default=False)
-            except OSError as exc:
-                raise ValueError(f"--scheduler {self.scheduler}: cannot connect ({exc})") from None
+            self.client = connect(self.scheduler, self.quiet)
             self._own_client = True
-            if not self.quiet:
-                print(f"snake: dask scheduler {self.scheduler}; dashboard {self.client.dashboard_link}",
-                      file=sys.stderr)
+        elif shared is not None:
+            self.scheduler, self.client = shared
+            self._shared = True
         elif self.jobs > 1:
             warm = getattr(self.fn, "warm", None)
             if warm is not None:  # compile here once, so that each worker loads the on-disk cache (~1 s)
@@ -256,9 +317,9 @@ class PointPool:
             out, took = fu.result()
             costs.append(took / max(1, len(out)))
             if rest and len(costs) == min(len(probe), 1):  # the first measured point sets the batch size
-                b = batch_size(sum(costs) / len(costs), len(rest), nw)
-                more = [self.client.submit(run_batch, self.fn, rest[i:i + b], pure=False)
-                        for i in range(0, len(rest), b)]
+                starts = list(accumulate(batch_sizes(sum(costs) / len(costs), len(rest), nw), initial=0))
+                more = [self.client.submit(run_batch, self.fn, rest[i:j], pure=False)
+                        for i, j in zip(starts, starts[1:])]
                 self._futs += more
                 queue.update(more)
                 rest = []
@@ -267,6 +328,11 @@ class PointPool:
     def __exit__(self, exc_type, exc, tb) -> None:
         if self.client is None:
             return
+        if self._shared:
+            if exc_type is not None:
+                self._cancel()
+            self.client = None
+            return
         if exc_type is not None:
             self.kill()
         elif self._own_client:
@@ -274,20 +340,21 @@ class PointPool:
 
     def kill(self) -> None:
         """Cancel what has not run; stop the embedded cluster's workers now (a remote cluster is left running)."""
-        futs, self._futs = self._futs, []
         if self._own_client:
-            try:
-                if futs:
-                    self.client.cancel(futs, force=True)
-            except Exception:  # noqa: BLE001 - the cluster may already be gone
-                pass
+            self._cancel()
             self.client.close(timeout=2)
+        elif self._shared:
+            self._cancel()
         else:
             with _quiet_dask_teardown():
-                try:
-                    if futs:
-                        self.client.cancel(futs, force=True)
-                except Exception:  # noqa: BLE001 - the cluster may already be gone
-                    pass
+                self._cancel()
                 _Cluster.stop(self.jobs)
         self.client = None
+
+    def _cancel(self) -> None:
+        futs, self._futs = self._futs, []
+        try:
+            if futs:
+                self.client.cancel(futs, force=True)
+        except Exception:  # noqa: BLE001 - the cluster may already be gone
+            pass

@@ -1,0 +1,51 @@
+"""The executor's batch plan (snake_mj.studies.executor): how points are grouped into dask tasks.
+
+Not physics: the bookkeeping that keeps dask's per-task cost a small share of the compute while the
+workers still finish together, and that never loses or repeats a point.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from snake_mj.studies.executor import (
+    MAX_BATCH_S,
+    OVERHEAD_SHARE,
+    TASK_OVERHEAD_S,
+    batch_size,
+    batch_sizes,
+)
+
+
+@pytest.mark.parametrize("cost, n, workers", [(0.013, 990, 2), (0.5, 100, 2), (0.013, 20, 2), (2e-4, 5000, 8),
+                                              (30.0, 7, 3), (0.013, 1, 2)])
+def test_batch_plan_covers_every_point_once_and_keeps_overhead_small(cost, n, workers):
+    """Every point is in exactly one task; no task but the last is below the overhead rule's size, none holds
+    more than MAX_BATCH_S of compute (unless the overhead rule's size does; the last may also hold a remainder
+    below that size), sizes never grow before the last (small tasks last), and the plan's task overhead is at
+    most OVERHEAD_SHARE of the compute."""
+    sizes = batch_sizes(cost, n, workers)
+    assert sum(sizes) == n and all(b >= 1 for b in sizes)
+    lo = batch_size(cost, n, workers)
+    assert all(b >= lo for b in sizes) or sizes == [n]
+    assert all(b * cost <= max(MAX_BATCH_S, 2 * lo * cost) + 1e-12 for b in sizes)
+    assert sizes[:-1] == sorted(sizes[:-1], reverse=True)
+    if n >= math.ceil(TASK_OVERHEAD_S / (OVERHEAD_SHARE * cost)):  # enough points to fill one such task
+        assert len(sizes) * TASK_OVERHEAD_S <= OVERHEAD_SHARE * n * cost * (1 + 1e-9)
+
+
+def test_batch_plan_without_a_measured_cost_sends_one_point_per_task():
+    """A cost that could not be measured (0, NaN, inf) gives single-point tasks, never a division by zero."""
+    for cost in (0.0, math.nan, math.inf):
+        assert batch_sizes(cost, 5, 2) == [1] * 5
+    assert batch_sizes(0.01, 0, 2) == []
+
+
+def test_the_first_tasks_split_the_work_between_the_workers():
+    """Guided self-scheduling: the first task takes 1 / (2 workers) of the points, so with two workers the first
+    two tasks hold half the grid and the remaining half is spread over smaller tasks."""
+    sizes = batch_sizes(0.013, 1000, 2)
+    assert sizes[0] == 250 and sizes[1] == math.ceil(750 / 4)
+    assert len(sizes) > 8
