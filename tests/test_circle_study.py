@@ -175,3 +175,17 @@ def test_circle_study_on_the_tiny_grid_resumes_and_confirms_one_orbit(tmp_path):
     assert {p.name: p.stat().st_mtime_ns for p in out.iterdir() if p.name in stamps and p.suffix == ".csv"} == \
         {k: v for k, v in stamps.items() if k.endswith(".csv")}
     assert again["onset"] == st["onset"] and again["searches"] == st["searches"]
+
+
+def test_orbit_cache_keeps_entries_another_study_wrote_meanwhile(tmp_path):
+    """Two studies in one directory: each OrbitCache writes orbits.json under its lock after reading it again,
+    so an entry the other one added since this one opened the file is kept, not overwritten (bookkeeping)."""
+    from snake_mj.studies.circle import OrbitCache
+
+    path = tmp_path / "orbits.json"
+    a, b = OrbitCache(path), OrbitCache(path)
+    assert a.get({"omega": 1.0}, lambda: {"v": 1}) == {"v": 1}
+    assert b.get({"omega": 2.0}, lambda: {"v": 2}) == {"v": 2}
+    fresh = OrbitCache(path)
+    assert len(fresh.store) == 2
+    assert fresh.get({"omega": 1.0}, lambda: pytest.fail("recomputed a cached orbit")) == {"v": 1}

@@ -183,21 +183,26 @@ class OrbitCache:
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        self.store: dict = {}
-        if path.is_file():
-            try:
-                data = json.loads(path.read_text())
-                self.store = data if isinstance(data, dict) else {}
-            except ValueError:
-                self.store = {}
+        self.store: dict = self._read()
         self.computed = 0
+
+    def _read(self) -> dict:
+        if not self.path.is_file():
+            return {}
+        try:
+            data = json.loads(self.path.read_text())
+        except ValueError:  # junk: recomputed
+            return {}
+        return data if isinstance(data, dict) else {}
 
     def get(self, settings: dict, compute):
         key = json.dumps({**settings, "cache_version": CACHE_VERSION}, sort_keys=True)
         if key not in self.store:
             self.store[key] = compute()
             self.computed += 1
+            # Read again under the lock: another study in the same directory may have added entries since.
             with FileLock(self.path, quiet=True):
+                self.store = {**self._read(), **self.store}
                 atomic_write_text(self.path, json.dumps(self.store, allow_nan=False))
         return self.store[key]
 
