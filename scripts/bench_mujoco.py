@@ -9,7 +9,12 @@ grid), one process: started from the paper's initial condition (the `snake perio
 hybrid model's periodic orbit with at least two periods (what compare and the ladder do; issue 10), with
 the periods each needed and the largest relative Delta d difference between the two.
 
-    python scripts/bench_mujoco.py [--omega 3.6] [--periods 10] [--repeat 3] [--no-sweep]
+Then the same 8 periodic points (amplitude-ellipse, mu 0.2, 0.3 x beta 0.4, 0.6, at omega 4 and at omega 8)
+one at a time (sim.periodic), and in one batch (snake_mj.mujoco_engine.batch.periodic_batch: one batched
+rollout per period for each omega's 4 points) on 1 and on 2 threads: steps/s, points/s and whether the
+batch's Delta d equals the single runs' to the bit. One process; the batch's threads share its cores.
+
+    python scripts/bench_mujoco.py [--omega 3.6] [--periods 10] [--repeat 3] [--no-sweep] [--no-batch]
 """
 
 from __future__ import annotations
@@ -47,6 +52,7 @@ def main() -> None:
     ap.add_argument("--periods", type=int, default=10)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--no-sweep", action="store_true", help="skip the paper-start vs hybrid-start sweep")
+    ap.add_argument("--no-batch", action="store_true", help="skip the one-at-a-time vs batched points")
     a = ap.parse_args()
     bare, ours = bench(a.omega, a.periods, a.repeat)
     print(f"bare mujoco.rollout: {bare:,.0f} steps/s")
@@ -54,6 +60,8 @@ def main() -> None:
     print(f"ratio runner/bare:   {ours / bare:.3f}")
     if not a.no_sweep:
         starts()
+    if not a.no_batch:
+        batches()
 
 
 def starts() -> None:
@@ -74,6 +82,34 @@ def starts() -> None:
     rel = max(abs(h.metrics.delta_d_over_l / p.metrics.delta_d_over_l - 1) for p, h in zip(runs["paper"],
                                                                                            runs["hybrid"]))
     print(f"largest relative Delta d difference, hybrid start vs paper start: {rel:.2e}")
+
+
+
+def batches() -> None:
+    """8 points one at a time vs one periodic_batch on 1 and 2 threads: steps/s, points/s, same Delta d."""
+    from snake_mj.mujoco_engine.batch import periodic_batch
+    from snake_mj.mujoco_engine.sim import periodic
+
+    cases = [(RobotParams(mu0=mu, mu1=mu, mu2=mu), preset_gait("amplitude-ellipse", w, beta))
+             for w in (4.0, 8.0) for mu in (0.2, 0.3) for beta in (0.4, 0.6)]
+    runs = {}
+    periodic(*cases[0], max_periods=2, min_periods=2)  # warm-up: the first model build in this process
+    t = time.perf_counter()
+    runs["one at a time"] = [periodic(robot, gait) for robot, gait in cases]
+    walls = {"one at a time": time.perf_counter() - t}
+    for nthread in (1, 2):
+        name = f"batch, nthread={nthread}"
+        t = time.perf_counter()
+        runs[name] = periodic_batch(cases, nthread=nthread)
+        walls[name] = time.perf_counter() - t
+    ref = runs["one at a time"]
+    steps = sum(r.periods * r.info["steps_per_period"] for r in ref)
+    print(f"{len(cases)} points ({steps:,} steps, {sum(r.periods for r in ref)} periods):")
+    for name, res in runs.items():
+        same = all(not isinstance(b, Exception) and b.metrics.delta_d_over_l == a.metrics.delta_d_over_l
+                   and b.periods == a.periods for a, b in zip(ref, res))
+        print(f"  {name:>15}: {steps / walls[name]:,.0f} steps/s, {len(cases) / walls[name]:.2f} points/s "
+              f"({walls[name]:.2f} s; Delta d and periods {'bitwise equal' if same else 'DIFFER'})")
 
 
 if __name__ == "__main__":

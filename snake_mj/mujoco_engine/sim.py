@@ -255,15 +255,30 @@ class Runner:
         Returns the samples at k0 .. k0+nstep, the end state and the end warm-start (pass both to
         the next call to continue exactly as one long rollout would).
         """
-        m, d = self.model, self.data
         ctrl = self.controls(k0, nstep)
-        st, sd = rollout.rollout(m, d, state[None, :], ctrl[None], nstep=nstep,
+        st, sd = rollout.rollout(self.model, self.data, state[None, :], ctrl[None], nstep=nstep,
                                  initial_warmstart=None if warmstart is None else warmstart[None, :])
-        st, sd = st[0], sd[0]
+        return self.record(state, ctrl, st[0], sd[0], self.data.qacc_warmstart.copy(), k0)
+
+    def record(self, state: np.ndarray, ctrl: np.ndarray, st: np.ndarray, sd: np.ndarray, ws: np.ndarray, k0: int,
+               rollout_warnings: np.ndarray | None = None) -> tuple[_Raw, np.ndarray, np.ndarray]:
+        """The samples of a stepped stretch: what :meth:`run` returns, from the rollout's outputs.
+
+        state: the start state; ctrl (nstep, nu) the controls the rollout applied; st, sd (nstep, .) the states
+        after each step and the sensor values of each step, as mujoco.rollout returns them for one trajectory;
+        ws: the warm start (qacc_warmstart) the rollout ended with. rollout_warnings: the rollout's warning
+        counts (mjNWARNING,) where it ran on another MjData (snake_mj.mujoco_engine.batch); they replace this
+        data's counters, as mujoco.rollout clears and counts them on the data it steps. Uses this runner's
+        MjData for the end sample, so a stretch stepped elsewhere gives the same bits as :meth:`run`.
+        """
+        m, d = self.model, self.data
+        nstep = len(st)
+        if rollout_warnings is not None:
+            for i, count in enumerate(rollout_warnings):
+                d.warning[i].number = int(count)
         end = st[-1].copy()
         # The end sample's forces: forward dynamics at the end state with the rollout's warm start,
         # exactly what the next step will compute first.
-        ws = d.qacc_warmstart.copy()
         mujoco.mj_setState(m, d, end, _STATE)
         d.qacc_warmstart[:] = ws
         d.ctrl[:] = self.controls(k0 + nstep, 1)[0]  # the next step's servo targets
@@ -442,21 +457,10 @@ def periodic(robot: Robot, gait: AnyGait, *, tol: float = 1e-6, max_periods: int
         model's periodic orbit; the same criterion then decides, so a different attractor still shows; where
         the hybrid model has no orbit, the paper's start, said in info["start"]).
     """
-    if start not in STARTS:
-        raise ValueError(f"start must be one of {', '.join(STARTS)}, got {start!r}")
-    tol = require_positive("tol", tol)
-    if not isinstance(max_periods, int) or not isinstance(min_periods, int):
-        raise TypeError("max_periods and min_periods must be integers")
-    if min_periods < 2 or max_periods < min_periods:
-        raise ValueError(f"need 2 <= min_periods <= max_periods, got {min_periods}, {max_periods}")
+    tol = check_periodic(tol, max_periods, min_periods, start)
     t_start = time.perf_counter()
     runner = Runner(robot, gait, _options(options, prototype))
-    v0, started = None, start
-    if start == "hybrid":
-        try:
-            v0 = hybrid_start(robot, gait)
-        except (RuntimeError, ArithmeticError) as exc:  # no hybrid orbit: MuJoCo still runs, from the paper's start
-            started = f"paper (no hybrid orbit to start from: {exc})"
+    v0, started = start_velocity(robot, gait, start)
     state, ws = runner.initial_state(v0), None
     prev: CycleMetrics | None = None
     history: list[dict] = []
@@ -474,10 +478,40 @@ def periodic(robot: Robot, gait: AnyGait, *, tol: float = 1e-6, max_periods: int
                 converged = True
                 break
         prev = cur
+    return periodic_result(runner, traj, cur, k, converged, residual, tol, history, started,
+                           time.perf_counter() - t_start)
+
+
+def check_periodic(tol: float, max_periods: int, min_periods: int, start: str) -> float:
+    """Validate :func:`periodic`'s settings (ValueError / TypeError naming them); returns tol."""
+    if start not in STARTS:
+        raise ValueError(f"start must be one of {', '.join(STARTS)}, got {start!r}")
+    tol = require_positive("tol", tol)
+    if not isinstance(max_periods, int) or not isinstance(min_periods, int):
+        raise TypeError("max_periods and min_periods must be integers")
+    if min_periods < 2 or max_periods < min_periods:
+        raise ValueError(f"need 2 <= min_periods <= max_periods, got {min_periods}, {max_periods}")
+    return tol
+
+
+def start_velocity(robot: Robot, gait: AnyGait, start: str) -> tuple[np.ndarray | None, str]:
+    """(body velocity for Runner.initial_state, info["start"]) of :func:`periodic`'s ``start``."""
+    if start != "hybrid":
+        return None, start
+    try:
+        return hybrid_start(robot, gait), start
+    except (RuntimeError, ArithmeticError) as exc:  # no hybrid orbit: MuJoCo still runs, from the paper's start
+        return None, f"paper (no hybrid orbit to start from: {exc})"
+
+
+def periodic_result(runner: Runner, traj: Trajectory, cur: CycleMetrics, k: int, converged: bool, residual: float,
+                    tol: float, history: list[dict], started: str, wall_s: float) -> PeriodicResult:
+    """:func:`periodic`'s result after k periods, the last one ``traj`` with metrics ``cur``."""
+    robot, gait = runner.robot, runner.gait
     traj.info["warnings"] = runner.warnings()
     return PeriodicResult(
         metrics=cur, periods=k, converged=converged, trajectory=traj, engine="mujoco",
-        omega=gait.omega, wall_s=time.perf_counter() - t_start,
+        omega=gait.omega, wall_s=wall_s,
         info={"residual": residual, "tol": tol, "method": "transient",
               "criterion": "max(|d(delta_d/l)|, |d(delta_theta)|, |d(slip %)|/100) between periods",
               "dt": runner.dt, "steps_per_period": runner.n, "slip_eps": runner.options.slip_eps,
