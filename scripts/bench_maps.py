@@ -135,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
         dt = _map(mj, mgrid, w)
         print(f"mujoco map, {len(mgrid)} points, {w} worker(s): {dt:.1f} s, {len(mgrid) / dt:.2f} points/s")
     shutdown()
-    print("MuJoCo batches through one mujoco.rollout call: not implemented (each point is one task)")
+    print("MuJoCo points batched in one rollout per period: scripts/bench_mujoco.py (batch section)")
     return 0
 
 

@@ -12,7 +12,7 @@ from mujoco.batch import Batch
 from analytic.gaits import preset_gait, wave_gait
 from analytic.robot import ChainParams, RobotParams
 from snake_mj.mujoco_engine.batch import group_cases, periodic_batch
-from snake_mj.mujoco_engine.sim import _STATE, Runner, periodic
+from snake_mj.mujoco_engine.sim import RECORDED_STATE, Runner, periodic
 
 
 def _robot(mu: float) -> RobotParams:
@@ -123,14 +123,14 @@ def test_batch_rollout_is_mujoco_rollout_with_its_warm_start():
 
     batch = Batch(m, nsim=1, nthread=1)
     batch.set_models([m])
-    mujoco.mj_setState(m, d, s0, _STATE)
+    mujoco.mj_setState(m, d, s0, RECORDED_STATE)
     d.qacc_warmstart[:] = 0.0
     row = np.empty(batch.nstate)
     mujoco.mj_getState(m, d, row, mujoco.mjtState.mjSTATE_INTEGRATION)
     batch.state[0] = row
     for ctrl, st, sd in ((c1, st1, sd1), (c2, st2, sd2)):
-        out = batch.rollout(n, ctrl[None], record=[_STATE, "sensordata"])
-        np.testing.assert_array_equal(out[_STATE], st)
+        out = batch.rollout(n, ctrl[None], record=[RECORDED_STATE, "sensordata"])
+        np.testing.assert_array_equal(out[RECORDED_STATE], st)
         np.testing.assert_array_equal(out["sensordata"], sd)
     np.testing.assert_array_equal(batch.bind("qacc_warmstart")[0], ws2)
 

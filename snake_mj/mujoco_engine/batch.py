@@ -37,13 +37,13 @@ from analytic.trajectory import CycleMetrics, PeriodicResult, Trajectory
 from snake_mj.mujoco_engine.model import steps_per_period
 from snake_mj.mujoco_engine.prototype import PrototypeOptions
 from snake_mj.mujoco_engine.sim import (
-    _STATE,
+    RECORDED_STATE,
     Runner,
     SimOptions,
-    _options,
     check_periodic,
     metric_change,
     periodic_result,
+    resolve_options,
     start_velocity,
 )
 
@@ -63,7 +63,7 @@ def group_cases(cases: Sequence[Case], *, options: SimOptions | None = None,
     its error. Groups in order of their first case; a caller splitting a map into batches can send each group
     (or slices of one) to one worker.
     """
-    dt_max = _options(options, prototype).dt_max
+    dt_max = resolve_options(options, prototype).dt_max
     groups: dict[object, list[int]] = {}
     for i, (robot, gait) in enumerate(cases):
         try:
@@ -114,7 +114,7 @@ def periodic_batch(cases: Sequence[Case], *, nthread: int = 1, tol: float = 1e-6
     tol = check_periodic(tol, max_periods, min_periods, start)
     if not isinstance(nthread, int) or isinstance(nthread, bool) or nthread < 1:
         raise ValueError(f"nthread must be an integer >= 1, got {nthread!r}")
-    opts = _options(options, prototype)
+    opts = resolve_options(options, prototype)
     out: list[PeriodicResult | Exception | None] = [None] * len(cases)
     groups: dict[tuple, list[_Point]] = {}
     for i, (robot, gait) in enumerate(cases):
@@ -147,7 +147,7 @@ def _run_group(points: list[_Point], nthread: int, tol: float, max_periods: int,
     rows = np.empty((len(points), batch.nstate))
     for j, p in enumerate(points):  # the start state, zero warm start: mujoco.rollout's initial_warmstart=None
         m, d = p.runner.model, p.runner.data
-        mujoco.mj_setState(m, d, p.state, _STATE)
+        mujoco.mj_setState(m, d, p.state, RECORDED_STATE)
         d.qacc_warmstart[:] = 0.0
         mujoco.mj_getState(m, d, rows[j], _INTEGRATION)
     batch.state[:] = rows
@@ -161,10 +161,10 @@ def _run_group(points: list[_Point], nthread: int, tol: float, max_periods: int,
         t0 = time.perf_counter()
         ctrl = np.stack([points[j].runner.controls(k0, n) for j in active])
         before = batch.warning[ids, :, 1].copy()
-        rec = {_STATE: state_buf[:len(ids)], "sensordata": sens_buf[:len(ids)]}
+        rec = {RECORDED_STATE: state_buf[:len(ids)], "sensordata": sens_buf[:len(ids)]}
         failed: dict[int, Exception] = {}
         try:
-            batch.rollout(n, ctrl, record=[_STATE, "sensordata"], ids=ids, out=rec)
+            batch.rollout(n, ctrl, record=[RECORDED_STATE, "sensordata"], ids=ids, out=rec)
         except SimulationError as exc:  # those simulations stopped; the others ran to completion
             failed = {int(s): RuntimeError(f"MuJoCo: {batch.error(int(s))}") for s in exc.ids}
         share = (time.perf_counter() - t0) / len(ids)
@@ -177,7 +177,7 @@ def _run_group(points: list[_Point], nthread: int, tol: float, max_periods: int,
                 out[p.index] = failed[j]
                 continue
             try:
-                done = _advance(p, ctrl[row], rec[_STATE][row], rec["sensordata"][row], warm[j].copy(),
+                done = _advance(p, ctrl[row], rec[RECORDED_STATE][row], rec["sensordata"][row], warm[j].copy(),
                                 counts[row], k0, tol, min_periods)
             except Exception as exc:  # noqa: BLE001 - the caller gets it for this case
                 out[p.index] = exc

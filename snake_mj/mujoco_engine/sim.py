@@ -41,7 +41,8 @@ from analytic.validation import require_positive
 from snake_mj.mujoco_engine.model import ModelOptions, steps_per_period
 from snake_mj.mujoco_engine.prototype import ModelLayout, PrototypeOptions, build_prototype_model, yaw_and_rate
 
-_STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
+#: The MuJoCo state a runner records and restarts from (time, qpos, qvel, act, ...: full physics).
+RECORDED_STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
 #: One period is stepped and recorded in one rollout; ~200 B per recorded step.
 MAX_STEPS_PER_PERIOD = 2_000_000
 #: A free chain's wheel out of contact is lifted off (tip-over) once its lowest point is this far above the
@@ -150,7 +151,7 @@ class Runner:
         self.model.opt.timestep = self.dt
         self.data = mujoco.MjData(self.model)
         self.ix = ModelLayout.of(self.model)
-        self.nstate = mujoco.mj_stateSize(self.model, _STATE)
+        self.nstate = mujoco.mj_stateSize(self.model, RECORDED_STATE)
         q = self.ix
         # Column slices of the full-physics state (time, qpos, qvel, ...).
         self._qpos = 1 + np.r_[q.q_qpos, q.phi_qpos]
@@ -243,7 +244,7 @@ class Runner:
         d.time = 0.0
         mujoco.mj_forward(m, d)
         state = np.empty(self.nstate)
-        mujoco.mj_getState(m, d, state, _STATE)
+        mujoco.mj_getState(m, d, state, RECORDED_STATE)
         return state
 
     # -- stepping -------------------------------------------------------------------------------
@@ -279,7 +280,7 @@ class Runner:
         end = st[-1].copy()
         # The end sample's forces: forward dynamics at the end state with the rollout's warm start,
         # exactly what the next step will compute first.
-        mujoco.mj_setState(m, d, end, _STATE)
+        mujoco.mj_setState(m, d, end, RECORDED_STATE)
         d.qacc_warmstart[:] = ws
         d.ctrl[:] = self.controls(k0 + nstep, 1)[0]  # the next step's servo targets
         mujoco.mj_forward(m, d)
@@ -316,7 +317,7 @@ class Runner:
         m = self.model
         d = mujoco.MjData(m)
         for s in np.unique(off[:, 0]):
-            mujoco.mj_setState(m, d, states[s], _STATE)
+            mujoco.mj_setState(m, d, states[s], RECORDED_STATE)
             mujoco.mj_kinematics(m, d)
             for w in off[off[:, 0] == s, 1]:
                 out[s, w] = d.xpos[self.ix.wheel_body[w], 2] - self.ix.wheel_radius[w]
@@ -387,7 +388,7 @@ class Runner:
         )
 
 
-def _options(options: SimOptions | None, prototype: PrototypeOptions | None) -> SimOptions:
+def resolve_options(options: SimOptions | None, prototype: PrototypeOptions | None) -> SimOptions:
     """``options`` (default SimOptions()) with ``prototype`` in place of its own, if given."""
     options = options or SimOptions()
     return options if prototype is None else replace(options, prototype=prototype)
@@ -414,7 +415,7 @@ def simulate(robot: Robot, gait: AnyGait, periods: float, *, options: SimOptions
     prototype: overrides options.prototype (snake_mj.mujoco_engine.prototype.PrototypeOptions).
     """
     periods = require_positive("periods", periods)
-    runner = Runner(robot, gait, _options(options, prototype))
+    runner = Runner(robot, gait, resolve_options(options, prototype))
     nstep = max(1, round(periods * runner.n))
     raw, _, _ = runner.run(runner.initial_state(), None, 0, nstep)
     traj = runner.trajectory(raw)
@@ -459,7 +460,7 @@ def periodic(robot: Robot, gait: AnyGait, *, tol: float = 1e-6, max_periods: int
     """
     tol = check_periodic(tol, max_periods, min_periods, start)
     t_start = time.perf_counter()
-    runner = Runner(robot, gait, _options(options, prototype))
+    runner = Runner(robot, gait, resolve_options(options, prototype))
     v0, started = start_velocity(robot, gait, start)
     state, ws = runner.initial_state(v0), None
     prev: CycleMetrics | None = None

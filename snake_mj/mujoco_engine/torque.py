@@ -41,9 +41,8 @@ from snake_mj.mujoco_engine.chain_model import (
     wheel_names,
 )
 from snake_mj.mujoco_engine.model import MODEL_PATH, ModelOptions, apply_robot, load_spec
-from snake_mj.mujoco_engine.sim import check_recording
+from snake_mj.mujoco_engine.sim import RECORDED_STATE, check_recording
 
-_STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
 #: Most steps of one torque run (memory: ~200 B a step and a rollout holds them all).
 MAX_STEPS = 5_000_000
 #: Largest impratio of the motor variant (the file's value if smaller). Under torque input the wheels slide
@@ -174,8 +173,8 @@ def initial_state(model: mujoco.MjModel, data: mujoco.MjData, ix: TorqueIndex, r
         data.qvel[ix.spin_dof[i]] = vel[3:] @ x_axis / ix.wheel_radius[i]
     data.time = 0.0
     mujoco.mj_forward(model, data)
-    state = np.empty(mujoco.mj_stateSize(model, _STATE))
-    mujoco.mj_getState(model, data, state, _STATE)
+    state = np.empty(mujoco.mj_stateSize(model, RECORDED_STATE))
+    mujoco.mj_getState(model, data, state, RECORDED_STATE)
     return state
 
 
@@ -237,7 +236,7 @@ def simulate_torque(robot: Robot, torques: TorqueInput, t_end: float, q0: np.nda
     st, sd = rollout.rollout(model, data, s0[None, :], ctrl[None], nstep=nstep)
     st, sd = st[0], sd[0]
     # The end sample's sensors: forward dynamics at the end state.
-    mujoco.mj_setState(model, data, st[-1], _STATE)
+    mujoco.mj_setState(model, data, st[-1], RECORDED_STATE)
     data.ctrl[ix.motor] = torques.at(t[-1])
     mujoco.mj_forward(model, data)
     states = np.vstack([s0[None, :], st])
