@@ -110,13 +110,29 @@ def _multipliers_json(mu: np.ndarray) -> list:
 
 
 class _Counter:
-    """Period maps with a call count (the solver's cost in periods integrated)."""
+    """Period maps with a call count (the solver's cost in periods integrated), and what the solver
+    asks of one (robot, gait) again and again, computed once: the admissible section of each mode."""
 
     def __init__(self, robot: Robot, gait, options: HybridOptions, kernel: Kernel) -> None:
         self.robot, self.gait, self.options = robot, gait, options
         self.sim = _simulator(kernel)
         self.kernel = "reference" if self.sim is simulate else "fast"
         self.calls = 0
+        self._sections: dict[Mode, tuple[np.ndarray, np.ndarray]] = {}
+        self._dyn: BodyDynamics | None = None
+
+    def section(self, mode: Mode) -> tuple[np.ndarray, np.ndarray]:
+        """admissible_section(robot, gait, mode), cached per mode (callers must not write to it)."""
+        key = tuple(int(c) for c in mode)
+        if key not in self._sections:
+            self._sections[key] = admissible_section(self.robot, self.gait, key)
+        return self._sections[key]
+
+    def dynamics(self) -> BodyDynamics:
+        """One BodyDynamics of (robot, gait) for the section checks."""
+        if self._dyn is None:
+            self._dyn = BodyDynamics(self.robot, self.gait)
+        return self._dyn
 
     def __call__(self, xi: np.ndarray, mode: Mode | None, record: bool = False,
                  options: HybridOptions | None = None) -> MapValue:
@@ -192,8 +208,7 @@ def _tight(opts: HybridOptions) -> HybridOptions:
 
 def _floquet(P: _Counter, xi: np.ndarray, mode: Mode, step: float) -> tuple[np.ndarray | None, bool]:
     """(multipliers, one_sided): one_sided where the orbit grazes (P has a kink at the point)."""
-    robot, gait = P.robot, P.gait
-    xi_p, N = admissible_section(robot, gait, mode)
+    xi_p, N = P.section(mode)
     k = 3 - N.shape[1]
     if N.shape[1] == 0:
         return np.zeros(3, dtype=complex), False
@@ -207,17 +222,17 @@ def _floquet(P: _Counter, xi: np.ndarray, mode: Mode, step: float) -> tuple[np.n
     return np.concatenate([np.linalg.eigvals(J).astype(complex), np.zeros(k, dtype=complex)]), one_sided
 
 
-def _forced(robot: Robot, gait, mode: Mode | None) -> bool:
+def _forced(P: _Counter, mode: Mode | None) -> bool:
     """Whether the sticking wheels of ``mode`` pin the whole section state (3 independent rows: for
     N = 3 all wheels sticking, where the state is the no-slip one of Eq. 6)."""
     if mode is None or sum(c == 0 for c in mode) < 3:
         return False
-    return admissible_section(robot, gait, mode)[1].shape[1] == 0
+    return P.section(mode)[1].shape[1] == 0
 
 
-def _section_ok(robot: Robot, gait, xi: np.ndarray, mode: Mode) -> bool:
+def _section_ok(P: _Counter, xi: np.ndarray, mode: Mode) -> bool:
     """Whether every slipping wheel of ``mode`` still slips its way (sgn v_i = mode_i) at xi."""
-    v = BodyDynamics(robot, gait).evaluate(0.0, state_from_section(xi, robot, gait.omega), mode)[2]
+    v = P.dynamics().evaluate(0.0, state_from_section(xi, P.robot, P.gait.omega), mode)[2]
     return all(mode[i] == 0 or mode[i] * v[i] > 0 for i in range(len(mode)))
 
 
@@ -276,11 +291,11 @@ def _fixed_point(robot: Robot, gait, tol: float = 1e-8,
     mode = mode0
     for _ in range(max(1, transient_periods)):
         xi, mode, _ = P(xi, mode)
-        if _forced(robot, gait, mode):
+        if _forced(P, mode):
             break
     method, fixed, run, residual, newton_iterations, plain_steps = "", None, None, math.inf, 0, 0
-    if _forced(robot, gait, mode):
-        xi_k = admissible_section(robot, gait, mode)[0]  # the kinematic state (Eq. 6 for N = 3)
+    if _forced(P, mode):
+        xi_k = P.section(mode)[0]  # the kinematic state (Eq. 6 for N = 3)
         f = P(xi_k, mode, record=True)
         res_k = float(np.max(np.abs(f.xi - xi_k)))
         if f.mode == mode and res_k < tol:  # forced by the shape: exact, but still checked
@@ -341,7 +356,6 @@ def _newton(P: _Counter, xi: np.ndarray, mode: Mode, tol: float, max_iter: int, 
     A change of the section mode under an iterate is taken as a plain step and the coordinates
     rebuilt (at most 4 times). Returns the best point, whether it converged, and the counts.
     """
-    robot, gait = P.robot, P.gait
     # Newton is quadratic: going 1000x below tol costs about one more step and makes the section
     # state (and the metrics) accurate to ~tol/1000 instead of tol/(1 - rho).
     target = max(tol * 1e-3, 1e-12)
@@ -351,7 +365,7 @@ def _newton(P: _Counter, xi: np.ndarray, mode: Mode, tol: float, max_iter: int, 
     prev_res = math.inf
     f = None
     while it < max_iter:
-        xi_p, N = admissible_section(robot, gait, mode)
+        xi_p, N = P.section(mode)
         xi = xi_p + N @ (N.T @ (xi - xi_p))
         if f is None:
             f = P(xi, mode, record=True)
@@ -384,7 +398,7 @@ def _newton(P: _Counter, xi: np.ndarray, mode: Mode, tol: float, max_iter: int, 
             cands += [("newton", xi + N @ (dz / 2)), ("newton", xi + N @ (dz / 4))]
         plain_eval = None
         for kind, cand in cands:
-            if not _section_ok(robot, gait, cand, mode):
+            if not _section_ok(P, cand, mode):
                 continue
             fc = P(cand, mode, record=True)
             if kind == "plain":
