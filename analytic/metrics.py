@@ -42,8 +42,11 @@ def cycle_metrics(traj: Trajectory, t0: float, l: float) -> CycleMetrics:  # noq
     dd = float(np.hypot(*dr))
     dth = float(w.q[-1, 2] - w.q[0, 2])
     th_bar = mean_heading(w)
-    dp = float(dr @ np.array([math.cos(th_bar), math.sin(th_bar)]))
-    gamma = math.acos(max(-1.0, min(1.0, dp / dd))) if dd > 0 else float("nan")
+    e = np.array([math.cos(th_bar), math.sin(th_bar)])
+    dp = float(dr @ e)
+    # gamma: the angle between Delta r and the mean heading e. atan2 of the cross and dot products, not
+    # acos(dp / dd): acos turns one rounding of dp / dd near +-1 into ~1e-8 of angle (gamma near 0 or pi).
+    gamma = math.atan2(abs(float(dr[0] * e[1] - dr[1] * e[0])), dp) if dd > 0 else float("nan")
     kappa = l * dth / dd if dd > 0 else float("nan")
     slip = 100.0 * slip_fractions(w)
     return CycleMetrics(

@@ -206,13 +206,41 @@ def _tight(opts: HybridOptions) -> HybridOptions:
     return HybridOptions(**{**opts.__dict__, "rtol": min(opts.rtol, 1e-12), "atol": min(opts.atol, 1e-14)})
 
 
-def _floquet(P: _Counter, xi: np.ndarray, mode: Mode, step: float) -> tuple[np.ndarray | None, bool]:
-    """(multipliers, one_sided): one_sided where the orbit grazes (P has a kink at the point)."""
+def _central_jacobian(P: _Counter, xi: np.ndarray, mode: Mode, N: np.ndarray, step: float,
+                      sig: tuple) -> np.ndarray | None:
+    """N^T dP N by central differences when every perturbed period keeps ``mode`` and the transition
+    sequence ``sig``, else None. The same differences as ``_jacobian``'s first step, without its base run
+    (which only serves a one-sided fallback)."""
+    n = N.shape[1]
+    J = np.empty((n, n))
+    for j in range(n):
+        try:
+            fp, fm = P(xi + step * N[:, j], mode), P(xi - step * N[:, j], mode)
+        except HybridSimulationError:
+            return None
+        if not all(f.mode == mode and _signature(f.run) == sig for f in (fp, fm)):
+            return None
+        J[:, j] = N.T @ ((fp.xi - fm.xi) / (2 * step))
+    return J
+
+
+def _floquet(P: _Counter, xi: np.ndarray, mode: Mode, step: float,
+             hint: MapValue | None = None) -> tuple[np.ndarray | None, bool]:
+    """(multipliers, one_sided): one_sided where the orbit grazes (P has a kink at the point).
+
+    hint: the period from the fixed point already integrated (the solver's recorded one). Where it ends in
+    ``mode`` and every perturbed period keeps its transition sequence, P is smooth on both sides and the
+    central differences need no base period of their own; otherwise the base is integrated and the
+    differences taken as ``_jacobian`` takes them (one-sided, shrunk steps)."""
     xi_p, N = P.section(mode)
     k = 3 - N.shape[1]
     if N.shape[1] == 0:
         return np.zeros(3, dtype=complex), False
     xi = xi_p + N @ (N.T @ (np.asarray(xi) - xi_p))
+    if hint is not None and hint.mode == mode:
+        J = _central_jacobian(P, xi, mode, N, step, _signature(hint.run))
+        if J is not None:
+            return np.concatenate([np.linalg.eigvals(J).astype(complex), np.zeros(k, dtype=complex)]), False
     base = P(xi, mode)
     if base.mode != mode:
         return None, True
@@ -294,6 +322,7 @@ def _fixed_point(robot: Robot, gait, tol: float = 1e-8,
         if _forced(P, mode):
             break
     method, fixed, run, residual, newton_iterations, plain_steps = "", None, None, math.inf, 0, 0
+    at_fixed: MapValue | None = None  # the recorded period from the fixed point
     if _forced(P, mode):
         xi_k = P.section(mode)[0]  # the kinematic state (Eq. 6 for N = 3)
         f = P(xi_k, mode, record=True)
@@ -306,22 +335,29 @@ def _fixed_point(robot: Robot, gait, tol: float = 1e-8,
     if fixed is None:
         out = _newton(P, xi, mode, tol, max_newton, fd_step)
         newton_iterations, plain_steps = out["iterations"], out["plain_steps"]
-        if out["converged"]:
-            method, fixed, mode, run, residual = "fixed-point-newton", out["xi"], out["mode"], out["run"], out["res"]
-        else:
-            xi, mode = out["xi"], out["mode"]
+        xi, mode = out["xi"], out["mode"]
+        if out["converged"]:  # Newton's maps were not recorded: the period from its point, recorded, decides
+            f = _recorded_check(P, xi, mode, tol)
+            if f is not None:
+                method, fixed, run, residual = "fixed-point-newton", xi, f.run, float(np.max(np.abs(f.xi - xi)))
+                at_fixed = f
     converged = fixed is not None
     if not converged:
         method = "fixed-point-iteration"
+        last = (xi, mode)
         for _ in range(max_periods):
-            f = P(xi, mode, record=True)
+            f = P(xi, mode)
             residual = float(np.max(np.abs(f.xi - xi)))
             if residual < tol and f.mode == mode:
-                fixed, run, converged = xi, f.run, True
-                break
-            xi, mode, run = f.xi, f.mode, f.run
-        if fixed is None:
-            fixed = xi
+                g = _recorded_check(P, xi, mode, tol)
+                if g is not None:
+                    fixed, run, converged, residual = xi, g.run, True, float(np.max(np.abs(g.xi - xi)))
+                    at_fixed = g
+                    break
+            last = (xi, mode)
+            xi, mode = f.xi, f.mode
+        if fixed is None:  # the metrics are those of the last period iterated, recorded
+            fixed, run = xi, P(last[0], last[1], record=True).run
     traj = run.trajectory
     metrics = cycle_metrics(traj, 0.0, robot.l)
     # "periodic": the orbit reached from the paper's initial condition (the one `snake periodic` reports);
@@ -335,7 +371,7 @@ def _fixed_point(robot: Robot, gait, tol: float = 1e-8,
             "normal_force_ratio": normal_force_ratio(traj, robot)}
     if floquet:
         Pt = _Counter(robot, gait, _tight(opts), kernel)
-        mu, one_sided = _floquet(Pt, fixed, mode, 1e-5) if converged else (None, False)
+        mu, one_sided = _floquet(Pt, fixed, mode, 1e-5, hint=at_fixed) if converged else (None, False)
         P.calls += Pt.calls
         info["floquet"] = None if mu is None else _multipliers_json(mu)
         info["floquet_one_sided"] = one_sided
@@ -343,6 +379,16 @@ def _fixed_point(robot: Robot, gait, tol: float = 1e-8,
     info["map_evaluations"] = P.calls
     return PeriodicResult(metrics=metrics, periods=P.calls, converged=converged, trajectory=traj,
                           engine="analytic", omega=gait.omega, wall_s=time.perf_counter() - start, info=info)
+
+
+def _recorded_check(P: _Counter, xi: np.ndarray, mode: Mode, tol: float) -> MapValue | None:
+    """P(xi, mode) recorded (its samples for the metrics), if xi is a fixed point of it to tol in ``mode``.
+
+    The solvers iterate unrecorded maps: recording clips the steps to the sample grid, so a recorded
+    period costs about twice as much and its end state differs from the unrecorded one by the
+    integration error (~1e-11 here), far below tol; the residual reported is this recorded period's."""
+    f = P(xi, mode, record=True)
+    return f if f.mode == mode and float(np.max(np.abs(f.xi - xi))) < tol else None
 
 
 def _newton(P: _Counter, xi: np.ndarray, mode: Mode, tol: float, max_iter: int, step: float) -> dict:
@@ -368,7 +414,7 @@ def _newton(P: _Counter, xi: np.ndarray, mode: Mode, tol: float, max_iter: int, 
         xi_p, N = P.section(mode)
         xi = xi_p + N @ (N.T @ (xi - xi_p))
         if f is None:
-            f = P(xi, mode, record=True)
+            f = P(xi, mode)
         if f.mode != mode:
             switches += 1
             if switches > 4:
@@ -400,7 +446,7 @@ def _newton(P: _Counter, xi: np.ndarray, mode: Mode, tol: float, max_iter: int, 
         for kind, cand in cands:
             if not _section_ok(P, cand, mode):
                 continue
-            fc = P(cand, mode, record=True)
+            fc = P(cand, mode)
             if kind == "plain":
                 plain_eval = fc
             if fc.mode == mode and np.max(np.abs(fc.xi - cand)) < res:

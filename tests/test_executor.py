@@ -45,7 +45,9 @@ def test_batch_plan_without_a_measured_cost_sends_one_point_per_task():
 
 def test_the_first_tasks_split_the_work_between_the_workers():
     """Guided self-scheduling: the first task takes 1 / (2 workers) of the points, so with two workers the first
-    two tasks hold half the grid and the remaining half is spread over smaller tasks."""
-    sizes = batch_sizes(0.013, 1000, 2)
+    two tasks hold half the grid and the remaining half is spread over smaller tasks (1 ms points: neither the
+    overhead floor of 100 points nor the MAX_BATCH_S cap binds at first); at 13 ms a point the cap does."""
+    sizes = batch_sizes(1e-3, 1000, 2)
     assert sizes[0] == 250 and sizes[1] == math.ceil(750 / 4)
-    assert len(sizes) > 8
+    assert len(sizes) >= 5
+    assert max(batch_sizes(0.013, 1000, 2)) == math.floor(MAX_BATCH_S / 0.013)

@@ -104,9 +104,11 @@ def safe_call(fn: Callable[[float], dict], p: float) -> tuple[float, dict | None
 TASK_OVERHEAD_S = 5e-3
 #: Largest share of the compute that task overhead may take.
 OVERHEAD_SHARE = 0.05
-#: Most compute one task should hold [s]: a lost worker or a Ctrl-C costs at most this much work per worker,
-#: and the progress bar moves at least this often.
-MAX_BATCH_S = 5.0
+#: Most compute one task should hold [s]: a lost worker or a Ctrl-C costs at most this much work per worker, the
+#: progress bar moves at least this often, and stopping the embedded cluster never waits longer for a running
+#: task (its nanny lets a busy worker finish for up to ~1.6 s before killing it; at 5 s a Ctrl-C'd sweep took >10 s
+#: to exit).
+MAX_BATCH_S = 1.0
 
 
 def batch_size(point_cost_s: float, n_points: int, workers: int) -> int:
