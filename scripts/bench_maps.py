@@ -56,9 +56,9 @@ def _one_worker_cluster():
     import dask
     from dask.distributed import LocalCluster
 
-    from snake_mj.studies.executor import EMBEDDED_WORKER_CONFIG
+    from snake_mj.studies.executor import EMBEDDED_CLUSTER_CONFIG
 
-    with dask.config.set(EMBEDDED_WORKER_CONFIG):
+    with dask.config.set(EMBEDDED_CLUSTER_CONFIG):
         return LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None,
                             silence_logs=50, memory_limit=0)
 

@@ -51,3 +51,60 @@ def test_the_first_tasks_split_the_work_between_the_workers():
     assert sizes[0] == 250 and sizes[1] == math.ceil(750 / 4)
     assert len(sizes) >= 5
     assert max(batch_sizes(0.013, 1000, 2)) == math.floor(MAX_BATCH_S / 0.013)
+
+
+class _Unloadable:
+    """A point function that pickles in the caller but cannot be loaded on a worker (a missing package there)."""
+
+    def __call__(self, p):  # pragma: no cover - never runs
+        return {}
+
+    def __reduce__(self):
+        def cannot_load():
+            raise RuntimeError("no module named 'snake_mj' on this worker")
+        return cannot_load, ()
+
+
+def _point_result(p: float) -> dict:
+    return {"delta_d_over_l": p, "delta_theta": 0.0, "slip_percent": [0.0, 0.0, 0.0], "d_p_over_l": p, "gamma": 0.0,
+            "kappa": 0.0, "mean_speed": p, "periods": 1, "converged": True}
+
+
+@pytest.mark.slow
+def test_a_point_that_kills_its_worker_is_recorded_failed_and_the_sweep_completes(tmp_path):
+    """A point whose evaluation kills the worker process (as a segfault in an engine would): dask gives up on its
+    task (KilledWorker) after the nanny restarts the worker; its batch is split, the other points are computed,
+    and that point is in the file as failed with the reason, not dropped and not a crash of the whole sweep."""
+    from snake_mj.studies.executor import shutdown
+    from snake_mj.studies.sweep import sweep
+
+    def point(p: float) -> dict:
+        if p == 3.0:
+            import os
+
+            os._exit(1)
+        return _point_result(p)
+
+    try:
+        out = sweep(point, [1.0, 2.0, 3.0, 4.0, 5.0, 6.0], tmp_path / "s.csv", jobs=2, progress=False)
+    finally:
+        shutdown()
+    by_p = {float(r["omega"]): r for r in out.rows}
+    assert len(by_p) == 6
+    assert str(by_p[3.0]["converged"]) == "False" and "KilledWorker" in by_p[3.0]["error"]
+    assert all(str(by_p[p]["converged"]) == "True" for p in (1.0, 2.0, 4.0, 5.0, 6.0))
+
+
+def test_a_task_the_workers_cannot_load_is_a_clear_cluster_error(tmp_path):
+    """A point function the workers cannot load (e.g. the package missing on a remote worker) fails the job with
+    ClusterError naming the cause and the file kept, and the CLI maps it to exit 4 with one line, no traceback."""
+    from snake_mj.cli.main import _failure
+    from snake_mj.studies.executor import ClusterError, shutdown
+    from snake_mj.studies.sweep import sweep
+
+    try:
+        with pytest.raises(ClusterError, match="no module named 'snake_mj' on this worker.*kept in"):
+            sweep(_Unloadable(), [1.0, 2.0, 3.0], tmp_path / "s.csv", jobs=2, progress=False)
+    finally:
+        shutdown()
+    assert _failure(ClusterError("x")) == 4

@@ -325,6 +325,7 @@ def _failure(exc: Exception) -> int:
     from analytic.dynamics import DynamicsSingularError
     from analytic.hybrid import HybridSimulationError
     from analytic.kinematics import KinematicSingularityError
+    from snake_mj.studies.executor import ClusterError
 
     if isinstance(exc, np.linalg.LinAlgError):  # a ValueError subclass, but a numerical failure, not bad input
         print(f"snake: simulation failed: LinAlgError: {exc}", file=sys.stderr)
@@ -340,6 +341,9 @@ def _failure(exc: Exception) -> int:
         where = f" {exc.filename}" if exc.filename else ""
         print(f"snake: error:{where}: {exc.strerror or exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    if isinstance(exc, ClusterError):
+        print(f"snake: the dask cluster failed: {exc}", file=sys.stderr)
+        return EXIT_SIMULATION_FAILED
     if isinstance(exc, (HybridSimulationError, DynamicsSingularError, ArithmeticError, RuntimeError)):
         print(f"snake: simulation failed: {type(exc).__name__}: {exc}", file=sys.stderr)
         return EXIT_SIMULATION_FAILED

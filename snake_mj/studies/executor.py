@@ -158,8 +158,12 @@ def _sigint_ignored() -> Iterator[None]:
         signal.signal(signal.SIGINT, old)
 
 
-#: dask settings of the embedded cluster's workers (a cluster given by --scheduler keeps its own).
-EMBEDDED_WORKER_CONFIG = {"distributed.worker.profile.enabled": False}
+#: dask settings of the embedded cluster (a cluster given by --scheduler keeps its own): no statistical profiler
+#: sampling each running task's stack every 10 ms; one task at a time per single-threaded worker (dask's default
+#: 1.1 queues a second one there, and when a point kills its worker the task queued beside it is counted as a
+#: suspect too: three such deaths and dask gives up on an innocent point).
+EMBEDDED_CLUSTER_CONFIG = {"distributed.worker.profile.enabled": False,
+                           "distributed.scheduler.worker-saturation": 1.0}
 
 
 class _Cluster:
@@ -176,8 +180,8 @@ class _Cluster:
         with cls.lock:
             if workers not in cls.clusters:
                 # The workers inherit SIG_IGN (a terminal's Ctrl-C is the parent's to handle) and, through their
-                # nannies, this config: no statistical profiler sampling each task's stack every 10 ms.
-                with _sigint_ignored(), dask.config.set(EMBEDDED_WORKER_CONFIG):
+                # nannies, EMBEDDED_CLUSTER_CONFIG (the scheduler, made here, reads it too).
+                with _sigint_ignored(), dask.config.set(EMBEDDED_CLUSTER_CONFIG):
                     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                            dashboard_address="127.0.0.1:0", silence_logs=50, memory_limit=0)
                 cls.clusters[workers] = (cluster, Client(cluster, set_as_default=False))
@@ -263,6 +267,26 @@ def on_scheduler(address: str | None, quiet: bool = False) -> Iterator[None]:
         client.close(timeout=2)
 
 
+class ClusterError(RuntimeError):
+    """The dask cluster could not run a task (not a point's own failure, which is recorded with its reason)."""
+
+
+def _causes(exc: BaseException) -> str:
+    """``exc`` and what caused it, one line: dask wraps a worker's or the scheduler's error in its own."""
+    parts, seen = [], set()
+    while exc is not None and id(exc) not in seen and len(parts) < 4:
+        seen.add(id(exc))
+        parts.append(f"{type(exc).__name__}: {' '.join(str(exc).split())}"[:400])
+        exc = exc.__cause__
+    return "; caused by ".join(parts)
+
+
+def _killed_worker(exc: BaseException) -> bool:
+    from distributed.scheduler import KilledWorker
+
+    return isinstance(exc, KilledWorker)
+
+
 class PointPool:
     """``fn`` over points, results ``(p, result or None, error)`` in completion order.
 
@@ -300,6 +324,14 @@ class PointPool:
         return max(1, len(self.client.scheduler_info(n_workers=-1).get("workers", {})))
 
     def results(self, points: Iterable) -> Iterator[tuple]:
+        """``(p, result or None, error)`` for every point, in completion order.
+
+        A point that raises is a failed point (``safe_call``). A task that fails as a whole is not: where dask
+        gives up on it because the workers running it kept dying (KilledWorker: a crash in the engine, or out
+        of memory), its points are sent again one per task, and a point that still kills its workers comes back
+        failed with that reason; any other task failure (e.g. a worker that cannot load the point function)
+        raises :class:`ClusterError` naming the cause, after every result that arrived before it was yielded.
+        """
         points = list(points)
         if self.client is None:
             for p in points:
@@ -310,20 +342,42 @@ class PointPool:
         nw = self.workers()
         warm = getattr(self.fn, "warm", None)
         if warm is not None:  # every worker loads what the points need first, so batch sizing measures compute
-            self.client.run(warm)
+            try:
+                self.client.run(warm)
+            except Exception as exc:  # noqa: BLE001 - e.g. a worker with another version of this package
+                raise ClusterError(f"the dask workers could not load the engine: {_causes(exc)}") from exc
         probe, rest = points[:nw], points[nw:]
-        self._futs = [self.client.submit(run_batch, self.fn, [p], pure=False) for p in probe]
-        queue = as_completed(self._futs, loop=self.client.loop)
+        held: dict[str, list] = {}  # task key -> its points
+
+        def submit(batches: list[list]) -> list:
+            futs = [self.client.submit(run_batch, self.fn, b, pure=False) for b in batches]
+            held.update((f.key, b) for f, b in zip(futs, batches))
+            self._futs += futs
+            return futs
+
+        queue = as_completed(submit([[p] for p in probe]), loop=self.client.loop)
         costs: list[float] = []
         for fu in queue:
-            out, took = fu.result()
-            costs.append(took / max(1, len(out)))
-            if rest and len(costs) == min(len(probe), 1):  # the first measured point sets the batch size
-                starts = list(accumulate(batch_sizes(sum(costs) / len(costs), len(rest), nw), initial=0))
-                more = [self.client.submit(run_batch, self.fn, rest[i:j], pure=False)
-                        for i, j in zip(starts, starts[1:])]
-                self._futs += more
-                queue.update(more)
+            batch = held.pop(fu.key)
+            try:
+                out, took = fu.result()
+            except Exception as exc:  # noqa: BLE001 - the task failed as a whole (a point's own error is caught)
+                out = []
+                if not _killed_worker(exc):
+                    raise ClusterError(f"dask could not run a task of {len(batch)} point(s): {_causes(exc)}") from exc
+                if len(batch) > 1:
+                    queue.update(submit([[p] for p in batch]))
+                else:
+                    why = str(exc).replace("\n", " ")[:300]
+                    out = [(batch[0], None, f"KilledWorker: the dask workers running this point kept dying (an "
+                                            f"engine crash or out of memory, in this point or one queued beside it "
+                                            f"on the same worker): {why}")]
+            else:
+                costs.append(took / max(1, len(out)))
+            if rest and (costs or not held):  # the first measured point sets the batch size
+                cost = sum(costs) / len(costs) if costs else math.nan
+                starts = list(accumulate(batch_sizes(cost, len(rest), nw), initial=0))
+                queue.update(submit([rest[i:j] for i, j in zip(starts, starts[1:])]))
                 rest = []
             yield from out
 

@@ -10,7 +10,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from snake_mj.studies.executor import Interrupted, PointPool, cap_jobs
+from snake_mj.studies.executor import ClusterError, Interrupted, PointPool, cap_jobs
 from snake_mj.studies.store import (
     FileLock,
     atomic_write_text,
@@ -191,6 +191,10 @@ def sweep(fn: Callable, params: Sequence, out: Path, *, key="omega", jobs: int =
             flush()
             exc.kept = f"{computed} points finished by this run are kept in {out} ({len(rows)} in all)"
             raise
+        except ClusterError as exc:
+            flush()
+            raise ClusterError(f"{exc}; {computed} points finished by this run are kept in {out} "
+                               f"({len(rows)} in all): rerun to resume") from exc
         flush()
     return SweepOutcome(rows=[rows[grid_key(p)] for p in params], held=len(rows), computed=computed,
                         reused=len(params) - len(todo), path=out)
