@@ -99,28 +99,27 @@ class TorqueInput:
 
 @dataclass(frozen=True)
 class TorqueHybridOptions:
-    """Numerical settings of :func:`simulate_torque_hybrid`.
+    """Numerical settings of :func:`simulate_torque_hybrid` (each field's meaning beside it)."""
 
-    rtol, atol: DOP853 tolerances of the smooth segments.
-    rest_tol: a wheel with |v_i| < rest_tol [m/s] is at rest (may stick or start to slip either way).
-    force_tol: relative slack of a sticking force on its bound mu_i N_i.
-    lookahead: mode selection also checks each candidate after lookahead * t_c (t_c: module's
-        time scale, :func:`time_scale`), integrated with the candidate's own dynamics.
-    max_events: most mode changes in one run; min_segment: segments shorter than this [s] count
-        towards the chattering guard (more than ``max_short`` in a row: RuntimeError).
-    consistency_tol: the least-violating mode at an event must be Coulomb-consistent to this (relative,
-        :func:`_violation`); beyond it no stick/slip assignment satisfies Eq. 18-20 and the run stops
-        (RuntimeError) rather than carry on in the least-bad one.
-    """
-
+    #: DOP853 tolerances of the smooth segments.
     rtol: float = 1e-10
     atol: float = 1e-12
+    #: A wheel with |v_i| < rest_tol [m/s] is at rest (may stick or start to slip either way).
     rest_tol: float = 1e-9
+    #: Relative slack of a sticking force on its bound mu_i N_i.
     force_tol: float = 1e-9
+    #: Mode selection also checks each candidate after lookahead * t_c (t_c: the module's time scale,
+    #: :func:`time_scale`), integrated with the candidate's own dynamics.
     lookahead: float = 1e-4
+    #: Most mode changes in one run.
     max_events: int = 10_000
+    #: Segments shorter than this [s] count towards the chattering guard: more than ``max_short`` in a row
+    #: is a RuntimeError.
     min_segment: float = 1e-12
     max_short: int = 50
+    #: The least-violating mode at an event must be Coulomb-consistent to this (relative, :func:`_violation`);
+    #: beyond it no stick/slip assignment satisfies Eq. 18-20 and the run stops (RuntimeError) rather than carry
+    #: on in the least-bad one.
     consistency_tol: float = 1e-6
 
     def __post_init__(self) -> None:
