@@ -249,3 +249,17 @@ def test_no_coexisting_orbits_from_random_starts(gait, omega):
     starts = [(xi_kin + rng.normal(scale=0.5, size=3), None) for _ in range(12)]
     orbits = find_orbits(ROBOT, g, starts)
     assert len(orbits) == 1, [o.info["section_state"] for o in orbits]
+
+
+def test_a_fixed_point_the_unrecorded_maps_miss_is_found_on_recorded_maps():
+    """Circle gait at 8.55 rad/s (wheels 0 and 1 slipping all period, wheel 2 a third of it): Newton on
+    unrecorded maps (steps up to T/64) does not converge there, so the solver starts Newton again on recorded
+    maps (steps clipped to the sample grid, as the metrics are measured) and finds the orbit; its period is
+    periodic to tol and its Delta d/l is the transient method's (the same orbit, reached the paper's way)."""
+    robot, gait = RobotParams(), preset_gait("circle", 8.55)
+    res = periodic_fixed_point(robot, gait)
+    assert res.converged and res.info["method"] == "fixed-point-newton"
+    assert res.info["residual"] < res.info["tol"]
+    ref = periodic_solution(robot, gait)
+    assert ref.converged
+    assert abs(res.metrics.delta_d_over_l - ref.metrics.delta_d_over_l) < 1e-6
