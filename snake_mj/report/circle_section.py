@@ -256,7 +256,7 @@ def engine_bullets(study: dict) -> list[str]:
         if below:
             sw = max(below, key=lambda m: max(m["slip_diff"]))
             text += (f" Below it the hybrid orbit does not slip, while MuJoCo's soft contacts slip up to "
-                     f"{max(sw['slip_diff']):.1f} % of the period (omega = {sw['omega']:g}; issue 12, item 3: "
+                     f"{max(sw['slip_diff']):.1f} % of the period (omega = {sw['omega']:g}; "
                      "near the singular crossing).")
         slow = max((p for p in study["mujoco"] if _ok(p) and p.get("periods")), key=lambda p: p["periods"],
                    default=None)
