@@ -28,7 +28,7 @@ def test_batch_plan_covers_every_point_once_and_keeps_overhead_small(cost, n, wo
     most OVERHEAD_SHARE of the compute."""
     sizes = batch_sizes(cost, n, workers)
     assert sum(sizes) == n and all(b >= 1 for b in sizes)
-    lo = batch_size(cost, n, workers)
+    lo = batch_size(cost, n)
     assert all(b >= lo for b in sizes) or sizes == [n]
     assert all(b * cost <= max(MAX_BATCH_S, 2 * lo * cost) + 1e-12 for b in sizes)
     assert sizes[:-1] == sorted(sizes[:-1], reverse=True)

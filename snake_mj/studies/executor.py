@@ -111,7 +111,7 @@ OVERHEAD_SHARE = 0.05
 MAX_BATCH_S = 1.0
 
 
-def batch_size(point_cost_s: float, n_points: int, workers: int) -> int:
+def batch_size(point_cost_s: float, n_points: int) -> int:
     """Fewest points per task so that TASK_OVERHEAD_S is at most OVERHEAD_SHARE of a task's compute."""
     if not (point_cost_s > 0 and math.isfinite(point_cost_s)):
         return 1
@@ -120,13 +120,13 @@ def batch_size(point_cost_s: float, n_points: int, workers: int) -> int:
 
 def batch_sizes(point_cost_s: float, n_points: int, workers: int) -> list[int]:
     """Points per task, in submission order (guided self-scheduling): each task takes 1 / (2 workers) of the
-    points left, at least :func:`batch_size` and at most MAX_BATCH_S of compute (a smaller remainder joins the task
-    before it). Large tasks first keep the
-    per-task cost far below OVERHEAD_SHARE; small ones last let the workers finish together."""
-    if n_points <= 0:
-        return []
-    lo = batch_size(point_cost_s, n_points, workers)
-    hi = max(lo, math.floor(MAX_BATCH_S / point_cost_s)) if point_cost_s > 0 and math.isfinite(point_cost_s) else lo
+    points left, at least :func:`batch_size` and at most MAX_BATCH_S of compute (a smaller remainder joins the
+    task before it). Large tasks first keep the per-task cost far below OVERHEAD_SHARE; small ones last let the
+    workers finish together. A cost that could not be measured gives one point per task."""
+    if not (point_cost_s > 0 and math.isfinite(point_cost_s)):
+        return [1] * max(0, n_points)
+    lo = batch_size(point_cost_s, n_points)
+    hi = max(lo, math.floor(MAX_BATCH_S / point_cost_s))
     sizes, left = [], n_points
     while left > 0:
         b = min(left, max(lo, min(hi, math.ceil(left / (2 * max(1, workers))))))
