@@ -21,27 +21,25 @@ MAX_BATCH_BYTES.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 from mujoco.batch import Batch, SimulationError
 
 from analytic.gaits import AnyGait
-from analytic.metrics import cycle_metrics
 from analytic.robot import Robot, as_chain
-from analytic.trajectory import CycleMetrics, PeriodicResult, Trajectory
+from analytic.trajectory import PeriodicResult
 from snake_mj.mujoco_engine.model import steps_per_period
 from snake_mj.mujoco_engine.prototype import PrototypeOptions
 from snake_mj.mujoco_engine.sim import (
     RECORDED_STATE,
+    PeriodLoop,
     Runner,
     SimOptions,
     check_periodic,
-    metric_change,
     periodic_result,
     resolve_options,
     start_velocity,
@@ -83,13 +81,7 @@ class _Point:
     started: str
     state: np.ndarray            # full-physics state at the start of the next period
     t_own: float                 # seconds this point's own work took (setup, recording) plus its share of the calls
-    prev: CycleMetrics | None = None
-    cur: CycleMetrics | None = None
-    traj: Trajectory | None = None
-    history: list[dict] = field(default_factory=list)
-    residual: float = math.inf
-    converged: bool = False
-    k: int = 0
+    loop: PeriodLoop
 
 
 def _layout(runner: Runner) -> tuple:
@@ -127,18 +119,18 @@ def periodic_batch(cases: Sequence[Case], *, nthread: int = 1, tol: float = 1e-6
             out[i] = exc
             continue
         groups.setdefault(_layout(runner), []).append(
-            _Point(i, runner, started, state, time.perf_counter() - t0))
+            _Point(i, runner, started, state, time.perf_counter() - t0,
+                   PeriodLoop(tol, min_periods, robot.length_scale)))
     for points in groups.values():
         n = points[0].runner.n
         per_point = n * 8 * (points[0].runner.nstate + points[0].runner.model.nsensordata)
         size = max(1, MAX_BATCH_BYTES // per_point)
         for lo in range(0, len(points), size):
-            _run_group(points[lo:lo + size], nthread, tol, max_periods, min_periods, out)
+            _run_group(points[lo:lo + size], nthread, max_periods, out)
     return out  # type: ignore[return-value]
 
 
-def _run_group(points: list[_Point], nthread: int, tol: float, max_periods: int, min_periods: int,
-               out: list) -> None:
+def _run_group(points: list[_Point], nthread: int, max_periods: int, out: list) -> None:
     """Step ``points`` (one layout, one n) period by period in one Batch until each is done; results into out."""
     first = points[0].runner
     n, nstate, nsens = first.n, first.nstate, first.model.nsensordata
@@ -157,7 +149,7 @@ def _run_group(points: list[_Point], nthread: int, tol: float, max_periods: int,
     sens_buf = np.empty((len(points), n, nsens))
     while active:
         ids = np.array(active)
-        k0 = points[active[0]].k * n  # every active point has run the same number of periods
+        k0 = points[active[0]].loop.periods * n  # every active point has run the same number of periods
         t0 = time.perf_counter()
         ctrl = np.stack([points[j].runner.controls(k0, n) for j in active])
         before = batch.warning[ids, :, 1].copy()
@@ -178,33 +170,20 @@ def _run_group(points: list[_Point], nthread: int, tol: float, max_periods: int,
                 continue
             try:
                 done = _advance(p, ctrl[row], rec[RECORDED_STATE][row], rec["sensordata"][row], warm[j].copy(),
-                                counts[row], k0, tol, min_periods)
+                                counts[row], k0)
             except Exception as exc:  # noqa: BLE001 - the caller gets it for this case
                 out[p.index] = exc
                 continue
             p.t_own += share + time.perf_counter() - t1
-            if done or p.k >= max_periods:
-                out[p.index] = periodic_result(p.runner, p.traj, p.cur, p.k, p.converged, p.residual, tol,
-                                               p.history, p.started, p.t_own)
+            if done or p.loop.periods >= max_periods:
+                out[p.index] = periodic_result(p.runner, p.loop, p.started, p.t_own)
             else:
                 still.append(j)
         active = still
 
 
 def _advance(p: _Point, ctrl: np.ndarray, st: np.ndarray, sd: np.ndarray, ws: np.ndarray, warnings: np.ndarray,
-             k0: int, tol: float, min_periods: int) -> bool:
+             k0: int) -> bool:
     """One period of sim.periodic's loop for point p from its batched rollout; True once converged."""
-    robot = p.runner.robot
     raw, p.state, _ = p.runner.record(p.state, ctrl, st, sd, ws, k0, rollout_warnings=warnings)
-    p.traj = p.runner.trajectory(raw)
-    p.cur = cur = cycle_metrics(p.traj, p.traj.t[0], robot.length_scale)
-    p.k += 1
-    p.history.append({"delta_d_over_l": cur.delta_d_over_l, "delta_theta": cur.delta_theta,
-                      "slip_percent": list(cur.slip_percent)})
-    if p.prev is not None:
-        p.residual = metric_change(p.prev, cur)
-        if p.k >= min_periods and p.residual < tol:
-            p.converged = True
-            return True
-    p.prev = cur
-    return False
+    return p.loop.add(p.runner.trajectory(raw))

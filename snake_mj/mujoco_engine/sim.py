@@ -463,24 +463,43 @@ def periodic(robot: Robot, gait: AnyGait, *, tol: float = 1e-6, max_periods: int
     runner = Runner(robot, gait, resolve_options(options, prototype))
     v0, started = start_velocity(robot, gait, start)
     state, ws = runner.initial_state(v0), None
+    loop = PeriodLoop(tol, min_periods, robot.length_scale)
+    while loop.periods < max_periods:
+        raw, state, ws = runner.run(state, ws, loop.periods * runner.n, runner.n)
+        if loop.add(runner.trajectory(raw)):
+            break
+    return periodic_result(runner, loop, started, time.perf_counter() - t_start)
+
+
+@dataclass
+class PeriodLoop:
+    """:func:`periodic`'s convergence test, period by period (also the batch's, snake_mj.mujoco_engine.batch).
+
+    Converged when two consecutive periods agree to ``tol`` (:func:`metric_change`) after at least
+    ``min_periods``; ``traj`` and ``cur`` are the last period and its metrics, ``history`` every period's."""
+
+    tol: float
+    min_periods: int
+    length_scale: float
+    periods: int = 0
     prev: CycleMetrics | None = None
-    history: list[dict] = []
-    residual, converged, k = math.inf, False, 0
-    while k < max_periods:
-        raw, state, ws = runner.run(state, ws, k * runner.n, runner.n)
-        traj = runner.trajectory(raw)
-        cur = cycle_metrics(traj, traj.t[0], robot.length_scale)
-        k += 1
-        history.append({"delta_d_over_l": cur.delta_d_over_l, "delta_theta": cur.delta_theta,
-                        "slip_percent": list(cur.slip_percent)})
-        if prev is not None:
-            residual = metric_change(prev, cur)
-            if k >= min_periods and residual < tol:
-                converged = True
-                break
-        prev = cur
-    return periodic_result(runner, traj, cur, k, converged, residual, tol, history, started,
-                           time.perf_counter() - t_start)
+    cur: CycleMetrics | None = None
+    traj: Trajectory | None = None
+    history: list[dict] = field(default_factory=list)
+    residual: float = math.inf
+    converged: bool = False
+
+    def add(self, traj: Trajectory) -> bool:
+        """Take the next period's trajectory; True once converged."""
+        self.traj, self.cur = traj, cycle_metrics(traj, traj.t[0], self.length_scale)
+        self.periods += 1
+        self.history.append({"delta_d_over_l": self.cur.delta_d_over_l, "delta_theta": self.cur.delta_theta,
+                             "slip_percent": list(self.cur.slip_percent)})
+        if self.prev is not None:
+            self.residual = metric_change(self.prev, self.cur)
+            self.converged = self.periods >= self.min_periods and self.residual < self.tol
+        self.prev = self.cur
+        return self.converged
 
 
 def check_periodic(tol: float, max_periods: int, min_periods: int, start: str) -> float:
@@ -505,18 +524,18 @@ def start_velocity(robot: Robot, gait: AnyGait, start: str) -> tuple[np.ndarray 
         return None, f"paper (no hybrid orbit to start from: {exc})"
 
 
-def periodic_result(runner: Runner, traj: Trajectory, cur: CycleMetrics, k: int, converged: bool, residual: float,
-                    tol: float, history: list[dict], started: str, wall_s: float) -> PeriodicResult:
-    """:func:`periodic`'s result after k periods, the last one ``traj`` with metrics ``cur``."""
+def periodic_result(runner: Runner, loop: PeriodLoop, started: str, wall_s: float) -> PeriodicResult:
+    """:func:`periodic`'s result after ``loop.periods`` periods (the last one ``loop.traj``)."""
+    traj, tol = loop.traj, loop.tol
     robot, gait = runner.robot, runner.gait
     traj.info["warnings"] = runner.warnings()
     return PeriodicResult(
-        metrics=cur, periods=k, converged=converged, trajectory=traj, engine="mujoco",
+        metrics=loop.cur, periods=loop.periods, converged=loop.converged, trajectory=traj, engine="mujoco",
         omega=gait.omega, wall_s=wall_s,
-        info={"residual": residual, "tol": tol, "method": "transient",
+        info={"residual": loop.residual, "tol": tol, "method": "transient",
               "criterion": "max(|d(delta_d/l)|, |d(delta_theta)|, |d(slip %)|/100) between periods",
               "dt": runner.dt, "steps_per_period": runner.n, "slip_eps": runner.options.slip_eps,
-              "history": history, "warnings": runner.warnings(), "start": started,
+              "history": loop.history, "warnings": runner.warnings(), "start": started,
               "normal_force_ratio": normal_force_ratio(traj, robot),
               "prototype": runner.options.prototype.identity()},
     )
