@@ -81,7 +81,7 @@ def output_buffer_nb(N):
     return np.zeros((7, max(N, 3)))
 
 
-@njit
+@njit(refcount=False)
 def _rk_step(geo, gp, opt, mode, t, y, f, h, Ks, ynew, tmp, out, wk, gst):
     """One DOP853 step of length h from (t, y) with y'(t) = f; stages in Ks, FSAL in Ks[12].
 
@@ -108,7 +108,7 @@ def _rk_step(geo, gp, opt, mode, t, y, f, h, Ks, ynew, tmp, out, wk, gst):
     event_values(geo, mode, out, gst[_NS])
 
 
-@njit
+@njit(refcount=False)
 def _error_norm(Ks, h, y, ynew, rtol, atol):
     """scipy's DOP853 error norm (mixed 5th/3rd-order estimate)."""
     e5, e3 = 0.0, 0.0
@@ -125,7 +125,7 @@ def _error_norm(Ks, h, y, ynew, rtol, atol):
     return abs(h) * e5 / math.sqrt((e5 + 0.01 * e3) * 6.0)
 
 
-@njit
+@njit(refcount=False)
 def _g_at(geo, gp, opt, mode, t, y, f, s, Ks, yk, tmp, out, wk, gst, i):
     """Event function i at t + s on the step re-taken with length s (the step's own interpolant)."""
     if s == 0.0:
@@ -138,7 +138,7 @@ def _g_at(geo, gp, opt, mode, t, y, f, s, Ks, yk, tmp, out, wk, gst, i):
     return gst[_NS, i]
 
 
-@njit
+@njit(refcount=False)
 def _root(geo, gp, opt, mode, t, y, f, lo, hi, glo, ghi, i, Ks, yk, tmp, out, wk, gst):
     """Root s in [lo, hi] of event i (glo >= 0 >= ghi), s measured from t: Illinois regula falsi
     with a bisection safeguard, to 4 eps relative (scipy's brentq tolerance for events)."""
@@ -167,7 +167,7 @@ def _root(geo, gp, opt, mode, t, y, f, lo, hi, glo, ghi, i, Ks, yk, tmp, out, wk
     return b if abs(gb) < abs(ga) else a
 
 
-@njit
+@njit(refcount=False)
 def _crossing(geo, gp, opt, mode, t, y, f, h, i, g0, Gs, Kr, yk, tmp, out, wk, Gr, interior, tol):
     """First downward zero (direction -1, the reference's terminal events) of event i in the
     accepted step [t, t + h], as an offset from t, or inf.

@@ -64,8 +64,17 @@ if HAVE_NUMBA and not os.environ.get("NUMBA_CACHE_DIR"):
         numba.config.CACHE_DIR = _dir
 
 
-def njit(fn):
-    """Compile ``fn`` with numba (cached on disk, see the module docstring), or return it unchanged."""
+def njit(fn=None, *, inline: bool = False, refcount: bool = True):
+    """Compile ``fn`` with numba (cached on disk, see the module docstring), or return it unchanged.
+
+    ``@njit(inline=True)``: inlined into its callers in numba's IR, for the thin wrappers on the
+    hot path (a few lines around a call, or views of the workspace). A call between compiled
+    functions costs an atomic reference-count update per array it passes or slices, which numba
+    can only prune inside one function: that was a third of an evaluation's time.
+    """
+    if fn is None:
+        return lambda f: njit(f, inline=inline, refcount=refcount)
     if _numba_njit is None:  # pragma: no cover
         return fn
-    return _numba_njit(cache=True)(fn)
+    opts = {} if refcount else {"_nrt": False}
+    return _numba_njit(cache=True, inline="always" if inline else "never", **opts)(fn)

@@ -87,25 +87,25 @@ def pack_gait(gait) -> np.ndarray:
     return np.concatenate([[gait.omega, J, K], a, S.ravel(), C.ravel()]).astype(float)
 
 
-@njit
+@njit(inline=True)
 def n_links(geo):
     return geo.shape[0]
 
 
-@njit
+@njit(inline=True)
 def has_load(geo):
     """Whether the normal forces follow the accelerations (the robot has a LoadGeometry: track > 0)."""
     return geo[0, 3 * geo.shape[0] + 5] > 0.0
 
 
-@njit
+@njit(inline=True)
 def n_events(geo):
     """Event functions of a mode (``event_values``): one per wheel, plus one per axle load with a LoadGeometry."""
     N = geo.shape[0]
     return 2 * N if has_load(geo) else N
 
 
-@njit
+@njit(inline=True)
 def gait_shape(gp, t, phi, phid, phidd):
     """phi_j(t), its rate and acceleration into the given (J,) arrays (Fourier series; Eq. 9 for J = 2)."""
     w = gp[0]
@@ -132,7 +132,17 @@ def make_work(geo) -> tuple:
             np.zeros((N, 2, n)),                 # Jc: link-centre Jacobians
             np.zeros((N, n)),                    # W: constraint rows
             np.zeros((n, n)),                    # M
-            np.zeros((MAX_STICK + 3, MAX_STICK + 4)))  # K: the KKT system with its right-hand side
+            np.zeros((MAX_STICK + 3, MAX_STICK + 4)),  # K: the KKT system with its right-hand side
+            np.zeros((SCRATCH_ROWS, max(N, 6))))  # scratch: interpolation and the load split (SCR_* rows)
+
+
+# Rows of the scratch workspace work[5], so that nothing on the hot path allocates (the compiled
+# functions there run without reference counting: analytic.jit). SCR_ACC: 7 rows, an ``out`` being
+# accumulated; the singular-crossing interpolation's weights, nodes, velocity and state; the load
+# split's G, F, adj(G) (3 rows each), f0 and the wheel points (x, y).
+SCR_ACC, SCR_WTS, SCR_NODES, SCR_V, SCR_Y = 0, 7, 8, 9, 10
+SCR_G, SCR_F, SCR_ADJ, SCR_F0, SCR_PWX, SCR_PWY = 11, 14, 17, 20, 21, 22
+SCRATCH_ROWS = 23
 
 
 # Rows of the vector workspace. ROW_VBODY: the body velocity the last ``evaluate_mode`` used (the
@@ -143,7 +153,7 @@ ROW_VBODY = 11
 ROW_S0, ROW_D = 12, 13
 
 
-@njit
+@njit(inline=True)
 def terms(geo, gp, t, y, work):
     """M(q), B(q, qdot), W(q), Wdot qdot at (t, y) into the workspace (module docstring).
 
@@ -153,35 +163,37 @@ def terms(geo, gp, t, y, work):
     v_i = u_i . rdot_0 + sum_k Pw[i, k] cos(psi_k - psi_i) psidot_k.
     """
     vec = work[0]
-    J = geo.shape[0] - 1
-    phi, phid, phidd = vec[ROW_PHI], vec[ROW_PHID], vec[ROW_PHIDD]
-    gait_shape(gp, t, phi, phid, phidd)
-    qd = vec[ROW_QD]
-    qd[0], qd[1], qd[2] = y[3], y[4], y[5]
-    for j in range(J):
-        qd[3 + j] = phid[j]
+    gait_shape(gp, t, vec[ROW_PHI], vec[ROW_PHID], vec[ROW_PHIDD])
+    vec[ROW_QD, 0], vec[ROW_QD, 1], vec[ROW_QD, 2] = y[3], y[4], y[5]
+    for j in range(geo.shape[0] - 1):
+        vec[ROW_QD, 3 + j] = vec[ROW_PHID, j]
     chain_terms(geo, y[2], work)
 
 
-@njit
+@njit(inline=True)
 def chain_terms(geo, th, work):
     """``terms`` at heading th for the shape vec[ROW_PHI] and velocity vec[ROW_QD] already in the
     workspace (so that any (q, qdot), not only a gait's, can be evaluated: analytic.dynamics)."""
+    chain_geometry(geo, th, work)
+    velocity_terms(geo, work)
+
+
+@njit(refcount=False)
+def chain_geometry(geo, th, work):
+    """The part of ``chain_terms`` that depends on the configuration alone: headings psi_i, the link-centre
+    Jacobians J_i, M(q) and W(q). ``velocity_terms`` adds the rest for the velocity in vec[ROW_QD]."""
     vec, Jc, W, M = work[0], work[1], work[2], work[3]
     N = geo.shape[0]
     J = N - 1
     n = N + 2
     oP, oW, oH, om, oI = 0, N, 2 * N, 3 * N - 1, 3 * N
-    phi, qd = vec[ROW_PHI], vec[ROW_QD]
-    phid = qd[3:]
-    xd, yd, thd = qd[0], qd[1], qd[2]
-    psi, psid, c, s = vec[ROW_PSI], vec[ROW_PSID], vec[ROW_COS], vec[ROW_SIN]
+    phi = vec[ROW_PHI]
+    psi, c, s = vec[ROW_PSI], vec[ROW_COS], vec[ROW_SIN]
     for i in range(N):
-        a, ad = th, thd
+        a = th
         for j in range(J):
             a += geo[i, oH + j] * phi[j]
-            ad += geo[i, oH + j] * phid[j]
-        psi[i], psid[i] = a, ad
+        psi[i] = a
         c[i], s[i] = math.cos(a), math.sin(a)
     # Link-centre Jacobians: columns x, y, theta, phi_j (d psi_k / d theta = 1, d psi_k / d phi_j = H[k, j]).
     for i in range(N):
@@ -201,24 +213,13 @@ def chain_terms(geo, th, work):
                     if hk != 0.0:
                         Jc[i, 0, 3 + j] += hk * ux
                         Jc[i, 1, 3 + j] += hk * uy
-    # M and B.
-    B = vec[ROW_B]
     for a_ in range(n):
-        B[a_] = 0.0
         for b_ in range(n):
             M[a_, b_] = 0.0
     for i in range(N):
         m, inertia = geo[i, om], geo[i, oI]
-        accx, accy = 0.0, 0.0  # Jdot_i qdot = -sum_k P[i, k] psidot_k^2 e(psi_k)
-        for k in range(N):
-            p = geo[i, oP + k]
-            if p != 0.0:
-                w2 = psid[k] * psid[k]
-                accx -= p * w2 * c[k]
-                accy -= p * w2 * s[k]
         for a_ in range(n):
             jxa, jya = Jc[i, 0, a_], Jc[i, 1, a_]
-            B[a_] += m * (jxa * accx + jya * accy)
             for b_ in range(a_, n):
                 M[a_, b_] += m * (jxa * Jc[i, 0, b_] + jya * Jc[i, 1, b_])
         # a_i = (0, 0, 1, H[i, :]): the link's angular velocity row.
@@ -231,28 +232,65 @@ def chain_terms(geo, th, work):
     for a_ in range(n):
         for b_ in range(a_):
             M[a_, b_] = M[b_, a_]
-    # Constraint rows W (Eq. 4) and Wdot qdot (Eq. 15).
-    wdq = vec[ROW_WDQ]
+    # Constraint rows W (Eq. 4).
     for i in range(N):
         W[i, 0], W[i, 1] = -s[i], c[i]
         for col in range(2, n):
             W[i, col] = 0.0
-        acc = -psid[i] * (c[i] * xd + s[i] * yd)
         for k in range(N):
             pw = geo[i, oW + k]
             if pw != 0.0:
                 ck = c[k] * c[i] + s[k] * s[i]  # cos(psi_k - psi_i)
-                sk = s[k] * c[i] - c[k] * s[i]  # sin(psi_k - psi_i)
                 W[i, 2] += pw * ck
                 for j in range(J):
                     hk = geo[k, oH + j]
                     if hk != 0.0:
                         W[i, 3 + j] += pw * ck * hk
+
+
+@njit(refcount=False)
+def velocity_terms(geo, work):
+    """The velocity-dependent part of ``chain_terms``: psidot_i, B (Eq. 13) and Wdot qdot (Eq. 15) for the
+    velocity in vec[ROW_QD], on the configuration ``chain_geometry`` left in the workspace."""
+    vec, Jc = work[0], work[1]
+    N = geo.shape[0]
+    J = N - 1
+    n = N + 2
+    oP, oW, oH, om = 0, N, 2 * N, 3 * N - 1
+    qd = vec[ROW_QD]
+    psid, c, s = vec[ROW_PSID], vec[ROW_COS], vec[ROW_SIN]
+    xd, yd, thd = qd[0], qd[1], qd[2]
+    for i in range(N):
+        ad = thd
+        for j in range(J):
+            ad += geo[i, oH + j] * qd[3 + j]
+        psid[i] = ad
+    B = vec[ROW_B]
+    for a_ in range(n):
+        B[a_] = 0.0
+    for i in range(N):
+        m = geo[i, om]
+        accx, accy = 0.0, 0.0  # Jdot_i qdot = -sum_k P[i, k] psidot_k^2 e(psi_k)
+        for k in range(N):
+            p = geo[i, oP + k]
+            if p != 0.0:
+                w2 = psid[k] * psid[k]
+                accx -= p * w2 * c[k]
+                accy -= p * w2 * s[k]
+        for a_ in range(n):
+            B[a_] += m * (Jc[i, 0, a_] * accx + Jc[i, 1, a_] * accy)
+    wdq = vec[ROW_WDQ]
+    for i in range(N):
+        acc = -psid[i] * (c[i] * xd + s[i] * yd)
+        for k in range(N):
+            pw = geo[i, oW + k]
+            if pw != 0.0:
+                sk = s[k] * c[i] - c[k] * s[i]  # sin(psi_k - psi_i)
                 acc -= pw * sk * (psid[k] - psid[i]) * psid[k]
         wdq[i] = acc
 
 
-@njit
+@njit(refcount=False)
 def load_split(geo, qdds, work):
     """The axle loads as a linear function of qddot_b, S_i = S0_i + D_i . qddot_b, into vec[ROW_S0] and
     vec[ROW_D + c] (c = x, y, theta), for the state ``chain_terms`` left in the workspace and the shape
@@ -269,15 +307,18 @@ def load_split(geo, qdds, work):
     contacts, w_i +- (t/2) u_i, give 2 (p_i p_i^T + t^2/4 (0, u_i)(0, u_i)^T) to G and S_i = 2 p_i . lambda,
     p_i = (1, w_i - r_0). f is affine in qddot_b, hence S_i.
     """
-    vec, Jc = work[0], work[1]
+    vec, Jc, scr = work[0], work[1], work[5]
     N = geo.shape[0]
     oP, oW, om, omg = 0, N, 3 * N - 1, 3 * N + 3
     h, track = geo[0, 3 * N + 4], geo[0, 3 * N + 5]
     psid, c, s = vec[ROW_PSID], vec[ROW_COS], vec[ROW_SIN]
-    G = np.zeros((3, 3))
-    f0 = np.zeros(3)
-    F = np.zeros((3, 3))  # f = f0 + F qddot_b
-    pw = np.empty((N, 2))
+    G, F, adj = scr[SCR_G:SCR_G + 3, :3], scr[SCR_F:SCR_F + 3, :3], scr[SCR_ADJ:SCR_ADJ + 3, :3]  # f = f0 + F qddot_b
+    f0, pwx, pwy = scr[SCR_F0], scr[SCR_PWX], scr[SCR_PWY]
+    for a in range(3):
+        f0[a] = 0.0
+        for b in range(3):
+            G[a, b] = 0.0
+            F[a, b] = 0.0
     q2 = 0.5 * track * track  # 2 (t / 2)^2
     for i in range(N):
         wx, wy, dx, dy, ax, ay = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
@@ -294,7 +335,7 @@ def load_split(geo, qdds, work):
         for j in range(N - 1):
             ax += Jc[i, 0, 3 + j] * qdds[j]
             ay += Jc[i, 1, 3 + j] * qdds[j]
-        pw[i, 0], pw[i, 1] = wx, wy
+        pwx[i], pwy[i] = wx, wy
         ux, uy = -s[i], c[i]
         G[0, 0] += 2.0
         G[0, 1] += 2.0 * wx
@@ -310,7 +351,6 @@ def load_split(geo, qdds, work):
             F[1, col] -= h * m * Jc[i, 0, col]
             F[2, col] -= h * m * Jc[i, 1, col]
     G[1, 0], G[2, 0], G[2, 1] = G[0, 1], G[0, 2], G[1, 2]
-    adj = np.empty((3, 3))
     for a in range(3):
         a1, a2 = (a + 1) % 3, (a + 2) % 3
         for b in range(3):
@@ -318,15 +358,15 @@ def load_split(geo, qdds, work):
             adj[a, b] = G[b1, a1] * G[b2, a2] - G[b1, a2] * G[b2, a1]
     det = G[0, 0] * adj[0, 0] + G[0, 1] * adj[1, 0] + G[0, 2] * adj[2, 0]
     for i in range(N):
-        g0 = 2.0 * (adj[0, 0] + adj[0, 1] * pw[i, 0] + adj[0, 2] * pw[i, 1]) / det  # 2 (G^-1 p_i), G symmetric
-        g1 = 2.0 * (adj[1, 0] + adj[1, 1] * pw[i, 0] + adj[1, 2] * pw[i, 1]) / det
-        g2 = 2.0 * (adj[2, 0] + adj[2, 1] * pw[i, 0] + adj[2, 2] * pw[i, 1]) / det
+        g0 = 2.0 * (adj[0, 0] + adj[0, 1] * pwx[i] + adj[0, 2] * pwy[i]) / det  # 2 (G^-1 p_i), G symmetric
+        g1 = 2.0 * (adj[1, 0] + adj[1, 1] * pwx[i] + adj[1, 2] * pwy[i]) / det
+        g2 = 2.0 * (adj[2, 0] + adj[2, 1] * pwx[i] + adj[2, 2] * pwy[i]) / det
         vec[ROW_S0, i] = g0 * f0[0] + g1 * f0[1] + g2 * f0[2]
         for col in range(3):
             vec[ROW_D + col, i] = g1 * F[1, col] + g2 * F[2, col]
 
 
-@njit
+@njit(refcount=False)
 def gauss_solve(K, n):
     """Solve K[:n, :n] z = K[:n, n] in place by partial pivoting; z in K[:n, n]. False if singular."""
     for c in range(n):
@@ -354,7 +394,7 @@ def gauss_solve(K, n):
     return True
 
 
-@njit
+@njit(inline=True)
 def evaluate(geo, gp, t, y, mode, out, work):
     """Body dynamics of ``mode`` at (t, y) (Eq. 14 + Eq. 20 with the shape prescribed).
 
@@ -369,15 +409,20 @@ def evaluate(geo, gp, t, y, mode, out, work):
     and the system is still solved exactly, in one pass.
     """
     terms(geo, gp, t, y, work)
+    return mode_dynamics(geo, mode, out, work)
+
+
+@njit(refcount=False)
+def mode_dynamics(geo, mode, out, work):
+    """``evaluate`` on the terms already in the workspace (``terms``, or ``velocity_terms`` after a new velocity)."""
     vec, W, M, K = work[0], work[2], work[3], work[4]
     N = geo.shape[0]
     J = N - 1
     n = N + 2
     ob = 3 * N + 1
-    phidd, wdq, B, qd, qdd = vec[ROW_PHIDD], vec[ROW_WDQ], vec[ROW_B], vec[ROW_QD], vec[ROW_QDD]
     loaded = has_load(geo)
     if loaded:
-        load_split(geo, phidd, work)
+        load_split(geo, vec[ROW_PHIDD], work)
     k = 0
     for i in range(N):
         if mode[i] == 0:
@@ -385,7 +430,7 @@ def evaluate(geo, gp, t, y, mode, out, work):
     for i in range(N):  # lateral velocities
         v = 0.0
         for col in range(n):
-            v += W[i, col] * qd[col]
+            v += W[i, col] * vec[ROW_QD, col]
         out[2, i] = v
     if k > MAX_STICK:
         return False
@@ -394,9 +439,9 @@ def evaluate(geo, gp, t, y, mode, out, work):
         for col in range(m + 1):
             K[r, col] = 0.0
     for r in range(3):  # f = -M_bs qddot_s - B_b, plus the slipping wheels' known forces
-        f = -B[r]
+        f = -vec[ROW_B, r]
         for j in range(J):
-            f -= M[r, 3 + j] * phidd[j]
+            f -= M[r, 3 + j] * vec[ROW_PHIDD, j]
         for c_ in range(3):
             K[r, c_] = M[r, c_]
         K[r, m] = f
@@ -417,9 +462,9 @@ def evaluate(geo, gp, t, y, mode, out, work):
     row = 3
     for i in range(N):
         if mode[i] == 0:
-            rhs = -wdq[i]
+            rhs = -vec[ROW_WDQ, i]
             for j in range(J):
-                rhs -= W[i, 3 + j] * phidd[j]
+                rhs -= W[i, 3 + j] * vec[ROW_PHIDD, j]
             for c_ in range(3):
                 K[c_, row] = -W[i, c_]
                 K[row, c_] = W[i, c_]
@@ -429,9 +474,9 @@ def evaluate(geo, gp, t, y, mode, out, work):
         return False
     for r in range(3):
         out[0, r] = K[r, m]
-        qdd[r] = K[r, m]
+        vec[ROW_QDD, r] = K[r, m]
     for j in range(J):
-        qdd[3 + j] = phidd[j]
+        vec[ROW_QDD, 3 + j] = vec[ROW_PHIDD, j]
     row = 3
     for i in range(N):
         if mode[i] == 0:
@@ -439,7 +484,9 @@ def evaluate(geo, gp, t, y, mode, out, work):
             row += 1
     for i in range(N):
         if loaded:
-            S = vec[ROW_S0, i] + vec[ROW_D, i] * qdd[0] + vec[ROW_D + 1, i] * qdd[1] + vec[ROW_D + 2, i] * qdd[2]
+            S = vec[ROW_S0, i]
+            for c_ in range(3):
+                S += vec[ROW_D + c_, i] * vec[ROW_QDD, c_]
             out[6, i] = S
             out[5, i] = geo[i, ob + 1] * S
             if mode[i] != 0:
@@ -448,21 +495,21 @@ def evaluate(geo, gp, t, y, mode, out, work):
             out[5, i] = geo[i, ob]
             out[6, i] = geo[i, ob + 2]
     for i in range(N):
-        a = wdq[i]
+        a = vec[ROW_WDQ, i]
         for col in range(n):
-            a += W[i, col] * qdd[col]
+            a += W[i, col] * vec[ROW_QDD, col]
         out[3, i] = a
     for j in range(J):
-        tau = B[3 + j]
+        tau = vec[ROW_B, 3 + j]
         for col in range(n):
-            tau += M[3 + j, col] * qdd[col]
+            tau += M[3 + j, col] * vec[ROW_QDD, col]
         for i in range(N):
             tau -= W[i, 3 + j] * out[1, i]
         out[4, j] = tau
-    return math.isfinite(qdd[0]) and math.isfinite(qdd[1]) and math.isfinite(qdd[2])
+    return math.isfinite(vec[ROW_QDD, 0]) and math.isfinite(vec[ROW_QDD, 1]) and math.isfinite(vec[ROW_QDD, 2])
 
 
-@njit
+@njit(inline=True)
 def state_derivative(f, vx, vy, vth, out, ok):
     """f = (body velocity, qddot_b from an evaluated ``out``); NaN accelerations where not ``ok``. Returns ok."""
     f[0], f[1], f[2] = vx, vy, vth
@@ -473,7 +520,7 @@ def state_derivative(f, vx, vy, vth, out, ok):
     return ok
 
 
-@njit
+@njit(inline=True)
 def rhs(geo, gp, t, y, mode, f, out, work):
     """ydot = (qdot_b, qddot_b) in ``mode`` into f; NaN where the mode's system is singular. Returns ok."""
     ok = evaluate(geo, gp, t, y, mode, out, work)
@@ -493,7 +540,7 @@ def rhs(geo, gp, t, y, mode, f, out, work):
 # t_c +- j delta outside the band), so nothing is divided by det W_S,b at the singular instant.
 
 
-@njit
+@njit(inline=True)
 def n_sticking(mode):
     """Number of sticking wheels of ``mode``."""
     k = 0
@@ -509,14 +556,14 @@ def _det3(A):
             + A[0, 2] * (A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]))
 
 
-@njit
+@njit(refcount=False)
 def _forced_system(geo, gp, t, th, mode, work):
     """The three sticking rows at (t, heading th): W_S,b into K[0:3, 0:3], -W_S,s qdot_s into K[0:3, 3],
-    adj(W_S,b) into K[3:6, 0:3] (K = work[4], scratch here). Returns det W_S,b / l (heading-invariant)."""
-    yk = np.zeros(6)
-    yk[2] = th
-    terms(geo, gp, t, yk, work)
+    adj(W_S,b) into K[3:6, 0:3] (K = work[4], scratch here). Returns det W_S,b / l (heading-invariant).
+    Leaves the shape and ``chain_geometry`` at (t, th) in the workspace, not the velocity terms."""
     vec, W, K = work[0], work[2], work[4]
+    gait_shape(gp, t, vec[ROW_PHI], vec[ROW_PHID], vec[ROW_PHIDD])
+    chain_geometry(geo, th, work)
     J = geo.shape[0] - 1
     r = 0
     for i in range(geo.shape[0]):
@@ -539,7 +586,7 @@ def _forced_system(geo, gp, t, th, mode, work):
     return d / length_scale(geo)
 
 
-@njit
+@njit(refcount=False)
 def forced_velocity(geo, gp, t, th, mode, work, V):
     """V = -W_S,b^{-1} W_S,s qdot_s (Eq. 6) into V for the three sticking wheels of ``mode`` at heading th,
     by Cramer's rule; returns det W_S,b / l. V is inf / NaN exactly at a singular shape."""
@@ -551,7 +598,7 @@ def forced_velocity(geo, gp, t, th, mode, work, V):
     return d
 
 
-@njit
+@njit(refcount=False)
 def locate_crossing(geo, gp, opt, t, mode, work):
     """(ok, t_c, delta): the singular crossing of the three sticking rows near t, where det W_S,b = 0.
 
@@ -598,10 +645,9 @@ def locate_crossing(geo, gp, opt, t, mode, work):
     return True, s, delta
 
 
-@njit
-def _lagrange6(tc, delta, t, wts):
-    """Lagrange weights at t of the nodes tc + delta (-3, -2, -1, 1, 2, 3) into wts."""
-    x = np.empty(6)
+@njit(refcount=False)
+def _lagrange6(tc, delta, t, wts, x):
+    """The nodes tc + delta (-3, -2, -1, 1, 2, 3) into x, their Lagrange weights at t into wts."""
     for j in range(6):
         x[j] = tc + delta * (j - 3 if j < 3 else j - 2)
     for j in range(6):
@@ -610,19 +656,22 @@ def _lagrange6(tc, delta, t, wts):
             if k != j:
                 w *= (t - x[k]) / (x[j] - x[k])
         wts[j] = w
-    return x
 
 
-@njit
-def _evaluate_at_velocity(geo, gp, t, y, mode, out, work):
-    """evaluate at (t, y) with the body velocity replaced by work[0][ROW_VBODY]."""
-    vb = work[0][ROW_VBODY]
-    yk = y.copy()
-    yk[3], yk[4], yk[5] = vb[0], vb[1], vb[2]
-    return evaluate(geo, gp, t, yk, mode, out, work)
+@njit(refcount=False)
+def _evaluate_at_velocity(geo, mode, out, work):
+    """``evaluate`` with the body velocity work[0][ROW_VBODY], at the (t, heading) where ``forced_velocity``
+    just left the shape and the geometry: only the velocity terms are new (the velocity is the manifold's)."""
+    vec = work[0]
+    for c_ in range(3):
+        vec[ROW_QD, c_] = vec[ROW_VBODY, c_]
+    for j in range(geo.shape[0] - 1):
+        vec[ROW_QD, 3 + j] = vec[ROW_PHID, j]
+    velocity_terms(geo, work)
+    return mode_dynamics(geo, mode, out, work)
 
 
-@njit
+@njit(refcount=False)
 def evaluate_mode(geo, gp, opt, t, y, mode, out, work):
     """The dynamics of ``mode`` at (t, y) as the drivers integrate it (``evaluate``'s outputs in ``out``).
 
@@ -637,36 +686,43 @@ def evaluate_mode(geo, gp, opt, t, y, mode, out, work):
         return evaluate(geo, gp, t, y, mode, out, work)
     d = forced_velocity(geo, gp, t, y[2], mode, work, vb)
     if abs(d) >= opt[OPT_SINGULAR_TOL]:
-        return _evaluate_at_velocity(geo, gp, t, y, mode, out, work)
+        return _evaluate_at_velocity(geo, mode, out, work)
     ok, tc, delta = locate_crossing(geo, gp, opt, t, mode, work)
     if not ok:
         forced_velocity(geo, gp, t, y[2], mode, work, vb)
-        return _evaluate_at_velocity(geo, gp, t, y, mode, out, work)
-    wts = np.empty(6)
-    x = _lagrange6(tc, delta, t, wts)
-    acc = np.zeros(out.shape)
-    vacc = np.zeros(3)
+        return _evaluate_at_velocity(geo, mode, out, work)
+    scr = work[5]
+    wts, x, vacc, yk = scr[SCR_WTS], scr[SCR_NODES], scr[SCR_V], scr[SCR_Y]
+    acc = scr[SCR_ACC:SCR_ACC + out.shape[0], :out.shape[1]]
+    _lagrange6(tc, delta, t, wts, x)
+    for c_ in range(3):
+        vacc[c_] = 0.0
+    for r in range(out.shape[0]):
+        for c_ in range(out.shape[1]):
+            acc[r, c_] = 0.0
     good = True
     for j in range(6):
         forced_velocity(geo, gp, x[j], y[2], mode, work, vb)
         for c_ in range(3):
             vacc[c_] += wts[j] * vb[c_]
-        good = _evaluate_at_velocity(geo, gp, x[j], y, mode, out, work) and good
+        good = _evaluate_at_velocity(geo, mode, out, work) and good
         for r in range(out.shape[0]):
             for c_ in range(out.shape[1]):
                 acc[r, c_] += wts[j] * out[r, c_]
     vb[0], vb[1], vb[2] = vacc[0], vacc[1], vacc[2]
-    yk = y.copy()
-    yk[3], yk[4], yk[5] = vacc[0], vacc[1], vacc[2]
+    for c_ in range(3):
+        yk[c_], yk[3 + c_] = y[c_], vacc[c_]
     terms(geo, gp, t, yk, work)  # leave the workspace at (t, y) like ``evaluate`` does
     vec = work[0]
     for c_ in range(3):
         vec[ROW_QDD, c_] = acc[0, c_]
-    out[:, :] = acc
+    for r in range(out.shape[0]):
+        for c_ in range(out.shape[1]):
+            out[r, c_] = acc[r, c_]
     return good
 
 
-@njit
+@njit(refcount=False)
 def manifold_velocity(geo, gp, opt, t, th, mode, work, V):
     """V of ``evaluate_mode`` alone for a forced stick set (the limit inside the singular band); returns
     False if it is not finite."""
@@ -674,15 +730,16 @@ def manifold_velocity(geo, gp, opt, t, th, mode, work, V):
     if abs(d) < opt[OPT_SINGULAR_TOL]:
         ok, tc, delta = locate_crossing(geo, gp, opt, t, mode, work)
         if ok:
-            wts = np.empty(6)
-            x = _lagrange6(tc, delta, t, wts)
-            Vj = np.empty(3)
-            acc = np.zeros(3)
+            scr = work[5]
+            wts, x, Vj = scr[SCR_WTS], scr[SCR_NODES], scr[SCR_V]
+            _lagrange6(tc, delta, t, wts, x)
+            a0, a1, a2 = 0.0, 0.0, 0.0
             for j in range(6):
                 forced_velocity(geo, gp, x[j], th, mode, work, Vj)
-                for c_ in range(3):
-                    acc[c_] += wts[j] * Vj[c_]
-            V[0], V[1], V[2] = acc[0], acc[1], acc[2]
+                a0 += wts[j] * Vj[0]
+                a1 += wts[j] * Vj[1]
+                a2 += wts[j] * Vj[2]
+            V[0], V[1], V[2] = a0, a1, a2
         else:
             forced_velocity(geo, gp, t, th, mode, work, V)
     return math.isfinite(V[0]) and math.isfinite(V[1]) and math.isfinite(V[2])
@@ -696,7 +753,7 @@ def velocity_jump(geo, gp, y0, y1):
     return max(abs(y1[3] - y0[3]) / lw, abs(y1[4] - y0[4]) / lw, abs(y1[5] - y0[5]) / w)
 
 
-@njit
+@njit(inline=True)
 def rhs_mode(geo, gp, opt, t, y, mode, f, out, work):
     """ydot of ``mode`` as the drivers integrate it (``evaluate_mode``): (V, qddot_b) with V the body
     velocity used - the state's own, or for a forced stick set the manifold's. NaN where singular."""
@@ -705,7 +762,7 @@ def rhs_mode(geo, gp, opt, t, y, mode, f, out, work):
     return state_derivative(f, vb[0], vb[1], vb[2], out, ok)
 
 
-@njit
+@njit(inline=True)
 def event_values(geo, mode, out, g):
     """Event functions (Eq. 18-19) from an evaluated ``out``: mu_i N_i - |lambda_i| for a sticking
     wheel (its force reaches the Coulomb bound), sgn_i v_i for a slipping one (its slip stops). With a
@@ -768,7 +825,7 @@ def violation(geo, gp, opt, t, y, mode, rest, out, work):
     return bad
 
 
-@njit
+@njit(inline=True)
 def length_scale(geo):
     """l: half-length of link 1 (the paper's side link), recovered from P (|P[1, 1]| = its half-length)."""
     return abs(geo[1, 1])

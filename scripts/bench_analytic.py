@@ -3,8 +3,11 @@ the Poincare fixed-point method, in one run, on the same machine, with the same 
 
 Prints both wall times, their ratio and the largest |Delta d/l| difference between the two sweeps
 (the fixed-point sweep must agree to < 1e-6). The compiled kernel is loaded (or compiled, on a
-cold cache) before the timed sweeps and its cost printed separately: the worker processes are
-forked after that, as a sweep started from the `snake` command would be.
+cold cache) before the timed sweeps and its cost printed separately. The dask workers are spawned
+processes, so each loads the kernel and imports each method's modules itself (0.5-0.8 s per
+process): an untimed warm-up sweep of a few points per method does that first, so that the timed
+sweeps measure the points, not the processes' one-off start (it would be most of the fixed-point
+sweep's time).
 
 Then the cost per point of longer chains: a wave-gait sweep (beta 0.5, lag pi/2, omega 3..6) of
 N = 4 and N = 5 uniform chains by the fixed-point method, one process.
@@ -19,13 +22,28 @@ the method, not compiled against interpreted physics.
 from __future__ import annotations
 
 import argparse
-import functools
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 from analytic import RobotParams, preset_gait
 from snake_mj.studies.sweep import frange, run_sweep
+
+
+@dataclass(frozen=True)
+class Point:
+    """One sweep point of ``method`` (picklable, with the ``warm`` the executor runs on every worker)."""
+
+    method: str
+
+    def warm(self) -> None:
+        from snake_mj.studies.engines import warm_kernel
+
+        warm_kernel()
+
+    def __call__(self, omega: float) -> dict:
+        return point(self.method, omega)
 
 
 def point(method: str, omega: float) -> dict:
@@ -91,11 +109,14 @@ def main(argv: list[str] | None = None) -> int:
     t_load = time.perf_counter() - t
 
     with tempfile.TemporaryDirectory() as d:
+        t = time.perf_counter()
+        for method in ("transient", "fixed-point"):  # the workers' one-off start (module imports, kernel load)
+            run_sweep(Point(method), omegas[:2 * a.jobs], Path(d) / f"warm-{method}.csv", jobs=a.jobs, progress=False)
+        t_warm = time.perf_counter() - t
         times, rows = {}, {}
         for method in ("transient", "fixed-point"):
             t = time.perf_counter()
-            rows[method] = run_sweep(functools.partial(point, method), omegas, Path(d) / f"{method}.csv",
-                                     jobs=a.jobs, progress=False)
+            rows[method] = run_sweep(Point(method), omegas, Path(d) / f"{method}.csv", jobs=a.jobs, progress=False)
             times[method] = time.perf_counter() - t
     bad = {m: [r["omega"] for r in rs if str(r["converged"]) != "True"] for m, rs in rows.items()}
     diffs = {float(p["omega"]): abs(float(p["delta_d_over_l"]) - float(q["delta_d_over_l"]))
@@ -103,7 +124,8 @@ def main(argv: list[str] | None = None) -> int:
              if p["delta_d_over_l"] != "" and q["delta_d_over_l"] != ""}
     w_max = max(diffs, key=diffs.get)
     ratio = times["transient"] / times["fixed-point"]
-    print(f"kernel load/compile (before timing): {t_load:.2f} s")
+    print(f"kernel load/compile (before timing): {t_load:.2f} s; workers' start and warm-up sweeps "
+          f"(before timing): {t_warm:.2f} s")
     print(f"{len(omegas)}-point sweep, {a.jobs} processes: transient {times['transient']:.2f} s, "
           f"fixed-point {times['fixed-point']:.3f} s, ratio {ratio:.1f}x, "
           f"max |Delta d/l difference| {diffs[w_max]:.2e} (omega {w_max:g})")
