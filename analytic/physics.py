@@ -133,16 +133,19 @@ def make_work(geo) -> tuple:
             np.zeros((N, n)),                    # W: constraint rows
             np.zeros((n, n)),                    # M
             np.zeros((MAX_STICK + 3, MAX_STICK + 4)),  # K: the KKT system with its right-hand side
-            np.zeros((SCRATCH_ROWS, max(N, 6))))  # scratch: interpolation and the load split (SCR_* rows)
+            np.zeros((SCRATCH_ROWS, max(N, 6))))  # scratch: interpolation, load split, projection (SCR_* rows)
 
 
 # Rows of the scratch workspace work[5], so that nothing on the hot path allocates (the compiled
 # functions there run without reference counting: analytic.jit). SCR_ACC: 7 rows, an ``out`` being
 # accumulated; the singular-crossing interpolation's weights, nodes, velocity and state; the load
-# split's G, F, adj(G) (3 rows each), f0 and the wheel points (x, y).
+# split's G, F, adj(G) (3 rows each), f0 and the wheel points (x, y); the projection's sticking rows
+# W_S,b, M_bb^-1 W_S,b^T, S = W_S,b M_bb^-1 W_S,b^T, its eigenvectors (3 rows each), the residuals, the
+# eigenvalues and a solve's right-hand side.
 SCR_ACC, SCR_WTS, SCR_NODES, SCR_V, SCR_Y = 0, 7, 8, 9, 10
 SCR_G, SCR_F, SCR_ADJ, SCR_F0, SCR_PWX, SCR_PWY = 11, 14, 17, 20, 21, 22
-SCRATCH_ROWS = 23
+SCR_WS, SCR_MW, SCR_S, SCR_Q, SCR_RES, SCR_EIG, SCR_RHS = 23, 26, 29, 32, 35, 36, 37
+SCRATCH_ROWS = 38
 
 
 # Rows of the vector workspace. ROW_VBODY: the body velocity the last ``evaluate_mode`` used (the
@@ -853,29 +856,97 @@ def project_to_sticking(geo, gp, t, y, mode, work, opt=None):
             yo[3], yo[4], yo[5] = V[0], V[1], V[2]
             return yo
     terms(geo, gp, t, y, work)
-    vec, W, M = work[0], work[2], work[3]
-    qd = vec[ROW_QD]
-    Ws = np.empty((k, 3))
-    resid = np.empty(k)
+    _stick_correction(geo, mode, k, work)
+    corr = work[5][SCR_RHS]
+    yo[3] -= corr[0]
+    yo[4] -= corr[1]
+    yo[5] -= corr[2]
+    return yo
+
+
+@njit(refcount=False)
+def _stick_correction(geo, mode, k, work):
+    """``project_to_sticking``'s change of qdot_b into work[5][SCR_RHS]: M_bb^-1 W_S,b^T S^+ r, with r the
+    sticking wheels' lateral velocities and S = W_S,b M_bb^-1 W_S,b^T (k x k, symmetric positive
+    semidefinite). S^+ is the pseudo-inverse that numpy's lstsq applies (singular values below
+    k eps of the largest dropped): S's eigen-decomposition by cyclic Jacobi rotations, its singular
+    values being |eigenvalues|. Rank-deficient rows (a singular shape) get the least-norm correction."""
+    vec, W, M, scr = work[0], work[2], work[3], work[5]
+    N = geo.shape[0]
+    Ws, MW, S, Q = scr[SCR_WS:SCR_WS + 3], scr[SCR_MW:SCR_MW + 3], scr[SCR_S:SCR_S + 3], scr[SCR_Q:SCR_Q + 3]
+    res, eig, x = scr[SCR_RES], scr[SCR_EIG], scr[SCR_RHS]
     r = 0
     for i in range(N):
         if mode[i] == 0:
             v = 0.0
             for col in range(N + 2):
-                v += W[i, col] * qd[col]
+                v += W[i, col] * vec[ROW_QD, col]
             for c_ in range(3):
                 Ws[r, c_] = W[i, c_]
-            resid[r] = v
+            res[r] = v
             r += 1
-    Mbb = np.ascontiguousarray(M[:3, :3])
-    MinvWt = np.linalg.solve(Mbb, np.ascontiguousarray(Ws.T))
-    S = Ws @ MinvWt
-    lsq = np.linalg.lstsq(S, resid, rcond=2.220446049250313e-16 * k)[0]  # numpy's rcond=None
-    corr = MinvWt @ lsq
-    yo[3] -= corr[0]
-    yo[4] -= corr[1]
-    yo[5] -= corr[2]
-    return yo
+    # MW[:, j] = M_bb^-1 W_S,b[j]^T (three 3 x 3 solves on the KKT scratch; M_bb is positive definite).
+    K = work[4]
+    for j in range(k):
+        for a in range(3):
+            for b in range(3):
+                K[a, b] = M[a, b]
+            K[a, 3] = Ws[j, a]
+        gauss_solve(K, 3)
+        for a in range(3):
+            MW[a, j] = K[a, 3]
+    for a in range(k):
+        for b in range(k):
+            acc = 0.0
+            for c_ in range(3):
+                acc += Ws[a, c_] * MW[c_, b]
+            S[a, b] = acc
+    for a in range(k):
+        for b in range(k):
+            S[a, b] = 0.5 * (S[a, b] + S[b, a])  # exactly symmetric for the rotations
+            Q[a, b] = 1.0 if a == b else 0.0
+    for _ in range(60):
+        off, scale = 0.0, 0.0
+        for a in range(k):
+            scale += S[a, a] * S[a, a]
+            for b in range(a + 1, k):
+                off += S[a, b] * S[a, b]
+        if off <= 1e-36 * scale:
+            break
+        for p in range(k):
+            for q in range(p + 1, k):
+                if S[p, q] == 0.0:
+                    continue
+                theta = (S[q, q] - S[p, p]) / (2.0 * S[p, q])
+                tn = (1.0 if theta >= 0.0 else -1.0) / (abs(theta) + math.sqrt(theta * theta + 1.0))
+                cs = 1.0 / math.sqrt(tn * tn + 1.0)
+                sn = tn * cs
+                for m in range(k):  # S <- S J
+                    smp, smq = S[m, p], S[m, q]
+                    S[m, p], S[m, q] = cs * smp - sn * smq, sn * smp + cs * smq
+                for m in range(k):  # S <- J^T S
+                    spm, sqm = S[p, m], S[q, m]
+                    S[p, m], S[q, m] = cs * spm - sn * sqm, sn * spm + cs * sqm
+                for m in range(k):  # Q <- Q J
+                    qmp, qmq = Q[m, p], Q[m, q]
+                    Q[m, p], Q[m, q] = cs * qmp - sn * qmq, sn * qmp + cs * qmq
+    big = 0.0
+    for a in range(k):
+        eig[a] = abs(S[a, a])
+        big = max(big, eig[a])
+    cut = 2.220446049250313e-16 * k * big  # numpy's lstsq rcond=None: max(M, N) eps
+    for a in range(3):
+        x[a] = 0.0
+    for a in range(k):
+        if eig[a] > cut:
+            qr = 0.0
+            for b in range(k):
+                qr += Q[b, a] * res[b]
+            coef = qr / S[a, a]  # the signed eigenvalue: S^+ = Q diag(1 / lambda) Q^T
+            for b in range(k):  # correction = MW Q_a coef
+                for c_ in range(3):
+                    x[c_] += MW[c_, b] * Q[b, a] * coef
+
 
 
 @njit

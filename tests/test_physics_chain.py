@@ -219,6 +219,58 @@ def _rest_gait(n_joints: int, rng, omega: float = 4.0) -> FourierGait:
                        tuple(map(tuple, rng.normal(size=(n_joints, 2)) * 0.4)), omega)
 
 
+def _projection_by_lstsq(geo, gp, t, y, mode, work):
+    """project_to_sticking written with numpy: the least kinetic-energy change of qdot_b (M_bb-orthogonal)
+    that zeroes the sticking wheels' lateral velocities, through numpy's lstsq (least norm where the
+    rows are dependent)."""
+    physics.terms(geo, gp, t, y, work)
+    vec, W, M = work[0], work[2], work[3]
+    n = geo.shape[0] + 2
+    stick = [i for i, c in enumerate(mode) if c == 0]
+    Ws, r = W[stick, :3], W[stick, :n] @ vec[physics.ROW_QD, :n]
+    MinvWt = np.linalg.solve(M[:3, :3], Ws.T)
+    corr = MinvWt @ np.linalg.lstsq(Ws @ MinvWt, r, rcond=None)[0]
+    out = y.copy()
+    out[3:] -= corr
+    return out
+
+
+@pytest.mark.parametrize("n_links", [3, 4, 5])
+def test_projection_onto_the_sticking_constraints(n_links):
+    """project_to_sticking (its own small solves, no LAPACK, on the hot path of mode selection) moves
+    qdot_b so that every sticking wheel's lateral velocity is 0, by the least kinetic-energy change, as
+    numpy's lstsq formula does (to round-off, 1e-11 relative), for every stick set of 1-3 wheels at random states; and
+    with the same wheel listed twice in effect (two collinear axles: rank-deficient rows) it gives
+    numpy's least-norm correction, not NaN."""
+    rng = np.random.default_rng(7 + n_links)
+    robot = ChainParams.uniform(n_links)
+    gait = wave_gait(n_links - 1, 0.6, 1.1, 4.0)
+    geo, gp, work, out = _kernel(robot, gait)
+    n = n_links + 2
+    for _ in range(4):
+        t = float(rng.uniform(0, gait.period))
+        y = np.concatenate([rng.normal(size=3) * [0.05, 0.05, 1.0], rng.normal(size=3) * 0.3])
+        for k in (1, 2, 3):
+            for stick in itertools.combinations(range(n_links), k):
+                mode = np.array([0 if i in stick else 1 for i in range(n_links)], np.int64)
+                got = physics.project_to_sticking(geo, gp, t, y, mode, work)
+                want = _projection_by_lstsq(geo, gp, t, y, mode, work)
+                np.testing.assert_allclose(got, want, rtol=1e-11, atol=1e-12)  # round-off of two solvers
+                physics.terms(geo, gp, t, got, work)
+                v = work[2][list(stick), :n] @ work[0][physics.ROW_QD, :n]
+                assert np.max(np.abs(v)) < 1e-12
+    # Rank-deficient rows: a straight chain (all phi = 0) has every axle perpendicular to one line, so
+    # the lateral rows of wheels 0, 1, 2 span only two directions of (xdot, ydot, thetadot).
+    straight = FourierGait((0.0,) * (n_links - 1), tuple((0.0,) for _ in range(n_links - 1)),
+                           tuple((0.0,) for _ in range(n_links - 1)), 4.0)
+    geo, gp, work, out = _kernel(robot, straight)
+    y = np.array([0.0, 0.0, 0.3, 0.2, -0.1, 0.7])
+    mode = np.array([0, 0, 0] + [1] * (n_links - 3), np.int64)
+    got = physics.project_to_sticking(geo, gp, 0.0, y, mode, work)
+    assert np.all(np.isfinite(got))
+    np.testing.assert_allclose(got, _projection_by_lstsq(geo, gp, 0.0, y, mode, work), rtol=1e-11, atol=1e-12)
+
+
 @pytest.mark.parametrize("n_links", [4, 5])
 def test_more_than_three_sticking_wheels_are_never_admissible(n_links):
     """With N = 4, 5 wheels: evaluate() refuses every mode with more than 3 sticking wheels (4 rows on

@@ -21,6 +21,7 @@ from __future__ import annotations
 import atexit
 import math
 import os
+import random
 import signal
 import sys
 import threading
@@ -135,6 +136,13 @@ def batch_sizes(point_cost_s: float, n_points: int, workers: int) -> list[int]:
         sizes.append(b)
         left -= b
     return sizes
+
+
+def shuffled(points: list, seed: int = 0) -> list:
+    """``points`` in a fixed pseudo-random order (the same for the same points): batches of them cost alike."""
+    out = list(points)
+    random.Random(seed).shuffle(out)
+    return out
 
 
 def run_batch(fn: Callable, points: list) -> tuple[list[tuple], float]:
@@ -346,6 +354,11 @@ class PointPool:
                 self.client.run(warm)
             except Exception as exc:  # noqa: BLE001 - e.g. a worker with another version of this package
                 raise ClusterError(f"the dask workers could not load the engine: {_causes(exc)}") from exc
+        # A sweep point's cost follows its parameter smoothly (e.g. the fixed point of a gait that slips costs 10x
+        # one that sticks), so batches of neighbours differ in cost and the first points misjudge it: the last
+        # task of a frequency sweep took half the run while the other worker waited. The points go out in a
+        # fixed pseudo-random order instead (results come back in completion order either way).
+        points = shuffled(points)
         probe, rest = points[:nw], points[nw:]
         held: dict[str, list] = {}  # task key -> its points
 
