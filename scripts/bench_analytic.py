@@ -10,7 +10,9 @@ sweeps measure the points, not the processes' one-off start (it would be most of
 sweep's time).
 
 Then the cost per point of longer chains: a wave-gait sweep (beta 0.5, lag pi/2, omega 3..6) of
-N = 4 and N = 5 uniform chains by the fixed-point method, one process.
+N = 4 and N = 5 uniform chains by the fixed-point method, one process; and the cost of one compiled
+evaluation of the physics (N = 3: the dynamics with one wheel slipping and all sticking, and the
+projection mode selection makes per candidate), the unit everything above is built of.
 
 The transient method runs the reference driver (scipy's solve_ivp) over the same compiled physics
 (analytic.physics) as the fixed-point method's compiled driver: the ratio measures the drivers and
@@ -22,6 +24,7 @@ the method, not compiled against interpreted physics.
 from __future__ import annotations
 
 import argparse
+import math
 import tempfile
 import time
 from dataclasses import dataclass
@@ -68,8 +71,6 @@ def point(method: str, omega: float) -> dict:
 
 def chain_point(n_links: int, omega: float) -> dict:
     """A wave-gait point of a uniform chain of ``n_links`` (fixed point)."""
-    import math
-
     from analytic.gaits import wave_gait
     from analytic.poincare import periodic_fixed_point
     from analytic.robot import ChainParams
@@ -95,6 +96,49 @@ def chain_costs(step: float) -> None:
         dt = time.perf_counter() - t
         print(f"N = {n} wave gait, {len(omegas)} points, fixed-point, 1 process: {dt / len(omegas) * 1e3:.1f} ms per "
               f"point ({bad} failed or not converged)")
+
+
+def evaluation_costs(calls: int = 200_000) -> None:
+    """Nanoseconds per compiled call of physics.rhs_mode and physics.project_to_sticking (N = 3, shifted circle)."""
+    import numpy as np
+
+    from analytic import physics
+    from analytic.hybrid import initial_state
+    from analytic.jit import HAVE_NUMBA, njit
+    from analytic.options import HybridOptions
+
+    if not HAVE_NUMBA:
+        print("evaluation cost: numba is not installed (the physics runs as Python)")
+        return
+
+    @njit
+    def rhs_loop(geo, gp, opt, y, mode, n, work):
+        out, f = np.zeros((7, 3)), np.empty(6)
+        for k in range(n):
+            physics.rhs_mode(geo, gp, opt, 1e-4 * k, y, mode, f, out, work)
+        return f[3]
+
+    @njit
+    def projection_loop(geo, gp, opt, y, mode, n, work):
+        s = 0.0
+        for k in range(n):
+            s += physics.project_to_sticking(geo, gp, 1e-4 * k, y, mode, work, opt)[3]
+        return s
+
+    robot, gait = RobotParams(), preset_gait("shifted-circle", 5.0)
+    geo, gp, opt = physics.pack_chain(robot), physics.pack_gait(gait), HybridOptions().as_array()
+    y, work = initial_state(robot, gait), physics.make_work(geo)
+    for label, loop, mode in (("dynamics, wheel 1 slipping", rhs_loop, (0, 1, 0)),
+                              ("dynamics, all sticking (Eq. 6 manifold)", rhs_loop, (0, 0, 0)),
+                              ("projection onto wheels 0, 2 sticking", projection_loop, (0, 1, 0))):
+        m = np.array(mode, np.int64)
+        loop(geo, gp, opt, y, m, 10, work)  # compile
+        best = math.inf
+        for _ in range(3):
+            t = time.perf_counter()
+            loop(geo, gp, opt, y, m, calls, work)
+            best = min(best, time.perf_counter() - t)
+        print(f"one compiled evaluation, N = 3, {label}: {best / calls * 1e9:.0f} ns (shortest of 3 x {calls:,})")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -140,6 +184,7 @@ def main(argv: list[str] | None = None) -> int:
     if big:
         print(f"max difference over the other {len(rest)} points: {max(rest):.2e}")
     chain_costs(a.step)
+    evaluation_costs()
     ok = diffs[w_max] < 1e-6 and not bad["fixed-point"] and len(diffs) == len(omegas)
     return 0 if ok else 1
 
