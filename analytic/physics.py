@@ -423,9 +423,10 @@ def mode_dynamics(geo, mode, out, work):
     J = N - 1
     n = N + 2
     ob = 3 * N + 1
+    phidd, wdq, B, qd, qdd = vec[ROW_PHIDD], vec[ROW_WDQ], vec[ROW_B], vec[ROW_QD], vec[ROW_QDD]
     loaded = has_load(geo)
     if loaded:
-        load_split(geo, vec[ROW_PHIDD], work)
+        load_split(geo, phidd, work)
     k = 0
     for i in range(N):
         if mode[i] == 0:
@@ -433,7 +434,7 @@ def mode_dynamics(geo, mode, out, work):
     for i in range(N):  # lateral velocities
         v = 0.0
         for col in range(n):
-            v += W[i, col] * vec[ROW_QD, col]
+            v += W[i, col] * qd[col]
         out[2, i] = v
     if k > MAX_STICK:
         return False
@@ -442,9 +443,9 @@ def mode_dynamics(geo, mode, out, work):
         for col in range(m + 1):
             K[r, col] = 0.0
     for r in range(3):  # f = -M_bs qddot_s - B_b, plus the slipping wheels' known forces
-        f = -vec[ROW_B, r]
+        f = -B[r]
         for j in range(J):
-            f -= M[r, 3 + j] * vec[ROW_PHIDD, j]
+            f -= M[r, 3 + j] * phidd[j]
         for c_ in range(3):
             K[r, c_] = M[r, c_]
         K[r, m] = f
@@ -465,9 +466,9 @@ def mode_dynamics(geo, mode, out, work):
     row = 3
     for i in range(N):
         if mode[i] == 0:
-            rhs = -vec[ROW_WDQ, i]
+            rhs = -wdq[i]
             for j in range(J):
-                rhs -= W[i, 3 + j] * vec[ROW_PHIDD, j]
+                rhs -= W[i, 3 + j] * phidd[j]
             for c_ in range(3):
                 K[c_, row] = -W[i, c_]
                 K[row, c_] = W[i, c_]
@@ -477,9 +478,9 @@ def mode_dynamics(geo, mode, out, work):
         return False
     for r in range(3):
         out[0, r] = K[r, m]
-        vec[ROW_QDD, r] = K[r, m]
+        qdd[r] = K[r, m]
     for j in range(J):
-        vec[ROW_QDD, 3 + j] = vec[ROW_PHIDD, j]
+        qdd[3 + j] = phidd[j]
     row = 3
     for i in range(N):
         if mode[i] == 0:
@@ -487,9 +488,7 @@ def mode_dynamics(geo, mode, out, work):
             row += 1
     for i in range(N):
         if loaded:
-            S = vec[ROW_S0, i]
-            for c_ in range(3):
-                S += vec[ROW_D + c_, i] * vec[ROW_QDD, c_]
+            S = vec[ROW_S0, i] + vec[ROW_D, i] * qdd[0] + vec[ROW_D + 1, i] * qdd[1] + vec[ROW_D + 2, i] * qdd[2]
             out[6, i] = S
             out[5, i] = geo[i, ob + 1] * S
             if mode[i] != 0:
@@ -498,18 +497,18 @@ def mode_dynamics(geo, mode, out, work):
             out[5, i] = geo[i, ob]
             out[6, i] = geo[i, ob + 2]
     for i in range(N):
-        a = vec[ROW_WDQ, i]
+        a = wdq[i]
         for col in range(n):
-            a += W[i, col] * vec[ROW_QDD, col]
+            a += W[i, col] * qdd[col]
         out[3, i] = a
     for j in range(J):
-        tau = vec[ROW_B, 3 + j]
+        tau = B[3 + j]
         for col in range(n):
-            tau += M[3 + j, col] * vec[ROW_QDD, col]
+            tau += M[3 + j, col] * qdd[col]
         for i in range(N):
             tau -= W[i, 3 + j] * out[1, i]
         out[4, j] = tau
-    return math.isfinite(vec[ROW_QDD, 0]) and math.isfinite(vec[ROW_QDD, 1]) and math.isfinite(vec[ROW_QDD, 2])
+    return math.isfinite(qdd[0]) and math.isfinite(qdd[1]) and math.isfinite(qdd[2])
 
 
 @njit(inline=True)
