@@ -205,6 +205,11 @@ def _crossing(geo, gp, opt, mode, t, y, f, h, i, g0, Gs, Kr, yk, tmp, out, wk, G
                     return _root(geo, gp, opt, mode, t, y, f, 0.0, lo, g0, glo, i, Kr, yk, tmp, out, wk, Gr)
                 if g0 >= -tol:
                     return 0.0
+            else:
+                # Not past zero at hi on the re-taken step: the stage value was too coarse. The scan goes on
+                # from the re-taken value, so that a zero later in the step (the end below -tol) is still
+                # bracketed; going on from the stage value (< -tol) would skip every later bracket.
+                gs = 0.0 if ghi < 0.0 else ghi
         pc, pg = c, gs
     return math.inf
 

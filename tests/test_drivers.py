@@ -6,7 +6,7 @@ of the compiled driver must surface as a HybridSimulationError carrying time, st
 
 Measured agreement on the cases below (this machine): Delta d/l over the last period <= 6e-11, end
 state <= 2e-11, event times <= 8e-10 T (a grazing event of N5-wave-6-lag1.2); most cases ~1e-13.
-Known disagreements are xfail(strict=True), each with its cause (see the reasons).
+Known disagreements would be xfail, each with its cause (KNOWN_BAD; none at present).
 """
 
 from __future__ import annotations
@@ -91,12 +91,7 @@ CASES = {  # name: (robot, gait)
                                                                        [[0, 0.5], [-1, 0.3], [-2, 0.1]], 5.0)),
 }
 QUICK = {"sc-2.7", "sc-10", "el-4.41", "N2-wave-12", "N4-wave-5"}
-KNOWN_BAD = {
-    "N4-wave-3": "with steps up to T/64 (samples_per_period = 4) the compiled driver still misses a slip "
-                 "reversal of wheel 2 near t = 0.34 s that the reference's dense-output checks see (37 events "
-                 "against 69); with the default recording (steps <= T/256) both give the same 69 events. The "
-                 "unconfirmed-bracket case of _crossing is fixed; this one is not understood yet",
-}
+KNOWN_BAD: dict[str, str] = {}  # name -> why the drivers disagree there (none at present)
 PERIODS = 3
 
 
@@ -160,6 +155,25 @@ def _both(robot, gait, t0, t1, y0, mode0=None, **opts):
     o = HybridOptions(**opts)
     return (simulate(robot, gait, t0, t1, y0, mode0, options=o, record=False),
             simulate_fast(robot, gait, t0, t1, y0, mode0, options=o, record=False))
+
+
+def test_a_stage_value_past_zero_that_the_retaken_step_denies_does_not_hide_the_zero_after_it():
+    """Four-link wave gait at 3 rad/s, steps up to T/64: at t = T/6 wheels 0 and 2 start slipping, and
+    wheel 2's slip stops 0.0035 s later, inside the third step after the switch. That step's first stage
+    value already says g < 0 (a low-order value); the step re-taken to that point says g > 0, and the
+    zero comes later. The compiled driver used to scan on from the stage value, so no later bracket could
+    start and the slip went on the wrong way for the rest of the run (37 events against the reference's
+    69 over three periods). Both drivers now stop the slip at the same instant, and the run keeps to
+    the friction law."""
+    robot, gait = ChainParams.uniform(4), wave_gait(3, 0.5, 1.0, 3.0)
+    y0, opts = initial_state(robot, gait), HybridOptions(samples_per_period=4)
+    ref = simulate(robot, gait, 0.0, 0.5, y0, options=opts)
+    fast = simulate_fast(robot, gait, 0.0, 0.5, y0, options=opts)
+    stop = [e for e in ref.events if e["from"] == (1, 0, -1, 0) and e["to"] == (1, 0, 0, 0)]
+    assert len(stop) == 1 and 0.336 < stop[0]["t"] < 0.338
+    assert _modes(fast) == _modes(ref)
+    np.testing.assert_allclose([e["t"] for e in fast.events], [e["t"] for e in ref.events], rtol=0, atol=1e-9)
+    assert coulomb_violation(fast.trajectory, robot, gait.omega) < 1e-9
 
 
 def test_interior_checks_catch_a_short_force_excursion_in_both_drivers():

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from analytic import RobotParams, preset_gait
-from analytic.hybrid import ALL_STICK, initial_state, simulate
+from analytic.hybrid import ALL_STICK, HybridOptions, initial_state, simulate
 from analytic.optimize import objective_value, optimal_frequency
 from analytic.periodic import body_frame_velocity, periodic_solution
 from analytic.poincare import (
@@ -251,15 +251,24 @@ def test_no_coexisting_orbits_from_random_starts(gait, omega):
     assert len(orbits) == 1, [o.info["section_state"] for o in orbits]
 
 
-def test_a_fixed_point_the_unrecorded_maps_miss_is_found_on_recorded_maps():
-    """Circle gait at 8.55 rad/s (wheels 0 and 1 slipping all period, wheel 2 a third of it): Newton on
-    unrecorded maps (steps up to T/64) does not converge there, so the solver starts Newton again on recorded
-    maps (steps clipped to the sample grid, as the metrics are measured) and finds the orbit; its period is
-    periodic to tol and its Delta d/l is the transient method's (the same orbit, reached the paper's way)."""
+def test_circle_at_8_55_one_orbit_whatever_the_driver_and_the_step():
+    """Circle gait at 8.55 rad/s (wheels 0 and 1 slipping all period, wheel 2 a third of it). The compiled
+    driver used to miss a slip stop of wheel 2 there (a stage value past zero that the re-taken step
+    denied ended its scan: fast_kernel._crossing). Newton then failed on steps up to T/64, and only the
+    fallback on recorded maps (steps <= T/256) found an orbit, 2.3e-8 off in Delta d/l and 1 % off in its
+    largest multiplier. Now the fixed point with the compiled driver, with the reference driver, and with
+    steps up to T/256 is one orbit: Delta d/l to 1e-11, Floquet multipliers to 1e-7, and the compiled
+    driver's Newton converges on its first try. The transient method (the paper's way) reaches it too."""
     robot, gait = RobotParams(), preset_gait("circle", 8.55)
-    res = periodic_fixed_point(robot, gait)
-    assert res.converged and res.info["method"] == "fixed-point-newton"
-    assert res.info["residual"] < res.info["tol"]
+    runs = [periodic_fixed_point(robot, gait), periodic_fixed_point(robot, gait, kernel="reference"),
+            periodic_fixed_point(robot, gait, options=HybridOptions(max_step=1 / 256))]
+    for res in runs:
+        assert res.converged and res.info["method"] == "fixed-point-newton"
+        assert res.info["residual"] < res.info["tol"]
+        assert abs(res.metrics.delta_d_over_l - runs[0].metrics.delta_d_over_l) < 1e-11
+        np.testing.assert_allclose(np.array(res.info["floquet"], dtype=float),
+                                   np.array(runs[0].info["floquet"], dtype=float), rtol=0, atol=1e-7)
+    assert runs[0].info["kernel"] == "fast" and runs[0].info["map_evaluations"] < 40  # no fallback needed
     ref = periodic_solution(robot, gait)
     assert ref.converged
-    assert abs(res.metrics.delta_d_over_l - ref.metrics.delta_d_over_l) < 1e-6
+    assert abs(runs[0].metrics.delta_d_over_l - ref.metrics.delta_d_over_l) < 1e-6
