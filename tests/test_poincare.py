@@ -255,7 +255,7 @@ def test_circle_at_8_55_one_orbit_whatever_the_driver_and_the_step():
     """Circle gait at 8.55 rad/s (wheels 0 and 1 slipping all period, wheel 2 a third of it). The compiled
     driver used to miss a slip stop of wheel 2 there (a stage value past zero that the re-taken step
     denied ended its scan: fast_kernel._crossing). Newton then failed on steps up to T/64, and only the
-    fallback on recorded maps (steps <= T/256) found an orbit, 2.3e-8 off in Delta d/l and 1 % off in its
+    fallback on recorded maps (steps <= T/256) found an orbit, 2.3e-8 off in Delta d/l and 2 % off in its
     largest multiplier. Now the fixed point with the compiled driver, with the reference driver, and with
     steps up to T/256 is one orbit: Delta d/l to 1e-11, Floquet multipliers to 1e-7, and the compiled
     driver's Newton converges on its first try. The transient method (the paper's way) reaches it too."""
