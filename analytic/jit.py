@@ -32,6 +32,19 @@ except ImportError:  # pragma: no cover - numba is a dependency; the fallback ke
 HAVE_NUMBA = _numba_njit is not None
 
 
+def _has_nrt_option() -> bool:
+    """Whether this numba takes ``_nrt`` (a function compiled without reference counting): an underscored
+    option, there since numba 0.18; a numba without it gets reference-counted code, slower, not wrong."""
+    try:
+        from numba.core.cpu import CPUTargetOptions
+    except ImportError:  # pragma: no cover - a numba laid out otherwise
+        return False
+    return hasattr(CPUTargetOptions, "_nrt")
+
+
+NO_REFCOUNT_OPTION = {"_nrt": False} if HAVE_NUMBA and _has_nrt_option() else {}
+
+
 def _sources_hash() -> str:
     here = Path(__file__).resolve().parent
     h = hashlib.sha256()
@@ -67,14 +80,16 @@ if HAVE_NUMBA and not os.environ.get("NUMBA_CACHE_DIR"):
 def njit(fn=None, *, inline: bool = False, refcount: bool = True):
     """Compile ``fn`` with numba (cached on disk, see the module docstring), or return it unchanged.
 
-    ``@njit(inline=True)``: inlined into its callers in numba's IR, for the thin wrappers on the
-    hot path (a few lines around a call, or views of the workspace). A call between compiled
-    functions costs an atomic reference-count update per array it passes or slices, which numba
-    can only prune inside one function: that was a third of an evaluation's time.
+    numba increfs and decrefs (an atomic instruction each) every array a compiled function is passed,
+    takes from a tuple or slices, and prunes few of them across branches: that was 55 % of an
+    evaluation's time (perf). So, for the hot path (docs/design.md, "The physics, written once"):
+    ``@njit(refcount=False)`` compiles without reference counting (numba's ``_nrt=False``), for the
+    functions that allocate nothing (numba refuses to compile one that does, or anything it calls);
+    ``@njit(inline=True)`` inlines a thin wrapper into its callers in numba's IR.
     """
     if fn is None:
         return lambda f: njit(f, inline=inline, refcount=refcount)
     if _numba_njit is None:  # pragma: no cover
         return fn
-    opts = {} if refcount else {"_nrt": False}
+    opts = {} if refcount else NO_REFCOUNT_OPTION
     return _numba_njit(cache=True, inline="always" if inline else "never", **opts)(fn)
