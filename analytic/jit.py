@@ -34,7 +34,7 @@ HAVE_NUMBA = _numba_njit is not None
 
 def _has_nrt_option() -> bool:
     """Whether this numba takes ``_nrt`` (a function compiled without reference counting): an underscored
-    option, there since numba 0.18; a numba without it gets reference-counted code, slower, not wrong."""
+    option (numba 0.68 has it); a numba without it gets reference-counted code, slower, not wrong."""
     try:
         from numba.core.cpu import CPUTargetOptions
     except ImportError:  # pragma: no cover - a numba laid out otherwise
