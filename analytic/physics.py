@@ -901,9 +901,10 @@ def _stick_correction(geo, mode, k, work):
                 acc += Ws[a, c_] * MW[c_, b]
             S[a, b] = acc
     for a in range(k):
-        for b in range(k):
-            S[a, b] = 0.5 * (S[a, b] + S[b, a])  # exactly symmetric for the rotations
-            Q[a, b] = 1.0 if a == b else 0.0
+        Q[a, a] = 1.0
+        for b in range(a + 1, k):
+            S[a, b] = S[b, a] = 0.5 * (S[a, b] + S[b, a])  # exactly symmetric for the rotations
+            Q[a, b] = Q[b, a] = 0.0
     for _ in range(60):
         off, scale = 0.0, 0.0
         for a in range(k):
