@@ -108,3 +108,76 @@ def test_a_task_the_workers_cannot_load_is_a_clear_cluster_error(tmp_path):
     finally:
         shutdown()
     assert _failure(ClusterError("x")) == 4
+
+
+def _simulated_run(costs: list[float], workers: int, planner: bool = True) -> list[list[float]]:
+    """The tasks (their points' compute seconds) when ``PointPool.results`` schedules points of these true costs on
+    ``workers`` workers (a discrete-event run of its loop: one probe point per worker, then two tasks per worker in
+    flight sized by BatchPlanner; ``planner=False``: the whole plan from the first finished point, as before)."""
+    import heapq
+
+    from snake_mj.studies.executor import BatchPlanner
+
+    rest = list(costs[workers:])
+    waiting = [[c] for c in costs[:workers]]  # submitted, not yet running (FIFO, as the scheduler queues them)
+    running: list[tuple[float, int, list[float]]] = []  # (finish time, tie-break, task)
+    plan, now, n, tasks = BatchPlanner(workers), 0.0, 0, []
+    while waiting or running:
+        while waiting and len(running) < workers:
+            task = waiting.pop(0)
+            heapq.heappush(running, (now + sum(task), n, task))
+            n += 1
+        now, _, task = heapq.heappop(running)
+        tasks.append(task)
+        plan.record(task)
+        if planner:
+            while rest and len(waiting) + len(running) < 2 * workers:
+                b = plan.size(len(rest))
+                waiting.append(rest[:b])
+                rest = rest[b:]
+        elif rest:
+            for b in batch_sizes(plan.cost, len(rest), workers):
+                waiting.append(rest[:b])
+                rest = rest[b:]
+    return tasks
+
+
+def test_tasks_stay_near_max_batch_s_when_point_costs_differ_fifteenfold():
+    """A frequency sweep's transient points cost 35 ms where the gait sticks and up to 530 ms where it slips. Sized
+    from one cheap first point, the old plan put up to 20 of them in a task of 2-3 s (a lost worker cost that much,
+    the progress bar stalled). Re-estimated from every result (BatchPlanner), over 100 shuffles of the points: the
+    median largest task is within 1.3 MAX_BATCH_S where the old plan's is over 1.8, tasks over 1.5 MAX_BATCH_S
+    hold under 10 % of the compute where the old plan's hold over 30 %, every point runs once, and the tasks'
+    overhead stays within the overhead rule."""
+    import random
+    import statistics
+
+    base = [0.035] * 60 + [0.1] * 12 + [0.53] * 9
+    largest: dict[bool, list[float]] = {True: [], False: []}
+    long_share: dict[bool, list[float]] = {True: [], False: []}
+    for seed in range(100):
+        costs = list(base)
+        random.Random(seed).shuffle(costs)
+        for planner in (True, False):
+            batches = _simulated_run(costs, 2, planner)
+            assert sum(len(b) for b in batches) == len(costs)
+            tasks = [sum(b) for b in batches]
+            largest[planner].append(max(tasks))
+            long_share[planner].append(sum(t for t in tasks if t > 1.5 * MAX_BATCH_S) / sum(tasks))
+            if planner:
+                assert len(tasks) * TASK_OVERHEAD_S <= OVERHEAD_SHARE * sum(costs)
+    assert statistics.median(largest[True]) <= 1.3 * MAX_BATCH_S < 1.8 * MAX_BATCH_S < statistics.median(largest[False])
+    assert statistics.mean(long_share[True]) < 0.10 < 0.30 < statistics.mean(long_share[False])
+
+
+def test_planner_keeps_cheap_points_in_large_tasks():
+    """1 ms points: the overhead rule's 100-point floor holds from the first task on (the slow start never sends
+    tasks so small that dask's cost dominates)."""
+    from snake_mj.studies.executor import BatchPlanner
+
+    plan = BatchPlanner(2)
+    plan.record([1e-3])
+    assert plan.size(1000) >= batch_size(1e-3, 1000) == 100
+    assert plan.size(150) == 150  # a remainder below the floor goes with this task
+    assert BatchPlanner(2).size(5) == 1  # nothing measured yet: one point
+    assert BatchPlanner(2).size(0) == 0

@@ -5,8 +5,9 @@ one. Otherwise they run on a dask cluster: an embedded ``LocalCluster`` (one sin
 process per job, reused by every study of this process), or an existing scheduler given by address
 (``snake map --scheduler tcp://host:8786``; workers started there with ``dask worker``). Guarantees:
   - points go out in batches sized so that dask's per-task cost stays under 5 % of the compute
-    (the first task per worker measures a point's cost), large batches first and small ones last so
-    that the workers finish together (``batch_sizes``);
+    and a task holds about MAX_BATCH_S of it at most (the first task per worker measures a point's
+    cost, every result re-estimates it: ``BatchPlanner``), large batches first and small ones last
+    so that the workers finish together (``batch_sizes``);
   - a worker that dies mid-task loses nothing finished: the scheduler reruns its tasks elsewhere,
     and the caller records each result as it arrives;
   - SIGINT / SIGTERM raise :class:`Interrupted` in the main process (:func:`stop_on_signals`);
@@ -29,7 +30,6 @@ import time
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from contextvars import ContextVar
-from itertools import accumulate
 
 
 class Interrupted(BaseException):
@@ -138,6 +138,56 @@ def batch_sizes(point_cost_s: float, n_points: int, workers: int) -> list[int]:
     return sizes
 
 
+class BatchPlanner:
+    """Sizes the next task from every point measured so far, as results arrive.
+
+    A task takes :func:`batch_sizes`' first size, re-estimated from the points measured so far; and since a
+    task's compute is a sum of random point costs (the points are shuffled), the mean plus two standard deviations
+    of that sum stays within MAX_BATCH_S; and a task never holds more points than have been measured (slow
+    start: a few cheap first points say little of the rest). The overhead rule's size (:func:`batch_size`)
+    overrides both caps.
+
+    Why: a sweep's points differ ~15x in cost (a transient point that slips against one that sticks). Planned
+    whole from one cheap first point, tasks held 20 points and 2-3 s of compute. In a simulated 81-point sweep
+    of such costs, the median over shuffles of the largest task went from 2.1 s to 1.2 s, with ~24 tasks
+    instead of ~14 (0.1 s of dask overhead on 8 s of compute).
+    """
+
+    def __init__(self, workers: int) -> None:
+        self.workers, self.points, self.total, self.total_sq = max(1, workers), 0, 0.0, 0.0
+
+    def record(self, seconds: Iterable[float]) -> None:
+        """The compute seconds of each point of a finished task."""
+        for t in seconds:
+            self.points += 1
+            self.total += t
+            self.total_sq += t * t
+
+    @property
+    def cost(self) -> float:
+        """Mean compute per measured point [s] (NaN before the first)."""
+        return self.total / self.points if self.points else math.nan
+
+    @property
+    def spread(self) -> float:
+        """Standard deviation of the measured points' compute [s] (0 before the second)."""
+        if self.points < 2:
+            return 0.0
+        return math.sqrt(max(0.0, self.total_sq / self.points - self.cost ** 2))
+
+    def size(self, n_left: int) -> int:
+        if n_left <= 0:
+            return 0
+        mu, sd = self.cost, self.spread
+        lo = batch_size(mu, n_left)
+        b = batch_sizes(mu, n_left, self.workers)[0]
+        if mu > 0 and math.isfinite(mu):
+            # largest b with b mu + 2 sqrt(b) sd <= MAX_BATCH_S (a quadratic in sqrt(b))
+            root = (math.sqrt(sd * sd + mu * MAX_BATCH_S) - sd) / mu
+            b = min(b, max(lo, math.floor(root * root)), max(lo, self.points))
+        return n_left if n_left - b < lo else b
+
+
 def shuffled(points: list, seed: int = 0) -> list:
     """``points`` in a fixed pseudo-random order (the same for the same points): batches of them cost alike."""
     out = list(points)
@@ -145,11 +195,14 @@ def shuffled(points: list, seed: int = 0) -> list:
     return out
 
 
-def run_batch(fn: Callable, points: list) -> tuple[list[tuple], float]:
-    """A task: ``safe_call`` over a batch of points, with the compute time it took (for batch sizing)."""
-    t = time.perf_counter()
-    out = [safe_call(fn, p) for p in points]
-    return out, time.perf_counter() - t
+def run_batch(fn: Callable, points: list) -> tuple[list[tuple], list[float]]:
+    """A task: ``safe_call`` over a batch of points, with the compute seconds of each (for batch sizing)."""
+    out, seconds = [], []
+    for p in points:
+        t = time.perf_counter()
+        out.append(safe_call(fn, p))
+        seconds.append(time.perf_counter() - t)
+    return out, seconds
 
 
 @contextmanager
@@ -199,19 +252,40 @@ class _Cluster:
             return cls.clusters[workers][1]
 
     @classmethod
-    def stop(cls, workers: int | None = None) -> None:
-        """Close the embedded cluster(s) now (workers killed, not drained)."""
+    def stop(cls, workers: int | None = None, kill: bool = False) -> None:
+        """Close the embedded cluster(s) now; with ``kill``, SIGKILL the worker processes first.
+
+        Why kill: a worker inside a compiled point holds the GIL until the point ends, so it cannot hear dask's
+        stop; its nanny then waits ~1.6 s before killing it, our close times out at 2 s, and dask's own atexit
+        hook closes the cluster again with a 10 s timeout (a SIGTERMed sweep took >10 s to exit). Their results
+        are not wanted: every finished point is already with the caller.
+        """
         with cls.lock:
             keys = list(cls.clusters) if workers is None else [workers]
             for k in keys:
                 cluster, client = cls.clusters.pop(k, (None, None))
                 if cluster is None:
                     continue
+                if kill:
+                    _kill_workers(cluster)
                 for closing in (client.close, cluster.close):
                     try:
                         closing(timeout=2)
                     except Exception:  # noqa: BLE001 - best effort: we are stopping
                         pass
+
+
+def _kill_workers(cluster) -> None:
+    """SIGKILL the worker processes of a LocalCluster, their nannies told first not to restart them."""
+    for nanny in list(getattr(cluster, "workers", {}).values()):
+        pid = getattr(nanny, "pid", None)
+        if hasattr(nanny, "close_gracefully"):
+            nanny.close_gracefully(reason="snake-stop")  # a status flag: the nanny closes when its worker exits
+        if pid:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
 
 
 def shutdown() -> None:
@@ -369,7 +443,7 @@ class PointPool:
             return futs
 
         queue = as_completed(submit([[p] for p in probe]), loop=self.client.loop)
-        costs: list[float] = []
+        plan = BatchPlanner(nw)
         for fu in queue:
             batch = held.pop(fu.key)
             try:
@@ -386,12 +460,13 @@ class PointPool:
                                             f"engine crash or out of memory, in this point or one queued beside it "
                                             f"on the same worker): {why}")]
             else:
-                costs.append(took / max(1, len(out)))
-            if rest and (costs or not held):  # the first measured point sets the batch size
-                cost = sum(costs) / len(costs) if costs else math.nan
-                starts = list(accumulate(batch_sizes(cost, len(rest), nw), initial=0))
-                queue.update(submit([rest[i:j] for i, j in zip(starts, starts[1:])]))
-                rest = []
+                plan.record(took)
+            # Two tasks per worker submitted (one running, one waiting at the scheduler), each sized from every
+            # point measured so far; before the first measurement only when nothing else is running.
+            while rest and (plan.points or not held) and len(held) < 2 * nw:
+                b = plan.size(len(rest))
+                queue.update(submit([rest[:b]]))
+                rest = rest[b:]
             yield from out
 
     def __exit__(self, exc_type, exc, tb) -> None:
@@ -417,7 +492,7 @@ class PointPool:
         else:
             with _quiet_dask_teardown():
                 self._cancel()
-                _Cluster.stop(self.jobs)
+                _Cluster.stop(self.jobs, kill=True)
         self.client = None
 
     def _cancel(self) -> None:
