@@ -9,6 +9,9 @@ process): an untimed warm-up sweep of a few points per method does that first, s
 sweeps measure the points, not the processes' one-off start (it would be most of the fixed-point
 sweep's time).
 
+Then the fixed-point sweep once more without the step cap (HybridOptions.max_step = T instead of T/64):
+what the cap costs, since the compiled driver ignored max_step before both drivers read one options type.
+
 Then the cost per point of longer chains: a wave-gait sweep (beta 0.5, lag pi/2, omega 3..6) of
 N = 4 and N = 5 uniform chains by the fixed-point method, one process; and the cost of one compiled
 evaluation of the physics (N = 3: the dynamics with one wheel slipping and all sticking, and the
@@ -39,6 +42,7 @@ class Point:
     """One sweep point of ``method`` (picklable, with the ``warm`` the executor runs on every worker)."""
 
     method: str
+    max_step: float | None = None  # HybridOptions.max_step (fraction of T); None: the default
 
     def warm(self) -> None:
         from snake_mj.studies.engines import warm_kernel
@@ -46,20 +50,23 @@ class Point:
         warm_kernel()
 
     def __call__(self, omega: float) -> dict:
-        return point(self.method, omega)
+        return point(self.method, omega, self.max_step)
 
 
-def point(method: str, omega: float) -> dict:
+def point(method: str, omega: float, max_step: float | None = None) -> dict:
     """One sweep point, as the `snake sweep` rows want it (a periodic --json dict)."""
+    from analytic.options import HybridOptions
+
     robot, gait = RobotParams(), preset_gait("shifted-circle", omega)
+    options = None if max_step is None else HybridOptions(max_step=max_step)
     if method == "transient":
         from analytic.periodic import periodic_solution
 
-        res = periodic_solution(robot, gait)
+        res = periodic_solution(robot, gait, options=options)
     else:
         from analytic.poincare import periodic_fixed_point
 
-        res = periodic_fixed_point(robot, gait)
+        res = periodic_fixed_point(robot, gait, options=options)
     from analytic.poincare import coulomb_violation
 
     out = res.as_json()
@@ -67,6 +74,18 @@ def point(method: str, omega: float) -> dict:
     out["method"] = res.info.get("method")
     out["coulomb"] = coulomb_violation(res.trajectory, robot, omega)
     return out
+
+
+def uncapped_sweep(omegas: list[float], jobs: int, capped_s: float) -> None:
+    """The fixed-point sweep again without the step cap (max_step = T): the compiled driver ran so before it
+    honoured HybridOptions.max_step (T/64 by default), so this shows what the cap costs (same results expected)."""
+    with tempfile.TemporaryDirectory() as d:
+        t = time.perf_counter()
+        rows = run_sweep(Point("fixed-point", 1.0), omegas, Path(d) / "uncapped.csv", jobs=jobs, progress=False)
+        dt = time.perf_counter() - t
+    bad = [r["omega"] for r in rows if str(r["converged"]) != "True"]
+    print(f"fixed-point sweep without the T/64 step cap (max_step = T): {dt:.3f} s, the capped one "
+          f"{capped_s / dt:.2f}x that ({len(bad)} not converged)")
 
 
 def chain_point(n_links: int, omega: float) -> dict:
@@ -183,6 +202,7 @@ def main(argv: list[str] | None = None) -> int:
     rest = [d for w, d in diffs.items() if w not in big]
     if big:
         print(f"max difference over the other {len(rest)} points: {max(rest):.2e}")
+    uncapped_sweep(omegas, a.jobs, times["fixed-point"])
     chain_costs(a.step)
     evaluation_costs()
     ok = diffs[w_max] < 1e-6 and not bad["fixed-point"] and len(diffs) == len(omegas)
