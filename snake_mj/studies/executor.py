@@ -105,10 +105,9 @@ def safe_call(fn: Callable[[float], dict], p: float) -> tuple[float, dict | None
 TASK_OVERHEAD_S = 5e-3
 #: Largest share of the compute that task overhead may take.
 OVERHEAD_SHARE = 0.05
-#: Most compute one task should hold [s]: a lost worker or a Ctrl-C costs at most this much work per worker, the
-#: progress bar moves at least this often, and stopping the embedded cluster never waits longer for a running
-#: task (its nanny lets a busy worker finish for up to ~1.6 s before killing it; at 5 s a Ctrl-C'd sweep took >10 s
-#: to exit).
+#: Most compute one task should hold [s] (BatchPlanner keeps a task's mean plus two standard deviations within it):
+#: a lost worker or a Ctrl-C costs about this much work per worker, and the progress bar moves about this often.
+#: Stopping does not wait for it: the embedded cluster's workers are killed (_Cluster.stop).
 MAX_BATCH_S = 1.0
 
 
