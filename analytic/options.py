@@ -1,4 +1,5 @@
-"""HybridOptions: every numerical setting of the hybrid integrator, in one place for both drivers.
+"""HybridOptions: every numerical setting of the hybrid integrator, in one place for both drivers
+(CoulombTolerances: the part it shares with the torque-input integrator).
 
 The reference driver (analytic.hybrid, scipy's solve_ivp) reads the dataclass; the compiled driver
 (analytic.fast_kernel) and the shared physics (analytic.physics) read ``as_array()``, indexed by the
@@ -24,13 +25,31 @@ _ORDER = ("rtol", "atol", "rest_tol", "force_tol", "lookahead", "max_events_per_
 
 
 @dataclass(frozen=True)
-class HybridOptions:
-    """Numerical settings of the hybrid integrator (both drivers).
+class CoulombTolerances:
+    """The settings that mean the same in both stick-slip integrators: the prescribed-shape one
+    (:class:`HybridOptions`, both its drivers) and the torque-input one (Appendix C,
+    ``analytic.torque_hybrid.TorqueHybridOptions``).
 
-    rtol, atol: DOP853 tolerances (atol on metres and m/s; the robot is ~0.1 m, ~1 m/s).
+    rtol, atol: DOP853 tolerances of the smooth segments (atol on metres and m/s; the robot is ~0.1 m,
+        ~1 m/s).
+    force_tol: relative slack on the Coulomb bound mu_i N_i when checking a sticking wheel (Eq. 18).
+    consistency_tol: the largest violation (relative) of Eq. 18-20 a chosen mode may have; above it no
+        stick/slip assignment is consistent and the run fails (HybridOptions: "no Coulomb-consistent
+        mode"; torque input: RuntimeError) rather than carry on in the least-bad one.
+    """
+
+    rtol: float = 1e-10
+    atol: float = 1e-12
+    force_tol: float = 1e-9
+    consistency_tol: float = 1e-6
+
+
+@dataclass(frozen=True)
+class HybridOptions(CoulombTolerances):
+    """Numerical settings of the hybrid integrator (both drivers): :class:`CoulombTolerances` and
+
     samples_per_period: uniform samples recorded per period (events are recorded on top).
     rest_tol: |v_i| below rest_tol * l * omega counts as "at rest" when choosing a mode.
-    force_tol: relative slack on the Coulomb bound when checking a sticking wheel.
     lookahead: look-ahead after an event, as a fraction of the period T.
     max_events_per_period: guard against Zeno chattering.
     max_step, first_step: step limits as fractions of T. A small first step keeps a slip that starts
@@ -40,8 +59,6 @@ class HybridOptions:
         reference driver at n evenly spaced points of its dense output, the compiled driver at its
         DOP853 stage points (free: they are evaluated anyway).
     lookahead_gate: a candidate mode whose violation at the event is below this gets the look-ahead.
-    consistency_tol: the largest violation (relative) a chosen mode may have; above it the run fails
-        with "no Coulomb-consistent mode".
     progress_tol, max_stalls: a segment shorter than progress_tol * T makes no progress; after
         max_stalls such segments in a row the run fails as chattering.
     grazing_widening, grazing_widening_max: after k stalled segments the look-ahead is widened by
@@ -61,18 +78,14 @@ class HybridOptions:
         of W_b, and all-stick is then open only on the manifold (docs/design.md, "The circle gait").
     """
 
-    # Stepping and recording.
-    rtol: float = 1e-10
-    atol: float = 1e-12
+    # Stepping and recording (and the DOP853 tolerances, from CoulombTolerances).
     samples_per_period: int = 256
     max_step: float = 1.0 / 64
     first_step: float = 1e-4
-    # Coulomb consistency and mode selection at events.
+    # Mode selection at events (and force_tol, consistency_tol, from CoulombTolerances).
     rest_tol: float = 1e-7
-    force_tol: float = 1e-9
     lookahead: float = 1e-8
     lookahead_gate: float = 1e-3
-    consistency_tol: float = 1e-6
     # Event detection inside steps.
     interior_checks: int = 3
     event_tol: float = 1e-12

@@ -41,6 +41,7 @@ from scipy.integrate import solve_ivp
 
 from analytic import physics
 from analytic.dynamics import STICK, DynamicTerms, torque_input_system
+from analytic.options import CoulombTolerances
 from analytic.robot import Robot, as_chain
 from analytic.validation import require_positive
 
@@ -98,16 +99,14 @@ class TorqueInput:
 
 
 @dataclass(frozen=True)
-class TorqueHybridOptions:
-    """Numerical settings of :func:`simulate_torque_hybrid` (each field's meaning beside it)."""
+class TorqueHybridOptions(CoulombTolerances):
+    """Numerical settings of :func:`simulate_torque_hybrid`: the DOP853 tolerances, force_tol and
+    consistency_tol of :class:`~analytic.options.CoulombTolerances` (the same meaning as in the
+    prescribed-shape integrator; consistency is measured by :func:`_violation`), and these, each
+    field's meaning beside it (in this model's own units: it has no gait period)."""
 
-    #: DOP853 tolerances of the smooth segments.
-    rtol: float = 1e-10
-    atol: float = 1e-12
     #: A wheel with |v_i| < rest_tol [m/s] is at rest (may stick or start to slip either way).
     rest_tol: float = 1e-9
-    #: Relative slack of a sticking force on its bound mu_i N_i.
-    force_tol: float = 1e-9
     #: Mode selection also checks each candidate after lookahead * t_c (t_c: the module's time scale,
     #: :func:`time_scale`), integrated with the candidate's own dynamics.
     lookahead: float = 1e-4
@@ -117,10 +116,6 @@ class TorqueHybridOptions:
     #: is a RuntimeError.
     min_segment: float = 1e-12
     max_short: int = 50
-    #: The least-violating mode at an event must be Coulomb-consistent to this (relative, :func:`_violation`);
-    #: beyond it no stick/slip assignment satisfies Eq. 18-20 and the run stops (RuntimeError) rather than carry
-    #: on in the least-bad one.
-    consistency_tol: float = 1e-6
 
     def __post_init__(self) -> None:
         for name in ("rtol", "atol", "rest_tol", "force_tol", "lookahead", "min_segment", "consistency_tol"):
