@@ -46,7 +46,8 @@ class CoulombTolerances:
 
 @dataclass(frozen=True)
 class HybridOptions(CoulombTolerances):
-    """Numerical settings of the hybrid integrator (both drivers): :class:`CoulombTolerances` and
+    """Numerical settings of the hybrid integrator (both drivers): those of :class:`CoulombTolerances`,
+    and these.
 
     samples_per_period: uniform samples recorded per period (events are recorded on top).
     rest_tol: |v_i| below rest_tol * l * omega counts as "at rest" when choosing a mode.
