@@ -20,7 +20,7 @@ import shutil
 from pathlib import Path
 
 #: The modules whose functions are compiled, or that they read constants from.
-COMPILED_SOURCES = ("jit.py", "options.py", "physics.py", "fast_kernel.py", "dop853_tableau.py")
+COMPILED_SOURCES = ("jit.py", "options.py", "physics.py", "fast_kernel.py", "dop853_tableau.py", "timestep_kernel.py")
 
 try:
     import numba

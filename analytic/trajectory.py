@@ -124,7 +124,9 @@ class PeriodicResult:
         out = {"engine": self.engine, "omega": self.omega}
         out.update(self.metrics.as_dict())
         out.update({"periods": self.periods, "converged": bool(self.converged), "wall_s": self.wall_s})
-        for k in ("method", "floquet", "stable", "normal_force_ratio", "friction_usage", "branch"):
+        for k in ("method", "floquet", "stable", "normal_force_ratio", "friction_usage", "branch",
+                  # the time-stepping engine (analytic.timestep): its grid and, with --converge, the error bars
+                  "steps_per_period", "delta_d_error", "observed_order", "slip_percent_error", "levels"):
             if k in self.info:
                 out[k] = self.info[k]
         if self.engine == "analytic" and "branch" not in out and self.info.get("method") == "transient":

@@ -19,7 +19,8 @@ from snake_mj.studies.engines import ENGINES, METHODS
 from snake_mj.studies.params import GAITS, WAVE_BETA, GaitSpec
 
 __all__ = ["ENGINES", "METHODS", "GAITS", "add_robot_args", "add_gait_args", "add_method_arg", "robot_from_args",
-           "gait_from_args", "gait_spec_from_args", "add_smooth_args", "smooth_options_from_args", "EXIT_BAD_INPUT",
+           "gait_from_args", "gait_spec_from_args", "add_smooth_args", "smooth_options_from_args", "add_timestep_args",
+           "timestep_options_from_args", "engine_options_from_args", "EXIT_BAD_INPUT",
            "EXIT_NOT_CONVERGED", "EXIT_SIMULATION_FAILED", "add_model_args", "prototype_from_args", "model_from_args"]
 
 #: Exit codes: 2 bad input, 3 ran but did not converge / some points failed, 4 a simulation failed.
@@ -106,6 +107,51 @@ def smooth_options_from_args(a: argparse.Namespace) -> tuple:
         v = given[k] if given[k] is not None else SMOOTH_DEFAULTS[k]
         out.append((k, require_positive(f"--{k.replace('_', '-')}", v)))
     return tuple(out)
+
+
+#: The time-stepping engine's defaults (analytic.timestep.TimestepOptions; written out so that building the parser
+#: does not import numba; tested equal). Studies converge by default; `snake periodic` takes one n unless --converge.
+TIMESTEP_DEFAULTS = {"steps_per_period": 4096, "converge_rtol": 1e-4}
+
+
+def add_timestep_args(p: argparse.ArgumentParser) -> None:
+    """The time-stepping engine's options (--engine timestep; analytic.timestep)."""
+    g = p.add_argument_group("time-stepping engine (--engine timestep: Moreau-Jean, Coulomb's law solved at each step)")
+    g.add_argument("--steps-per-period", type=int, default=None, metavar="N",
+                   help=f"grid steps per period (default {TIMESTEP_DEFAULTS['steps_per_period']}; with --converge "
+                        "the first level)")
+    g.add_argument("--converge", action="store_true", default=None,
+                   help="N, 2N, 4N, ... steps until Richardson's extrapolation of Delta d settles; the result "
+                        "carries the extrapolated values, an error estimate and the observed order")
+    g.add_argument("--converge-rtol", type=float, default=None, metavar="R",
+                   help=f"--converge's tolerance on Delta d, relative (default {TIMESTEP_DEFAULTS['converge_rtol']:g})")
+
+
+def timestep_options_from_args(a: argparse.Namespace) -> tuple:
+    """PeriodicPoint.options of --engine timestep, every value written out (it enters the cache identity), or ()
+    for another engine; ValueError names a bad or misplaced flag."""
+    given = {k: getattr(a, k, None) for k in ("steps_per_period", "converge", "converge_rtol")}
+    if getattr(a, "engine", None) != "timestep":
+        for k, v in given.items():
+            if v is not None:
+                raise ValueError(f"--{k.replace('_', '-')} applies to --engine timestep only")
+        return ()
+    n = given["steps_per_period"] if given["steps_per_period"] is not None else TIMESTEP_DEFAULTS["steps_per_period"]
+    if not 8 <= n <= 1 << 19:
+        raise ValueError(f"--steps-per-period must be an integer in 8 .. {1 << 19}, got {n!r}")
+    converge = bool(given["converge"])
+    if given["converge_rtol"] is not None and not converge:
+        raise ValueError("--converge-rtol applies with --converge only")
+    out = [("steps_per_period", int(n)), ("converge", converge)]
+    if converge:
+        r = given["converge_rtol"] if given["converge_rtol"] is not None else TIMESTEP_DEFAULTS["converge_rtol"]
+        out.append(("converge_rtol", require_positive("--converge-rtol", r)))
+    return tuple(out)
+
+
+def engine_options_from_args(a: argparse.Namespace) -> tuple:
+    """PeriodicPoint.options of the engine's own flags: the smooth engine's or the time stepper's."""
+    return smooth_options_from_args(a) + timestep_options_from_args(a)
 
 
 #: The prototype knobs (--model ...; snake_mj.mujoco_engine.prototype.PrototypeOptions field each sets).

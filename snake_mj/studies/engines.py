@@ -12,7 +12,7 @@ from analytic.gaits import AnyGait
 from analytic.robot import Robot, robot_identity
 from analytic.trajectory import PeriodicResult
 
-ENGINES = ("analytic", "mujoco", "smooth")
+ENGINES = ("analytic", "mujoco", "smooth", "timestep")
 
 
 METHODS = ("fixed-point", "transient")
@@ -25,7 +25,8 @@ def run_periodic(engine: str, robot: Robot, gait: AnyGait, method: str = "fixed-
     multipliers (analytic.poincare, the default); "transient" - period after period until the
     section state repeats (analytic.periodic, the paper's way; the checked reference).
     The smooth-friction engine (analytic.smooth; ``kw``: SmoothOptions fields) takes the same two:
-    Newton on its Poincare map, or period after period.
+    Newton on its Poincare map, or period after period. The time-stepping engine (analytic.timestep;
+    ``kw``: TimestepOptions fields) finds the fixed point of its period map; it has no transient method.
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
@@ -50,6 +51,13 @@ def _run(engine: str, robot: Robot, gait: AnyGait, method: str, kw: dict) -> Per
         from analytic.smooth import smooth_periodic
 
         return smooth_periodic(robot, gait, method="transient" if method == "transient" else "newton", **kw)
+    if engine == "timestep":
+        if method == "transient":
+            raise ValueError("--engine timestep finds the fixed point of its period map: --method transient "
+                             "is the hybrid and smooth engines' option")
+        from analytic.timestep import timestep_periodic
+
+        return timestep_periodic(robot, gait, **kw)
     if engine == "mujoco":
         from snake_mj.mujoco_engine.sim import periodic
 
@@ -89,6 +97,10 @@ class PeriodicPoint:
             from analytic.smooth import warm
 
             warm()
+        elif self.engine == "timestep":
+            from analytic.timestep import warm as warm_timestep
+
+            warm_timestep()
 
     def __call__(self, value: float) -> dict:
         if self.param == "omega":
