@@ -1,0 +1,325 @@
+"""The report's "geometric view": the kinematic snake as geometric mechanics (analytic.geometry).
+
+``geometry_figures(fig_dir, robot)`` draws the local connection and the constraint curvature over the shape
+space (phi1, phi2), with the singular curves (Eq. 7) and the paper's three gaits, in the body frame and in
+the minimum-perturbation frame (Hatton & Choset 2011); ``geometry_section(out_dir, robot)`` draws them into
+out_dir/figures and returns the Markdown of the section: the figures with captions, a table per paper gait
+of the Stokes estimate against the exact no-slip motion (Eq. 6), and the hybrid model's Delta d against
+omega with the frequency where the no-slip (geometric) prediction departs from it by more than 5 %
+(brentq). Every number in the text comes from the computation. Every file is written atomically.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import brentq
+
+from analytic import geometry as geo
+from analytic.gaits import preset_gait
+from analytic.kinematics import singular_curves
+from snake_mj.report.plotting import subplots
+from snake_mj.studies.store import atomic_output
+
+#: The paper's gaits drawn on every shape-space figure (Eq. 9; Sections 5.1-5.2).
+PAPER_GAITS = ("shifted-circle", "ellipse", "circle")
+GAIT_STYLES = {"shifted-circle": ("k", "-"), "ellipse": ("tab:purple", "--"), "circle": ("tab:green", ":")}
+#: Departure of the no-slip prediction from the hybrid model's Delta d that the section locates.
+DEPARTURE = 0.05
+COMPONENTS = (("x", "l / rad", "l / rad^2"), ("y", "l / rad", "l / rad^2"), ("theta", "rad / rad", "rad / rad^2"))
+
+
+def save_figure(fig, path: Path) -> Path:
+    """Save a matplotlib figure as PNG atomically (a temp name beside ``path``, then os.replace)."""
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    fig.tight_layout()
+    with atomic_output(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+    return path
+
+
+def _overlays(ax, robot, lim: tuple[float, float, float, float]) -> None:
+    """Singular curves (Eq. 7) and the paper's gaits (Eq. 9) on a shape-space axes, clipped to ``lim``."""
+    curves = singular_curves(robot.h / robot.l)  # many short pieces: drawn as one line, NaN-separated
+    xs = np.concatenate([np.r_[p1, np.nan] for p1, _ in curves])
+    ys = np.concatenate([np.r_[p2, np.nan] for _, p2 in curves])
+    ax.plot(xs, ys, color="red", lw=1.2, label="singular: det W_b = 0 (Eq. 7)")
+    t = np.linspace(0.0, 2 * math.pi, 400)
+    for name in PAPER_GAITS:
+        g = preset_gait(name, 1.0)
+        q = g.shape(t)[0]
+        col, ls = GAIT_STYLES[name]
+        ax.plot(q[0], q[1], color=col, ls=ls, lw=1.6, label=name)
+        q0 = g.shape(0.0)[0]
+        ax.plot(q0[0], q0[1], "o", color=col, ms=4)
+    ax.set_xlim(lim[0], lim[1])
+    ax.set_ylim(lim[2], lim[3])
+    ax.set_xlabel("phi1 [rad]")
+    ax.set_ylabel("phi2 [rad]")
+    ax.set_aspect("equal")
+
+
+def _extent(P: np.ndarray) -> tuple[float, float, float, float]:
+    """imshow's extent for the node grid P (n2, n1, 2): half a cell beyond the outer nodes."""
+    d1, d2 = P[0, 1, 0] - P[0, 0, 0], P[1, 0, 1] - P[0, 0, 1]
+    return (P[0, 0, 0] - d1 / 2, P[0, -1, 0] + d1 / 2, P[0, 0, 1] - d2 / 2, P[-1, 0, 1] + d2 / 2)
+
+
+def _connection_figure(path: Path, P: np.ndarray, A: np.ndarray, robot, title: str) -> Path:
+    """Three panels (x, y, theta rows of A): background log10 of the row's magnitude, arrows its direction."""
+    l = robot.length_scale  # noqa: E741
+    lim = (P[0, 0, 0], P[0, -1, 0], P[0, 0, 1], P[-1, 0, 1])
+    fig, axes = subplots(1, 3, figsize=(16, 5.4))
+    sub = max(1, P.shape[0] // 20)
+    for k, (ax, (name, unit, _)) in enumerate(zip(axes, COMPONENTS)):
+        row = A[..., k, :] / (l if k < 2 else 1.0)
+        mag = np.hypot(row[..., 0], row[..., 1])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lg = np.log10(np.where(mag > 0, mag, np.nan))
+        zero = not np.nanmax(mag, initial=0.0) > 1e-9 * float(np.nanmedian(np.abs(A[..., :2, :] / l)))
+        if zero:
+            lg = np.zeros_like(mag)
+            ax.text(0.5, 0.03, f"A_{name} = 0 identically here", transform=ax.transAxes, ha="center", fontsize=9)
+        finite = lg[np.isfinite(lg)]
+        lo, hi = np.percentile(finite, [2, 98]) if finite.size else (0.0, 1.0)
+        im = ax.imshow(lg, origin="lower", extent=_extent(P), cmap="viridis", vmin=lo, vmax=max(hi, lo + 1e-9),
+                       interpolation="nearest")
+        cb = fig.colorbar(im, ax=ax, shrink=0.8)
+        cb.set_label(f"log10 |A_{name}| [log10({unit})]")
+        with np.errstate(invalid="ignore", divide="ignore"):
+            u, v = row[..., 0] / mag, row[..., 1] / mag
+        s = (slice(None, None, sub), slice(None, None, sub))
+        if not zero:
+            ax.quiver(P[s][..., 0], P[s][..., 1], u[s], v[s], color="white", scale=28, width=0.004)
+        _overlays(ax, robot, lim)
+        ax.set_title(f"A_{name} = row {name} of A: direction (arrows), magnitude (colour)", fontsize=9)
+    axes[0].legend(fontsize=7, loc="lower right")
+    fig.suptitle(title, fontsize=10)
+    return save_figure(fig, path)
+
+
+def _curvature_figure(path: Path, P: np.ndarray, D: np.ndarray, robot, title: str) -> Path:
+    """Three heat maps of D (x / l, y / l, theta), colour clipped at the 95th percentile of |D| (D ~ 1/det^2)."""
+    l = robot.length_scale  # noqa: E741
+    lim = (P[0, 0, 0], P[0, -1, 0], P[0, 0, 1], P[-1, 0, 1])
+    fig, axes = subplots(1, 3, figsize=(16, 5.4))
+    for k, (ax, (name, _, unit)) in enumerate(zip(axes, COMPONENTS)):
+        d = D[..., k] / (l if k < 2 else 1.0)
+        finite = np.abs(d[np.isfinite(d)])
+        cap = float(np.percentile(finite, 95)) if finite.size else 1.0
+        cap = cap if cap > 0 else 1.0
+        im = ax.imshow(np.clip(d, -cap, cap), origin="lower", extent=_extent(P), cmap="RdBu_r", vmin=-cap, vmax=cap,
+                       interpolation="nearest")
+        cb = fig.colorbar(im, ax=ax, shrink=0.8)
+        cb.set_label(f"D_{name} [{unit}] (clipped at +-{cap:.3g})")
+        _overlays(ax, robot, lim)
+        ax.set_title(f"D_{name}: net {name} per unit enclosed area (counter-clockwise)", fontsize=9)
+    axes[0].legend(fontsize=7, loc="lower right")
+    fig.suptitle(title, fontsize=10)
+    return save_figure(fig, path)
+
+
+def geometry_figures(fig_dir: Path, robot, n: int = 121, frame=None) -> dict[str, Path]:
+    """The four shape-space figures (connection and curvature; body frame over [-pi, pi]^2, the shifted circle's
+    minimum-perturbation frame ``frame`` (default: analytic.geometry.gait_frame of it) over its domain) into
+    ``fig_dir``; returns {name: path}."""
+    fig_dir = Path(fig_dir)
+    ax = np.linspace(-math.pi, math.pi, n)
+    P = np.stack(np.meshgrid(ax, ax), axis=-1)
+    D, A, _ = geo.curvature_field(robot, P)
+    if frame is None:
+        frame = geo.gait_frame(robot, preset_gait("shifted-circle", 1.0))
+    Pm = np.stack(np.meshgrid(frame.phi1, frame.phi2), axis=-1)
+    eta = robot.h / robot.l
+    out = {
+        "connection_body": _connection_figure(
+            fig_dir / "geometry_connection_body.png", P, A, robot,
+            f"Local connection A (xi = -A phidot, Eq. 6) in the body frame of the middle link, eta = {eta:.3g}: "
+            "it blows up on the singular curves (red); A_y = 0 because the middle wheel sits at the frame's origin"),
+        "curvature_body": _curvature_figure(
+            fig_dir / "geometry_curvature_body.png", P, D, robot,
+            "Constraint curvature D = -dA + [A_1, A_2] (Hatton & Choset 2011) in the body frame: the net motion of a "
+            "small gait ~ the integral of D over the area it encloses; D_y is the Lie bracket alone"),
+        "connection_min": _connection_figure(
+            fig_dir / "geometry_connection_minpert.png", Pm, frame.A_new, robot,
+            "Local connection in the minimum-perturbation frame around the shifted circle (least squares over "
+            f"this square): integral of |A|^2 {frame.cost_body:.3g} in the body frame -> {frame.cost_new:.3g}"),
+        "curvature_min": _curvature_figure(
+            fig_dir / "geometry_curvature_minpert.png", Pm, frame.D_new, robot,
+            "Constraint curvature in the minimum-perturbation frame, D' = Ad_{h^-1} D: its area integral over the "
+            "shifted circle is the better estimate of that frame's net motion"),
+    }
+    return out
+
+
+def gait_rows(robot, frame=None) -> list[dict]:
+    """Per paper gait: Stokes estimate and exact no-slip motion, body and minimum-perturbation frames (``frame``:
+    the shifted circle's, reused for it)."""
+    rows = []
+    for name in PAPER_GAITS:
+        g = preset_gait(name, 1.0)
+        r = geo.analyse_gait(robot, g, frame=frame if name == "shifted-circle" else None)
+        row = {"gait": name, "crosses_singular": r.crosses_singular, "stokes": r.stokes, "no_slip": r.no_slip,
+               "no_slip_error": r.no_slip_error, "stokes_min": r.stokes_min, "no_slip_min": r.no_slip_min,
+               "crossings": r.stokes.crossings}
+        rows.append(row)
+    return rows
+
+
+def hybrid_departure(robot, gait_name: str, no_slip_dd: float, omegas) -> dict:
+    """The hybrid model's Delta d / l at ``omegas`` (snake_mj.studies.engines.run_periodic, analytic engine) and the
+    first frequency where |Delta d_hybrid / Delta d_no-slip - 1| reaches DEPARTURE, by brentq between the first two
+    grid points that bracket it (None when no bracket is found on the grid)."""
+    from snake_mj.studies.engines import run_periodic
+
+    base = preset_gait(gait_name, 1.0)
+    cache: dict[float, float] = {}
+    slip: dict[float, float] = {}
+
+    def dd(w: float) -> float:
+        if w not in cache:
+            m = run_periodic("analytic", robot, base.with_omega(w)).metrics
+            cache[w], slip[w] = float(m.delta_d_over_l), float(max(m.slip_percent))
+        return cache[w]
+
+    def f(w: float) -> float:
+        return abs(dd(w) / no_slip_dd - 1.0) - DEPARTURE
+
+    pts = [(float(w), dd(float(w))) for w in omegas]
+    root = None
+    for (w0, _), (w1, _) in zip(pts, pts[1:]):
+        if f(w0) < 0 <= f(w1):
+            root = float(brentq(f, w0, w1, xtol=1e-4))
+            break
+    stays = root is not None and all(f(w) >= 0 for w, _ in pts if w > root)
+    return {"points": pts, "stays_departed": stays, "slip_percent": [slip[w] for w, _ in pts], "omega_departure": root,
+            "delta_d_at_departure": None if root is None else dd(root), "evaluations": len(cache)}
+
+
+def _fmt(v, spec: str = ".4f") -> str:
+    return "n/a" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, spec)
+
+
+def geometry_section(out_dir: Path, robot, omegas=(1.0, 2.0, 3.0, 4.0, 5.0, 6.0), hybrid: bool = True,
+                     doc=None) -> str:
+    """Draw the figures into out_dir/figures and return the Markdown of "## The geometric view". With ``doc`` (a
+    snake_mj.report.document.Document) the same heading, paragraphs, tables and images are appended to it too.
+    ``hybrid``: add the hybrid model's Delta d against ``omegas`` and the 5 % departure frequency (shifted circle)."""
+    out_dir = Path(out_dir)
+    frame = geo.gait_frame(robot, preset_gait("shifted-circle", 1.0))
+    figs = geometry_figures(out_dir / "figures", robot, frame=frame)
+    rows = gait_rows(robot, frame)
+    blocks: list[tuple] = [("h", "The geometric view")]
+    blocks.append(("p", "With all three wheels sticking the snake is a kinematic system (Eq. 6): its body velocity "
+                   "in its own frame is xi = -A(phi) phidot, with the local connection A = W_b^-1 W_s of the no-slip "
+                   "constraints (Eq. 4-5) at theta = 0 (Hatton & Choset 2011). The net motion of a gait is then "
+                   "geometric - independent of omega - and, to second order in the gait's size, the integral over "
+                   "the enclosed area of the constraint curvature D = -dA + [A_1, A_2] (Stokes' theorem plus the "
+                   "Lie bracket of SE(2)); the rotation is exact. Both diverge on the singular curves of Eq. 7, "
+                   "so a loop that crosses or encloses them has no Stokes estimate (docs/geometry.md)."))
+    blocks.append(("img", figs["connection_body"], "Local connection in the body frame: see how its magnitude "
+                   "grows without bound towards the red singular curves, which the circle and ellipse cross and the "
+                   "shifted circle avoids; the y row vanishes (the middle wheel is at the frame's origin)."))
+    blocks.append(("img", figs["curvature_body"], "Constraint curvature in the body frame: the colour under a "
+                   "loop, summed with the loop's orientation (Eq. 9 loops with beta > 0 run clockwise), is its net "
+                   "motion. D_x and D_y are symmetric and D_theta antisymmetric about the line phi2 = -phi1 (the "
+                   "front-back reversal of the chain), so a loop centred on that line, like the shifted circle, "
+                   "does not turn."))
+    blocks.append(("img", figs["connection_min"], "Local connection in the minimum-perturbation frame around the "
+                   f"shifted circle: the integral of |A|^2 over the square falls from {frame.cost_body:.3g} to "
+                   f"{frame.cost_new:.3g} (translations in units of l)."))
+    blocks.append(("img", figs["curvature_min"], "Constraint curvature in the minimum-perturbation frame."))
+    l_rows = []
+    for r in rows:
+        st, ns = r["stokes"], r["no_slip"]
+        dd_st = math.hypot(st.delta_x_over_l, st.delta_y_over_l) if not st.crosses_singular else None
+        l_rows.append([r["gait"], "yes" if r["crosses_singular"] else "no",
+                       _fmt(None if st.crosses_singular else st.delta_x_over_l),
+                       _fmt(None if st.crosses_singular else st.delta_y_over_l),
+                       _fmt(None if st.crosses_singular else st.delta_theta), _fmt(dd_st),
+                       _fmt(ns.delta_x_over_l if ns else None), _fmt(ns.delta_y_over_l if ns else None),
+                       _fmt(ns.delta_theta if ns else None), _fmt(ns.delta_d_over_l if ns else None)])
+    blocks.append(("table", ["gait", "crosses singular", "Stokes Dx/l", "Stokes Dy/l", "Stokes Dtheta",
+                             "Stokes Dd/l", "no-slip Dx/l", "no-slip Dy/l", "no-slip Dtheta", "no-slip Dd/l"],
+                   l_rows))
+    notes = []
+    for r in rows:
+        st, ns = r["stokes"], r["no_slip"]
+        if st.crosses_singular:
+            kinds = ", ".join(f"t = {c.t:.4g} s at phi1 = phi2 = {c.phi1:.4g} rad "
+                              f"({'Eq. 8 holds' if c.bounded else 'Eq. 8 fails'})" if abs(c.phi1 - c.phi2) < 1e-9
+                              else f"t = {c.t:.4g} s ({'Eq. 8 holds' if c.bounded else 'Eq. 8 fails'})"
+                              for c in r["crossings"])
+            tail = (f"the no-slip motion is finite (Delta d / l = {ns.delta_d_over_l:.4f})" if ns else
+                    "the no-slip body velocity is unbounded, so there is no no-slip motion to compare")
+            notes.append(f"{r['gait']}: crosses the singular set at {kinds}; no Stokes estimate, and {tail}.")
+        elif ns is not None:
+            err = math.hypot(st.delta_x_over_l - ns.log[0], st.delta_y_over_l - ns.log[1])
+            sm, nm = r["stokes_min"], r["no_slip_min"]
+            err_m = math.hypot(sm.delta_x_over_l - nm.log[0], sm.delta_y_over_l - nm.log[1])
+            notes.append(f"{r['gait']}: the Stokes estimate of the translation misses the exact no-slip motion "
+                         f"(exponential coordinates) by {err:.4f} l in the body frame and by {err_m:.2g} l in the "
+                         f"minimum-perturbation frame ({err / err_m:.3g} times less); Delta theta agrees to "
+                         f"{abs(st.delta_theta - ns.delta_theta):.1e} rad (exact by Stokes).")
+    blocks.append(("ul", notes))
+    if hybrid:
+        ns_sc = rows[0]["no_slip"]
+        dep = hybrid_departure(robot, "shifted-circle", ns_sc.delta_d_over_l, omegas)
+        blocks.append(("table", ["omega [rad/s]", "hybrid Delta d / l", "no-slip Delta d / l", "difference [%]",
+                                 "hybrid: most slipping wheel [% of T]"],
+                       [[f"{w:g}", f"{d:.4f}", f"{ns_sc.delta_d_over_l:.4f}",
+                         f"{100 * (d / ns_sc.delta_d_over_l - 1):+.2f}", f"{sl:.1f}"]
+                        for (w, d), sl in zip(dep["points"], dep["slip_percent"])]))
+        if dep["omega_departure"] is None:
+            txt = (f"On omega = {', '.join(f'{w:g}' for w, _ in dep['points'])} rad/s the hybrid model's Delta d of "
+                   f"the shifted circle never departs from the no-slip value by {100 * DEPARTURE:g} % after agreeing "
+                   "within it, so no departure frequency is located.")
+        else:
+            w0, s0 = dep["points"][0][0], dep["slip_percent"][0]
+            txt = (f"The hybrid model (analytic engine, periodic orbit) follows the geometric (no-slip) prediction "
+                   f"Delta d / l = {ns_sc.delta_d_over_l:.4f} of the shifted circle at low frequency (at omega = "
+                   f"{w0:g} rad/s its most slipping wheel slips {s0:.1f} % of the period); it departs from it by "
+                   f"{100 * DEPARTURE:g} % at omega = "
+                   f"{dep['omega_departure']:.3f} rad/s (brentq, {dep['evaluations']} periodic orbits), where Delta "
+                   f"d / l = {dep['delta_d_at_departure']:.4f}" + (
+                       f"; at every grid frequency above it the departure exceeds {100 * DEPARTURE:g} %: there the "
+                       "geometric view no longer predicts the motion." if dep["stays_departed"] else
+                       f"; above it the difference falls below {100 * DEPARTURE:g} % again at some grid frequency."))
+        blocks.append(("p", txt))
+    md = _markdown(blocks, out_dir)
+    if doc is not None:
+        for b in blocks:
+            if b[0] == "h":
+                doc.heading(b[1])
+            elif b[0] == "p":
+                doc.para(b[1])
+            elif b[0] == "ul":
+                doc.bullets(b[1])
+            elif b[0] == "table":
+                doc.table(b[1], b[2])
+            elif b[0] == "img":
+                doc.image(b[1], b[2])
+    return md
+
+
+def _markdown(blocks: list[tuple], base: Path) -> str:
+    out = []
+    for b in blocks:
+        if b[0] == "h":
+            out += [f"## {b[1]}", ""]
+        elif b[0] == "p":
+            out += [b[1], ""]
+        elif b[0] == "ul":
+            out += [f"- {x}" for x in b[1]] + [""]
+        elif b[0] == "table":
+            out += ["| " + " | ".join(b[1]) + " |", "|" + "---|" * len(b[1])]
+            out += ["| " + " | ".join(str(c) for c in r) + " |" for r in b[2]] + [""]
+        elif b[0] == "img":
+            rel = Path(b[1]).resolve().relative_to(base.resolve()).as_posix()
+            out += [f"![{b[2]}]({rel})", "", f"*{b[2]}*", ""]
+    return "\n".join(out)
