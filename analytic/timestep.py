@@ -342,10 +342,9 @@ def timestep_periodic(robot: Robot, gait, options: TimestepOptions | None = None
             if not opts.converge:
                 reason = why
                 break
-            # a level whose fixed point is not found (a slow or rough map at this h) is reported and skipped:
-            # the next, finer level starts from the last converged state
+            # a level whose fixed point is not found (a slow or rough map at this h) is reported and skipped
             failed.append({"steps_per_period": n, "residual": residual, "periods": stepper.periods - p0})
-            jac = None
+            xi, jac = xi_new, None  # the finer level goes on from where this one stopped
         elif not opts.converge:
             converged = True
             break

@@ -24,41 +24,58 @@ def _chain_plan(a: argparse.Namespace):
 
 
 def cmd_compare(a: argparse.Namespace) -> int:
-    from snake_mj.studies.compare import PLANS, compare, compare_chain
+    from snake_mj.studies.compare import PLANS, engine_pairs, parse_engines
     from snake_mj.studies.store import check_output_dir
     from snake_mj.studies.sweep import frange
 
     check_output_dir(a.out)
+    if a.engines is not None and a.against is not None:
+        raise ValueError("give --engines or --against, not both (--against X is --engines analytic,X)")
+    engines = parse_engines(a.engines) if a.engines is not None else ("analytic", a.against or "mujoco")
+    if a.gait != "wave":
+        if getattr(a, "links", 3) != 3:
+            raise ValueError(f"--gait {a.gait} is a gait of the paper's three-link robot; with --links {a.links} "
+                             "use --gait wave")
+        if a.beta is not None or a.lag is not None:
+            raise ValueError("--beta / --lag apply to --gait wave (the amplitude sweeps set beta themselves)")
+        if PLANS[a.gait].param == "beta" and (a.omega_min is not None or a.omega_max is not None):
+            raise ValueError(f"--omega-min/--omega-max do not apply to {a.gait}: it sweeps the amplitude beta "
+                             f"at omega = {PLANS[a.gait].omega} (use --full for the dense beta grid)")
     values = None
-    if a.gait == "wave":
-        if a.against != "mujoco":
-            raise ValueError("--against smooth: the chain comparison (--gait wave) is against MuJoCo only")
-        if a.omega_min is not None or a.omega_max is not None:
-            if a.omega_min is None or a.omega_max is None:
-                raise ValueError("give both --omega-min and --omega-max (or neither, for the default grid)")
-            values = frange(a.omega_min, a.omega_max, a.omega_step)
-        res = compare_chain(_chain_plan(a), Path(a.out), values=values, grid="full" if a.full else "default",
-                            jobs=a.jobs, scheduler=a.scheduler)
-        print(json.dumps(res["summary"], indent=1))
-        print(f"wrote {Path(a.out) / 'agreement.json'}", file=sys.stderr)
-        return 0 if res["summary"]["failed"] == 0 else 3
-    if getattr(a, "links", 3) != 3:
-        raise ValueError(f"--gait {a.gait} is a gait of the paper's three-link robot; with --links {a.links} "
-                         "use --gait wave")
-    if a.beta is not None or a.lag is not None:
-        raise ValueError("--beta / --lag apply to --gait wave (the amplitude sweeps set beta themselves)")
-    if PLANS[a.gait].param == "beta" and (a.omega_min is not None or a.omega_max is not None):
-        raise ValueError(f"--omega-min/--omega-max do not apply to {a.gait}: it sweeps the amplitude beta "
-                         f"at omega = {PLANS[a.gait].omega} (use --full for the dense beta grid)")
     if a.omega_min is not None or a.omega_max is not None:
         if a.omega_min is None or a.omega_max is None:
             raise ValueError("give both --omega-min and --omega-max (or neither, for the gait's default grid)")
         values = frange(a.omega_min, a.omega_max, a.omega_step)
-    res = compare(a.gait, Path(a.out), robot=robot_from_args(a), values=values, full=a.full, jobs=a.jobs,
-                  engines=("analytic", a.against), scheduler=a.scheduler)
-    print(json.dumps(res["summary"], indent=1))
-    print(f"wrote {Path(a.out) / 'agreement.json'}", file=sys.stderr)
-    return 0 if res["summary"]["failed"] == 0 else 3
+    pairs = engine_pairs(engines)
+    summaries = {}
+    failed = 0
+    for pair in pairs:
+        # two engines: OUT/agreement.json as always; three: one directory per pair, OUT/<a>-<b>/agreement.json
+        where = Path(a.out) if len(pairs) == 1 else Path(a.out) / f"{pair[0]}-{pair[1]}"
+        res = _compare_pair(a, pair, where, values)
+        summaries[f"{pair[0]}-{pair[1]}"] = res["summary"]
+        failed += res["summary"]["failed"]
+        print(f"wrote {where / 'agreement.json'}", file=sys.stderr)
+    if len(pairs) == 1:
+        print(json.dumps(summaries[f"{pairs[0][0]}-{pairs[0][1]}"], indent=1))
+    else:
+        from snake_mj.studies.store import atomic_write_text
+
+        text = json.dumps({"engines": list(engines), "pairs": summaries}, indent=1, allow_nan=False)
+        atomic_write_text(Path(a.out) / "agreement.json", text)
+        print(text)
+        print(f"wrote {Path(a.out) / 'agreement.json'}", file=sys.stderr)
+    return 0 if failed == 0 else 3
+
+
+def _compare_pair(a: argparse.Namespace, pair: tuple[str, str], out: Path, values) -> dict:
+    from snake_mj.studies.compare import compare, compare_chain
+
+    if a.gait == "wave":
+        return compare_chain(_chain_plan(a), out, values=values, grid="full" if a.full else "default", jobs=a.jobs,
+                             scheduler=a.scheduler, engines=pair)
+    return compare(a.gait, out, robot=robot_from_args(a), values=values, full=a.full, jobs=a.jobs, engines=pair,
+                   scheduler=a.scheduler)
 
 
 def cmd_report(a: argparse.Namespace) -> int:
@@ -114,9 +131,12 @@ def add_commands(sub) -> None:
     c.add_argument("--omega-max", type=float, default=None)
     c.add_argument("--omega-step", type=float, default=0.1)
     c.add_argument("--full", action="store_true", help="the dense grid")
-    c.add_argument("--against", choices=("mujoco", "smooth"), default="mujoco",
-                   help="the engine held against the hybrid model: MuJoCo (default) or the smooth-friction engine "
-                        "(its default slip velocity)")
+    c.add_argument("--against", choices=("mujoco", "smooth", "timestep"), default=None,
+                   help="the engine held against the hybrid model: MuJoCo (default), the smooth-friction engine "
+                        "(its default slip velocity) or the time stepper (--converge); same as --engines analytic,X")
+    c.add_argument("--engines", default=None, metavar="A,B[,C]",
+                   help="two or three of analytic, mujoco, smooth, timestep: every pair compared (three: "
+                        "OUT/A-B/agreement.json per pair and OUT/agreement.json with their summaries)")
     c.add_argument("--jobs", type=int, default=2)
     c.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="run both sweeps on this dask scheduler (tcp://host:8786; workers started with `dask worker`)")

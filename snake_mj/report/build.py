@@ -20,8 +20,10 @@ from pathlib import Path
 import numpy as np
 
 from analytic.robot import ChainParams, RobotParams, robot_identity
+from snake_mj.report.arbiter_section import arbiter_section, run_arbiter_stage
 from snake_mj.report.circle_section import circle_section, run_circle_stage
 from snake_mj.report.document import Document
+from snake_mj.report.geometry_section import geometry_section
 from snake_mj.report.ladder_section import ladder_section, run_ladder_stage
 from snake_mj.report.plotting import WHEEL_COLORS, save, subplots
 from snake_mj.report.smooth_section import smooth_paragraph
@@ -306,10 +308,12 @@ def _build_report(out: Path, *, full: bool, jobs: int, videos: bool, robot: Robo
     print("[4/6] parameter map and optimal gait (analytic)", file=sys.stderr)
     studies = run_studies(out, robot, grid, jobs)
     t = lap("map_optimum", t)
-    print("[5/6] real physics: the assumption ladder (MuJoCo prototype), torque input; the circle gait",
+    print("[5/6] real physics: the assumption ladder (MuJoCo prototype), torque input; the circle gait; three "
+          "methods (the time stepper decides)",
           file=sys.stderr)
     physics = {"ladder": run_ladder_stage(out, robot, grid, jobs), "torque": torque_study(out / "torque", robot),
-               "smooth": smooth_study(out, robot, grid, jobs), "circle": run_circle_stage(out, robot, grid, jobs)}
+               "smooth": smooth_study(out, robot, grid, jobs), "circle": run_circle_stage(out, robot, grid, jobs),
+               "arbiter": run_arbiter_stage(out, robot, grid, jobs)}
     t = lap("real_physics", t)
     print("[6/6] figures and videos", file=sys.stderr)
     figs = {}
@@ -577,6 +581,8 @@ def _write_doc(doc, out, paper, cmps, figs, vids, vid_problems, creep, grid, rob
     doc.image(physics["smooth"]["figure"], "The smooth-friction engine against the hybrid model as v_s falls: "
                                            "|Delta d error| (left) and slip % error (right), the 1 % line dotted")
     circle_section(doc, *physics["circle"])
+    arbiter_section(doc, *physics["arbiter"])
+    geometry_section(out, robot, doc=doc)
     doc.heading("Videos")
     for p, cap in vids:
         doc.video(p, cap)

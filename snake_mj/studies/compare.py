@@ -280,6 +280,11 @@ def engine_options(engine: str) -> tuple:
 
         d = SmoothOptions()
         return (("law", d.law), ("slip_velocity", d.slip_velocity))
+    if engine == "timestep":  # studies converge by default (analytic.timestep: Richardson on the ladder)
+        from analytic.timestep import TimestepOptions
+
+        d = TimestepOptions()
+        return (("steps_per_period", d.steps_per_period), ("converge", True), ("converge_rtol", d.converge_rtol))
     return ()
 
 
@@ -328,10 +333,29 @@ def compare(gait: str, out: Path, *, robot: RobotParams | None = None, values: S
     return result
 
 
+def parse_engines(text: str) -> tuple[str, ...]:
+    """`snake compare --engines A,B[,C]`: two or three distinct engines (snake_mj.studies.engines.ENGINES)."""
+    from snake_mj.studies.engines import ENGINES
+
+    names = tuple(e.strip() for e in text.split(",") if e.strip())
+    bad = [e for e in names if e not in ENGINES]
+    if bad or not 2 <= len(names) <= 3 or len(set(names)) != len(names):
+        raise ValueError(f"--engines takes two or three distinct engines of {', '.join(ENGINES)}, comma-separated; "
+                         f"got {text!r}")
+    return names
+
+
+def engine_pairs(engines: tuple[str, ...]) -> list[tuple[str, str]]:
+    """The comparisons of ``engines``: every pair, the earlier engine as the reference side."""
+    return [(a, b) for i, a in enumerate(engines) for b in engines[i + 1:]]
+
+
 def compare_chain(plan: ChainPlan, out: Path, *, values: Sequence[float] | None = None, grid: str = "default",
-                  jobs: int = 2, progress: bool = True, scheduler: str | None = None) -> dict:
+                  jobs: int = 2, progress: bool = True, scheduler: str | None = None,
+                  engines: tuple[str, str] = ENGINE_PAIR) -> dict:
     """A chain's wave gait through both engines over an omega grid; write and return OUT/agreement.json.
 
+    ``engines``: the two sides, as in :func:`compare` (MuJoCo here from the paper's start, as before).
     Same point structure and summary as :func:`compare` (slip % per wheel, N of them); no characteristic
     frequencies (those of the paper are three-link notions). The sweeps are resumable and keyed by their
     identity (robot, gait, engine, method), so a changed plan refuses to reuse another plan's files.
@@ -341,15 +365,16 @@ def compare_chain(plan: ChainPlan, out: Path, *, values: Sequence[float] | None 
         raise ValueError(f"chain plan {plan.name}: empty omega grid")
     out = check_output_dir(out)
     base = plan.gait(xs[0])
-    fns = {"analytic": PeriodicPoint("analytic", plan.robot, base, method=plan.method),
-           "mujoco": PeriodicPoint("mujoco", plan.robot, base)}
+    fns = {label: PeriodicPoint(eng, plan.robot, base, method=plan.method if eng == "analytic" else "fixed-point",
+                                options=engine_options(eng) if eng != "mujoco" else ())
+           for label, eng in zip(("analytic", "mujoco"), engines)}
     points, _ = compare_points(fns, xs, out, key="omega", label=f"wave {plan.name}", jobs=jobs, progress=progress,
                                scheduler=scheduler)
     summary = summarize(points, None)
     summary["n_links"] = plan.n_links
     result = {"chain": plan.name, "n_links": plan.n_links, "param": "omega", "robot": robot_identity(plan.robot),
               "gait": {"kind": "wave", "beta": plan.beta, "lag": plan.lag}, "analytic_method": plan.method,
-              "why": plan.why, "engines": list(ENGINE_PAIR), "points": points, "frequencies": None,
+              "why": plan.why, "engines": list(engines), "points": points, "frequencies": None,
               "summary": summary}
     _atomic_json(out / "agreement.json", result)
     return result

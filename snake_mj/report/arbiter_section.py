@@ -1,0 +1,112 @@
+"""The report's section "Three methods: who is right where they disagree" (snake_mj.studies.arbiter).
+
+A convergence figure (the time stepper's |Delta d(h) - hybrid| against steps per period, log-log, from the
+levels of its --converge ladder), the verdict table (hybrid model, time stepper with its error bar, MuJoCo,
+one-line verdict each) and, for the circle gait below its onset, MuJoCo as its contacts are stiffened and its
+step shortened. Every number in the text comes from the study.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from snake_mj.report.document import Document
+from snake_mj.report.plotting import save, subplots
+
+
+def run_arbiter_stage(out: Path, robot, grid: str, jobs: int) -> tuple[dict, Path]:
+    """The study (cached) and its convergence figure."""
+    from snake_mj.studies.arbiter import arbiter_study
+
+    study = arbiter_study(out, robot=robot, grid=grid, jobs=jobs)
+    return study, convergence_figure(study, Path(out) / "figures" / "timestep_convergence.png")
+
+
+def convergence_figure(study: dict, path: Path) -> Path:
+    """|Delta d(n) / hybrid - 1| against steps per period n, one line per case, with a slope -1 guide."""
+    fig, ax = subplots(figsize=(7.0, 4.6))
+    ns_all = []
+    for c in study["cases"]:
+        ref = c["hybrid"]["compiled"]["delta_d_over_l"]
+        lv = c["timestep"].get("levels") or []
+        pts = [(v["steps_per_period"], abs(v["delta_d_over_l"] / ref - 1)) for v in lv if ref]
+        pts = [(n, e) for n, e in pts if e > 0]
+        if not pts:
+            continue
+        ns_all += [n for n, _ in pts]
+        ax.loglog([n for n, _ in pts], [e for _, e in pts], "o-", ms=3, label=c["case"])
+    if ns_all:
+        n0, n1 = min(ns_all), max(ns_all)
+        ax.loglog([n0, n1], [1e-1 * 1024 / n0, 1e-1 * 1024 / n1], "k:", lw=1, label="slope -1 (first order)")
+    ax.set(xlabel="steps per period n (h = T / n)", ylabel="|Delta d(h) / Delta d_hybrid - 1|",
+           title="Time stepper against the hybrid model as the step shrinks")
+    ax.legend(fontsize=7, ncol=2)
+    return save(fig, path)
+
+
+def _fmt_slip(s) -> str:
+    return " / ".join(f"{x:.1f}" for x in s)
+
+
+def arbiter_section(doc: Document, study: dict, figure: Path) -> None:
+    doc.heading("Three methods: who is right where they disagree")
+    cases = study["cases"]
+    doc.para("The hybrid model and MuJoCo disagree in a few places; a third method decides. The time-stepping "
+             "engine (`--engine timestep`, analytic/timestep.py) integrates the same rigid model (M, B, W of "
+             "analytic/physics.py) by Moreau-Jean steps: no events and no mode selection; each step solves "
+             "Coulomb's law exactly as the box QP of maximum dissipation, and the scheme converges at first "
+             "order in h to the rigid solution. With `--converge` it refines n, ~2n, ~4n, ... steps per period "
+             "(a jittered ladder) and extrapolates Delta d (Richardson, first order); its error bar is the larger "
+             "of the last two changes of the extrapolation. A case's verdict: the rigid methods agree when Delta "
+             "d differs by less than 3 error bars (at least 1e-5 relative) and slip % by less than 0.5 points; "
+             "MuJoCo's difference from them is then what its compliance and step add.")
+    doc.image(figure, "Time stepper's Delta d error against the hybrid model as the step shrinks, per case "
+                      "(log-log; dotted: first order). Where a line stops falling or scatters, events sit at a "
+                      "grid phase that changes with n (slip reversals, onsets): the error is O(h) with a "
+                      "phase-dependent constant.")
+    rows = []
+    for c in cases:
+        h, t, m = c["hybrid"]["compiled"], c["timestep"], c["mujoco"]
+        err = t.get("delta_d_error")
+        order = t.get("observed_order")
+        rows.append([c["case"], f"{h['delta_d_over_l']:.6f}",
+                     f"{t['delta_d_over_l']:.6f}" + (f" +- {err:.1e}" if err is not None else "")
+                     + ("" if t["converged"] else " (not settled)"),
+                     "-" if order is None else f"{order:.2f}", f"{m['delta_d_over_l']:.6f}",
+                     _fmt_slip(h["slip_percent"]), _fmt_slip(t["slip_percent"]), _fmt_slip(m["slip_percent"])])
+    doc.table(["case", "hybrid Delta d / l", "time stepper Delta d / l", "observed order", "MuJoCo Delta d / l",
+               "hybrid slip % per wheel", "time stepper slip %", "MuJoCo slip %"], rows)
+    doc.para("Verdicts, one per case (what was in question, then what the numbers say):")
+    items = [f"**{c['case']}** ({study['questions'].get(c['case'], '')}): {c['verdict']}." for c in cases]
+    for c in cases:
+        ref = c["hybrid"].get("reference")
+        if ref is not None:
+            items.append(f"{c['case']}: the hybrid model's reference driver gives Delta d / l "
+                         f"{ref['delta_d_over_l']:.6f}, slip {_fmt_slip(ref['slip_percent'])} %.")
+    for name, err in study.get("failed", {}).items():
+        items.append(f"**{name}**: the study's run failed: {err}")
+    doc.bullets(items)
+    comp = next((c.get("compliance") for c in cases if c.get("compliance")), None)
+    if comp:
+        low = next(c for c in cases if c.get("compliance"))
+        doc.para(f"The circle gait at omega = {low['omega']:g} rad/s, below its slip onset: MuJoCo towards the rigid "
+                 "limit (critically damped contacts with a shorter solref time constant, a smaller step), against "
+                 f"the rigid time stepper's slip ({_fmt_slip(low['timestep']['slip_percent'])} %) and Delta d / l "
+                 f"{low['timestep']['delta_d_over_l']:.6f}:")
+        doc.table(["MuJoCo setting", "slip % per wheel", "Delta d / l", "converged"],
+                  [[r["setting"], _fmt_slip(r["slip_percent"]), f"{r['delta_d_over_l']:.6f}", r["converged"]]
+                   for r in comp])
+    doc.para("Why the time stepper puts its constraint at the step's end: with W frozen at the midpoint q_m and "
+             "the shape velocity at t_k+1 (the textbook midpoint scheme) the post-step constraint mixes two time "
+             "levels of the shape. At the circle gait's singular configurations (det W_b = 0, where Eq. 8 makes "
+             "the no-slip velocity finite by an exact cancellation) that mismatch is divided by det W_b: a wheel "
+             "then slips spuriously around each crossing, measured at 7 % of the period at n = 16384, falling "
+             "only like h^(1/3). Evaluating W at the step's end (shape at t_k+1, heading predicted) restores the "
+             "cancellation: the circle gait below its onset then shows no slip and the exact no-slip Delta d to "
+             "1e-8 (tests/test_timestep.py). A fixed-step scheme that evaluates the constraints at another time "
+             "level than the joint velocities - MuJoCo's is one candidate - meets the same division; "
+             "whether that, and not compliance, is MuJoCo's slip below the onset is what the table above probes.")
+    if any(math.isfinite(c["wall_s"]) for c in cases):
+        doc.para(f"Cost: {sum(c['wall_s'] for c in cases):.0f} s of compute for the {len(cases)} cases "
+                 f"({study['wall_s']:.0f} s wall), cached in arbiter/arbiter.json.")
