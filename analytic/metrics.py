@@ -23,6 +23,19 @@ def slip_fractions(traj: Trajectory) -> np.ndarray:
     return (traj.slipping[:-1] * dt[:, None]).sum(axis=0) / total
 
 
+def moving_percent(traj: Trajectory, floor: float) -> list[float]:
+    """Percent of the window's duration each wheel's lateral velocity |v_i| exceeds ``floor`` [m/s] (left-point
+    rule): slip as motion, the one definition that means the same in every engine. The hybrid model's sticking
+    wheels have v_i = 0 exactly and the time stepper's are zero to round-off; MuJoCo's soft contacts creep, so
+    its floor must sit above its creep (docs/design.md, "Slip: motion or force")."""
+    dt = np.diff(traj.t)
+    total = traj.t[-1] - traj.t[0]
+    if total <= 0:
+        raise ValueError("moving_percent needs a window of positive duration")
+    moving = np.abs(traj.slip_velocity[:-1]) > floor
+    return [float(x) for x in 100.0 * (moving * dt[:, None]).sum(axis=0) / total]
+
+
 def mean_heading(traj: Trajectory) -> float:
     """theta_bar = (1/t_p) integral theta dt over the window (Eq. 21), by the trapezoid rule."""
     t, th = traj.t, traj.q[:, 2]

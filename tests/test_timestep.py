@@ -262,3 +262,20 @@ def test_converged_time_stepper_cross_validates_the_hybrid_model(gait, omega):
     assert abs(d) < 2e-4 * hyb.metrics.delta_d_over_l
     assert abs(d) < 5 * res.info["delta_d_error"] + 1e-6
     assert res.metrics.slip_percent == pytest.approx(hyb.metrics.slip_percent, abs=0.5)
+
+
+def test_arbiter_verdict_rule_reads_the_numbers():
+    """The three-method verdict: agreement within 3 error bars (or 1e-5 relative) and 0.5 slip points says the
+    hybrid model is right; a larger gap says the rigid methods disagree (a defect to find), never the reverse."""
+    from snake_mj.studies.arbiter import verdict
+
+    def case(dt, slip_t, err=1e-6):
+        return {"hybrid": {"compiled": {"delta_d_over_l": 1.0, "slip_percent": [10.0, 0.0, 0.0]}},
+                "timestep": {"delta_d_over_l": 1.0 + dt, "slip_percent": slip_t, "delta_d_error": err,
+                             "converged": True},
+                "mujoco": {"delta_d_over_l": 0.99, "slip_percent": [12.0, 0.0, 0.0],
+                           "slip_percent_moving": [9.0, 0.0, 0.0]}}
+
+    assert verdict(case(2e-6, [10.1, 0.0, 0.0])).startswith("the hybrid model is right")
+    assert verdict(case(1e-4, [10.1, 0.0, 0.0])).startswith("the rigid methods disagree")
+    assert verdict(case(0.0, [11.0, 0.0, 0.0])).startswith("the rigid methods disagree")

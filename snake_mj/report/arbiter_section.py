@@ -74,9 +74,20 @@ def arbiter_section(doc: Document, study: dict, figure: Path) -> None:
                      f"{t['delta_d_over_l']:.6f}" + (f" +- {err:.1e}" if err is not None else "")
                      + ("" if t["converged"] else " (not settled)"),
                      "-" if order is None else f"{order:.2f}", f"{m['delta_d_over_l']:.6f}",
-                     _fmt_slip(h["slip_percent"]), _fmt_slip(t["slip_percent"]), _fmt_slip(m["slip_percent"])])
+                     _fmt_slip(h["slip_percent"]), _fmt_slip(t["slip_percent"]), _fmt_slip(m["slip_percent"]),
+                     _fmt_slip(m["slip_percent_moving"])])
     doc.table(["case", "hybrid Delta d / l", "time stepper Delta d / l", "observed order", "MuJoCo Delta d / l",
-               "hybrid slip % per wheel", "time stepper slip %", "MuJoCo slip %"], rows)
+               "hybrid slip % per wheel", "time stepper slip %", "MuJoCo slip % (force at the cone)",
+               "MuJoCo slip % (moving)"], rows)
+    floor = cases[0]["mujoco"]["moving_floor"] if cases else None
+    doc.para("Slip % is the share of the period in which a wheel's lateral velocity is nonzero: exactly so in the "
+             "hybrid model (v_i = 0 while sticking) and the time stepper (u+_i = 0 to round-off on its free set). "
+             "MuJoCo's soft contacts creep, so its slip is shown both ways: as MuJoCo's runner counts it (friction "
+             "force within 0.1 % of the cone, models/README.md) and as motion, |v_i| above "
+             + (f"{floor:g} l omega" if floor is not None else "a floor")
+             + " (above the largest creep of a wheel held inside its cone). A wheel that slides slowly sits "
+               "between the two; the force count measures the statically indeterminate force split of chains "
+               "with more than three wheels near rest, the motion count does not.")
     doc.para("Verdicts, one per case (what was in question, then what the numbers say):")
     items = [f"**{c['case']}** ({study['questions'].get(c['case'], '')}): {c['verdict']}." for c in cases]
     for c in cases:
@@ -94,9 +105,9 @@ def arbiter_section(doc: Document, study: dict, figure: Path) -> None:
                  "limit (critically damped contacts with a shorter solref time constant, a smaller step), against "
                  f"the rigid time stepper's slip ({_fmt_slip(low['timestep']['slip_percent'])} %) and Delta d / l "
                  f"{low['timestep']['delta_d_over_l']:.6f}:")
-        doc.table(["MuJoCo setting", "slip % per wheel", "Delta d / l", "converged"],
-                  [[r["setting"], _fmt_slip(r["slip_percent"]), f"{r['delta_d_over_l']:.6f}", r["converged"]]
-                   for r in comp])
+        doc.table(["MuJoCo setting", "slip % (force at the cone)", "slip % (moving)", "Delta d / l", "converged"],
+                  [[r["setting"], _fmt_slip(r["slip_percent"]), _fmt_slip(r["slip_percent_moving"]),
+                    f"{r['delta_d_over_l']:.6f}", r["converged"]] for r in comp])
     doc.para("Why the time stepper puts its constraint at the step's end: with W frozen at the midpoint q_m and "
              "the shape velocity at t_k+1 (the textbook midpoint scheme) the post-step constraint mixes two time "
              "levels of the shape. At the circle gait's singular configurations (det W_b = 0, where Eq. 8 makes "

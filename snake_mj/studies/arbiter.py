@@ -18,6 +18,8 @@ import math
 import time
 from dataclasses import asdict, dataclass
 
+import numpy as np
+
 from analytic.gaits import preset_gait, wave_gait
 from analytic.robot import ChainParams, RobotParams, robot_identity
 
@@ -75,6 +77,7 @@ class ArbiterRun:
         warm()
 
     def __call__(self, name: str) -> dict:
+        from analytic.periodic import body_frame_velocity
         from analytic.timestep import timestep_periodic
         from snake_mj.studies.engines import run_periodic
 
@@ -82,28 +85,47 @@ class ArbiterRun:
         n0, nmax, rtol = GRID_LADDER[self.grid]
         t0 = time.perf_counter()
         hyb = run_periodic("analytic", robot, gait)
-        hybrid = {"compiled": _metrics(hyb)}
+        hybrid = {"compiled": _metrics(hyb, robot)}
         if robot.n_links > 3 or name.startswith("circle"):  # the reference driver too, where drivers are in question
-            hybrid["reference"] = _metrics(run_periodic("analytic", robot, gait, method="transient"))
+            hybrid["reference"] = _metrics(run_periodic("analytic", robot, gait, method="transient"), robot)
+        # started from the hybrid orbit's section state (as MuJoCo is): fewer transient periods; the time
+        # stepper's own periodicity test decides, so another attractor would still show
+        tr = hyb.trajectory
+        xi0 = body_frame_velocity(np.r_[tr.q[0, :3], tr.qd[0, :3]], robot, gait.omega) if hyb.converged else None
         ts = timestep_periodic(robot, gait, converge=True, steps_per_period=n0, max_steps_per_period=nmax,
-                               converge_rtol=rtol)
+                               converge_rtol=rtol, xi0=xi0)
         tj = ts.as_json()
         out = {"case": name, "omega": gait.omega, "hybrid": hybrid,
-               "timestep": {**_metrics(ts), "delta_d_error": tj.get("delta_d_error"),
+               "timestep": {**_metrics(ts, robot), "delta_d_error": tj.get("delta_d_error"),
                             "observed_order": tj.get("observed_order"), "slip_percent_error":
                                 tj.get("slip_percent_error"), "levels": tj.get("levels"),
                             "failed_levels": ts.info.get("failed_levels"), "reason": ts.info.get("reason"),
                             "refined_steps": ts.info.get("refined_steps")},
-               "mujoco": _metrics(run_periodic("mujoco", robot, gait, start="hybrid"))}
+               "mujoco": _metrics(run_periodic("mujoco", robot, gait, start="hybrid"), robot)}
         if name == "circle 4" and self.grid != "tiny":
             out["compliance"] = compliance_runs(robot, gait)
         out["wall_s"] = time.perf_counter() - t0
         return out
 
 
-def _metrics(res) -> dict:
+#: MuJoCo's creep floor for slip as motion (analytic.metrics.moving_percent), relative to l omega: 2.3x the largest
+#: lateral velocity of a wheel MuJoCo holds inside its friction cone, measured on the shifted circle (3.6, 10), the
+#: ellipse (4.8), the circle gait (4) and the four-link wave: 1.3e-3 l omega (the ellipse).
+MUJOCO_MOVING_FLOOR = 3e-3
+
+
+def _metrics(res, robot) -> dict:
+    """The compared numbers of one engine's result; slip both as the engine counts it and as motion."""
+    from analytic.metrics import moving_percent
+
+    floor = MUJOCO_MOVING_FLOOR if res.engine == "mujoco" else 1e-9
+    tr = res.trajectory
+    last = tr.window(tr.t[-1] - tr.period, tr.t[-1])
     return {"delta_d_over_l": res.metrics.delta_d_over_l, "delta_theta": res.metrics.delta_theta,
-            "slip_percent": list(res.metrics.slip_percent), "converged": bool(res.converged),
+            "slip_percent": list(res.metrics.slip_percent),
+            "slip_percent_moving": moving_percent(last, floor * robot.length_scale * res.omega),
+            "moving_floor": floor, "max_lateral_velocity": float(np.max(np.abs(last.slip_velocity)))
+            / (robot.length_scale * res.omega), "converged": bool(res.converged),
             "periods": res.periods, "wall_s": res.wall_s, "reason": res.info.get("reason")}
 
 
@@ -120,7 +142,7 @@ def compliance_runs(robot, gait) -> list[dict]:
         if dt is not None:
             kw["dt_max"] = dt
         res = periodic(robot, gait, options=SimOptions(**kw), start="hybrid")
-        rows.append({"setting": label, "solref": tc, "dt_max": dt, **_metrics(res)})
+        rows.append({"setting": label, "solref": tc, "dt_max": dt, **_metrics(res, robot)})
     return rows
 
 
@@ -133,6 +155,7 @@ def verdict(case: dict) -> str:
     bar = max(AGREE_SIGMAS * err if err is not None else 0.0, AGREE_REL_FLOOR * abs(h["delta_d_over_l"]))
     slip_ht = max(abs(a - b) for a, b in zip(t["slip_percent"], h["slip_percent"]))
     slip_mt = max(abs(a - b) for a, b in zip(m["slip_percent"], t["slip_percent"]))
+    move_mt = max(abs(a - b) for a, b in zip(m["slip_percent_moving"], t["slip_percent"]))
     d_mt = (m["delta_d_over_l"] - t["delta_d_over_l"]) / t["delta_d_over_l"] if t["delta_d_over_l"] else math.nan
     if not t["converged"] and err is None:
         return f"undecided: the time stepper did not converge ({t.get('reason')})"
@@ -148,7 +171,9 @@ def verdict(case: dict) -> str:
     if agree:
         return (f"the hybrid model is right: the time stepper agrees ({d_ht / h['delta_d_over_l']:+.1e} in Delta d, "
                 f"bar {bar / h['delta_d_over_l']:.1e}; slip within {slip_ht:.2f} points); MuJoCo differs by "
-                f"{100 * d_mt:+.2f} % in Delta d and {slip_mt:.1f} slip points: its compliance and step"
+                f"{100 * d_mt:+.2f} % in Delta d and {slip_mt:.1f} slip points as it counts slip (friction at "
+                f"the cone), {move_mt:.1f} as motion (|v_i| > {MUJOCO_MOVING_FLOOR:g} l omega): its compliance "
+                "and step"
                 + drivers)
     return (f"the rigid methods disagree beyond the bar: Delta d {d_ht / h['delta_d_over_l']:+.1e} (bar "
             f"{bar / h['delta_d_over_l']:.1e}), slip {slip_ht:.2f} points" + (" (time stepper not settled: "

@@ -76,11 +76,10 @@ class MapPoint:
         return ident
 
     def warm(self) -> None:
-        """Compile (or load) the analytic engine's kernels in this process before workers start."""
-        if self.engine == "analytic":
-            from snake_mj.studies.engines import warm_kernel
+        """Compile (or load) the engine's kernels in this process before workers start."""
+        from snake_mj.studies.engines import PeriodicPoint
 
-            warm_kernel()
+        PeriodicPoint(self.engine, self.robot, None).warm()  # what the engine's points load (none for MuJoCo)
 
     def setting(self, xy: tuple[float, float]):
         """(robot, gait) at the point (x, y)."""
