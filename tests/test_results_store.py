@@ -189,7 +189,8 @@ def test_stale_temp_files_are_cleaned(tmp_path):
     run_sweep(Line(), [1.0], p, progress=False)
     assert not any(f.exists() for f in stale) and live.exists()
     assert clean_stale_temps(p) == 0
-    assert sorted(f.name for f in tmp_path.iterdir()) == sorted(["s.csv", "s.csv.meta.json", live.name])
+    assert sorted(f.name for f in tmp_path.iterdir()) == sorted(["s.csv", "s.csv.meta.json", "s.csv.rows.sha256",
+                                                                 live.name])
 
 
 def test_a_second_writer_waits_then_reuses(tmp_path, capsys):
@@ -334,3 +335,326 @@ def test_keyed_result_reuses_only_its_own_key(tmp_path):
     assert keyed_result(path, {"a": 2}, compute(4)) == {"value": 4}
     assert json.loads(path.read_text()) == {"key": {"a": 2}, "result": {"value": 4}}
     assert not list(path.parent.glob("*.tmp"))
+
+
+# -- rows the store can vouch for: ranges, nulls, checksums ---------------------------------------
+
+
+class Still(Line):
+    """A fake engine whose orbit does not move: Delta d = 0, so gamma and kappa are undefined (None)."""
+
+    def __call__(self, w: float) -> dict:
+        return dict(super().__call__(w), delta_d_over_l=0.0, d_p_over_l=0.0, mean_speed=0.0, gamma=None, kappa=None)
+
+
+def edit_field(out, omega: str, column: str, value: str) -> None:
+    """Set ``column`` of the row for ``omega`` to ``value`` in place (the rest of the file byte for byte)."""
+    import csv
+    import io
+
+    lines = out.read_text().splitlines(keepends=True)
+    header = next(csv.reader([lines[0]]))
+    for i, line in enumerate(lines[1:], start=1):
+        fields = next(csv.reader([line.rstrip("\r\n")]))
+        if fields[0] == omega:
+            fields[header.index(column)] = value
+            buf = io.StringIO()
+            csv.writer(buf).writerow(fields)
+            lines[i] = buf.getvalue()
+            break
+    else:
+        raise AssertionError(f"no row for omega = {omega}")
+    out.write_text("".join(lines))
+
+
+def drop_checksums(out) -> None:
+    """Make ``out`` look like a file written before row checksums were kept."""
+    (out.parent / (out.name + ".rows.sha256")).unlink(missing_ok=True)
+
+
+@pytest.mark.parametrize("column, value", [
+    ("delta_d_over_l", "nan"), ("delta_d_over_l", "inf"), ("delta_d_over_l", "-0.5"), ("slip_percent_0", "-1e308"),
+    ("slip_percent_1", "100.5"), ("periods", "-5"), ("periods", "0"), ("periods", "2.5"), ("wall_s", "-1.0"),
+    ("mean_speed", "-1e-3"), ("gamma", "4.0"), ("gamma", ""), ("kappa", "inf"), ("delta_theta", "-inf"),
+    ("d_p_over_l", ""), ("floquet", "[NaN, 0.5]"), ("floquet", '["x"]'),
+])
+def test_implausible_values_are_rejected_and_recomputed(done, capsys, column, value):
+    """A converged row whose field is out of its type or range (Delta d nan / inf / negative, a slip of -1e308 or
+    over 100 %, periods -5 / 0 / 2.5, a negative time or speed, gamma outside [0, pi], gamma empty where Delta d > 0,
+    a non-finite Floquet multiplier) is set aside with the reason and recomputed - even in a file without row
+    checksums, where the range check is all there is. Fails if such a row is reused."""
+    out, text = done
+    drop_checksums(out)
+    edit_field(out, "2.0", column, value)
+    capsys.readouterr()
+    eng, res = rerun(out)
+    assert eng.calls == [2.0] and out.read_text() == text
+    err = capsys.readouterr().err
+    assert "1 rows in" in err and column in err
+    assert column in (out.parent / "s.csv.rejected").read_text()
+
+
+def test_zero_displacement_rows_are_reused(tmp_path):
+    """A genuine orbit with Delta d = 0 has gamma and kappa undefined (empty in the CSV): its rows are reused on
+    every rerun, not rejected as corrupt; a number in gamma there is not plausible and is recomputed."""
+    out = tmp_path / "z.csv"
+    sweep(Still(), GRID, out, progress=False)
+    text = out.read_text()
+    assert all(r["gamma"] == r["kappa"] == "" for r in load_csv_rows(out, COLUMNS, "omega").rows.values())
+    eng = Still()
+    res = sweep(eng, GRID, out, progress=False)
+    assert eng.calls == [] and res.reused == len(GRID)
+    drop_checksums(out)
+    edit_field(out, "3.0", "gamma", "0.1")
+    eng = Still()
+    sweep(eng, GRID, out, progress=False)
+    assert eng.calls == [3.0] and out.read_text() == text
+
+
+def test_a_row_edited_to_a_plausible_number_is_recomputed(done, capsys):
+    """A row edited in place to another plausible value (Delta d / l 0.2 -> 0.3, converged as before) fails its
+    checksum: set aside in FILE.rejected, recomputed, never reused; the file ends as it was written."""
+    out, text = done
+    edit_field(out, "2.0", "delta_d_over_l", "0.3")
+    capsys.readouterr()
+    eng, _ = rerun(out)
+    assert eng.calls == [2.0] and out.read_text() == text
+    assert "checksum" in capsys.readouterr().err
+    assert "0.3" in (out.parent / "s.csv.rejected").read_text()
+
+
+def test_a_damaged_checksum_file_only_costs_recomputation(done):
+    """A checksum file that is garbage vouches for nothing: every row is recomputed (none trusted), and the
+    rewrite restores both files."""
+    out, text = done
+    sums = out.parent / "s.csv.rows.sha256"
+    good = sums.read_text()
+    sums.write_bytes(b"\x00garbage\n0123\n")
+    eng, _ = rerun(out)
+    assert eng.calls == GRID and out.read_text() == text and sums.read_text() == good
+
+
+def test_older_files_without_checksums_are_resumed_then_signed(done, capsys):
+    """A file from before row checksums (no FILE.rows.sha256) is resumed: its plausible rows are reused, and the
+    next write adds the checksums, after which an edit in place is caught."""
+    out, text = done
+    drop_checksums(out)
+    eng, res = rerun(out, GRID + [6.0])
+    assert eng.calls == [6.0] and res.reused == len(GRID)
+    assert (out.parent / "s.csv.rows.sha256").is_file()
+    edit_field(out, "4.0", "delta_theta", "0.25")
+    eng, _ = rerun(out, GRID + [6.0])
+    assert eng.calls == [4.0]
+
+
+@pytest.mark.parametrize("junk", ["2.5,1\r3,4", "2.5,\x00,1", "2.5," + "9" * 200_000, '2.5,"open quote'],
+                         ids=["carriage-return", "nul", "huge-field", "open-quote"])
+def test_lines_the_csv_module_cannot_parse_are_rejected_not_a_crash(done, capsys, junk):
+    """A line with a bare carriage return inside, a NUL byte, a field over the csv module's size limit or an open
+    quote is one more rejected line (no csv.Error out of the store); the sweep resumes clean."""
+    out, text = done
+    with out.open("a", newline="") as f:
+        f.write(junk + "\n")
+    eng, res = rerun(out)
+    assert eng.calls == [] and res.held == len(GRID) and out.read_text() == text
+    assert "1 rows in" in capsys.readouterr().err
+
+
+# -- figures and videos: written whole, reused only whole -------------------------------------------
+
+
+def _mp4_box(kind: bytes, payload: bytes = b"") -> bytes:
+    return (8 + len(payload)).to_bytes(4, "big") + kind + payload
+
+
+def test_artefact_ok_tells_whole_figures_and_videos(tmp_path):
+    """artefact_ok: a PNG written by the report's save() and an MP4 whose boxes tile the file (ftyp first, a moov)
+    are reusable; a 0-byte file, a cut PNG, random bytes named .png, a cut MP4 or one without moov, a directory and
+    a missing file are not."""
+    from snake_mj.report.plotting import save, subplots
+    from snake_mj.studies.store import artefact_ok
+
+    fig, ax = subplots()
+    ax.plot([0, 1], [1, 0])
+    png = save(fig, tmp_path / "f.png")
+    mp4 = _mp4_box(b"ftyp", b"isom\0\0\2\0") + _mp4_box(b"moov", b"x" * 40) + _mp4_box(b"mdat", b"y" * 100)
+    cases = {"good.png": png.read_bytes(), "good.mp4": mp4, "empty.png": b"", "empty.mp4": b"",
+             "cut.png": png.read_bytes()[:-20], "noise.png": os.urandom(300), "cut.mp4": mp4[:-7],
+             "nomoov.mp4": _mp4_box(b"ftyp", b"isom") + _mp4_box(b"mdat", b"y" * 10),
+             "noftyp.mp4": _mp4_box(b"moov", b"x") + _mp4_box(b"ftyp", b"isom")}
+    for name, data in cases.items():
+        (tmp_path / name).write_bytes(data)
+    (tmp_path / "d.png").mkdir()
+    assert {n: artefact_ok(tmp_path / n) for n in [*cases, "d.png", "missing.mp4"]} == {
+        n: n.startswith("good") for n in [*cases, "d.png", "missing.mp4"]}
+
+
+def test_a_failed_figure_save_leaves_the_old_figure(tmp_path):
+    """save() writes through a temp file: a savefig that dies half-way leaves the previous figure byte for byte
+    and no temp file; a PNG path gets PNG bytes although the temp name has no .png."""
+    from snake_mj.report.plotting import save, subplots
+    from snake_mj.studies.store import artefact_ok
+
+    path = tmp_path / "fig.png"
+    fig, _ = subplots()
+    save(fig, path)
+    old = path.read_bytes()
+    assert artefact_ok(path)
+    fig, _ = subplots()
+
+    def dies(target, **kw):
+        with open(target, "wb") as f:
+            f.write(b"\x89PNG half")
+        raise MemoryError("killed while drawing")
+
+    fig.savefig = dies
+    with pytest.raises(MemoryError):
+        save(fig, path)
+    assert path.read_bytes() == old and sorted(p.name for p in tmp_path.iterdir()) == ["fig.png"]
+
+
+
+def test_a_video_the_encoder_left_broken_is_not_installed(tmp_path, monkeypatch):
+    """render_video checks what the encoder wrote before renaming it over --out: an encoder that returns without
+    error but leaves a cut MP4 (no moov) fails the render (RuntimeError, exit 4) and the previous video stays
+    byte for byte, with no temp file left. Runs without GL: frames and trajectories are stubbed."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from analytic import RobotParams, preset_gait
+    from snake_mj.render import video
+
+    monkeypatch.setattr(video, "default_trajectory", lambda *a: SimpleNamespace(t=np.array([0.0, 10.0])))
+    monkeypatch.setattr(video, "choose_gl_backend", lambda: "egl")
+    monkeypatch.setattr(video, "render_frames", lambda *a, **k: iter(()))
+    monkeypatch.setattr(video, "_encode", lambda frames, path, size, fps: path.write_bytes(_mp4_box(b"ftyp")) and 3)
+    out = tmp_path / "v.mp4"
+    old = _mp4_box(b"ftyp", b"isom") + _mp4_box(b"moov", b"m") + _mp4_box(b"mdat", b"d")
+    out.write_bytes(old)
+    with pytest.raises(RuntimeError, match="no valid MP4"):
+        video.render_video(RobotParams(), preset_gait("shifted-circle", 5.0), 1, out)
+    assert out.read_bytes() == old and [p.name for p in tmp_path.iterdir()] == ["v.mp4"]
+
+# -- property: corruption is detected or harmless ---------------------------------------------------
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_BASE: dict[str, bytes] = {}
+PLAUSIBLE = ["0.1", "0.3", "0.2", "2", "3", "1.0", "0.0", "", "True", "False", "nan", "-1e308", "1e308", "-5",
+             "[0.25, 0.5]", "fake", "x"]
+
+
+def base_files() -> dict[str, bytes]:
+    """The files of one finished 5-point sweep (CSV, identity, checksums), made once."""
+    import tempfile
+    from pathlib import Path
+
+    if not _BASE:
+        with tempfile.TemporaryDirectory() as d:
+            run_sweep(Line(), GRID, Path(d) / "s.csv", progress=False)
+            _BASE.update({p.name: p.read_bytes() for p in Path(d).iterdir()})
+    return _BASE
+
+
+def corrupt(draw, data: bytes) -> bytes:
+    """``data`` with one to three random corruptions: byte flips, truncation, field edits, duplicated, deleted,
+    swapped or junk lines."""
+    import csv
+    import io
+
+    for _ in range(draw(st.integers(1, 3))):
+        kind = draw(st.sampled_from(["flip", "cut", "edit", "dup", "junk", "delete", "swap"]))
+        lines = data.split(b"\n")
+        if kind == "flip" and data:
+            i = draw(st.integers(0, len(data) - 1))
+            data = data[:i] + bytes([data[i] ^ draw(st.integers(1, 255))]) + data[i + 1:]
+        elif kind == "cut" and data:
+            data = data[:draw(st.integers(0, len(data) - 1))]
+        elif kind == "edit" and len(lines) > 2:
+            i = draw(st.integers(1, len(lines) - 2))
+            try:
+                fields = next(csv.reader([lines[i].decode().rstrip("\r")]), [])
+            except (UnicodeDecodeError, csv.Error):
+                continue
+            if not fields:
+                continue
+            j = draw(st.integers(0, len(fields) - 1))
+            fields[j] = draw(st.one_of(st.sampled_from(PLAUSIBLE), st.floats().map(repr), st.text(max_size=6)))
+            buf = io.StringIO()
+            csv.writer(buf, lineterminator="\r").writerow(fields)
+            lines[i] = buf.getvalue().encode("utf-8", "surrogatepass")
+            data = b"\n".join(lines)
+        elif kind in ("dup", "junk") and len(lines) > 1:
+            new = (lines[draw(st.integers(1, len(lines) - 1))] if kind == "dup"
+                   else draw(st.binary(max_size=60)))
+            lines.insert(draw(st.integers(1, len(lines))), new)
+            data = b"\n".join(lines)
+        elif kind == "delete" and len(lines) > 2:
+            del lines[draw(st.integers(1, len(lines) - 2))]
+            data = b"\n".join(lines)
+        elif kind == "swap" and len(lines) > 3:
+            i, j = draw(st.integers(1, len(lines) - 2)), draw(st.integers(1, len(lines) - 2))
+            lines[i], lines[j] = lines[j], lines[i]
+            data = b"\n".join(lines)
+    return data
+
+
+def _setup(d, data: bytes):
+    from pathlib import Path
+
+    for name, content in base_files().items():
+        (Path(d) / name).write_bytes(data if name == "s.csv" else content)
+    return Path(d) / "s.csv"
+
+
+def _header(data: bytes) -> bytes:
+    return data.split(b"\n", 1)[0].rstrip(b"\r")
+
+
+@settings(derandomize=True, max_examples=400, deadline=None, database=None,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(st.data())
+def test_property_corrupt_rows_are_never_accepted(data):
+    """Random corruption of a valid sweep file (byte flips, truncation, field edits, duplicated / deleted /
+    swapped rows, junk lines): reading it back either refuses the whole file (only where the header line was
+    damaged) or accepts only rows equal to the ones written - every damaged row is rejected."""
+    import tempfile
+
+    orig = base_files()["s.csv"]
+    bad = corrupt(data.draw, orig)
+    with tempfile.TemporaryDirectory() as d:
+        want = load_csv_rows(_setup(d, orig), COLUMNS, "omega").rows
+        out = _setup(d, bad)
+        try:
+            got = load_csv_rows(out, COLUMNS, "omega")
+        except ResultsFileError:
+            assert _header(bad) != _header(orig)
+            return
+    assert {k: r for k, r in got.rows.items() if r != want.get(k)} == {}
+
+
+@settings(derandomize=True, max_examples=60, deadline=None, database=None,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(st.data())
+def test_property_a_rerun_restores_the_sweep(data):
+    """After random corruption, a rerun of the sweep recomputes exactly the points whose rows were not accepted,
+    and the file then holds every point's row as first written (or the file is refused for a damaged header)."""
+    import tempfile
+
+    orig = base_files()["s.csv"]
+    bad = corrupt(data.draw, orig)
+    with tempfile.TemporaryDirectory() as d:
+        out = _setup(d, orig)
+        want = load_csv_rows(out, COLUMNS, "omega").rows
+        out.write_bytes(bad)
+        try:
+            kept = load_csv_rows(out, COLUMNS, "omega").rows
+        except ResultsFileError:
+            assert _header(bad) != _header(orig)
+            return
+        eng = Line()
+        sweep(eng, GRID, out, progress=False)
+        assert eng.calls == [w for w in GRID if w not in kept]
+        assert load_csv_rows(out, COLUMNS, "omega").rows == want

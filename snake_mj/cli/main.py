@@ -19,11 +19,12 @@ from snake_mj.cli.args import (
     add_model_args,
     add_robot_args,
     add_smooth_args,
+    add_timestep_args,
+    engine_options_from_args,
     gait_from_args,
     gait_spec_from_args,
     model_from_args,
     robot_from_args,
-    smooth_options_from_args,
 )
 from snake_mj.studies.engines import PeriodicPoint, run_periodic
 
@@ -33,8 +34,18 @@ def cmd_optimize(a: argparse.Namespace) -> int:
         return cmd_optimize_gait(a)
     from analytic.optimize import optimal_frequency
 
-    if not (a.omega_min > 0 and a.omega_max > a.omega_min):
-        raise ValueError(f"need 0 < --omega-min < --omega-max, got {a.omega_min}, {a.omega_max}")
+    # The frequency-only optimum is the analytic engine's bracketing search: refuse what it would ignore
+    # (a value other than the parser's default, build_parser's "optimize").
+    ignored = [flag for flag, given in (("--engine", a.engine != "analytic"), ("--bounds", a.bounds is not None),
+                                        ("--budget", a.budget != 1500), ("--method", a.method != "fixed-point"),
+                                        ("--jobs", a.jobs is not None), ("--scheduler", a.scheduler is not None))
+               if given]
+    if ignored:
+        raise ValueError(f"{', '.join(ignored)} {'applies' if len(ignored) == 1 else 'apply'} only with --over "
+                         "naming gait parameters (e.g. --over beta1,omega); the frequency-only optimum (--over "
+                         "omega, the default) is the analytic engine's search over --omega-min..--omega-max")
+    if not (0 < a.omega_min < a.omega_max < float("inf")):  # nan fails every comparison
+        raise ValueError(f"need 0 < --omega-min < --omega-max < inf, got {a.omega_min}, {a.omega_max}")
     robot = robot_from_args(a)
     gait = gait_from_args(a, a.omega_min)
     try:
@@ -56,8 +67,8 @@ def cmd_optimize_gait(a: argparse.Namespace) -> int:
     from snake_mj.studies.gait_optimize import optimal_gait, parse_bounds, parse_over
 
     over = parse_over(a.over)
-    if not (a.omega_min > 0 and a.omega_max > a.omega_min):
-        raise ValueError(f"need 0 < --omega-min < --omega-max, got {a.omega_min}, {a.omega_max}")
+    if not (0 < a.omega_min < a.omega_max < float("inf")):  # nan fails every comparison
+        raise ValueError(f"need 0 < --omega-min < --omega-max < inf, got {a.omega_min}, {a.omega_max}")
     robot = robot_from_args(a)
     base = gait_from_args(a, a.omega_min)
     if not isinstance(base, Gait):
@@ -78,7 +89,7 @@ def cmd_optimize_gait(a: argparse.Namespace) -> int:
 def cmd_periodic(a: argparse.Namespace) -> int:
     robot, model_options = _model(a, robot_from_args(a))
     gait = gait_from_args(a, a.omega)
-    res = run_periodic(a.engine, robot, gait, method=a.method, **dict(smooth_options_from_args(a) + model_options))
+    res = run_periodic(a.engine, robot, gait, method=a.method, **dict(engine_options_from_args(a) + model_options))
     out = res.as_json()
     if a.json:
         print(json.dumps(out, allow_nan=False))
@@ -113,7 +124,7 @@ def cmd_sweep(a: argparse.Namespace) -> int:
         from snake_mj.mujoco_engine.sim import check_resolved
 
         check_resolved(a.omega_max)
-    fn = PeriodicPoint(a.engine, robot, gait, method=a.method, options=smooth_options_from_args(a) + model_options)
+    fn = PeriodicPoint(a.engine, robot, gait, method=a.method, options=engine_options_from_args(a) + model_options)
     res = sweep(fn, omegas, out, jobs=a.jobs, label=f"{a.engine} {a.gait}", scheduler=a.scheduler)
     bad = [r for r in res.rows if str(r["converged"]).lower() != "true" or r["error"]]
     print(f"wrote {out}: {len(res.rows)} points asked, {res.computed} computed by this run, {res.reused} reused; "
@@ -125,6 +136,7 @@ def cmd_sweep(a: argparse.Namespace) -> int:
 
 def cmd_map(a: argparse.Namespace) -> int:
     from snake_mj.report.maps import map_figures
+    from snake_mj.studies.compare import engine_options
     from snake_mj.studies.executor import available_cores
     from snake_mj.studies.maps import Axis, MapPoint, run_map
     from snake_mj.studies.store import check_output_dir
@@ -132,14 +144,19 @@ def cmd_map(a: argparse.Namespace) -> int:
     x, y = Axis.parse(a.x, "--x"), Axis.parse(a.y, "--y")
     if a.omega is None and "omega" not in (x.name, y.name):
         raise ValueError("--omega is needed unless omega is one of the map's axes")
+    if a.omega is not None and "omega" in (x.name, y.name):
+        raise ValueError(f"--omega {a.omega:g} would be ignored: omega is an axis of the map; drop --omega")
+    if a.omega is not None and not (a.omega > 0 and a.omega != float("inf")):  # also refuses nan
+        raise ValueError(f"--omega must be a finite frequency > 0 rad/s, got {a.omega!r}")
     out = check_output_dir(a.out)
     if a.engine == "mujoco":
         from snake_mj.mujoco_engine.sim import check_resolved
 
         check_resolved(max(ax.stop for ax in (x, y) if ax.name == "omega") if "omega" in (x.name, y.name)
                        else a.omega)
-    point = MapPoint(a.engine, robot_from_args(a), gait_spec_from_args(a), a.omega or 1.0, x.name, y.name,
-                     method=a.method)
+    point = MapPoint(a.engine, robot_from_args(a), gait_spec_from_args(a), 1.0 if a.omega is None else a.omega,
+                     x.name, y.name, method=a.method,  # 1.0: a placeholder, each point sets omega when it is an axis
+                     options=engine_options("timestep") if a.engine == "timestep" else ())  # converged, as in studies
     jobs = a.jobs if a.jobs is not None else available_cores()
     res = run_map(point, x, y, out, jobs=jobs, scheduler=a.scheduler)
     bad = [r for r in res.rows if str(r["converged"]) != "True" or r["error"]]
@@ -157,7 +174,7 @@ def cmd_orbits(a: argparse.Namespace) -> int:
     """`snake orbits`: every periodic orbit a multi-start search finds (analytic.poincare.all_orbits)."""
     robot = robot_from_args(a)
     gait = gait_from_args(a, a.omega)
-    if a.engine in ("mujoco", "smooth"):  # one start: the engine's run from the paper's initial condition
+    if a.engine in ("mujoco", "smooth", "timestep"):  # one start: the engine's run from the paper's initial condition
         res = run_periodic(a.engine, robot, gait)
         found = {"orbits": [(res, {"basin": 1.0})] if res.converged else [], "starts": 1,
                  "unresolved": [] if res.converged else [res.info.get("reason") or "not converged"],
@@ -203,6 +220,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--json", action="store_true", help="print one JSON object")
     add_method_arg(sp)
     add_smooth_args(sp)
+    add_timestep_args(sp)
     add_model_args(sp)
     sp.set_defaults(fn=cmd_periodic)
 
@@ -218,6 +236,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="run on this dask scheduler (tcp://host:8786; workers started there with `dask worker`)")
     add_method_arg(sw)
     add_smooth_args(sw)
+    add_timestep_args(sw)
     add_model_args(sw)
     sw.add_argument("--out", required=True)
     sw.set_defaults(fn=cmd_sweep)
@@ -270,6 +289,8 @@ def build_parser() -> argparse.ArgumentParser:
     from snake_mj.cli import torque  # `snake torque`: joint-torque input (Appendix C)
 
     torque.add_parser(sub)
+    from snake_mj.cli import geometry  # `snake geometry`: local connection, curvature, Stokes (Hatton & Choset)
+    geometry.add_parser(sub)
     return p
 
 

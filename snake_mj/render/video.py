@@ -14,7 +14,7 @@ from analytic.trajectory import Trajectory
 from analytic.validation import require_positive
 from snake_mj.render.gl import choose_gl_backend
 from snake_mj.render.scene import MODES, PANE_LABELS, check_size, render_frames
-from snake_mj.studies.store import atomic_output, check_output_file
+from snake_mj.studies.store import artefact_ok, atomic_output, check_output_file
 
 
 def default_trajectory(engine: str, robot: Robot, gait: AnyGait, periods: float) -> Trajectory:
@@ -73,6 +73,8 @@ def render_video(robot: Robot, gait: AnyGait, periods: float, out_path: str | Pa
                            backend=backend, shadows=shadows)
     with atomic_output(out_path) as tmp:  # a killed render leaves the old file (or none), never a broken MP4
         n = _encode(frames, tmp, size, fps)
+        if not artefact_ok(tmp, "mp4"):  # ffmpeg exited without error but wrote no whole MP4: keep the old file
+            raise RuntimeError(f"the video encoder wrote no valid MP4 for {out_path} ({n} frames sent)")
     return {"path": str(out_path), "frames": n, "width": size[0], "height": size[1], "fps": fps, "mode": mode,
             "backend": backend, "t0": t0, "t1": t1, "wall_s": time.perf_counter() - start}
 

@@ -88,6 +88,14 @@ def arbiter_section(doc: Document, study: dict, figure: Path) -> None:
              + " (above the largest creep of a wheel held inside its cone). A wheel that slides slowly sits "
                "between the two; the force count measures the statically indeterminate force split of chains "
                "with more than three wheels near rest, the motion count does not.")
+    slow = [c for c in cases if any(x > 0 for x in c["hybrid"]["compiled"]["slip_percent"])
+            and c["hybrid"]["compiled"].get("max_lateral_velocity", math.inf) < c["mujoco"]["moving_floor"]]
+    if slow:
+        doc.para("Where the slip is slow: in " + ", ".join(
+            f"{c['case']} (largest |v_i| {c['hybrid']['compiled']['max_lateral_velocity']:.1e} l omega)" for c in slow)
+            + " the rigid models' slipping wheels slide slower than MuJoCo's sticking wheels creep, so MuJoCo can "
+              "tell slip from stick by neither motion nor force there; the time stepper, rigid, can, and it "
+              "sides with the hybrid model's slip %.")
     doc.para("Verdicts, one per case (what was in question, then what the numbers say):")
     items = [f"**{c['case']}** ({study['questions'].get(c['case'], '')}): {c['verdict']}." for c in cases]
     for c in cases:

@@ -11,14 +11,21 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+from snake_mj.studies.store import atomic_output  # noqa: E402
+
 WHEEL_COLORS = ("tab:red", "tab:blue", "tab:green")
 
 
 def save(fig, path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    """Write ``fig`` to ``path`` (format from its suffix) atomically: a temp file beside it renamed over it, so
+    a killed or failed save leaves the old figure (or none), never a truncated one; the figure is closed."""
+    path = Path(path)
+    try:
+        fig.tight_layout()
+        with atomic_output(path) as tmp:
+            fig.savefig(tmp, dpi=110, format=path.suffix.lstrip(".").lower() or "png")
+    finally:
+        plt.close(fig)
     return path
 
 

@@ -7,7 +7,21 @@ after every record has been checked.
 - :class:`FileLock` (``fcntl.flock`` on ``NAME.lock``): a second job on the same file *waits* for
   the first and then reuses what it finished - never two writers, never a silent loss.
 - :func:`load_csv_rows` checks the header and every row; a row that is not a complete, well-formed
-  record is not a result: it is set aside in ``NAME.rejected`` and reported once.
+  record is not a result: it is set aside in ``NAME.rejected`` and reported once. Every field is
+  checked by type and range (:func:`check_row`): finite numbers, slip percentages in [0, 100],
+  periods an integer >= 1, nulls only where a metric is undefined (gamma and kappa exactly where
+  Delta d = 0; anything but the point and its error in a failed row).
+- Row checksums: every write of a sweep CSV (:func:`csv_text` through :func:`atomic_write_text`) first
+  writes ``NAME.rows.sha256``, the checksum of each row (:func:`row_sha`: sha256 of the header's
+  columns and the row's CSV record as the csv module writes it, 16 hex digits). A row whose checksum
+  is not there (edited in place, even to another plausible number) is set aside and recomputed, never
+  reused; like two different rows for one point, it takes the point's other row with it (neither can
+  be vouched for). The CSV's columns are unchanged, so readers of the file see no difference.
+  Files without ``NAME.rows.sha256`` (written before checksums were kept) keep being resumed: their
+  rows are checked by type and range only (counted in :attr:`Loaded.unsigned`) and get checksums at
+  the next write of the file. Deleting the checksum file of a newer file downgrades it to that check.
+- :func:`artefact_ok`: whether a cached figure or video (PNG signature and end, MP4 box structure) can
+  be reused rather than made again.
 """
 
 from __future__ import annotations
@@ -15,10 +29,11 @@ from __future__ import annotations
 import contextvars
 import csv
 import fcntl
-import io
+import hashlib
 import json
 import math
 import os
+import re
 import stat
 import sys
 import tempfile
@@ -162,17 +177,89 @@ def atomic_output(path: str | Path) -> Iterator[Path]:
 
 
 def atomic_write_text(path: str | Path, text: str) -> None:
-    """Write ``text`` to ``path`` atomically: readers see the old file or the new one, never half of one."""
+    """Write ``text`` to ``path`` atomically: readers see the old file or the new one, never half of one.
+
+    For a sweep CSV made by :func:`csv_text`, its row checksums (``PATH.rows.sha256``) are written first:
+    a kill between the two writes leaves checksums for a superset of the rows the file holds.
+    """
+    if isinstance(text, CsvText):
+        write_row_sums(Path(path), text.shas)
     with atomic_output(path) as tmp:
         tmp.write_text(text)
 
 
-def csv_text(rows: Sequence[dict], columns: Sequence[str]) -> str:
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(columns))
+class CsvText(str):
+    """What :func:`csv_text` returns: the CSV text, and ``shas``, the checksum of each data row in it."""
+
+    shas: tuple[str, ...] = ()
+
+
+class _Records(list):
+    """A file for csv.writer that keeps each record it is given (one write call per record)."""
+
+    write = list.append
+
+
+def csv_text(rows: Sequence[dict], columns: Sequence[str]) -> CsvText:
+    """The CSV of ``rows`` under the header ``columns``, with the checksum of each row (:func:`row_sha`)."""
+    records = _Records()
+    w = csv.DictWriter(records, fieldnames=list(columns))
     w.writeheader()
     w.writerows(rows)
-    return buf.getvalue()
+    out = CsvText("".join(records))
+    sha = row_hasher(columns)
+    out.shas = tuple(sha(r.rstrip("\r\n")) for r in records[1:])
+    return out
+
+
+# -- row checksums ----------------------------------------------------------------------------------
+
+#: First line of a NAME.rows.sha256 file.
+SUMS_HEADER = "# snake row checksums v1: sha256 of the columns and each row's CSV record, first 16 hex digits"
+_SHA = re.compile(r"[0-9a-f]{16}")
+
+
+def sums_path(path: Path) -> Path:
+    """The checksum file beside a results file: FILE.rows.sha256."""
+    return path.with_name(path.name + ".rows.sha256")
+
+
+def row_hasher(columns: Sequence[str]) -> Callable[[str], str]:
+    """:func:`row_sha` for rows under ``columns`` (the columns' part hashed once)."""
+    base = hashlib.sha256((json.dumps(list(columns)) + "\n").encode())
+
+    def sha(record: str) -> str:
+        h = base.copy()
+        h.update(record.encode("utf-8", "surrogatepass"))
+        return h.hexdigest()[:16]
+
+    return sha
+
+
+def row_sha(columns: Sequence[str], record: str) -> str:
+    """The checksum of one row: 16 hex digits of the sha256 of the JSON list of ``columns``, a newline and the row's
+    CSV record as this store writes it (``record``: its line without the line end)."""
+    return row_hasher(columns)(record)
+
+
+def write_row_sums(path: Path, shas: Sequence[str]) -> None:
+    """Write the checksums of ``path``'s rows to FILE.rows.sha256 (atomically)."""
+    atomic_write_text(sums_path(path), "".join(f"{s}\n" for s in [SUMS_HEADER, *sorted(set(shas))]))
+
+
+def read_row_sums(path: Path) -> set[str] | None:
+    """The row checksums recorded for ``path``, or None where it has no checksum file (an older version).
+
+    An unreadable or damaged checksum file vouches only for the checksums still legible in it: the rows
+    it no longer vouches for are recomputed, never trusted."""
+    side = sums_path(path)
+    if not side.exists():
+        return None
+    try:
+        text = side.read_bytes().decode("ascii", "replace")
+    except OSError:
+        return set()
+    return {x for x in text.split("\n") if _SHA.fullmatch(x)}
 
 
 # -- one writer per file ----------------------------------------------------------------------------
@@ -332,7 +419,7 @@ def set_aside_stale_results() -> Iterator[None]:
 
 
 def _set_aside(out: Path, meta: Path, why: Exception) -> None:
-    for p in (out, meta):
+    for p in (out, meta, sums_path(out)):
         if p.is_file():
             os.replace(p, p.with_name(p.name + ".stale"))
     reason = str(why).split(";")[0]
@@ -356,6 +443,8 @@ class Loaded:
     rows: dict[float, dict] = field(default_factory=dict)
     rejected: list[tuple[int, str, str]] = field(default_factory=list)
     duplicates: int = 0
+    #: Rows accepted without a checksum (a file written before checksums were kept).
+    unsigned: int = 0
 
 
 def grid_key(x):
@@ -400,8 +489,51 @@ def _json_list(text: str, pairs: bool) -> bool:
     return all(num(x) for x in v)
 
 
+#: Inclusive ranges of numeric columns of a sweep row; every other numeric column need only be finite.
+RANGES: dict[str, tuple[float, float]] = {"delta_d_over_l": (0.0, math.inf), "mean_speed": (0.0, math.inf),
+                                          "wall_s": (0.0, math.inf), "gamma": (0.0, math.pi)}
+#: slip_percent_i is a share of the period in percent: [0, 100], 1e-9 over for the rounding of a sum of time steps.
+SLIP_RANGE = (0.0, 100.0 + 1e-9)
+#: Metrics undefined where Delta d = 0 (analytic.metrics): empty exactly there (in a converged row).
+NULL_AT_ZERO_DISPLACEMENT = ("gamma", "kappa")
+_PERIODS = re.compile(r"[1-9][0-9]*")
+
+
+def _finite(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _floquet_ok(text: str) -> bool:
+    """Whether ``text`` is a JSON list of multipliers: finite reals or [re, im] pairs of them."""
+    try:
+        v = json.loads(text)
+    except ValueError:
+        return False
+    return isinstance(v, list) and all(_finite(m) or (isinstance(m, list) and len(m) == 2 and all(map(_finite, m)))
+                                       for m in v)
+
+
+def _check_number(k: str, v: str) -> str:
+    if k == "periods":
+        return "" if _PERIODS.fullmatch(v) else f"periods {v!r} is not an integer >= 1"
+    x = _float(v)
+    if x is None:
+        return f"{k} {v!r} is not a number"
+    if not math.isfinite(x):
+        return f"{k} {v!r} is not finite"
+    lo, hi = SLIP_RANGE if k.startswith("slip_percent_") else RANGES.get(k, (-math.inf, math.inf))
+    return "" if lo <= x <= hi else f"{k} {v!r} is outside [{lo:g}, {hi:g}]"
+
+
 def check_row(row: dict, key) -> str:
-    """Why ``row`` (one CSV record as a dict of strings) is not a valid sweep result, or "" if it is."""
+    """Why ``row`` (one CSV record as a dict of strings) is not a valid sweep result, or "" if it is.
+
+    Each field by type and range: the point and every number finite, slip_percent_i in [0, 100], Delta d,
+    mean speed, wall time >= 0, gamma in [0, pi], periods an integer >= 1, converged True/False with an
+    error exactly when False, stable True/False/empty, floquet a list of finite multipliers. Empty fields:
+    in a converged row only gamma and kappa, and exactly where delta_d_over_l = 0 (undefined there); in a
+    failed or non-converged row any metric (a present one is checked all the same).
+    """
     keys = key_columns(key)
     for k in keys:
         x = _float(row[k])
@@ -412,24 +544,33 @@ def check_row(row: dict, key) -> str:
         return f"converged is {conv!r}, not True/False"
     if (conv == "False") != bool(row["error"]):
         return "converged and error disagree" if row["error"] else "not converged but no error recorded"
+    failed = conv == "False"
     for k, v in row.items():
-        if k in TEXT_FIELDS or k in keys or (v == "" and conv == "False"):
+        if k in TEXT_FIELDS or k in keys:
             continue
         if k in PAIR_FIELDS or k in LIST_FIELDS:
             if v and not _json_list(v, pairs=k in PAIR_FIELDS):
                 return f"{k} is not a JSON list of " + ("[min, max] pairs" if k in PAIR_FIELDS else "numbers")
             continue
-        if _float(v) is None:
-            return f"{k} {v!r} is not a number"
+        if v == "":
+            if failed or k in NULL_AT_ZERO_DISPLACEMENT:
+                continue
+            return f"{k} is empty in a converged row"
+        why = _check_number(k, v)
+        if why:
+            return why
+    dd = row.get("delta_d_over_l", "")
+    if dd != "":
+        zero = float(dd) == 0.0
+        for k in NULL_AT_ZERO_DISPLACEMENT:
+            if k in row and zero and row[k] != "":
+                return f"{k} is {row[k]!r} where delta_d_over_l is 0 (undefined there: empty)"
+            if k in row and not zero and not failed and row[k] == "":
+                return f"{k} is empty where delta_d_over_l is {dd} (it is undefined only at 0)"
     if row["stable"] not in ("", "True", "False"):
         return f"stable is {row['stable']!r}"
-    if row["floquet"]:
-        try:
-            ok = isinstance(json.loads(row["floquet"]), list)
-        except ValueError:
-            ok = False
-        if not ok:
-            return "floquet is not a JSON list"
+    if row["floquet"] and not _floquet_ok(row["floquet"]):
+        return "floquet is not a JSON list of finite multipliers"
     return ""
 
 
@@ -448,11 +589,21 @@ def _lines(raw: bytes) -> Iterator[tuple[int, str | None, bool]]:
             yield i, None, end
 
 
+def _fields(text: str) -> list[str] | None:
+    """The CSV fields of one line, or None if it is not one CSV record (a stray quote or carriage return,
+    a NUL byte, a field over the csv module's size limit)."""
+    try:
+        return next(csv.reader([text]), [])
+    except csv.Error:
+        return None
+
+
 def _check_header(path: Path, first: str | None, columns: Sequence[str]) -> None:
     fix = "move it away or use another --out"
-    if first is None:
-        raise ResultsFileError(f"{path} line 1 is not UTF-8 text: not a sweep CSV; {fix}")
-    header = next(csv.reader([first]), [])
+    header = _fields(first) if first is not None else None
+    if header is None:
+        raise ResultsFileError(f"{path} line 1 is not " + ("UTF-8 text" if first is None else "a CSV header") +
+                               f": not a sweep CSV; {fix}")
     if header == list(columns):
         return
     if header and _float(header[0]) is not None:
@@ -469,8 +620,10 @@ def load_csv_rows(path: Path, columns: Sequence[str], key,
     """The valid rows of the sweep CSV ``path``; structural problems raise ResultsFileError.
 
     A row is valid when its line is complete (newline-terminated, as every write of this store
-    is), has one field per column and passes ``checker``. Two different rows for one point are
-    both rejected (neither can be vouched for); identical duplicates collapse to one.
+    is), has one field per column, passes ``checker`` and its checksum is in FILE.rows.sha256 (files
+    without that file: see the module's docstring). Two different rows for one point are both
+    rejected (neither can be vouched for), and so is a point's row when a plausible row for it fails its
+    checksum; identical duplicates collapse to one.
     """
     out = Loaded()
     if not _has_records(path):
@@ -478,27 +631,38 @@ def load_csv_rows(path: Path, columns: Sequence[str], key,
     lines = _lines(path.read_bytes())
     _, first, _ = next(lines)
     _check_header(path, first, columns)
-    conflicted: set[float] = set()
+    sums, sha = read_row_sums(path), row_hasher(columns)
+    conflicted: set = set()
     for no, text, ended in lines:
         if text is None:
             out.rejected.append((no, "not UTF-8 text", ""))
             continue
         if not text.strip():
             continue
-        fields = next(csv.reader([text]), [])
+        fields = _fields(text)
+        forged = False
         if not ended:
             reason = "cut short (no line end)"
+        elif fields is None:
+            reason = "not one CSV record"
         elif len(fields) != len(columns):
             reason = f"{len(fields)} fields, expected {len(columns)}"
         else:
             row = dict(zip(columns, fields))
             reason = checker(row, key)
-        if reason:
+            if not reason and sums is not None and sha(text) not in sums:
+                reason = f"its checksum is not in {sums_path(path).name} (changed after it was written)"
+                forged = True
+        if reason and not forged:
             out.rejected.append((no, reason, text))
             continue
         k = row_key(row, key)
         where = ", ".join(f"{c} = {row[c]}" for c in key_columns(key))
-        if k in conflicted:
+        if forged:
+            out.rejected.append((no, reason, text))
+            conflicted.add(k)
+            out.rows.pop(k, None)
+        elif k in conflicted:
             out.rejected.append((no, f"another row for {where}", text))
         elif k in out.rows:
             if out.rows[k] == row:
@@ -509,6 +673,8 @@ def load_csv_rows(path: Path, columns: Sequence[str], key,
                 del out.rows[k]
         else:
             out.rows[k] = row
+    if sums is None:
+        out.unsigned = len(out.rows)
     return out
 
 
@@ -531,3 +697,60 @@ def report_rejected(path: Path, loaded: Loaded, what: str = "rows") -> None:
               f"(points on this job's grid are recomputed): {shown}{more}; set aside in {side.name}", file=sys.stderr)
     if loaded.duplicates:
         print(f"snake: {loaded.duplicates} duplicate {what} in {path} were dropped", file=sys.stderr)
+    if loaded.unsigned:
+        print(f"snake: {loaded.unsigned} {what} in {path} have no checksums (written by an older version): "
+              "checked by type and range only; checksums are added when it is next written", file=sys.stderr)
+
+
+# -- cached figures and videos ----------------------------------------------------------------------
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_PNG_END = b"IEND\xaeB`\x82"
+
+
+def _mp4_ok(f, size: int) -> bool:
+    """Whether the top-level boxes of an MP4 tile the file exactly, start with ``ftyp`` and hold ``moov``."""
+    pos, types = 0, []
+    while pos < size:
+        if len(types) > 10_000:  # a real MP4 has a handful of top-level boxes
+            return False
+        f.seek(pos)
+        head = f.read(8)
+        if len(head) < 8:
+            return False
+        n, kind = int.from_bytes(head[:4], "big"), head[4:]
+        if n == 1:
+            ext = f.read(8)
+            if len(ext) < 8:
+                return False
+            n = int.from_bytes(ext, "big")
+        elif n == 0:
+            n = size - pos
+        if n < 8 or pos + n > size:
+            return False
+        types.append(kind)
+        pos += n
+    return bool(types) and types[0] == b"ftyp" and b"moov" in types
+
+
+def artefact_ok(path: str | Path, kind: str | None = None) -> bool:
+    """Whether the figure or video at ``path`` is whole enough to reuse rather than make again: a non-empty
+    regular file; a PNG with its signature and IEND chunk at the end; an MP4 whose boxes tile the file,
+    ``ftyp`` first, with a ``moov``. ``kind`` ("png", "mp4"; default: ``path``'s suffix) - other kinds: non-empty.
+    """
+    p = Path(path)
+    kind = (kind or p.suffix.lstrip(".")).lower()
+    try:
+        size = p.stat().st_size if p.is_file() else 0
+        if size == 0:
+            return False
+        with p.open("rb") as f:
+            if kind == "png":
+                head = f.read(len(PNG_SIGNATURE))
+                f.seek(max(0, size - len(_PNG_END)))
+                return head == PNG_SIGNATURE and f.read() == _PNG_END
+            if kind == "mp4":
+                return _mp4_ok(f, size)
+    except OSError:
+        return False
+    return True
