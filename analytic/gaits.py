@@ -202,6 +202,10 @@ def wave_gait(n_joints: int, beta: float, lag: float, omega: float, alphas=None,
                        tuple((-beta * math.sin(x * lag),) for x in j), omega, name)
 
 
+#: The largest gait file read (a gait is a few lines; anything larger is not one).
+GAIT_FILE_MAX_BYTES = 1 << 20
+
+
 def gait_from_file(path: str | Path, omega: float | None = None) -> FourierGait:
     """A Fourier gait from a JSON (or TOML, Python >= 3.11) file:
 
@@ -213,9 +217,20 @@ def gait_from_file(path: str | Path, omega: float | None = None) -> FourierGait:
     """
     path = Path(path)
     try:
-        text = path.read_text()
+        # A bounded read of a regular file: /dev/zero or a huge file is refused, not read until memory runs out.
+        if not path.is_file():
+            raise ValueError(f"--gait-file {path}: not a regular file")
+        with path.open("rb") as f:
+            raw = f.read(GAIT_FILE_MAX_BYTES + 1)
     except OSError as exc:
         raise ValueError(f"--gait-file {path}: cannot read it ({exc.strerror or exc})") from None
+    if len(raw) > GAIT_FILE_MAX_BYTES:
+        raise ValueError(f"--gait-file {path}: larger than {GAIT_FILE_MAX_BYTES // 1024} KiB; a gait file is a few "
+                         "lines of JSON or TOML")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"--gait-file {path}: not UTF-8 text (byte {exc.start})") from None
     try:
         if path.suffix.lower() == ".toml":
             import tomllib

@@ -154,6 +154,20 @@ def test_converges_at_first_order_to_the_hybrid_model():
     assert res.metrics.slip_percent == pytest.approx((64.914, 55.494, 56.410), abs=0.1)
 
 
+def test_converges_at_first_order_on_a_four_link_chain():
+    """A chain with more than three wheels (G of rank 3, indeterminate impulse splits): Delta d still converges at
+    first order to the hybrid model's (4-link wave 0.3, 1.2, omega 6), and slip % to within 0.2 points of its
+    slip as motion (the time stepper's definition; the hybrid model's sticking wheels have v_i = 0)."""
+    robot, gait = ChainParams.uniform(4), wave_gait(3, 0.3, 1.2, 6.0)
+    hyb = run_periodic("analytic", robot, gait)
+    errs = []
+    for n in (4096, 16384):
+        res = timestep_periodic(robot, gait, steps_per_period=n)
+        errs.append(abs(res.metrics.delta_d_over_l - hyb.metrics.delta_d_over_l))
+    assert errs[0] / errs[1] > 2.5 and errs[1] < 3e-6 * hyb.metrics.delta_d_over_l
+    assert res.metrics.slip_percent == pytest.approx(hyb.metrics.slip_percent, abs=0.2)
+
+
 def test_passes_the_circle_gaits_singular_configurations_without_slip():
     """The circle gait below its slip onset crosses det W_b = 0 twice a period with Eq. 8 holding: the rigid
     answer is the exact no-slip motion, no wheel slipping. With the post-step constraint at the step's end

@@ -31,7 +31,7 @@ from snake_mj.report.studies_section import run_studies, studies_section
 from snake_mj.report.torque_section import torque_section, torque_study
 from snake_mj.studies.compare import CHAIN_PLANS, GRIDS, compare, compare_chain, row_to_result
 from snake_mj.studies.frequencies import FREQUENCY_KEYS
-from snake_mj.studies.store import keyed_result, set_aside_stale_results
+from snake_mj.studies.store import artefact_ok, keyed_result, set_aside_stale_results
 from snake_mj.studies.sweep import atomic_write_text, run_sweep
 
 SWEEP_GAITS = ("shifted-circle", "ellipse", "amplitude-shifted-circle", "amplitude-ellipse")
@@ -248,7 +248,7 @@ def make_videos(out: Path, robot: RobotParams, grid: str = "default") -> tuple[l
     for gait, w, periods in TINY_VIDEOS if tiny else VIDEOS:
         path = out / "videos" / f"{gait}_w{w:g}{'_tiny' if tiny else ''}.mp4"
         try:
-            if not path.exists():
+            if not artefact_ok(path):  # a missing, empty or cut MP4 is rendered again, never inlined
                 path.parent.mkdir(parents=True, exist_ok=True)
                 render_video(robot, preset_gait(gait, w), periods, path, mode="side-by-side",
                              width=160 if tiny else 480, height=120 if tiny else 360)

@@ -165,7 +165,7 @@ def sweep(fn: Callable, params: Sequence, out: Path, *, key="omega", jobs: int =
         _check_identity(out, fn, meta)
         loaded = load_csv_rows(out, columns, key)
         rows = loaded.rows
-        if loaded.rejected or loaded.duplicates:
+        if loaded.rejected or loaded.duplicates or loaded.unsigned:  # unsigned: rows of an older file, signed now
             report_rejected(out, loaded)
             atomic_write_text(out, csv_text([rows[k] for k in sorted(rows)], columns))
         todo = list(dict.fromkeys(p for p in params if grid_key(p) not in rows))

@@ -1,0 +1,102 @@
+"""Hostile invocations of the `snake` command: options that would be silently replaced or ignored, paths and
+gait files meant to break it. Each must end with its exit code (2: bad input) and one stderr line naming what
+is wrong - never a traceback, never a result computed for settings other than the ones asked - quickly.
+
+Run in-process through snake_mj.cli.main.main (fast); the one that could exhaust memory runs in a subprocess
+under a memory limit."""
+
+import resource
+import subprocess
+import sys
+import time
+
+import pytest
+
+from snake_mj.cli.main import main
+
+MAP = ["map", "--x", "beta1=0.5:0.6:0.1", "--y", "mu=0.2:0.2:0.1", "--jobs", "1", "--out", "m"]
+OPT = ["optimize", "--omega-min", "2", "--omega-max", "3"]
+
+
+def gait_file(kind: str, tmp_path) -> str:
+    """A hostile --gait-file: non-UTF-8 bytes, an empty file, or a directory."""
+    p = tmp_path / "g.json"
+    if kind == "directory":
+        p.mkdir()
+    else:
+        p.write_bytes({"non-utf8": b'{"joints": [\xff\xfe\x81]}', "empty": b""}[kind])
+    return str(p)
+
+
+#: (id, argv, exit code, a word stderr must hold, seconds allowed). "GAIT:kind" is replaced by such a file.
+ATTACKS = [
+    ("map --omega 0 (was: computed at omega = 1)", MAP + ["--omega", "0"], 2, "--omega", 5),
+    ("map --omega nan", MAP + ["--omega", "nan"], 2, "--omega", 5),
+    ("map --omega -3", MAP + ["--omega=-3"], 2, "--omega", 5),
+    ("map --omega inf", MAP + ["--omega", "inf"], 2, "--omega", 5),
+    ("map --omega while omega is an axis (was: ignored)",
+     ["map", "--x", "omega=2:3:1", "--y", "mu=0.2:0.2:0.1", "--omega", "5", "--jobs", "1", "--out", "m"], 2,
+     "--omega", 5),
+    ("map --out ''", MAP[:-1] + ["", "--omega", "2"], 2, "--out", 5),
+    ("sweep --out ''", ["sweep", "--omega-min", "2", "--omega-max", "2", "--out", ""], 2, "--out", 5),
+    ("optimize --engine mujoco (was: ignored)", OPT + ["--engine", "mujoco"], 2, "--engine", 5),
+    ("optimize --bounds (was: ignored)", OPT + ["--bounds", "omega=2.5:3"], 2, "--bounds", 5),
+    ("optimize --budget (was: ignored)", OPT + ["--budget", "5"], 2, "--budget", 5),
+    ("optimize --method transient (was: ignored)", OPT + ["--method", "transient"], 2, "--method", 5),
+    ("optimize --jobs (was: ignored)", OPT + ["--jobs", "2"], 2, "--jobs", 5),
+    ("optimize --scheduler (was: ignored)", OPT + ["--scheduler", "tcp://127.0.0.1:1"], 2, "--scheduler", 5),
+    ("optimize --omega-max inf", ["optimize", "--omega-min", "2", "--omega-max", "inf"], 2, "--omega-max", 5),
+    ("optimize --omega-min nan", ["optimize", "--omega-min", "nan", "--omega-max", "3"], 2, "--omega-min", 5),
+    ("optimize --over beta1 --omega-max inf", ["optimize", "--over", "beta1", "--omega-max", "inf", "--jobs", "1"], 2,
+     "--omega-max", 5),
+    ("optimize --over beta1 --budget -5", ["optimize", "--over", "beta1", "--budget", "-5", "--jobs", "1"], 2,
+     "--budget", 5),
+    ("periodic --gait-file non-UTF-8", ["periodic", "--gait-file", "GAIT:non-utf8", "--omega", "2"], 2,
+     "--gait-file", 5),
+    ("periodic --gait-file empty", ["periodic", "--gait-file", "GAIT:empty", "--omega", "2"], 2, "--gait-file", 5),
+    ("periodic --gait-file a directory", ["periodic", "--gait-file", "GAIT:directory", "--omega", "2"], 2,
+     "--gait-file", 5),
+]
+
+
+def _id(case) -> str:
+    return case.values[0] if hasattr(case, "values") else case[0]
+
+
+@pytest.mark.parametrize("name, argv, code, says, seconds", ATTACKS, ids=[_id(c) for c in ATTACKS])
+def test_hostile_invocation(tmp_path, monkeypatch, capsys, name, argv, code, says, seconds):
+    """One hostile invocation (its id says which): exits with ``code`` within ``seconds``, with exactly one stderr
+    line that names ``says`` and holds no traceback, and writes nothing into the working directory but what the
+    test put there. Fails where the option is silently replaced or ignored (the command then computes and exits
+    0 or 3), or where the error is a traceback or several lines."""
+    monkeypatch.chdir(tmp_path)
+    argv = [gait_file(a.split(":", 1)[1], tmp_path) if a.startswith("GAIT:") else a for a in argv]
+    before = sorted(p.name for p in tmp_path.iterdir())
+    t = time.perf_counter()
+    rc = main(argv)
+    took = time.perf_counter() - t
+    err = capsys.readouterr().err
+    lines = [x for x in err.splitlines() if x.strip()]
+    assert rc == code, err
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert says in lines[0], lines[0]
+    assert took < seconds, f"{took:.1f} s"
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
+
+
+def _limit_memory() -> None:
+    resource.setrlimit(resource.RLIMIT_AS, (1 << 30, 1 << 30))  # 1 GiB: an unbounded read fails fast, not the host
+
+
+def test_gait_file_dev_zero_is_refused_by_size(tmp_path):
+    """`snake periodic --gait-file /dev/zero` (endless) is refused by a size limit: exit 2 within 10 s, one stderr
+    line naming --gait-file, no traceback. Run in a subprocess under a 1 GiB address-space limit so that the
+    unbounded read it does today fails fast instead of exhausting the machine's memory."""
+    t = time.perf_counter()
+    r = subprocess.run([sys.executable, "-m", "snake_mj.cli", "periodic", "--gait-file", "/dev/zero", "--omega", "2"],
+                       capture_output=True, text=True, timeout=60, cwd=tmp_path, preexec_fn=_limit_memory)
+    took = time.perf_counter() - t
+    lines = [x for x in r.stderr.splitlines() if x.strip()]
+    assert r.returncode == 2 and len(lines) == 1 and "--gait-file" in lines[0] and "Traceback" not in r.stderr, \
+        r.stderr[-500:]
+    assert took < 10
