@@ -362,11 +362,16 @@ def timestep_periodic(robot: Robot, gait, options: TimestepOptions | None = None
                          f"{len(levels)} levels converged, {len(failed)} did not") + ")")
             break
         n = ladder(n0, k)
-    if not levels:
-        raise TimestepError(reason or "no level of the time-stepping ladder found a periodic orbit")
+    if not levels:  # no level found its fixed point: the last period run is reported, not converged (exit 3)
+        n = failed[-1]["steps_per_period"]
+        traj, stats, _ = stepper.record(xi, n)
+        levels.append(Level(n, cycle_metrics(traj, 0.0, lsc), failed[-1]["residual"], 0, int(stats[1])))
+        reason = (reason or "") + "; no level of the ladder found a periodic orbit: the metrics are the last period's"
     metrics = levels[-1].metrics
     if opts.converge and len(levels) >= 2:
         metrics, info = _extrapolated(levels)
+    elif opts.converge:
+        info = {"delta_d_error": None, "observed_order": None}
     # Floquet multipliers: a fresh forward-difference dP at the finest converged level.
     n = levels[-1].steps_per_period
     fx = stepper.period_map(xi, n)

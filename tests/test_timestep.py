@@ -293,3 +293,15 @@ def test_arbiter_verdict_rule_reads_the_numbers():
     assert verdict(case(2e-6, [10.1, 0.0, 0.0])).startswith("the hybrid model is right")
     assert verdict(case(1e-4, [10.1, 0.0, 0.0])).startswith("the rigid methods disagree")
     assert verdict(case(0.0, [11.0, 0.0, 0.0])).startswith("the rigid methods disagree")
+
+
+def test_a_point_that_does_not_converge_is_reported_not_converged():
+    """A ladder none of whose levels finds its fixed point (3 periods a level on the circle gait at omega = 6,
+    whose multiplier is 0.885) gives converged = False with the reason and the last period's metrics - never an
+    extrapolation from nothing, never a silent result."""
+    res = timestep_periodic(RobotParams(), preset_gait("circle", 6.0), converge=True, steps_per_period=1024,
+                            max_steps_per_period=2048, max_periods=3, transient_periods=0)
+    assert not res.converged
+    assert "no level of the ladder found a periodic orbit" in res.info["reason"]
+    assert res.info["failed_levels"] and math.isfinite(res.metrics.delta_d_over_l)
+    assert res.as_json()["delta_d_error"] is None
