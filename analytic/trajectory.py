@@ -126,7 +126,9 @@ class PeriodicResult:
         out.update({"periods": self.periods, "converged": bool(self.converged), "wall_s": self.wall_s})
         for k in ("method", "floquet", "stable", "normal_force_ratio", "friction_usage", "branch",
                   # the time-stepping engine (analytic.timestep): its grid and, with --converge, the error bars
-                  "steps_per_period", "delta_d_error", "observed_order", "slip_percent_error", "levels"):
+                  "steps_per_period", "delta_d_error", "observed_order", "slip_percent_error", "levels",
+                  # MuJoCo: slip as motion beside its force count (snake_mj.mujoco_engine.sim.MOVING_FLOOR)
+                  "slip_percent_moving", "moving_floor"):
             if k in self.info:
                 out[k] = self.info[k]
         if self.engine == "analytic" and "branch" not in out and self.info.get("method") == "transient":

@@ -305,3 +305,16 @@ def test_a_point_that_does_not_converge_is_reported_not_converged():
     assert "no level of the ladder found a periodic orbit" in res.info["reason"]
     assert res.info["failed_levels"] and math.isfinite(res.metrics.delta_d_over_l)
     assert res.as_json()["delta_d_error"] is None
+
+
+def test_mujoco_reports_slip_as_motion_beside_its_force_count():
+    """MuJoCo's periodic JSON carries slip as motion (|v_i| above its creep floor) beside its force count, with
+    the floor the arbiter uses; on the circle gait below its onset the force count shows slip where the wheels do
+    not move (the rigid answer: no slip), so the two differ - the reason both are kept and named."""
+    from snake_mj.mujoco_engine.sim import MOVING_FLOOR
+    from snake_mj.studies.arbiter import MUJOCO_MOVING_FLOOR
+
+    assert MOVING_FLOOR == MUJOCO_MOVING_FLOOR
+    out = run_periodic("mujoco", RobotParams(), preset_gait("circle", 4.0), start="hybrid").as_json()
+    assert out["moving_floor"] == MOVING_FLOOR and len(out["slip_percent_moving"]) == 3
+    assert out["slip_percent"][0] > 5.0 and out["slip_percent_moving"][0] < 1.0

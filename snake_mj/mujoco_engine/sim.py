@@ -524,8 +524,17 @@ def start_velocity(robot: Robot, gait: AnyGait, start: str) -> tuple[np.ndarray 
         return None, f"paper (no hybrid orbit to start from: {exc})"
 
 
+#: Slip as motion (analytic.metrics.moving_percent) in MuJoCo: |v_i| above MOVING_FLOOR l omega, 2.3x the largest
+#: lateral velocity of a wheel MuJoCo holds inside its friction cone (1.3e-3 l omega, the ellipse at 4.8 rad/s;
+#: measured on the shifted circle 3.6 and 10, the ellipse 4.8, the circle gait 4 and a four-link wave).
+#: ``slip_percent`` stays MuJoCo's force count (friction within slip_eps of the cone); both are in the JSON.
+MOVING_FLOOR = 3e-3
+
+
 def periodic_result(runner: Runner, loop: PeriodLoop, started: str, wall_s: float) -> PeriodicResult:
     """:func:`periodic`'s result after ``loop.periods`` periods (the last one ``loop.traj``)."""
+    from analytic.metrics import moving_percent
+
     traj, tol = loop.traj, loop.tol
     robot, gait = runner.robot, runner.gait
     traj.info["warnings"] = runner.warnings()
@@ -537,6 +546,8 @@ def periodic_result(runner: Runner, loop: PeriodLoop, started: str, wall_s: floa
               "dt": runner.dt, "steps_per_period": runner.n, "slip_eps": runner.options.slip_eps,
               "history": loop.history, "warnings": runner.warnings(), "start": started,
               "normal_force_ratio": normal_force_ratio(traj, robot),
+              "slip_percent_moving": moving_percent(traj, MOVING_FLOOR * robot.length_scale * gait.omega),
+              "moving_floor": MOVING_FLOOR,
               "prototype": runner.options.prototype.identity()},
     )
 

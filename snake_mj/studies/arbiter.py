@@ -108,10 +108,8 @@ class ArbiterRun:
         return out
 
 
-#: MuJoCo's creep floor for slip as motion (analytic.metrics.moving_percent), relative to l omega: 2.3x the largest
-#: lateral velocity of a wheel MuJoCo holds inside its friction cone, measured on the shifted circle (3.6, 10), the
-#: ellipse (4.8), the circle gait (4) and the four-link wave: 1.3e-3 l omega (the ellipse).
-MUJOCO_MOVING_FLOOR = 3e-3
+#: MuJoCo's creep floor for slip as motion (snake_mj.mujoco_engine.sim.MOVING_FLOOR, relative to l omega).
+MUJOCO_MOVING_FLOOR = 3e-3  # the same value; sim is not imported here so that the module loads without MuJoCo
 
 
 def _metrics(res, robot) -> dict:
