@@ -271,7 +271,8 @@ def test_cli_geometry_json_and_bad_input(capsys, tmp_path):
 
 
 def test_report_section_numbers_come_from_the_computation(tmp_path):
-    """geometry_section's Markdown holds the heading, the four figures (written into out/figures), and the
+    """geometry_section's Markdown holds the heading, the four figures (written into out/figures) and the design
+    subsection's figure, and the
     shifted circle's Stokes and no-slip numbers as the module computes them; the 5 % departure of the hybrid
     model from the no-slip Delta d is a root: there |Delta d_hybrid / Delta d_no-slip - 1| = 0.05."""
     from snake_mj.report.geometry_section import geometry_section, hybrid_departure
@@ -286,6 +287,8 @@ def test_report_section_numbers_come_from_the_computation(tmp_path):
     ns = geo.no_slip_motion(PAPER, preset_gait("shifted-circle", 1.0))
     assert f"| shifted-circle | no | {st.delta_x_over_l:.4f} | {st.delta_y_over_l:.4f} |" in md
     assert f"{ns.delta_d_over_l:.4f}" in md
+    # the design subsection (tests/test_geometry_design.py checks its numbers) with its figure
+    assert "### Geometric gait design" in md and (tmp_path / "figures" / "geometry_design.png").is_file()
     dep = hybrid_departure(PAPER, "shifted-circle", ns.delta_d_over_l, (3.0, 4.5))
     w = dep["omega_departure"]
     assert w is not None and 3.0 < w < 4.5

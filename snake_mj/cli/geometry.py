@@ -10,6 +10,12 @@ is geometric: it does not depend on omega. Loops that cross the singular set (Eq
 
 --out DIR writes the shape-space figures (connection and curvature, body and minimum-perturbation frames,
 with the singular curves and the paper's gaits) and geometry.json, each atomically.
+
+--optimal [--phi-max X] [--clearance C] designs the curvature-optimal loop instead (analytic.geometry_design): the
+first-order loop of largest no-slip Delta d / l with max |phi_j(t)| <= X (default 0.3 pi, the shifted circle's
+extent) and |det W_b| / (h + l) >= C along it (default: the shifted circle's clearance at that bound), and prints
+its parameters, its exact no-slip motion and Stokes estimate, and the shifted circle's Delta d at the same bound;
+with --out, optimal.json and the design figure (curvature map, singular crossings, the optimum).
 """
 
 from __future__ import annotations
@@ -33,6 +39,12 @@ def add_parser(subparsers) -> None:
                    help="body: link 0's frame (default); minimum-perturbation: Hatton & Choset's frame around the loop")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", default=None, help="directory for geometry.json and the shape-space figures")
+    p.add_argument("--optimal", action="store_true",
+                   help="design the curvature-optimal loop (largest no-slip Delta d within the bound) instead")
+    p.add_argument("--phi-max", type=float, default=None, metavar="X",
+                   help="with --optimal: amplitude bound max |phi_j(t)| <= X rad, 0 < X < pi (default 0.3 pi)")
+    p.add_argument("--clearance", type=float, default=None, metavar="C",
+                   help="with --optimal: |det W_b| / (h + l) >= C along the loop (default: the shifted circle's)")
     p.set_defaults(fn=cmd_geometry)
 
 
@@ -81,6 +93,11 @@ def cmd_geometry(a: argparse.Namespace) -> int:
     from snake_mj.studies.store import atomic_write_text, check_output_dir
 
     robot = robot_from_args(a)
+    if a.optimal:
+        return _cmd_optimal(a, robot)
+    for flag, v in (("--phi-max", a.phi_max), ("--clearance", a.clearance)):
+        if v is not None:
+            raise ValueError(f"{flag} applies only with --optimal")
     for name in ("alpha1", "alpha2", "beta1", "beta2", "beta", "lag"):
         v = getattr(a, name, None)
         if v is not None and not math.isfinite(v):
@@ -108,4 +125,50 @@ def cmd_geometry(a: argparse.Namespace) -> int:
                                                              else ""))
         if "figures" in out:
             print(f"  figures in {out_dir}")
+    return 0
+
+
+def optimal_result(robot, phi_max: float | None = None, clearance: float | None = None) -> tuple[dict, object]:
+    """(the JSON object of `snake geometry --optimal`, the OptimalLoop) (module docstring); ValueError names the
+    flag at fault."""
+    from analytic import geometry_design as design
+
+    if robot.n_links != 3:
+        raise ValueError(f"--links {robot.n_links}: the geometric gait design is the three-link snake's (Eq. 6)")
+    if phi_max is None:
+        phi_max = design.DEFAULT_PHI_MAX
+    if not (math.isfinite(phi_max) and 0.0 < phi_max < math.pi):
+        raise ValueError(f"--phi-max must be an angle in (0, pi) rad, got {phi_max!r}")
+    if clearance is not None and not (math.isfinite(clearance) and clearance > 0.0):
+        raise ValueError(f"--clearance must be a finite number > 0, got {clearance!r}")
+    try:
+        opt = design.cached_optimal_loop(robot, float(phi_max), None if clearance is None else float(clearance))
+    except ValueError as exc:
+        raise ValueError(f"--phi-max {phi_max:g} / --clearance: {exc}") from None
+    return {"optimal": opt.as_dict(), "delta_d_over_l": opt.no_slip.delta_d_over_l,
+            "reference_delta_d_over_l": opt.reference_no_slip.delta_d_over_l}, opt
+
+
+def _cmd_optimal(a: argparse.Namespace, robot) -> int:
+    from snake_mj.report.geometry_section import design_figure
+    from snake_mj.studies.store import atomic_write_text, check_output_dir
+
+    if a.frame != "body":
+        raise ValueError("--frame applies to a given gait, not with --optimal")
+    out_dir = check_output_dir(a.out) if a.out is not None else None
+    out, opt = optimal_result(robot, a.phi_max, a.clearance)
+    if out_dir is not None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        out["figure"] = str(design_figure(out_dir / "geometry_design.png", robot, opt)[0])
+        atomic_write_text(out_dir / "optimal.json", json.dumps(out, allow_nan=False, indent=1))
+    if a.json:
+        print(json.dumps(out, allow_nan=False))
+    else:
+        p = out["optimal"]["params"]
+        print(f"curvature-optimal loop within max |phi_j| <= {opt.phi_max:.6g} rad, clearance >= {opt.clearance:.6g}:")
+        print("  " + ", ".join(f"{k} {v:.6g}" for k, v in p.items()))
+        print(f"  no-slip Delta d / l {opt.no_slip.delta_d_over_l:.6g} (shifted circle at the same bound "
+              f"{opt.reference_no_slip.delta_d_over_l:.6g}, {100 * opt.gain:+.2f} %)")
+        if "figure" in out:
+            print(f"  figure and optimal.json in {out_dir}")
     return 0

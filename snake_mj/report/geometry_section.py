@@ -6,7 +6,10 @@ the minimum-perturbation frame (Hatton & Choset 2011); ``geometry_section(out_di
 out_dir/figures and returns the Markdown of the section: the figures with captions, a table per paper gait
 of the Stokes estimate against the exact no-slip motion (Eq. 6), and the hybrid model's Delta d against
 omega with the frequency where the no-slip (geometric) prediction departs from it by more than 5 %
-(brentq). Every number in the text comes from the computation. Every file is written atomically.
+(brentq). Its subsection "Geometric gait design" (analytic.geometry_design) draws the curvature-optimal loop on the
+curvature map beside the singular crossings of the circle and the ellipse (classified by Eq. 8), and tabulates the
+optimum's and the shifted circle's Delta d through the hybrid model as omega rises. Every number in the text
+comes from the computation. Every file is written atomically.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from analytic import geometry as geo
+from analytic import geometry_design as design
 from analytic.gaits import preset_gait
 from analytic.kinematics import singular_curves
 from snake_mj.report.plotting import subplots
@@ -28,6 +32,8 @@ PAPER_GAITS = ("shifted-circle", "ellipse", "circle")
 GAIT_STYLES = {"shifted-circle": ("k", "-"), "ellipse": ("tab:purple", "--"), "circle": ("tab:green", ":")}
 #: Departure of the no-slip prediction from the hybrid model's Delta d that the section locates.
 DEPARTURE = 0.05
+#: Frequencies [rad/s] at which the design subsection runs the optimum and the shifted circle through the hybrid model.
+DESIGN_OMEGAS = (1.0, 2.0, 3.0, 4.0, 6.0, 8.0)
 COMPONENTS = (("x", "l / rad", "l / rad^2"), ("y", "l / rad", "l / rad^2"), ("theta", "rad / rad", "rad / rad^2"))
 
 
@@ -201,15 +207,187 @@ def hybrid_departure(robot, gait_name: str, no_slip_dd: float, omegas) -> dict:
             "delta_d_at_departure": None if root is None else dd(root), "evaluations": len(cache)}
 
 
+def _singular_lines(ax, robot) -> None:
+    curves = singular_curves(robot.h / robot.l)
+    xs = np.concatenate([np.r_[p1, np.nan] for p1, _ in curves])
+    ys = np.concatenate([np.r_[p2, np.nan] for _, p2 in curves])
+    ax.plot(xs, ys, color="red", lw=1.2, label="singular: det W_b = 0 (Eq. 7)")
+
+
+def _loop_xy(gait, n: int = 400) -> np.ndarray:
+    return np.asarray(gait.shape(np.linspace(0.0, gait.period, n))[0])
+
+
+def design_figure(path: Path, robot, opt: design.OptimalLoop, n: int = 121) -> tuple[Path, dict]:
+    """Two panels over the curvature map D_x / l: (a) the circle's and the ellipse's crossings of the singular set
+    (analytic.geometry.singular_crossings), each marked with whether Eq. 8's range condition holds there; (b) the
+    curvature-optimal loop ``opt`` with its amplitude bound, its clearance contour and the shifted circle. Returns
+    (path, {gait name: crossings})."""
+    lim = 1.25 * opt.phi_max
+    grids = []
+    for half in (math.pi, lim):  # (a) the whole square, (b) the bound's neighbourhood, each at n x n
+        ax1d = np.linspace(-half, half, n)
+        P = np.stack(np.meshgrid(ax1d, ax1d), axis=-1)
+        D, _, det = geo.curvature_field(robot, P)
+        grids.append((P, D[..., 0] / robot.length_scale, np.abs(det) / (robot.h + robot.l)))
+    # colour scale from the shapes away from the singular line (D ~ 1/det^2 dominates any percentile near it)
+    far = np.concatenate([d[(rel >= 0.3) & np.isfinite(d)] for _, d, rel in grids])
+    cap = float(np.percentile(np.abs(far), 98)) if far.size else 1.0
+    crossings = {name: geo.singular_crossings(robot, preset_gait(name, 1.0)) for name in ("circle", "ellipse")}
+    fig, axes = subplots(1, 2, figsize=(14, 6.2))
+    for ax, (P, d, _) in zip(axes, grids):
+        im = ax.imshow(np.clip(d, -cap, cap), origin="lower", extent=_extent(P), cmap="RdBu_r", vmin=-cap, vmax=cap,
+                       interpolation="nearest")
+        _singular_lines(ax, robot)
+        ax.set_xlabel("phi1 [rad]")
+        ax.set_ylabel("phi2 [rad]")
+        ax.set_aspect("equal")
+    fig.colorbar(im, ax=list(axes), shrink=0.8).set_label(f"D_x [l / rad^2] (clipped at +-{cap:.3g})")
+    P, _, rel = grids[1]
+    ax = axes[0]
+    for name, marker in (("circle", "o"), ("ellipse", "X")):
+        col, ls = GAIT_STYLES[name]
+        q = _loop_xy(preset_gait(name, 1.0))
+        ax.plot(q[0], q[1], color=col, ls=ls, lw=1.6, label=name)
+        for k, c in enumerate(crossings[name]):
+            lab = f"{name} crosses: Eq. 8 " + ("holds (finite no-slip motion)" if c.bounded else
+                                               "fails (unbounded no-slip motion: stick-slip takes over)")
+            ax.plot(c.phi1, c.phi2, marker, color=col, ms=10, mec="k", label=lab if k == 0 else None)
+            ax.annotate("Eq. 8 holds" if c.bounded else "Eq. 8 fails", (c.phi1, c.phi2),
+                        xytext=(10, -14) if c.bounded else (-72, 6), textcoords="offset points", fontsize=8, color="k")
+    ax.set_xlim(-math.pi, math.pi)
+    ax.set_ylim(-math.pi, math.pi)
+    ax.legend(fontsize=7, loc="upper left")
+    ax.set_title("(a) singular gaits: where the circle and the ellipse cross det W_b = 0", fontsize=9)
+    ax = axes[1]
+    pm, c = opt.phi_max, opt.clearance
+    ax.plot([-pm, pm, pm, -pm, -pm], [-pm, -pm, pm, pm, -pm], color="0.3", ls="--", lw=1,
+            label=f"bound |phi_j| <= {pm:.4g} rad")
+    ax.contour(P[..., 0], P[..., 1], rel, levels=[c], colors="tab:orange",
+               linewidths=0.8, linestyles=":")
+    ax.plot([], [], color="tab:orange", ls=":", lw=0.8, label=f"clearance |det W_b| / (h + l) = {c:.3g}")
+    q = _loop_xy(design.reference_gait(pm))
+    ax.plot(q[0], q[1], color="k", lw=1.6,
+            label=f"shifted circle: no-slip Dd/l {opt.reference_no_slip.delta_d_over_l:.3f}")
+    q = _loop_xy(opt.gait)
+    ax.plot(q[0], q[1], color="tab:orange", lw=2.4,
+            label=f"curvature-optimal: no-slip Dd/l {opt.no_slip.delta_d_over_l:.3f}")
+    q0 = opt.gait.shape(0.0)[0]
+    ax.plot(q0[0], q0[1], "o", color="tab:orange", ms=5)
+    ax.set_xlim(-lim, lim)
+    ax.set_ylim(-lim, lim)
+    ax.legend(fontsize=7, loc="lower right")
+    ax.set_title("(b) the curvature-optimal first-order loop within the bound", fontsize=9)
+    fig.suptitle("Constraint curvature D_x (body frame) with the singular curves: singular crossings and the "
+                 "geometric optimum", fontsize=10)
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    with atomic_output(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+    return path, crossings
+
+
+def design_survival(robot, opt: design.OptimalLoop, omegas=DESIGN_OMEGAS) -> list[dict]:
+    """The optimum's and the shifted circle's (scaled to the same bound) Delta d / l and most slipping wheel
+    [% of T] through the hybrid model (snake_mj.studies.engines.run_periodic, analytic engine) at ``omegas``."""
+    from snake_mj.studies.engines import run_periodic
+
+    rows = []
+    for w in omegas:
+        a = run_periodic("analytic", robot, opt.gait.with_omega(float(w))).metrics
+        b = run_periodic("analytic", robot, design.reference_gait(opt.phi_max, float(w))).metrics
+        rows.append({"omega": float(w), "opt": float(a.delta_d_over_l), "opt_slip": float(max(a.slip_percent)),
+                     "ref": float(b.delta_d_over_l), "ref_slip": float(max(b.slip_percent))})
+    return rows
+
+
+def _ws(ws: list[float]) -> str:
+    return ", ".join(f"{w:g}" for w in ws)
+
+
+def survival_sentence(opt: design.OptimalLoop, rows: list[dict]) -> str:
+    """One sentence, from the numbers, on how much of the geometric optimum survives friction."""
+    ns_o, ns_r = opt.no_slip.delta_d_over_l, opt.reference_no_slip.delta_d_over_l
+    ratio = [r["opt"] / ns_o for r in rows]
+    ahead = [r["omega"] for r in rows if r["opt"] > r["ref"]]
+    behind = [r["omega"] for r in rows if r["opt"] <= r["ref"]]
+    k = int(np.argmin(ratio))
+    worst = rows[k]
+    stick = [r["omega"] for r in rows if r["opt_slip"] == 0.0]
+    txt = (f"Without slip the curvature-optimal loop moves {100 * opt.gain:.1f} % farther than the shifted circle"
+           + (f" (and the hybrid model reproduces that at omega = {_ws(stick)} rad/s, where no wheel slips)"
+              if stick else "")
+           + f"; through the hybrid model it keeps {100 * min(ratio):.0f} to {100 * max(ratio):.0f} % of its "
+           f"no-slip Delta d (its magnitude) on omega = {_ws([r['omega'] for r in rows])} rad/s, ")
+    if ahead and behind:
+        txt += f"stays ahead of the shifted circle at omega = {_ws(ahead)} rad/s and falls behind it at {_ws(behind)}"
+    elif ahead:
+        txt += "and stays ahead of the shifted circle at every one of them"
+    else:
+        txt += "and falls behind the shifted circle at every one of them"
+    txt += (f"; its worst is omega = {worst['omega']:g} rad/s, Delta d / l = {worst['opt']:.4f} "
+            f"({100 * ratio[k]:.0f} % of its no-slip value) against the shifted circle's {worst['ref']:.4f} "
+            f"({100 * worst['ref'] / ns_r:.0f} % of its own).")
+    return txt
+
+
+def design_blocks(out_dir: Path, robot, hybrid: bool, omegas=DESIGN_OMEGAS) -> list[tuple]:
+    """The blocks of the subsection "Geometric gait design" (module docstring)."""
+    opt = design.cached_optimal_loop(robot)
+    path, crossings = design_figure(Path(out_dir) / "figures" / "geometry_design.png", robot, opt)
+    p = opt.params
+    spread = max(opt.no_slip.delta_d_over_l - s.delta_d_over_l for s in opt.starts if s.feasible)
+    st = opt.stokes
+    blocks: list[tuple] = [("h3", "Geometric gait design")]
+    active = [name for name, on in (("the amplitude box", opt.extent >= opt.phi_max * (1 - 1e-6)),
+                                    ("the clearance contour", opt.loop_clearance <= opt.clearance * (1 + 1e-3))) if on]
+    blocks.append(("p", "The no-slip loop of largest displacement per cycle (analytic.geometry_design): among "
+                   "first-order loops phi1 = alpha1 + beta1 sin(omega t), phi2 = alpha2 + beta2 sin(omega t + psi) "
+                   f"(Eq. 9 is psi = pi/2) within |phi_j(t)| <= {opt.phi_max:.4f} rad (the shifted circle's extent) "
+                   f"and at least the shifted circle's clearance |det W_b| / (h + l) >= {opt.clearance:.4f} from the "
+                   f"singular set, SLSQP maximises the exact no-slip Delta d / l (Eq. 6) from {len(opt.starts)} "
+                   f"deterministic starts, which all end within {spread:.1e} of the best. The optimum: alpha = "
+                   f"({p[0]:.4f}, {p[1]:.4f}), beta = ({p[2]:.4f}, {p[3]:.4f}) rad, psi = {p[4]:.4f} rad; no-slip "
+                   f"Delta d / l = {opt.no_slip.delta_d_over_l:.4f} against the shifted circle's "
+                   f"{opt.reference_no_slip.delta_d_over_l:.4f} ({100 * opt.gain:+.1f} %), Delta theta = "
+                   f"{opt.no_slip.delta_theta:.2e} rad; its Stokes estimate is Delta d / l = "
+                   f"{math.hypot(st.delta_x_over_l, st.delta_y_over_l):.4f}. "
+                   + (f"It touches {' and '.join(active)}. " if active else "Neither bound is active. ")
+                   + "A loop may not come arbitrarily close to the singular line: A ~ 1 / det W_b, and the no-slip "
+                   "motion grows without bound as a loop runs closer along it, where Eq. 8 fails (docs/geometry.md)."))
+    cap = ("Left: the circle's and the ellipse's crossings of the singular line, marked with Eq. 8's range condition "
+           "(analytic.geometry.singular_crossings): " + "; ".join(
+               f"{name} at phi1 = phi2 = " + ", ".join(f"{c.phi1:.4f}" for c in cr) + " rad, Eq. 8 "
+               + ("holds (residual " if all(c.bounded for c in cr) else "fails (residual ")
+               + ", ".join(f"{c.range_residual:.1e}" for c in cr) + ")" for name, cr in crossings.items())
+           + " - where it holds the no-slip motion stays finite (the circle), where it fails the no-slip body "
+           "velocity is unbounded and only stick-slip (the hybrid model) gives the motion (the ellipse). Right: "
+           "the curvature-optimal loop within its amplitude box and clearance contour, beside the shifted circle.")
+    blocks.append(("img", path, cap))
+    if hybrid:
+        rows = design_survival(robot, opt, omegas)
+        ns_o, ns_r = opt.no_slip.delta_d_over_l, opt.reference_no_slip.delta_d_over_l
+        blocks.append(("table", ["omega [rad/s]", "optimal: hybrid Dd/l", "optimal: % of no-slip",
+                                 "optimal: most slipping wheel [% of T]", "shifted circle: hybrid Dd/l",
+                                 "shifted circle: % of no-slip", "shifted circle: most slipping wheel [% of T]"],
+                       [[f"{r['omega']:g}", f"{r['opt']:.4f}", f"{100 * r['opt'] / ns_o:.1f}", f"{r['opt_slip']:.1f}",
+                         f"{r['ref']:.4f}", f"{100 * r['ref'] / ns_r:.1f}", f"{r['ref_slip']:.1f}"] for r in rows]))
+        blocks.append(("p", survival_sentence(opt, rows)))
+    return blocks
+
+
 def _fmt(v, spec: str = ".4f") -> str:
     return "n/a" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, spec)
 
 
 def geometry_section(out_dir: Path, robot, omegas=(1.0, 2.0, 3.0, 4.0, 5.0, 6.0), hybrid: bool = True,
-                     doc=None) -> str:
+                     doc=None, design_omegas=DESIGN_OMEGAS) -> str:
     """Draw the figures into out_dir/figures and return the Markdown of "## The geometric view". With ``doc`` (a
     snake_mj.report.document.Document) the same heading, paragraphs, tables and images are appended to it too.
-    ``hybrid``: add the hybrid model's Delta d against ``omegas`` and the 5 % departure frequency (shifted circle)."""
+    ``hybrid``: add the hybrid model's Delta d against ``omegas`` and the 5 % departure frequency (shifted circle),
+    and the design subsection's table of the optimum and the shifted circle against ``design_omegas``."""
     out_dir = Path(out_dir)
     frame = geo.gait_frame(robot, preset_gait("shifted-circle", 1.0))
     figs = geometry_figures(out_dir / "figures", robot, frame=frame)
@@ -291,11 +469,14 @@ def geometry_section(out_dir: Path, robot, omegas=(1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
                        "geometric view no longer predicts the motion." if dep["stays_departed"] else
                        f"; above it the difference falls below {100 * DEPARTURE:g} % again at some grid frequency."))
         blocks.append(("p", txt))
+    blocks += design_blocks(out_dir, robot, hybrid, design_omegas)
     md = _markdown(blocks, out_dir)
     if doc is not None:
         for b in blocks:
             if b[0] == "h":
                 doc.heading(b[1])
+            elif b[0] == "h3":
+                doc.heading(b[1], level=3)
             elif b[0] == "p":
                 doc.para(b[1])
             elif b[0] == "ul":
@@ -312,6 +493,8 @@ def _markdown(blocks: list[tuple], base: Path) -> str:
     for b in blocks:
         if b[0] == "h":
             out += [f"## {b[1]}", ""]
+        elif b[0] == "h3":
+            out += [f"### {b[1]}", ""]
         elif b[0] == "p":
             out += [b[1], ""]
         elif b[0] == "ul":
