@@ -86,6 +86,45 @@ def test_longer_chains_prose_is_the_runs_numbers(tiny_report):
 
 
 @pytest.mark.slow
+def test_report_tables_render_in_a_markdown_viewer(tiny_report):
+    """report.md parsed as a Markdown viewer does (markdown-it-py, GFM tables): every table line has its header's
+    column count, every line that looks like a table row is part of a rendered table, and the tables are those of
+    index.html, cell for cell. Fails on a "|" left unescaped in a header or cell (e.g. |Delta d|), which splits it
+    or stops the table rendering, or on writers that disagree."""
+    from test_report_document import HtmlDoc, markdown_tables, table_problems
+
+    out, _, _ = tiny_report
+    md, page = (out / "report.md").read_text(), (out / "index.html").read_text()
+    assert table_problems(md) == []
+    tables, html_tables = markdown_tables(md), HtmlDoc(page).tables
+    assert len(tables) == len(html_tables) == page.count("<table>") >= 10
+    for t, h in zip(tables, html_tables):
+        assert [t["header"]] + t["rows"] == h
+
+
+@pytest.mark.slow
+def test_report_images_have_alt_text_and_no_negative_zero(tiny_report):
+    """Every <img> of index.html has non-empty alt text, the alt texts are report.md's image captions in order
+    and each report.md image links a file of the report; no number in either document is printed as a negative
+    zero ("-0.000"). Fails on an image without a caption, a broken image link or a signed zero."""
+    import re
+    import urllib.parse
+
+    from test_report_document import HtmlDoc, markdown_images
+
+    out, _, _ = tiny_report
+    md, page = (out / "report.md").read_text(), (out / "index.html").read_text()
+    imgs, md_imgs = HtmlDoc(page).images, markdown_images(md)
+    assert len(imgs) == len(md_imgs) >= 8
+    assert all(i.get("alt", "").strip() for i in imgs)
+    assert [i["alt"] for i in imgs] == [m["alt"] for m in md_imgs]
+    assert all((out / urllib.parse.unquote(m["src"])).is_file() for m in md_imgs)
+    signed_zero = re.compile(r"(?<![\w.)\]])-0(?:\.0*)?(?:e[-+]?\d+)?(?![\w.])")
+    for text in (md, re.sub(r"base64,[^'\"]*", "", page)):
+        assert signed_zero.findall(text) == []
+
+
+@pytest.mark.slow
 def test_tiny_report_is_quick(tiny_report):
     """The tiny grid exists so that the whole build can be tested: it must stay well below the default
     build (measured 99-101 s on 2 cores shared at load 5-8, of which the paper reproduction's fixed figures

@@ -43,6 +43,18 @@ TINY_VIDEOS = (("shifted-circle", 10.0, 1),)
 PAPER_STEP = {"tiny": 4.0, "default": 0.1, "full": 0.1}
 
 
+#: The paper's figures the analytic engine redraws (snake_mj.paper.reproduce), with what each shows.
+PAPER_FIGURES = (
+    ("fig09_shifted_circle_sweep.png", "Fig. 9 redrawn (analytic engine), the shifted circle against omega [rad/s]: "
+     "(a) slip time per wheel, (b) Delta d / l, (c) mean speed, (d) kappa = l Delta theta / Delta d, (e) d_p / l, "
+     "(f) gamma; dotted verticals: the largest Delta d, the largest kappa and the reversal d_p = 0; red: failed or "
+     "not converged points"),
+    ("fig11_ellipse_sweep.png", "Fig. 11 redrawn (analytic engine), the ellipse against omega [rad/s]: (a) slip time "
+     "per wheel, (b) Delta d / l, (c) mean speed"),
+    ("fig12_amplitude.png", "Fig. 12 redrawn (analytic engine), against the amplitude beta [rad] on log axes: (a) "
+     "the ellipse's slip time per wheel at omega = 0.3, (b) Delta d / l of the shifted circle and the ellipse"))
+
+
 def _dense(paper_dir: Path, gait: str, key: str) -> list[dict]:
     import csv
 
@@ -115,8 +127,9 @@ def difference_figure(cmps: dict[str, dict], path: Path) -> Path:
 
 def agreement_table(cmp: dict) -> tuple[list[str], list[list]]:
     param = cmp["param"]
-    head = [param, "Delta d/l analytic", "Delta d/l MuJoCo", "rel. diff [%]", "Delta theta analytic",
-            "Delta theta MuJoCo", "d_p/l analytic", "d_p/l MuJoCo", "slip % analytic", "slip % MuJoCo"]
+    head = [param + (" [rad]" if param == "beta" else " [rad/s]" if param == "omega" else ""), "Delta d/l analytic",
+            "Delta d/l MuJoCo", "rel. diff [%]", "Delta theta analytic [rad]", "Delta theta MuJoCo [rad]",
+            "d_p/l analytic", "d_p/l MuJoCo", "slip % analytic (per wheel)", "slip % MuJoCo (per wheel)"]
     rows = []
     for p in cmp["points"]:
         a, m, d = p["analytic"], p["mujoco"], p["difference"]
@@ -554,19 +567,23 @@ def _write_doc(doc, out, paper, cmps, figs, vids, vid_problems, creep, grid, rob
                      s.get("slip_percent_abs_max"), None])
     doc.table(["sweep", "points", "failed", "max |Delta d| diff [%]", "median |Delta d| diff [%]",
                "max slip % diff [points]", "reversal freq. diff [rad/s]"], rows)
-    doc.image(figs["difference"], "Relative Delta d difference, MuJoCo minus hybrid model (dotted: +-1%)")
+    doc.image(figs["difference"], "MuJoCo minus the hybrid model: relative Delta d difference in % against omega "
+                                  "[rad/s] (left) and against the amplitude beta [rad] at omega = 0.3 (right, log "
+                                  "axis); inside the dotted lines the engines agree to 1 %")
     doc.heading("The paper's numbers, reproduced (analytic engine)")
     prow = [[r["quantity"], r["paper"], r["ours"], r["ours_g10"], r["status"], r["note"]] for r in paper["rows"]]
     doc.table(["quantity", "paper", "ours (g = 9.81)", "ours (g = 10)", "status", "note"], prow)
     doc.para(f"Paper sweeps: {paper['failed_points']} failed points. Agreement rule: +-1 unit of the last "
              "printed digit. The g = 10 column is there because the paper's Delta theta values match g = 10, "
              "not 9.81 (see the notes).")
-    for name in ("fig09_shifted_circle_sweep.png", "fig11_ellipse_sweep.png", "fig12_amplitude.png"):
-        doc.image(out / "paper" / name, f"analytic reproduction: {name}")
+    for name, caption in PAPER_FIGURES:
+        doc.image(out / "paper" / name, caption)
     doc.heading("Hybrid model vs MuJoCo, gait by gait")
     for g, c in cmps.items():
         doc.heading(g, 3)
-        doc.image(figs[g], f"{g}: analytic curve and MuJoCo points")
+        doc.image(figs[g], f"{g}: slip time per wheel, Delta d / l, mean speed, kappa, d_p / l and Delta theta "
+                           f"against {c['param']} [{'rad' if c['param'] == 'beta' else 'rad/s'}]; lines: the hybrid "
+                           "model, circles: MuJoCo; a circle off its line is a disagreement (table below)")
         if c.get("frequencies"):
             doc.table(*frequency_table(c))
         doc.table(*agreement_table(c))
@@ -579,7 +596,7 @@ def _write_doc(doc, out, paper, cmps, figs, vids, vid_problems, creep, grid, rob
     doc.heading("Smooth friction: the hybrid model as the limit", 3)
     doc.para(smooth_paragraph(physics["smooth"]))
     doc.image(physics["smooth"]["figure"], "The smooth-friction engine against the hybrid model as v_s falls: "
-                                           "|Delta d error| (left) and slip % error (right), the 1 % line dotted")
+                                           "|Delta d error| (left) and slip % error (right), the 1 % line dashed")
     circle_section(doc, *physics["circle"])
     arbiter_section(doc, *physics["arbiter"])
     geometry_section(out, robot, doc=doc, hybrid=grid != "tiny")  # tiny: the build's test, no orbits

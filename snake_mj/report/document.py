@@ -2,12 +2,19 @@
 
 The report is built once as a list of blocks; report.md links the files next to it, index.html
 embeds them as base64 data URIs so it opens offline as a single file.
+
+Both writers show the same text: a table cell is formatted once (:func:`cell_text`: None as "-", floats to four
+significant digits, no negative zero) and then escaped for its writer (Markdown: "|" as "\\|", line breaks as
+spaces, so that any text keeps its table's shape; HTML: entities). A number that rounds to zero is printed
+without a sign anywhere in the text ("0.000", never "-0.000"). Images carry their caption as alt text.
 """
 
 from __future__ import annotations
 
 import base64
 import html
+import math
+import numbers
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,20 +48,21 @@ class Document:
         for b in self.blocks:
             kind = b[0]
             if kind == "h":
-                out += ["#" * b[1] + " " + b[2], ""]
+                out += ["#" * b[1] + " " + _line(b[2]), ""]
             elif kind == "p":
-                out += [b[1], ""]
+                out += [_prose(b[1]), ""]
             elif kind == "ul":
-                out += [f"- {x}" for x in b[1]] + [""]
+                out += [f"- {_line(x)}" for x in b[1]] + [""]
             elif kind == "table":
-                out.append("| " + " | ".join(b[1]) + " |")
+                out.append(_md_row(b[1]))
                 out.append("|" + "---|" * len(b[1]))
-                out += ["| " + " | ".join(_cell(c) for c in r) + " |" for r in b[2]]
+                out += [_md_row(r) for r in b[2]]
                 out.append("")
             elif kind == "img":
-                out += [f"![{b[2]}]({_rel(b[1], base)})", "", f"*{b[2]}*", ""]
+                cap = _line(b[2])
+                out += [f"![{_md_alt(cap)}]({_md_url(_rel(b[1], base))})", "", f"*{cap}*", ""]
             elif kind == "video":
-                out += [f"[video: {b[2]}]({_rel(b[1], base)})", ""]
+                out += [f"[video: {_md_alt(_line(b[2]))}]({_md_url(_rel(b[1], base))})", ""]
         return "\n".join(out)
 
     def html(self) -> str:
@@ -66,35 +74,100 @@ class Document:
         for b in self.blocks:
             kind = b[0]
             if kind == "h":
-                parts.append(f"<h{b[1]}>{_inline(b[2])}</h{b[1]}>")
+                parts.append(f"<h{b[1]}>{_inline(_line(b[2]))}</h{b[1]}>")
             elif kind == "p":
-                parts.append(f"<p>{_inline(b[1])}</p>")
+                parts.append(f"<p>{_inline(_prose(b[1]))}</p>")
             elif kind == "ul":
-                parts.append("<ul>" + "".join(f"<li>{_inline(x)}</li>" for x in b[1]) + "</ul>")
+                parts.append("<ul>" + "".join(f"<li>{_inline(_line(x))}</li>" for x in b[1]) + "</ul>")
             elif kind == "table":
-                head = "".join(f"<th>{_inline(h)}</th>" for h in b[1])
-                body = "".join("<tr>" + "".join(f"<td>{_inline(_cell(c))}</td>" for c in r) + "</tr>" for r in b[2])
+                head = "".join(f"<th>{_inline(cell_text(h))}</th>" for h in b[1])
+                body = "".join("<tr>" + "".join(f"<td>{_inline(cell_text(c))}</td>" for c in r) + "</tr>"
+                               for r in b[2])
                 parts.append(f"<table><tr>{head}</tr>{body}</table>")
             elif kind == "img":
                 data = base64.b64encode(b[1].read_bytes()).decode()
-                parts.append(f"<figure><img src='data:image/png;base64,{data}'><figcaption>{_inline(b[2])}"
-                             "</figcaption></figure>")
+                cap = _line(b[2])
+                parts.append(f"<figure><img src='data:image/png;base64,{data}' alt='{html.escape(_plain(cap))}'>"
+                             f"<figcaption>{_inline(cap)}</figcaption></figure>")
             elif kind == "video":
                 data = base64.b64encode(b[1].read_bytes()).decode()
-                parts.append(f"<figure><video controls loop muted src='data:video/mp4;base64,{data}'></video>"
-                             f"<figcaption>{_inline(b[2])}</figcaption></figure>")
+                cap = _line(b[2])
+                parts.append(f"<figure><video controls loop muted src='data:video/mp4;base64,{data}' "
+                             f"aria-label='{html.escape(_plain(cap))}'></video>"
+                             f"<figcaption>{_inline(cap)}</figcaption></figure>")
         parts.append("</body></html>")
         return "\n".join(parts)
 
 
-def _cell(c) -> str:
+def cell_text(c) -> str:
+    """A table cell's text, the same in report.md and index.html (before escaping for either): None as "-",
+    bools and integers as they are, other numbers by :func:`number_text`, text on one line with no negative zero."""
     if c is None:
         return "-"
-    if isinstance(c, float):
-        if c != c:
-            return "nan"
-        return f"{c:.4g}" if abs(c) >= 1e-3 or c == 0 else f"{c:.2e}"
-    return str(c)
+    if isinstance(c, (bool, numbers.Integral)):
+        return str(c)
+    if isinstance(c, numbers.Real):
+        return number_text(float(c))
+    return _line(str(c))
+
+
+def number_text(x: float) -> str:
+    """Four significant digits for every float: fixed point from 1e-3 to 1e4, scientific outside (1.23e-05, not
+    1.23e-5 beside 0.0123); trailing zeros dropped; a zero is "0" whatever its sign; nan and +-inf by name."""
+    if math.isnan(x):
+        return "nan"
+    if math.isinf(x):
+        return "inf" if x > 0 else "-inf"
+    if x == 0:
+        return "0"
+    s = f"{x:.4g}"
+    if "e" in s or abs(float(s)) < 1e-3:  # .4g keeps 1e-4 <= |x| < 1e-3 fixed: make it scientific like the rest
+        s = f"{x:.3e}"
+    mant, _, exp = s.partition("e")
+    if "." in mant:
+        mant = mant.rstrip("0").rstrip(".")
+    return mant + ("e" + exp if exp else "")
+
+
+#: A printed number that is zero but signed ("-0", "-0.000", "-0.0e+00"), not inside a word or a longer number.
+_NEGATIVE_ZERO = re.compile(r"(?<![\w.)\]])-(?=0(?:\.0*)?(?:[eE][-+]?\d+)?(?![\w.]))")
+
+
+def _prose(text: str) -> str:
+    """Prose as printed: a number that rounds to zero loses its minus sign (-0.000 -> 0.000)."""
+    return _NEGATIVE_ZERO.sub("", str(text))
+
+
+def _line(text: str) -> str:
+    """Prose that must stay on one line (a heading, list item, caption or table cell): line breaks as spaces."""
+    return re.sub(r"[ \t]*(?:\r\n|\r|\n)[ \t]*", " ", _prose(text))
+
+
+def _md_cell(text: str) -> str:
+    """Escape a cell for a Markdown table: each "|" as "\\|" (backslashes right before it doubled, so they stay
+    text), so that a cell's text never splits it."""
+    return re.sub(r"(\\*)\|", lambda m: m.group(1) * 2 + "\\|", text)
+
+
+def _md_row(cells) -> str:
+    return "| " + " | ".join(_md_cell(cell_text(c)) for c in cells) + " |"
+
+
+def _md_alt(text: str) -> str:
+    """Alt or link text in Markdown: brackets and backslashes escaped so that a caption cannot end the link early."""
+    return re.sub(r"([\\\[\]])", r"\\\1", text)
+
+
+def _md_url(url: str) -> str:
+    """A link destination: in angle brackets when it holds spaces or parentheses."""
+    return f"<{url}>" if re.search(r"[\s()<>]", url) else url
+
+
+def _plain(text: str) -> str:
+    """Text without the inline markup of :func:`_inline`, for alt text."""
+    t = re.sub(r"\*\*(.+?)\*\*", r"\1", text)
+    t = re.sub(r"`(.+?)`", r"\1", t)
+    return re.sub(r"(?<![\w*])\*(?!\s)(.+?)(?<!\s)\*(?![\w*])", r"\1", t).strip()
 
 
 def _rel(p: Path, base: Path) -> str:

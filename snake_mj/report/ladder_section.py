@@ -209,8 +209,9 @@ def ladder_section(doc: Document, ladder: dict, figs: dict[str, Path]) -> None:
     doc.table(*prediction_table(ladder))
     for g, p in figs.items():
         if g.startswith("ladder_"):
-            doc.image(p, f"The assumption ladder, {g.removeprefix('ladder_')}: Fig. 9's quantities, one curve per "
-                         "rung, the hybrid model in black")
+            doc.image(p, f"The assumption ladder, {g.removeprefix('ladder_')}: Delta d / l, d_p / l and the slip "
+                         "time of wheel 0 and of the side wheels against omega [rad/s], one MuJoCo curve per rung, "
+                         "the hybrid model in black; a rung's shift from rung a is what its one relaxation changes")
     doc.bullets(survival_bullets(ladder))
     if figs.get("normal_forces"):
         doc.image(figs["normal_forces"], "N_i(t) / (m_i g) over one period of the shifted circle: MuJoCo solid, the "

@@ -42,7 +42,7 @@ def convergence_figure(study, path: Path) -> Path:
     a0.set_ylabel("|Delta d / l smooth - hybrid| / hybrid")
     a0.set_title("Delta d against the hybrid model")
     a1.set_xlabel("slip velocity v_s [m/s]")
-    a1.set_ylabel("max over wheels |slip % smooth - hybrid|")
+    a1.set_ylabel("max over wheels |slip % smooth - hybrid| [points]")
     a1.set_title("slip % against the hybrid model")
     for ax in (a0, a1):
         ax.grid(True, which="both", alpha=0.3)

@@ -41,6 +41,20 @@ def run_studies(out: Path, robot: Robot, grid: str, jobs: int) -> dict:
     return {"rows": res.rows, "x": x.name, "y": y.name, "figures": figs, "optimum": opt}
 
 
+def _map_caption(p: Path, x: str, y: str) -> str:
+    """What a map figure shows (map_figures writes map_metrics.png and map_slip.png); axes with their units."""
+    units = {"omega": "omega [rad/s]", "mu": "mu (friction coefficient)", "beta": "beta [rad]"}
+    axes = f"{units.get(x, x)} across, {units.get(y, y)} up"
+    bounds = "dashed white: slip onset, dotted white: every wheel slips; blank cells: failed or not converged"
+    if p.name == "map_metrics.png":
+        return (f"The shifted circle's analytic map, {axes}: Delta d / l, mean speed [m/s], d_p / l (black line: the "
+                f"reversal d_p = 0), how many wheels slip, and the largest |Floquet multiplier| (above 1: unstable); "
+                f"{bounds}")
+    if p.name == "map_slip.png":
+        return f"The shifted circle's analytic map, {axes}: slip time of each wheel in % of the period; {bounds}"
+    return f"The shifted circle's analytic map, {axes}: {p.stem.replace('_', ' ')}"
+
+
 def studies_section(doc: Document, st: dict) -> None:
     """Write the section; every number in it comes from ``st``, this run's map and search."""
     doc.heading("Parameter map and optimal gait")
@@ -52,7 +66,7 @@ def studies_section(doc: Document, st: dict) -> None:
              f"points, {m['failed']} failed or not converged; `snake map`): {span}. With N_i = m_i g the friction "
              "problem has one group, omega^2 l / (mu g), so the slip-onset frequency grows as sqrt(mu) (dashed).")
     for p in st["figures"]:
-        doc.image(p, f"map: {p.stem.replace('_', ' ')}")
+        doc.image(p, _map_caption(p, st["x"], st["y"]))
     o = st["optimum"]
     other = o["other_engine"]
     rel = (None if other.get("delta_d") is None or not o.get("delta_d") else
@@ -68,7 +82,7 @@ def studies_section(doc: Document, st: dict) -> None:
     k = o["no_slip_optimum"]
     rows.append(["no-slip optimum (Eq. 6 alone)", f"alpha = ({k['alpha1']:.3f}, {k['alpha2']:.3f}), beta = "
                  f"({k['beta1']:.3f}, {k['beta2']:.3f})", k.get("delta_d"), "no friction limit"])
-    doc.table(["", "gait", "Delta d / l", "slip % / note"], rows)
+    doc.table(["case", "gait (angles [rad], omega [rad/s])", "Delta d / l", "slip % per wheel / note"], rows)
     doc.para(f"Search over {', '.join(o['over'])} (`snake optimize --over`): {o['evaluations']} evaluations, "
              f"{o['failed']} failed, {o['infeasible']} outside the joint limit |alpha_j| + beta_j <= 0.6 pi; "
              f"converged: {o['converged']}. The no-slip optimum lies where the kinematic velocity of Eq. 6 is "

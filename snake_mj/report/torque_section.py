@@ -36,8 +36,8 @@ def torque_figure(trajs: dict[str, TorqueTrajectory], out: Path) -> Path:
         b = first.mus[i] * first.normal[0, i]
         axs[3].axhline(b, color=WHEEL_COLORS[i % 3], lw=0.6, ls=":")
         axs[3].axhline(-b, color=WHEEL_COLORS[i % 3], lw=0.6, ls=":")
-    titles = ("(a) joint angles [rad]", "(b) body velocities", "(c) joint rates [rad/s]",
-              "(d) wheel forces lambda_i [N] (dotted: +-mu_i N_i)", "(e) |qdot| (Fig. 13c)",
+    titles = ("(a) joint angles [rad]", "(b) body velocities [m/s, rad/s]", "(c) joint rates [rad/s]",
+              "(d) wheel forces lambda_i [N] (dotted: +-mu_i N_i)", "(e) |qdot| (Fig. 13c; m/s and rad/s mixed)",
               "(f) slipping (wheel i: i + 0.8 while slipping)")
     for ax, title in zip(axs, titles):
         for eng, tr in trajs.items():
@@ -76,7 +76,7 @@ def torque_section(doc, st: dict) -> None:
         rows.append([label, ", ".join(f"{m:g}" for m in sorted(set(r["mu"]))), ts.get("analytic"), ts.get("mujoco"),
                      r.get("agreement"), " / ".join(f"{x:.1f}" for x in e["analytic"]["slip_percent"]),
                      " / ".join(f"{x:.1f}" for x in e["mujoco"]["slip_percent"])])
-    doc.table(["run", "mu", "t_singular hybrid [s]", "t_singular MuJoCo [s]", "relative difference",
+    doc.table(["run", "mu", "t_singular hybrid [s]", "t_singular MuJoCo [s]", "t_singular rel. difference",
                "slip % hybrid", "slip % MuJoCo"], rows)
     ns = st["runs"]["paper mu"].get("no_slip") or {}
     if ns:
@@ -99,4 +99,7 @@ def torque_section(doc, st: dict) -> None:
                             f"{e['max_qdot']:.3g}, max |lambda| {e['max_abs_lambda']:.3g} N)")
     doc.bullets(bits)
     for label, r in st["runs"].items():
-        doc.image(Path(r["figure"]), f"Torque input, {label}: Fig. 13's panels, hybrid model solid, MuJoCo dashed")
+        doc.image(Path(r["figure"]), f"Torque input, {label}, against t [s] (hybrid model solid, MuJoCo dashed): (a) "
+                                     "joint angles, (b) body velocities, (c) joint rates, (d) wheel forces within "
+                                     "+-mu_i N_i, (e) |qdot|, (f) which wheels slip; vertical lines: phi1 = phi2 "
+                                     "reached (dotted: hybrid model, dash-dot: MuJoCo)")
