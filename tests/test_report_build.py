@@ -128,8 +128,11 @@ def test_report_images_have_alt_text_and_no_negative_zero(tiny_report):
 def test_tiny_report_is_quick(tiny_report):
     """The tiny grid exists so that the whole build can be tested: it must stay well below the default
     build (measured 99-101 s on 2 cores shared at load 5-8, of which the paper reproduction's fixed figures
-    take about a third; the default build took 261 s there). Fails above 150 s."""
-    assert tiny_report[2] < 150
+    take about a third; the default build took 261 s there). With the three-method and geometric-view
+    sections it took 146 s on a quiet 2-core machine and 172 s beside a parallel test run (paper 33 s, compare
+    21 s, chains 14 s, map 12 s, real physics 37 s, figures 12 s, writing 17 s); the geometric gait design is
+    then left out of the tiny build (-4 s). Fails above 200 s: a tiny grid that grew into a real build."""
+    assert tiny_report[2] < 200
 
 
 # -- headless Chromium through the DevTools protocol ------------------------------------------------

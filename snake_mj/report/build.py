@@ -599,7 +599,7 @@ def _write_doc(doc, out, paper, cmps, figs, vids, vid_problems, creep, grid, rob
                                            "|Delta d error| (left) and slip % error (right), the 1 % line dashed")
     circle_section(doc, *physics["circle"])
     arbiter_section(doc, *physics["arbiter"])
-    geometry_section(out, robot, doc=doc, hybrid=grid != "tiny")  # tiny: the build's test, no orbits
+    geometry_section(out, robot, doc=doc, hybrid=grid != "tiny", design=grid != "tiny")  # tiny: no orbits, no design
     doc.heading("Videos")
     for p, cap in vids:
         doc.video(p, cap)

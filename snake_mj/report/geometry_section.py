@@ -383,11 +383,13 @@ def _fmt(v, spec: str = ".4f") -> str:
 
 
 def geometry_section(out_dir: Path, robot, omegas=(1.0, 2.0, 3.0, 4.0, 5.0, 6.0), hybrid: bool = True,
-                     doc=None, design_omegas=DESIGN_OMEGAS) -> str:
+                     doc=None, design_omegas=DESIGN_OMEGAS, design: bool = True) -> str:
     """Draw the figures into out_dir/figures and return the Markdown of "## The geometric view". With ``doc`` (a
     snake_mj.report.document.Document) the same heading, paragraphs, tables and images are appended to it too.
     ``hybrid``: add the hybrid model's Delta d against ``omegas`` and the 5 % departure frequency (shifted circle),
-    and the design subsection's table of the optimum and the shifted circle against ``design_omegas``."""
+    and the design subsection's table of the optimum and the shifted circle against ``design_omegas``.
+    ``design``: the geometric gait design subsection at all (the report's tiny grid leaves it out: its optimisation
+    is tested on its own, tests/test_geometry_design.py)."""
     out_dir = Path(out_dir)
     frame = geo.gait_frame(robot, preset_gait("shifted-circle", 1.0))
     figs = geometry_figures(out_dir / "figures", robot, frame=frame)
@@ -469,7 +471,8 @@ def geometry_section(out_dir: Path, robot, omegas=(1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
                        "geometric view no longer predicts the motion." if dep["stays_departed"] else
                        f"; above it the difference falls below {100 * DEPARTURE:g} % again at some grid frequency."))
         blocks.append(("p", txt))
-    blocks += design_blocks(out_dir, robot, hybrid, design_omegas)
+    if design:
+        blocks += design_blocks(out_dir, robot, hybrid, design_omegas)
     md = _markdown(blocks, out_dir)
     if doc is not None:
         for b in blocks:

@@ -41,7 +41,7 @@ CASES = (
 )
 
 #: Time-stepping settings per report grid: (first level, finest level, tolerance on Delta d).
-GRID_LADDER = {"tiny": (1024, 1 << 13, 1e-3), "default": (2048, 1 << 15, 1e-4), "full": (4096, 1 << 18, 1e-5)}
+GRID_LADDER = {"tiny": (512, 1 << 13, 1e-3), "default": (2048, 1 << 15, 1e-4), "full": (4096, 1 << 18, 1e-5)}
 
 #: MuJoCo towards the rigid limit on the circle gait below its onset: (label, solref time constant [s] or None
 #: for the model's, dt_max [s] or None for the default).
