@@ -23,7 +23,7 @@ from analytic.robot import ChainParams, RobotParams, robot_identity
 from snake_mj.report.arbiter_section import arbiter_section, run_arbiter_stage
 from snake_mj.report.circle_section import circle_section, run_circle_stage
 from snake_mj.report.document import Document
-from snake_mj.report.geometry_section import geometry_section
+from snake_mj.report.geometry_section import engine_sweeps, geometry_section
 from snake_mj.report.ladder_section import ladder_section, run_ladder_stage
 from snake_mj.report.plotting import WHEEL_COLORS, save, subplots
 from snake_mj.report.smooth_section import smooth_paragraph
@@ -599,7 +599,8 @@ def _write_doc(doc, out, paper, cmps, figs, vids, vid_problems, creep, grid, rob
                                            "|Delta d error| (left) and slip % error (right), the 1 % line dashed")
     circle_section(doc, *physics["circle"])
     arbiter_section(doc, *physics["arbiter"])
-    geometry_section(out, robot, doc=doc, hybrid=grid != "tiny", design=grid != "tiny")  # tiny: no orbits, no design
+    geometry_section(out, robot, doc=doc, hybrid=grid != "tiny", design=grid != "tiny",  # tiny: no orbits, no design
+                     cmps=engine_sweeps(cmps, physics["circle"][0]))
     doc.heading("Videos")
     for p, cap in vids:
         doc.video(p, cap)

@@ -163,6 +163,47 @@ def geometry_figures(fig_dir: Path, robot, n: int = 121, frame=None) -> dict[str
     return out
 
 
+def engines_figure(rows: list[dict], cmps: dict, path: Path) -> Path | None:
+    """Delta d / l against omega per paper gait: the Stokes estimate and the exact no-slip motion (Eq. 6; both
+    omega-independent lines, where they exist), the hybrid model (line) and MuJoCo (circles) from the report's
+    sweeps ``cmps`` ({gait: {"analytic": [point dicts], "mujoco": [...]}}, omega sweeps; ``engine_sweeps`` makes
+    them from the report's comparisons and circle study). None when no gait of ``rows`` has a sweep."""
+    gaits = [r for r in rows if r["gait"] in cmps]
+    if not gaits:
+        return None
+    fig, axs = subplots(1, len(gaits), figsize=(4.6 * len(gaits), 3.8), squeeze=False)
+    for ax, r in zip(axs[0], gaits):
+        sweeps = cmps[r["gait"]]
+        for side, style, label in (("analytic", "-", "hybrid model"), ("mujoco", "o", "MuJoCo")):
+            ok = sorted((p["omega"], p["delta_d_over_l"]) for p in sweeps[side]
+                         if p.get("converged") and not p.get("error") and p.get("delta_d_over_l") is not None)
+            ax.plot([w for w, _ in ok], [d for _, d in ok], style, ms=4,
+                    mfc="none" if side == "mujoco" else None, label=label,
+                    color="k" if side == "analytic" else "tab:orange")
+        st, ns = r["stokes"], r["no_slip"]
+        if ns is not None:
+            ax.axhline(ns.delta_d_over_l, color="tab:blue", lw=1.2, label="no slip (Eq. 6, exact)")
+        if not st.crosses_singular:
+            ax.axhline(math.hypot(st.delta_x_over_l, st.delta_y_over_l), color="tab:green", ls="--", lw=1.2,
+                       label="Stokes estimate")
+        ax.set(xlabel="omega [rad/s]", ylabel="Delta d / l", title=r["gait"]
+               + (" (crosses the singular set)" if r["crosses_singular"] else ""))
+        ax.legend(fontsize=7)
+    return save_figure(fig, path)
+
+
+def engine_sweeps(cmps: dict, circle_study: dict | None) -> dict:
+    """{gait: {"analytic": [...], "mujoco": [...]}} of the paper gaits' omega sweeps: the comparisons' points
+    (agreement.json) and the circle study's two sweeps."""
+    out = {}
+    for g, c in cmps.items():
+        if g in PAPER_GAITS and c.get("param") == "omega":
+            out[g] = {side: [dict(p[side], omega=p["omega"]) for p in c["points"]] for side in ("analytic", "mujoco")}
+    if circle_study is not None:
+        out["circle"] = {"analytic": circle_study["hybrid"], "mujoco": circle_study["mujoco"]}
+    return out
+
+
 def gait_rows(robot, frame=None) -> list[dict]:
     """Per paper gait: Stokes estimate and exact no-slip motion, body and minimum-perturbation frames (``frame``:
     the shifted circle's, reused for it)."""
@@ -383,13 +424,15 @@ def _fmt(v, spec: str = ".4f") -> str:
 
 
 def geometry_section(out_dir: Path, robot, omegas=(1.0, 2.0, 3.0, 4.0, 5.0, 6.0), hybrid: bool = True,
-                     doc=None, design_omegas=DESIGN_OMEGAS, design: bool = True) -> str:
+                     doc=None, design_omegas=DESIGN_OMEGAS, design: bool = True, cmps: dict | None = None) -> str:
     """Draw the figures into out_dir/figures and return the Markdown of "## The geometric view". With ``doc`` (a
     snake_mj.report.document.Document) the same heading, paragraphs, tables and images are appended to it too.
     ``hybrid``: add the hybrid model's Delta d against ``omegas`` and the 5 % departure frequency (shifted circle),
     and the design subsection's table of the optimum and the shifted circle against ``design_omegas``.
     ``design``: the geometric gait design subsection at all (the report's tiny grid leaves it out: its optimisation
-    is tested on its own, tests/test_geometry_design.py)."""
+    is tested on its own, tests/test_geometry_design.py). ``cmps``: the report's comparison sweeps; with them, the
+    geometric predictions, the hybrid model and MuJoCo against omega per gait, and (with ``hybrid``) the circle
+    gait's 5 % departure frequency too."""
     out_dir = Path(out_dir)
     frame = geo.gait_frame(robot, preset_gait("shifted-circle", 1.0))
     figs = geometry_figures(out_dir / "figures", robot, frame=frame)
@@ -447,6 +490,23 @@ def geometry_section(out_dir: Path, robot, omegas=(1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
                          f"minimum-perturbation frame ({err / err_m:.3g} times less); Delta theta agrees to "
                          f"{abs(st.delta_theta - ns.delta_theta):.1e} rad (exact by Stokes).")
     blocks.append(("ul", notes))
+    eng_fig = engines_figure(rows, cmps, out_dir / "figures" / "geometry_vs_engines.png") if cmps else None
+    if eng_fig is not None:
+        blocks.append(("img", eng_fig, "Where friction breaks the geometric prediction: Delta d / l against omega, the "
+                       "omega-independent geometric values (blue: exact no-slip motion; green dashed: Stokes estimate, "
+                       "where the loop avoids the singular set) beside the hybrid model (black) and MuJoCo "
+                       "(orange): they agree until the wheels start to slip. The ellipse has neither (its no-slip "
+                       "motion is unbounded: Eq. 8 fails at its crossings)."))
+        circle = next((r for r in rows if r["gait"] == "circle" and r["no_slip"] is not None), None)
+        if hybrid and circle is not None:
+            dep_c = hybrid_departure(robot, "circle", circle["no_slip"].delta_d_over_l, (4.0, 5.0, 5.5, 6.0, 7.0))
+            if dep_c["omega_departure"] is not None:
+                blocks.append(("p", f"The circle gait keeps its exact no-slip Delta d / l = "
+                               f"{circle['no_slip'].delta_d_over_l:.4f} through its singular crossings (Eq. 8 holds) "
+                               f"and departs from it by {100 * DEPARTURE:g} % at omega = "
+                               f"{dep_c['omega_departure']:.3f} rad/s (brentq, {dep_c['evaluations']} orbits), above its "
+                               "slip onset (the circle gait's section): the geometric view fails once the stick-slip "
+                               "dynamics has begun, as it should."))
     if hybrid:
         ns_sc = rows[0]["no_slip"]
         dep = hybrid_departure(robot, "shifted-circle", ns_sc.delta_d_over_l, omegas)
