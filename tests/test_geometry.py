@@ -294,3 +294,20 @@ def test_report_section_numbers_come_from_the_computation(tmp_path):
     assert w is not None and 3.0 < w < 4.5
     dd = run_periodic("analytic", PAPER, preset_gait("shifted-circle", w)).metrics.delta_d_over_l
     assert abs(abs(dd / ns.delta_d_over_l - 1.0) - 0.05) < 1e-3
+
+
+def test_engines_figure_from_the_reports_sweeps(tmp_path):
+    """engine_sweeps turns the comparisons (agreement.json points) and the circle study into per-gait sweeps, and
+    engines_figure draws them beside the geometric lines (a PNG); a gait without a sweep is left out, none: None."""
+    from snake_mj.report.geometry_section import engine_sweeps, engines_figure, gait_rows
+
+    pt = {"delta_d_over_l": 0.5, "converged": True, "error": ""}
+    cmps = {"shifted-circle": {"param": "omega", "points": [{"omega": w, "analytic": dict(pt), "mujoco": dict(pt)}
+                                                           for w in (2.0, 3.0)]},
+            "amplitude-ellipse": {"param": "beta", "points": []}}
+    sw = engine_sweeps(cmps, {"hybrid": [dict(pt, omega=2.0)], "mujoco": []})
+    assert set(sw) == {"shifted-circle", "circle"} and [p["omega"] for p in sw["shifted-circle"]["analytic"]] == [2, 3]
+    rows = gait_rows(RobotParams())
+    path = engines_figure(rows, sw, tmp_path / "f.png")
+    assert path is not None and path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert engines_figure(rows, {}, tmp_path / "g.png") is None
