@@ -116,16 +116,32 @@ def arbiter_section(doc: Document, study: dict, figure: Path) -> None:
         doc.table(["MuJoCo setting", "slip % (force at the cone)", "slip % (moving)", "Delta d / l", "converged"],
                   [[r["setting"], _fmt_slip(r["slip_percent"]), _fmt_slip(r["slip_percent_moving"]),
                     f"{r['delta_d_over_l']:.6f}", r["converged"]] for r in comp])
-    doc.para("Why the time stepper puts its constraint at the step's end: with W frozen at the midpoint q_m and "
-             "the shape velocity at t_k+1 (the textbook midpoint scheme) the post-step constraint mixes two time "
-             "levels of the shape. At the circle gait's singular configurations (det W_b = 0, where Eq. 8 makes "
-             "the no-slip velocity finite by an exact cancellation) that mismatch is divided by det W_b: a wheel "
-             "then slips spuriously around each crossing, measured at 7 % of the period at n = 16384, falling "
-             "only like h^(1/3). Evaluating W at the step's end (shape at t_k+1, heading predicted) restores the "
-             "cancellation: the circle gait below its onset then shows no slip and the exact no-slip Delta d to "
-             "1e-8 (tests/test_timestep.py). A fixed-step scheme that evaluates the constraints at another time "
-             "level than the joint velocities - MuJoCo's is one candidate - meets the same division; "
-             "whether that, and not compliance, is MuJoCo's slip below the onset is what the table above probes.")
+    mid = next((c for c in cases if c.get("midpoint_constraint")), None)
+    if mid is not None:
+        runs = mid["midpoint_constraint"]
+        slips = ", ".join(f"{max(r['slip_percent']):.1f} % at n = {r['steps_per_period']}" for r in runs)
+        doc.para("Why the time stepper puts its constraint at the step's end: with W frozen at the midpoint q_m and "
+                 "the shape velocity at t_k+1 (the textbook midpoint scheme) the post-step constraint mixes two time "
+                 "levels of the shape. At the circle gait's singular configurations (det W_b = 0, where Eq. 8 makes "
+                 "the no-slip velocity finite by an exact cancellation) that mismatch is divided by det W_b, and a "
+                 f"wheel slips spuriously around each crossing: at omega = {mid['omega']:g} rad/s the midpoint "
+                 f"variant's most slipping wheel slips {slips} of the period, where the rigid answer (the end-point "
+                 f"constraint, above) is {max(mid['timestep']['slip_percent']):.1f} %. Evaluating W at the step's "
+                 "end (shape at t_k+1, heading predicted) restores the cancellation.")
+    if comp:
+        shipped = next((r for r in comp if r["solref"] is None and r["dt_max"] is None), None)
+        stiff = next((r for r in comp if r["solref"] is not None and r["dt_max"] is None), None)
+        fine = next((r for r in comp if r["solref"] is None and r["dt_max"] is not None), None)
+        if shipped and stiff and fine:
+            f0, m0 = max(shipped["slip_percent"]), max(shipped["slip_percent_moving"])
+            doc.para(f"So MuJoCo below the onset: as shipped its wheels {'do not move' if m0 == 0 else 'move'} "
+                     f"(slip as motion {m0:.1f} %) while its force count says {f0:.1f} %; stiffer contacts "
+                     f"({stiff['setting']}) {'raise' if max(stiff['slip_percent']) > f0 else 'lower'} the force count "
+                     f"to {max(stiff['slip_percent']):.1f} % and the motion count to "
+                     f"{max(stiff['slip_percent_moving']):.1f} %; a smaller step ({fine['setting']}) gives "
+                     f"{max(fine['slip_percent']):.1f} % and {max(fine['slip_percent_moving']):.1f} %. "
+                     "Neither setting moves MuJoCo towards the rigid answer of no slip: its difference there is "
+                     "its contact model near the singular configuration, not its step.")
     if any(math.isfinite(c["wall_s"]) for c in cases):
         doc.para(f"Cost: {sum(c['wall_s'] for c in cases):.0f} s of compute for the {len(cases)} cases "
                  f"({study['wall_s']:.0f} s wall), cached in arbiter/arbiter.json.")

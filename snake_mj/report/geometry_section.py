@@ -504,8 +504,9 @@ def geometry_section(out_dir: Path, robot, omegas=(1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
                 blocks.append(("p", f"The circle gait keeps its exact no-slip Delta d / l = "
                                f"{circle['no_slip'].delta_d_over_l:.4f} through its singular crossings (Eq. 8 holds) "
                                f"and departs from it by {100 * DEPARTURE:g} % at omega = "
-                               f"{dep_c['omega_departure']:.3f} rad/s (brentq, {dep_c['evaluations']} orbits), above its "
-                               "slip onset (the circle gait's section): the geometric view fails once the stick-slip "
+                               f"{dep_c['omega_departure']:.3f} rad/s (brentq, {dep_c['evaluations']} orbits), "
+                               "above its slip onset (the circle gait's section): the geometric view fails once the "
+                               "stick-slip "
                                "dynamics has begun, as it should."))
     if hybrid:
         ns_sc = rows[0]["no_slip"]

@@ -102,8 +102,14 @@ class ArbiterRun:
                             "failed_levels": ts.info.get("failed_levels"), "reason": ts.info.get("reason"),
                             "refined_steps": ts.info.get("refined_steps")},
                "mujoco": _metrics(run_periodic("mujoco", robot, gait, start="hybrid"), robot)}
-        if name == "circle 4" and self.grid != "tiny":
-            out["compliance"] = compliance_runs(robot, gait)
+        if name == "circle 4":
+            # the textbook midpoint constraint (W at q_m, qdot_s at t_k+1) on the gait whose crossings it breaks
+            out["midpoint_constraint"] = [
+                {"steps_per_period": n, **_metrics(timestep_periodic(robot, gait, steps_per_period=n, xi0=xi0,
+                                                                     constraint_at_end=False), robot)}
+                for n in ((2048, 8192) if self.grid == "tiny" else (16384, 65536))]
+            if self.grid != "tiny":
+                out["compliance"] = compliance_runs(robot, gait)
         out["wall_s"] = time.perf_counter() - t0
         return out
 
@@ -191,8 +197,9 @@ def arbiter_study(out, robot=None, grid: str = "default", jobs: int = 1) -> dict
     if robot != RobotParams():
         raise ValueError("the three-method study runs the paper's robot and the uniform chains (CASES)")
     names = [c[0] for c in CASES] if grid != "tiny" else ["shifted-circle 3.6", "circle 4"]
-    key = {"grid": grid, "cases": names, "ladder": list(GRID_LADDER[grid]), "robot": robot_identity(robot),
-           "timestep": asdict(TimestepOptions()), "compliance": [list(c) for c in COMPLIANCE]}
+    key = {"version": 2, "grid": grid, "cases": names, "ladder": list(GRID_LADDER[grid]),
+           "robot": robot_identity(robot), "timestep": asdict(TimestepOptions()),
+           "compliance": [list(c) for c in COMPLIANCE]}
 
     def compute() -> dict:
         from snake_mj.studies.engines import engine_identity
