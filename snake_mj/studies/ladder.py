@@ -250,12 +250,23 @@ def _normal_force_traces(points: list[tuple], robot: Robot, cache: Path, jobs: i
                          scheduler: str | None) -> list[dict]:
     """The traces of (rung, omega) ``points``, cached in ``cache`` with their identities; the missing ones run
     on the study executor."""
-    store = json.loads(cache.read_text()) if cache.is_file() else {}
+    store = {}
+    if cache.is_file():  # a cache that does not parse (cut, edited) is recomputed, never raised from
+        try:
+            store = json.loads(cache.read_text())
+        except (ValueError, UnicodeDecodeError):
+            store = {}
+        if not isinstance(store, dict):
+            store = {}
 
     def key(p) -> str:
         return f"{p[0].name}@{p[1]:g}"
 
-    todo = [p for p in points if store.get(key(p), {}).get("identity") != _trace_identity(p[0], robot)]
+    def held(p) -> dict:
+        rec = store.get(key(p))
+        return rec if isinstance(rec, dict) else {}
+
+    todo = [p for p in points if held(p).get("identity") != _trace_identity(p[0], robot)]
     if todo:
         from snake_mj.studies.executor import PointPool
 
