@@ -16,11 +16,16 @@ def slip_fractions(traj: Trajectory) -> np.ndarray:
     Exact for piecewise-constant flags when every switch time is sampled, as the analytic
     engine does; for fixed-step engines it is exact to one time step.
     """
-    dt = np.diff(traj.t)
-    total = traj.t[-1] - traj.t[0]
+    return _time_share(traj.t, traj.slipping)
+
+
+def _time_share(t: np.ndarray, flags: np.ndarray) -> np.ndarray:
+    """Per column, the share of [t_0, t_-1] on which ``flags`` hold (sample k's flag on [t_k, t_k+1))."""
+    dt = np.diff(t)
+    total = t[-1] - t[0]
     if total <= 0:
-        raise ValueError("slip_fractions needs a window of positive duration")
-    return (traj.slipping[:-1] * dt[:, None]).sum(axis=0) / total
+        raise ValueError("a time share needs a window of positive duration")
+    return (flags[:-1] * dt[:, None]).sum(axis=0) / total
 
 
 def moving_percent(traj: Trajectory, floor: float) -> list[float]:
@@ -28,12 +33,7 @@ def moving_percent(traj: Trajectory, floor: float) -> list[float]:
     rule): slip as motion, the one definition that means the same in every engine. The hybrid model's sticking
     wheels have v_i = 0 exactly and the time stepper's are zero to round-off; MuJoCo's soft contacts creep, so
     its floor must sit above its creep (docs/design.md, "Slip: motion or force")."""
-    dt = np.diff(traj.t)
-    total = traj.t[-1] - traj.t[0]
-    if total <= 0:
-        raise ValueError("moving_percent needs a window of positive duration")
-    moving = np.abs(traj.slip_velocity[:-1]) > floor
-    return [float(x) for x in 100.0 * (moving * dt[:, None]).sum(axis=0) / total]
+    return [float(x) for x in 100.0 * _time_share(traj.t, np.abs(traj.slip_velocity) > floor)]
 
 
 def mean_heading(traj: Trajectory) -> float:

@@ -171,6 +171,16 @@ class TimeStepper:
         return traj, stats, body_frame_velocity(y, self.robot, self.gait.omega)
 
 
+def period_map_jacobian(stepper: TimeStepper, xi: np.ndarray, fx: np.ndarray, n: int, step: float) -> np.ndarray:
+    """dP_h at xi by forward differences (fx = P_h(xi)): Newton's matrix and the Floquet multipliers' source."""
+    d = np.empty((3, 3))
+    for c in range(3):
+        e = xi.copy()
+        e[c] += step
+        d[:, c] = (stepper.period_map(e, n) - fx) / step
+    return d
+
+
 def _newton(stepper: TimeStepper, xi: np.ndarray, n: int, opts: TimestepOptions, jac: np.ndarray | None,
             budget: int) -> tuple[np.ndarray, float, np.ndarray | None]:
     """The fixed point of P_h at n steps from xi: (xi, residual, dP). Newton with a forward-difference dP,
@@ -182,14 +192,6 @@ def _newton(stepper: TimeStepper, xi: np.ndarray, n: int, opts: TimestepOptions,
     def used() -> int:
         return stepper.periods - start
 
-    def differenced(x: np.ndarray, fx: np.ndarray) -> np.ndarray:
-        d = np.empty((3, 3))
-        for c in range(3):
-            e = x.copy()
-            e[c] += opts.fd_step
-            d[:, c] = (stepper.period_map(e, n) - fx) / opts.fd_step
-        return d
-
     fx = stepper.period_map(xi, n)
     residual = float(np.max(np.abs(fx - xi)))
     fresh = False
@@ -197,7 +199,7 @@ def _newton(stepper: TimeStepper, xi: np.ndarray, n: int, opts: TimestepOptions,
         if jac is None:
             if used() + 4 > budget:
                 break
-            jac, fresh = differenced(xi, fx), True
+            jac, fresh = period_map_jacobian(stepper, xi, fx, n, opts.fd_step), True
         try:
             step = np.linalg.solve(jac - np.eye(3), xi - fx)
         except np.linalg.LinAlgError:
@@ -374,13 +376,7 @@ def timestep_periodic(robot: Robot, gait, options: TimestepOptions | None = None
         info = {"delta_d_error": None, "observed_order": None}
     # Floquet multipliers: a fresh forward-difference dP at the finest converged level.
     n = levels[-1].steps_per_period
-    fx = stepper.period_map(xi, n)
-    dP = np.empty((3, 3))
-    for c in range(3):
-        e = xi.copy()
-        e[c] += opts.fd_step
-        dP[:, c] = (stepper.period_map(e, n) - fx) / opts.fd_step
-    mu = np.linalg.eigvals(dP)
+    mu = np.linalg.eigvals(period_map_jacobian(stepper, xi, stepper.period_map(xi, n), n, opts.fd_step))
     info.update({
         "method": "timestep-converged" if opts.converge else "timestep",
         "steps_per_period": n, "h": T / n, "residual": levels[-1].residual, "tol": opts.tol,

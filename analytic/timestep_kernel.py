@@ -238,7 +238,7 @@ def make_step_work(geo: np.ndarray) -> tuple:
 
 
 # Rows of the vector scratch.
-V_PHID0, V_PHID1, V_RHS, V_VFREE, V_U, V_B, V_G, V_P, V_ACC, V_QM = range(10)
+V_PHID0, V_PHID1, V_RHS, V_VFREE, V_U, V_B, V_G, V_P, V_QM = range(9)
 
 
 @njit
@@ -279,12 +279,11 @@ def moreau_step(geo, gp, opt, t, h, y, ynew, L, st, lam, u_out, tau, normal, wor
     Minv, G, A, Y = mats[0], mats[1], mats[2], mats[3]
     N = geo.shape[0]
     J = N - 1
-    n = N + 2
     ob, omg = 3 * N + 1, 3 * N + 3
     vec, W, M = work[0], work[2], work[3]
     phid0, phid1 = vecs[V_PHID0], vecs[V_PHID1]
     rhs, vfree, u, b, g, p = vecs[V_RHS], vecs[V_VFREE], vecs[V_U], vecs[V_B], vecs[V_G], vecs[V_P]
-    acc, qm = vecs[V_ACC], vecs[V_QM]
+    qm = vecs[V_QM]
     # qdot_s at both ends of the step (the shape's velocity change enters the impulse balance exactly).
     scratch = vecs[12]
     physics.gait_shape(gp, t, scratch, phid0, vecs[13])
@@ -372,8 +371,6 @@ def moreau_step(geo, gp, opt, t, h, y, ynew, L, st, lam, u_out, tau, normal, wor
                 for c in range(3):
                     e += vec[physics.ROW_D + c, i] * Y[c, j]
                 E[i, j] = geo[i, ob + 1] * e
-        for c in range(3):
-            acc[c] = (vfree[c] - y[3 + c]) / h
         for i in range(N):
             L[i] = 0.0  # the free acceleration's bounds first: b = c
         converged = False
@@ -452,7 +449,6 @@ def moreau_step(geo, gp, opt, t, h, y, ynew, L, st, lam, u_out, tau, normal, wor
     for c in range(6):
         if not math.isfinite(ynew[c]):
             return STEP_NONFINITE
-    _ = n
     return STEP_OK
 
 
