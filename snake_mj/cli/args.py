@@ -137,8 +137,8 @@ def timestep_options_from_args(a: argparse.Namespace) -> tuple:
                 raise ValueError(f"--{k.replace('_', '-')} applies to --engine timestep only")
         return ()
     n = given["steps_per_period"] if given["steps_per_period"] is not None else TIMESTEP_DEFAULTS["steps_per_period"]
-    if not 8 <= n <= 1 << 19:
-        raise ValueError(f"--steps-per-period must be an integer in 8 .. {1 << 19}, got {n!r}")
+    if not 8 <= n <= 1 << 18:  # TimestepOptions.max_steps_per_period
+        raise ValueError(f"--steps-per-period must be an integer in 8 .. {1 << 18}, got {n!r}")
     converge = bool(given["converge"])
     if given["converge_rtol"] is not None and not converge:
         raise ValueError("--converge-rtol applies with --converge only")

@@ -160,7 +160,8 @@ def verdict(case: dict) -> str:
     slip_ht = max(abs(a - b) for a, b in zip(t["slip_percent"], h["slip_percent"]))
     slip_mt = max(abs(a - b) for a, b in zip(m["slip_percent"], t["slip_percent"]))
     move_mt = max(abs(a - b) for a, b in zip(m["slip_percent_moving"], t["slip_percent"]))
-    d_mt = (m["delta_d_over_l"] - t["delta_d_over_l"]) / t["delta_d_over_l"] if t["delta_d_over_l"] else math.nan
+    # MuJoCo's Delta d relative to the hybrid model's, as every comparison of the report states it
+    d_mt = (m["delta_d_over_l"] - h["delta_d_over_l"]) / h["delta_d_over_l"] if h["delta_d_over_l"] else math.nan
     if not t["converged"] and err is None:
         return f"undecided: the time stepper did not converge ({t.get('reason')})"
     agree = abs(d_ht) <= bar and slip_ht <= AGREE_SLIP
@@ -174,7 +175,7 @@ def verdict(case: dict) -> str:
                        f"(slip within {min(dr, dc):.2f} points of the time stepper, the other {max(dr, dc):.2f})")
     if agree:
         return (f"the hybrid model is right: the time stepper agrees ({d_ht / h['delta_d_over_l']:+.1e} in Delta d, "
-                f"bar {bar / h['delta_d_over_l']:.1e}; slip within {slip_ht:.2f} points); MuJoCo differs by "
+                f"bar {bar / h['delta_d_over_l']:.1e}; slip within {slip_ht:.2f} points); MuJoCo differs from it by "
                 f"{100 * d_mt:+.2f} % in Delta d and {slip_mt:.1f} slip points as it counts slip (friction at "
                 f"the cone), {move_mt:.1f} as motion (|v_i| > {MUJOCO_MOVING_FLOOR:g} l omega): its compliance "
                 "and step"
@@ -197,7 +198,7 @@ def arbiter_study(out, robot=None, grid: str = "default", jobs: int = 1) -> dict
     if robot != RobotParams():
         raise ValueError("the three-method study runs the paper's robot and the uniform chains (CASES)")
     names = [c[0] for c in CASES] if grid != "tiny" else ["shifted-circle 3.6", "circle 4"]
-    key = {"version": 2, "grid": grid, "cases": names, "ladder": list(GRID_LADDER[grid]),
+    key = {"version": 3, "grid": grid, "cases": names, "ladder": list(GRID_LADDER[grid]),
            "robot": robot_identity(robot), "timestep": asdict(TimestepOptions()),
            "compliance": [list(c) for c in COMPLIANCE]}
 
