@@ -29,8 +29,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.integrate import solve_ivp
-from scipy.optimize import brentq
 
 from analytic import physics
 from analytic.body_dynamics import BodyDynamics
@@ -210,6 +208,8 @@ def _first_hidden_event(m: _Mode, sol, t: float, te: float, n_inner: int, v_scal
                 glo = ev(lo, sol.sol(lo)) if lo > t else max(ev(t, sol.sol(t)), 0.0)
                 if glo <= 0.0:
                     return lo
+                from scipy.optimize import brentq
+
                 return float(brentq(lambda s, ev=ev: ev(s, sol.sol(s)), lo, tk, xtol=4e-16 * max(1.0, tk),
                                     rtol=4 * np.finfo(float).eps))
         prev_t = tk
@@ -281,6 +281,7 @@ def simulate(robot: Robot, gait, t0: float, t1: float, y0: np.ndarray,
     while True:
         m = _Mode(dyn, mode, opt)
         try:
+            from scipy.integrate import solve_ivp  # lazily: the compiled driver needs none of scipy
             sol = solve_ivp(m.rhs, (t, t1), y, method="DOP853", rtol=opts.rtol, atol=opts.atol,
                             events=m.events, dense_output=True, max_step=opts.max_step * T,
                             first_step=min(opts.first_step * T, t1 - t))

@@ -86,10 +86,13 @@ def njit(fn=None, *, inline: bool = False, refcount: bool = True):
     ``@njit(refcount=False)`` compiles without reference counting (numba's ``_nrt=False``), for the
     functions that allocate nothing (numba refuses to compile one that does, or anything it calls);
     ``@njit(inline=True)`` inlines a thin wrapper into its callers in numba's IR.
+    Every function is compiled ``nogil``: it holds no Python object, so it runs without the GIL.
     """
     if fn is None:
         return lambda f: njit(f, inline=inline, refcount=refcount)
     if _numba_njit is None:  # pragma: no cover
         return fn
     opts = {} if refcount else NO_REFCOUNT_OPTION
-    return _numba_njit(cache=True, inline="always" if inline else "never", **opts)(fn)
+    # nogil: a compiled call releases the GIL, so that study points run in parallel on threads of one process
+    # (snake_mj.studies.executor) instead of worker processes that each import and load everything again.
+    return _numba_njit(cache=True, nogil=True, inline="always" if inline else "never", **opts)(fn)

@@ -11,7 +11,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from analytic.gaits import Gait
 from analytic.physics import terms_at
@@ -183,6 +182,8 @@ def kinematic_period_motion(robot: Robot, gait: Gait, rtol: float = 1e-11,
     def rhs(t: float, qb: np.ndarray) -> np.ndarray:
         qs, qds, _ = gait.shape(t)
         return kinematic_body_velocity(np.r_[qb, qs], qds, robot)
+
+    from scipy.integrate import solve_ivp  # here: scipy.integrate costs every import of the package ~0.6 s
 
     sol = solve_ivp(rhs, (0.0, gait.period), np.zeros(3), method="DOP853", rtol=rtol, atol=atol)
     if not sol.success:

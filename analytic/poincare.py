@@ -288,8 +288,8 @@ def _fixed_point(robot: Robot, gait, tol: float = 1e-8,
                          fd_step: float = 1e-6, floquet: bool = True) -> PeriodicResult:
     """The periodic orbit as a fixed point of P, its measured period, and its Floquet multipliers.
 
-    Start: a short transient (``transient_periods`` periods) from the paper's initial condition,
-    or from (xi0, mode0). Then:
+    Start: a short transient (``transient_periods`` periods, at least one) from the paper's initial condition,
+    or from (xi0, mode0) (0 periods: Newton starts at xi0, e.g. a neighbour's fixed point). Then:
       * all wheels stick at the section: the state there is forced by the shape (Eq. 6), so the
         fixed point is exact if one period from it ends all-sticking ("exact-all-stick"; in a longer
         chain three sticking wheels with independent rows pin it the same way: "exact-forced");
@@ -317,7 +317,11 @@ def _fixed_point(robot: Robot, gait, tol: float = 1e-8,
     else:
         xi = np.asarray(xi0, dtype=float)
     mode = mode0
-    for _ in range(max(1, transient_periods)):
+    if transient_periods < 0:
+        raise ValueError(f"transient_periods must be >= 0, got {transient_periods!r}")
+    # From the paper's initial condition at least one period (it fixes the mode); from a given start (a
+    # neighbour's fixed point in a continued sweep) none is needed: Newton starts there.
+    for _ in range(transient_periods if xi0 is not None else max(1, transient_periods)):
         xi, mode, _ = P(xi, mode)
         if _forced(P, mode):
             break
@@ -384,6 +388,7 @@ def _fixed_point(robot: Robot, gait, tol: float = 1e-8,
             "normal_force_ratio": normal_force_ratio(traj, robot)}
     if floquet:
         Pt = _Counter(robot, gait, _tight(opts), kernel)
+        Pt._sections = P._sections  # the admissible sections depend on (robot, gait) only, not on the tolerances
         mu, one_sided = _floquet(Pt, fixed, mode, 1e-5, hint=at_fixed) if converged else (None, False)
         P.calls += Pt.calls
         info["floquet"] = None if mu is None else _multipliers_json(mu)

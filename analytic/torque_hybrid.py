@@ -37,7 +37,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from analytic import physics
 from analytic.dynamics import STICK, DynamicTerms, torque_input_system
@@ -395,6 +394,7 @@ def simulate_torque_hybrid(robot: Robot, torques: TorqueInput, q0: np.ndarray, q
                 return yy[3] - yy[4]
             crossing.terminal = False
             evs.append(crossing)
+        from scipy.integrate import solve_ivp  # lazily: see analytic.kinematics
         sol = solve_ivp(rhs, (t, t_end), y, method="DOP853", rtol=opts.rtol, atol=opts.atol, events=evs,
                         dense_output=True, max_step=max_step)
         if sol.status < 0:

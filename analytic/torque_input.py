@@ -5,7 +5,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from analytic.dynamics import torque_input_accelerations
 from analytic.robot import RobotParams
@@ -45,6 +44,7 @@ def simulate_torque_input(robot: RobotParams, tau: tuple[float, float], q0: np.n
 
     crossing.terminal = stop_at_singularity
     s0 = np.r_[np.asarray(q0, float), np.asarray(qd0, float)]
+    from scipy.integrate import solve_ivp  # lazily: see analytic.kinematics
     sol = solve_ivp(rhs, (0.0, t_end), s0, method="DOP853", rtol=1e-10, atol=1e-12, events=crossing,
                     t_eval=np.linspace(0.0, t_end, n_samples), dense_output=True)
     if sol.status < 0:

@@ -124,11 +124,13 @@ class PeriodicResult:
         out = {"engine": self.engine, "omega": self.omega}
         out.update(self.metrics.as_dict())
         out.update({"periods": self.periods, "converged": bool(self.converged), "wall_s": self.wall_s})
-        for k in ("method", "floquet", "stable", "normal_force_ratio", "friction_usage", "branch",
+        for k in ("method", "floquet", "stable", "normal_force_ratio", "friction_usage", "branch", "section_mode",
                   # the time-stepping engine (analytic.timestep): its grid and, with --converge, the error bars
                   "steps_per_period", "delta_d_error", "observed_order", "slip_percent_error", "levels",
                   # MuJoCo: slip as motion beside its force count (snake_mj.mujoco_engine.sim.MOVING_FLOOR)
-                  "slip_percent_moving", "moving_floor"):
+                  "slip_percent_moving", "moving_floor",
+                  # MuJoCo: where its run started (snake_mj.mujoco_engine.sim.start_state)
+                  "start"):
             if k in self.info:
                 out[k] = self.info[k]
         if self.engine == "analytic" and "branch" not in out and self.info.get("method") == "transient":

@@ -4,10 +4,10 @@ Both are timed in this run on the same compiled model, initial state and control
 runner's time includes building the controls, the rollout, the end-sample forward pass and the
 conversion to a Trajectory (lambda_i, v_i, slip flags). Prints the ratio (target >= 0.9).
 
-Then points/s of periodic steady states over the shifted circle's sweep (omega 2..10 step 0.5, the report's
-grid), one process: started from the paper's initial condition (the `snake periodic` default), and from the
-hybrid model's periodic orbit with at least two periods (what compare and the ladder do; issue 10), with
-the periods each needed and the largest relative Delta d difference between the two.
+Then seconds per periodic point (mean, max) and periods to settle over the report's omega grids of the paper's
+three gaits (shifted circle, ellipse, circle; snake_mj.studies.compare.PLANS), one process, from the paper's
+initial condition, from the hybrid orbit's body velocity only (issue 10) and from the default start (the hybrid
+orbit as a whole state, issue 21), with the largest relative Delta d difference from the paper-start runs.
 
 Then the same 8 periodic points (amplitude-ellipse, mu 0.2, 0.3 x beta 0.4, 0.6, at omega 4 and at omega 8)
 one at a time (sim.periodic), and in one batch (snake_mj.mujoco_engine.batch.periodic_batch: one batched
@@ -65,24 +65,35 @@ def main() -> None:
 
 
 def starts() -> None:
-    """Points/s of the 17-point sweep from the paper's start and from the hybrid orbit, one process."""
+    """Seconds per point and periods to settle of the paper's three gaits over the report's omega grids, from (a) the
+    paper's start, (b) the hybrid orbit's body velocity only (the hybrid start before issue 21), (c) the default
+    (the hybrid orbit as a whole state after a lead-in), one process; the largest relative Delta d difference."""
     from snake_mj.mujoco_engine.sim import periodic
-    from snake_mj.studies.sweep import frange
+    from snake_mj.studies.compare import PLANS
 
-    robot, omegas = RobotParams(), frange(2.0, 10.0, 0.5)
-    runs = {}
-    for start, min_periods in (("paper", 3), ("hybrid", 2)):
-        t = time.perf_counter()
-        runs[start] = [periodic(robot, preset_gait("shifted-circle", w), start=start, min_periods=min_periods)
-                       for w in omegas]
-        wall = time.perf_counter() - t
-        periods = sum(r.periods for r in runs[start])
-        print(f"{start:>6} start: {len(omegas) / wall:.2f} points/s ({wall:.1f} s, {periods} periods in all, "
-              f"{sum(not r.converged for r in runs[start])} not converged)")
-    rel = max(abs(h.metrics.delta_d_over_l / p.metrics.delta_d_over_l - 1) for p, h in zip(runs["paper"],
-                                                                                           runs["hybrid"]))
-    print(f"largest relative Delta d difference, hybrid start vs paper start: {rel:.2e}")
-
+    robot = RobotParams()
+    cases = [(name, w) for name in ("shifted-circle", "ellipse", "circle") for w in PLANS[name].default]
+    periodic(robot, preset_gait("ellipse", 4.0), max_periods=2)  # warm-up: imports, the hybrid kernel
+    runs, walls = {}, {}
+    for start in ("paper", "hybrid-velocity", "hybrid"):
+        runs[start], walls[start] = [], []
+        for name, w in cases:
+            t = time.perf_counter()
+            runs[start].append(periodic(robot, preset_gait(name, w), start=start))
+            walls[start].append(time.perf_counter() - t)
+    for name in ("shifted-circle", "ellipse", "circle", "all"):
+        idx = [i for i, (g, _) in enumerate(cases) if name in (g, "all")]
+        print(f"{name} ({len(idx)} points):")
+        for start in runs:
+            s = [walls[start][i] for i in idx]
+            per = [runs[start][i].periods for i in idx]
+            bad = sum(not runs[start][i].converged for i in idx)
+            print(f"  {start:>15}: {sum(s) / len(s):.3f} s/point mean, {max(s):.3f} max; {sum(per)} periods "
+                  f"({' '.join(map(str, per))}){f'; {bad} not converged' if bad else ''}")
+    ref = runs["paper"]
+    for start in ("hybrid-velocity", "hybrid"):
+        rel = max(abs(h.metrics.delta_d_over_l / p.metrics.delta_d_over_l - 1) for p, h in zip(ref, runs[start]))
+        print(f"largest relative Delta d difference, {start} start vs paper start: {rel:.2e}")
 
 
 def batches() -> None:
@@ -95,7 +106,7 @@ def batches() -> None:
     runs = {}
     periodic(*cases[0], max_periods=2, min_periods=2)  # warm-up: the first model build in this process
     t = time.perf_counter()
-    runs["one at a time"] = [periodic(robot, gait) for robot, gait in cases]
+    runs["one at a time"] = [periodic(robot, gait) for robot, gait in cases]  # the default start, as the batch
     walls = {"one at a time": time.perf_counter() - t}
     for nthread in (1, 2):
         name = f"batch, nthread={nthread}"

@@ -6,13 +6,14 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
+from real_cluster import real_cluster as _real_cluster
+from real_cluster import stop as _stop
 
 from snake_mj.cli.main import main
 from snake_mj.studies.maps import Axis, map_grid
@@ -82,40 +83,6 @@ def test_parameters_are_applied_as_the_command_line_names_them():
     assert map_grid(Axis("omega", 1, 2, 1), Axis("mu", 0.1, 0.2, 0.1)) == [(1, 0.1), (2, 0.1), (1, 0.2), (2, 0.2)]
 
 
-def _start(cmd: list[str], log: Path) -> subprocess.Popen:
-    return subprocess.Popen(cmd, env=ENV, stdout=log.open("w"), stderr=subprocess.STDOUT, start_new_session=True)
-
-
-def _stop(p: subprocess.Popen) -> None:
-    try:
-        os.killpg(p.pid, signal.SIGKILL)
-    except ProcessLookupError:
-        pass
-    p.wait(timeout=10)
-
-
-def _real_cluster(tmp_path: Path, n_workers: int) -> tuple[list, str]:
-    """A `dask scheduler` on 127.0.0.1 and ``n_workers`` single-threaded `dask worker`s, started here:
-    (processes, scheduler first, then the workers w0, w1, ...; the scheduler's address)."""
-    sched_file = tmp_path / "scheduler.json"
-    procs = [_start([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", "0",
-                     "--no-dashboard", "--scheduler-file", str(sched_file)], tmp_path / "scheduler.log")]
-    try:
-        for _ in range(300):
-            if sched_file.exists() and sched_file.stat().st_size:
-                break
-            time.sleep(0.1)
-        address = json.loads(sched_file.read_text())["address"]
-        for k in range(n_workers):
-            procs.append(_start([sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1",
-                                 "--nworkers", "1", "--no-dashboard", "--name", f"w{k}"], tmp_path / f"w{k}.log"))
-    except BaseException:  # nothing left running if the cluster does not come up
-        for p in procs:
-            _stop(p)
-        raise
-    return procs, address
-
-
 @pytest.mark.slow
 def test_map_on_a_real_scheduler_survives_a_killed_worker(tmp_path):
     """A `dask scheduler` and two `dask worker`s on 127.0.0.1 started here; `snake map --scheduler` runs on them;
@@ -166,28 +133,14 @@ def test_compare_on_a_real_scheduler(tmp_path):
             _stop(p)
 
 
-def _finished_batches(address: str) -> int:
-    """How many point batches (executor.run_batch tasks) the scheduler at ``address`` has seen finish."""
-    from dask.distributed import Client
-
-    with Client(address, timeout="10s", set_as_default=False) as client:
-        return client.run_on_scheduler(
-            lambda dask_scheduler: dask_scheduler.task_prefixes["run_batch"].state_counts["memory"]
-            if "run_batch" in dask_scheduler.task_prefixes else 0)
-
-
 @pytest.mark.slow
-def test_report_on_a_real_scheduler(tmp_path):
-    """`snake report --scheduler`: the tiny report's sweeps (paper, compare, chains, ladder, smooth, circle) run as
-    tasks on a `dask scheduler` with one `dask worker` started here, and the build completes with no failed
-    point; a scheduler that cannot be reached exits 2 naming --scheduler before anything is computed."""
-    procs, address = _real_cluster(tmp_path, 1)
-    try:
-        out = tmp_path / "report"
-        assert main(["report", "--grid", "tiny", "--no-videos", "--scheduler", address, "--out", str(out)]) == 0
-        assert (out / "index.html").exists()
-        assert _finished_batches(address) >= 10  # every stage's sweeps, not one
-    finally:
-        for p in procs:
-            _stop(p)
+def test_report_on_a_real_scheduler(tiny_report, tmp_path):
+    """`snake report --scheduler`: the tiny report (the one every report test reads, tests/conftest.py) was built
+    with its sweeps (paper, compare, chains, ladder, smooth, circle) as tasks on a `dask scheduler` with two `dask
+    worker`s started for it, and completed with no failed point; a scheduler that cannot be reached exits 2 naming
+    --scheduler before anything is computed."""
+    out, summary, _ = tiny_report
+    assert (out / "index.html").exists()
+    assert summary["scheduler_tasks"] >= 10  # every stage's sweeps, not one
     assert main(["report", "--grid", "tiny", "--scheduler", "tcp://127.0.0.1:1", "--out", str(tmp_path / "x")]) == 2
+    assert not (tmp_path / "x" / "index.html").exists()

@@ -16,7 +16,7 @@ def test_hybrid_start_cuts_the_transient_and_keeps_the_orbit():
     from the hybrid orbit MuJoCo needs fewer periods, and its converged Delta d and slip % are the paper-start
     run's to 1e-5 (the issue's bar is 0.05 %). Fails if the start is ignored or lands on another orbit."""
     robot, gait = RobotParams(), preset_gait("shifted-circle", 10.0)
-    paper = periodic(robot, gait)
+    paper = periodic(robot, gait, start="paper")
     hybrid = periodic(robot, gait, start="hybrid", min_periods=2)
     assert paper.converged and hybrid.converged and hybrid.info["start"] == "hybrid"
     assert hybrid.periods < paper.periods

@@ -27,16 +27,6 @@ SECTIONS = ("Headline agreement", "The paper's numbers, reproduced", "Hybrid mod
 CHROMIUM = shutil.which("chromium") or ("/usr/bin/chromium" if Path("/usr/bin/chromium").exists() else None)
 
 
-@pytest.fixture(scope="module")
-def tiny_report(tmp_path_factory):
-    from snake_mj.report.build import build_report
-
-    out = tmp_path_factory.mktemp("report")
-    t0 = time.perf_counter()
-    summary = build_report(out, grid="tiny", jobs=2)
-    return out, summary, time.perf_counter() - t0
-
-
 @pytest.mark.slow
 def test_tiny_report_has_every_section(tiny_report):
     """The tiny build writes report.md, index.html and summary.json; both documents have every section

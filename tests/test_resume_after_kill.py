@@ -185,8 +185,8 @@ def test_sweep_resumes_after_sigkill(tmp_path):
         assert sorted(got) == [round(7 + 0.1 * k, 9) for k in range(N_SWEEP)]
         assert not list(tmp_path.glob("*.tmp")) and not (tmp_path / "k.csv.lock").exists()
 
-        ref = tmp_path / "ref.csv"  # in this process, one job (no cluster here): the same numbers
-        assert main([*SWEEP[:-1], "1", "--out", str(ref)]) == 0
+        ref = tmp_path / "ref.csv"  # in this process (two worker threads, no worker process): the same numbers
+        assert main([*SWEEP, "--out", str(ref)]) == 0
         want = rows_by_omega(ref)
         assert sorted(want) == sorted(got)
         for w in want:

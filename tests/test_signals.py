@@ -16,12 +16,16 @@ from snake_mj.studies.sweep import COLUMNS
 
 ROOT = Path(__file__).resolve().parent.parent
 ENV = dict(os.environ, PYTHONPATH=str(ROOT))
+# The analytic engine's points run on worker threads by default (their kernels release the GIL); these tests
+# are about worker processes, so they ask for them (the threaded case: test_signal_stops_a_threaded_sweep).
+PROCESSES = dict(ENV, SNAKE_DASK_WORKERS="processes")
+THREADS = dict(ENV, SNAKE_DASK_WORKERS="threads")
 # 81 transient points: ~10 s of work on 2 cores, so the signal always lands mid-sweep.
 LONG = ["--omega-min", "2", "--omega-max", "10", "--omega-step", "0.1", "--method", "transient", "--jobs", "2"]
 
 
-def start(args: list[str], cwd: Path) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "snake_mj.cli.main", *args], cwd=cwd, env=ENV, text=True,
+def start(args: list[str], cwd: Path, env: dict | None = None) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "snake_mj.cli.main", *args], cwd=cwd, env=env or ENV, text=True,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
 
 
@@ -72,7 +76,7 @@ def kill_all(p: subprocess.Popen, pids: list[int]) -> None:
 def running_sweep(tmp_path: Path) -> tuple[subprocess.Popen, list[int], int]:
     """A long 2-worker sweep that has written its first rows: (process, worker pids, rows written so far)."""
     out = tmp_path / "k.csv"
-    p = start(["sweep", *LONG, "--out", str(out)], tmp_path)
+    p = start(["sweep", *LONG, "--out", str(out)], tmp_path, PROCESSES)
     assert wait_for(out.exists, 60), "the sweep never wrote its file"
     assert wait_for(lambda: len(children(p.pid)) >= 2, 10)
     n = len(load_csv_rows(out, COLUMNS, "omega").rows)
@@ -103,6 +107,34 @@ def test_signal_stops_a_parallel_sweep_and_keeps_finished_points(tmp_path, how, 
         assert not list(tmp_path.glob("*.tmp")) and not (tmp_path / "k.csv.lock").exists()
     finally:
         kill_all(p, workers)
+
+
+@pytest.mark.parametrize("how, code", [("SIGINT", 130), ("SIGTERM", 143)])
+def test_signal_stops_a_threaded_sweep(tmp_path, how, code):
+    """The same stop for a sweep whose points run on two worker threads of the main process (the default for
+    the compiled engines): exit 130 / 143 within 3 s, one 'stopped by' line, no traceback, no worker process
+    started at all, and a valid file with the points written before the signal."""
+    out = tmp_path / "k.csv"
+    p = start(["sweep", *LONG, "--out", str(out)], tmp_path, THREADS)
+    try:
+        assert wait_for(out.exists, 60), "the sweep never wrote its file"
+        assert children(p.pid) == []
+        before = len(load_csv_rows(out, COLUMNS, "omega").rows)
+        t = time.perf_counter()
+        if how == "SIGINT":
+            os.killpg(p.pid, signal.SIGINT)
+        else:
+            p.send_signal(signal.SIGTERM)
+        _, err = p.communicate(timeout=10)
+        latency = time.perf_counter() - t
+        assert p.returncode == code and latency < 3.0, (p.returncode, latency, err[-2000:])
+        assert "Traceback" not in err and err.count("snake: stopped") == 1
+        assert err.strip().splitlines()[-1].startswith(f"snake: stopped by {how};")
+        loaded = load_csv_rows(out, COLUMNS, "omega")
+        assert loaded.rejected == [] and len(loaded.rows) >= max(before, 1)
+        assert not list(tmp_path.glob("*.tmp")) and not (tmp_path / "k.csv.lock").exists()
+    finally:
+        kill_all(p, [])
 
 
 def test_sigkill_of_the_main_process_leaves_no_worker(tmp_path):

@@ -20,7 +20,8 @@ from snake_mj.studies.params import GAITS, WAVE_BETA, GaitSpec
 
 __all__ = ["ENGINES", "METHODS", "GAITS", "add_robot_args", "add_gait_args", "add_method_arg", "robot_from_args",
            "gait_from_args", "gait_spec_from_args", "add_smooth_args", "smooth_options_from_args", "add_timestep_args",
-           "timestep_options_from_args", "engine_options_from_args", "EXIT_BAD_INPUT",
+           "timestep_options_from_args", "engine_options_from_args", "add_mujoco_start_arg",
+           "mujoco_options_from_args", "MUJOCO_STARTS", "EXIT_BAD_INPUT",
            "EXIT_NOT_CONVERGED", "EXIT_SIMULATION_FAILED", "add_model_args", "prototype_from_args", "model_from_args"]
 
 #: Exit codes: 2 bad input, 3 ran but did not converge / some points failed, 4 a simulation failed.
@@ -149,9 +150,35 @@ def timestep_options_from_args(a: argparse.Namespace) -> tuple:
     return tuple(out)
 
 
+#: --mujoco-start choices (snake_mj.mujoco_engine.sim.STARTS but the benchmark's "hybrid-velocity"; written out so
+#: that building the parser does not import mujoco), the first the default.
+MUJOCO_STARTS = ("hybrid", "paper")
+
+
+def add_mujoco_start_arg(p: argparse.ArgumentParser) -> None:
+    """--mujoco-start: where a MuJoCo periodic run starts (snake_mj.mujoco_engine.sim.start_state)."""
+    p.add_argument("--mujoco-start", choices=MUJOCO_STARTS, default=None,
+                   help="--engine mujoco: start from the hybrid model's periodic orbit (default; the paper's start "
+                        "where it has none) or from the paper's initial condition (cold)")
+
+
+def mujoco_options_from_args(a: argparse.Namespace) -> tuple:
+    """PeriodicPoint.options of --engine mujoco: (("start", S),), S written out (it enters the cache identity), or
+    () for another engine; ValueError where --mujoco-start is given for another engine or is not a choice."""
+    start = getattr(a, "mujoco_start", None)
+    if getattr(a, "engine", None) != "mujoco":
+        if start is not None:
+            raise ValueError("--mujoco-start applies to --engine mujoco only")
+        return ()
+    start = MUJOCO_STARTS[0] if start is None else start
+    if start not in MUJOCO_STARTS:
+        raise ValueError(f"--mujoco-start must be one of {', '.join(MUJOCO_STARTS)}, got {start!r}")
+    return (("start", start),)
+
+
 def engine_options_from_args(a: argparse.Namespace) -> tuple:
-    """PeriodicPoint.options of the engine's own flags: the smooth engine's or the time stepper's."""
-    return smooth_options_from_args(a) + timestep_options_from_args(a)
+    """PeriodicPoint.options of the engine's own flags: the smooth engine's, the time stepper's or MuJoCo's start."""
+    return smooth_options_from_args(a) + timestep_options_from_args(a) + mujoco_options_from_args(a)
 
 
 #: The prototype knobs (--model ...; snake_mj.mujoco_engine.prototype.PrototypeOptions field each sets).

@@ -17,6 +17,7 @@ from snake_mj.cli.args import (
     add_gait_args,
     add_method_arg,
     add_model_args,
+    add_mujoco_start_arg,
     add_robot_args,
     add_smooth_args,
     add_timestep_args,
@@ -124,7 +125,8 @@ def cmd_sweep(a: argparse.Namespace) -> int:
         from snake_mj.mujoco_engine.sim import check_resolved
 
         check_resolved(a.omega_max)
-    fn = PeriodicPoint(a.engine, robot, gait, method=a.method, options=engine_options_from_args(a) + model_options)
+    fn = PeriodicPoint(a.engine, robot, gait, method=a.method, options=engine_options_from_args(a) + model_options,
+                       continuation=not a.cold_starts)
     res = sweep(fn, omegas, out, jobs=a.jobs, label=f"{a.engine} {a.gait}", scheduler=a.scheduler)
     bad = [r for r in res.rows if str(r["converged"]).lower() != "true" or r["error"]]
     print(f"wrote {out}: {len(res.rows)} points asked, {res.computed} computed by this run, {res.reused} reused; "
@@ -156,7 +158,8 @@ def cmd_map(a: argparse.Namespace) -> int:
                        else a.omega)
     point = MapPoint(a.engine, robot_from_args(a), gait_spec_from_args(a), 1.0 if a.omega is None else a.omega,
                      x.name, y.name, method=a.method,  # 1.0: a placeholder, each point sets omega when it is an axis
-                     options=engine_options("timestep") if a.engine == "timestep" else ())  # converged, as in studies
+                     options=engine_options("timestep") if a.engine == "timestep" else (),  # converged, as in studies
+                     continuation=not a.cold_starts)
     jobs = a.jobs if a.jobs is not None else available_cores()
     res = run_map(point, x, y, out, jobs=jobs, scheduler=a.scheduler)
     bad = [r for r in res.rows if str(r["converged"]) != "True" or r["error"]]
@@ -208,6 +211,12 @@ def cmd_orbits(a: argparse.Namespace) -> int:
     return 0 if orbits else EXIT_NOT_CONVERGED
 
 
+def add_cold_starts_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--cold-starts", action="store_true",
+                   help="start every fixed point from the paper's initial condition (default: the hybrid model's "
+                        "points are solved in runs of neighbours, each started from its neighbours' orbits)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="snake", description="Wheeled three-link snake with Coulomb stick-slip "
                                 "(Yona & Or): the paper's hybrid model and a MuJoCo physics model.")
@@ -222,6 +231,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_smooth_args(sp)
     add_timestep_args(sp)
     add_model_args(sp)
+    add_mujoco_start_arg(sp)
     sp.set_defaults(fn=cmd_periodic)
 
     sw = sub.add_parser("sweep", help="frequency sweep to CSV (written as it goes; resumes)")
@@ -238,6 +248,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_smooth_args(sw)
     add_timestep_args(sw)
     add_model_args(sw)
+    add_mujoco_start_arg(sw)
+    add_cold_starts_arg(sw)
     sw.add_argument("--out", required=True)
     sw.set_defaults(fn=cmd_sweep)
 
@@ -272,6 +284,7 @@ def build_parser() -> argparse.ArgumentParser:
     mp.add_argument("--jobs", type=int, default=None, help="local dask workers (default: one per core)")
     mp.add_argument("--scheduler", default=None, metavar="ADDRESS",
                     help="run on this dask scheduler (tcp://host:8786; workers started there with `dask worker`)")
+    add_cold_starts_arg(mp)
     mp.add_argument("--out", required=True, help="output directory")
     mp.set_defaults(fn=cmd_map)
 

@@ -35,6 +35,7 @@ from analytic.trajectory import PeriodicResult
 from snake_mj.mujoco_engine.model import steps_per_period
 from snake_mj.mujoco_engine.prototype import PrototypeOptions
 from snake_mj.mujoco_engine.sim import (
+    DEFAULT_START,
     RECORDED_STATE,
     PeriodLoop,
     Runner,
@@ -42,7 +43,7 @@ from snake_mj.mujoco_engine.sim import (
     check_periodic,
     periodic_result,
     resolve_options,
-    start_velocity,
+    start_state,
 )
 
 #: Largest recording (states + sensor values of every point in one call) [bytes]; bigger groups are split.
@@ -80,6 +81,7 @@ class _Point:
     runner: Runner
     started: str
     state: np.ndarray            # full-physics state at the start of the next period
+    warm: np.ndarray | None      # the warm start (qacc_warmstart) of the first period; None: zero
     t_own: float                 # seconds this point's own work took (setup, recording) plus its share of the calls
     loop: PeriodLoop
 
@@ -91,8 +93,8 @@ def _layout(runner: Runner) -> tuple:
 
 
 def periodic_batch(cases: Sequence[Case], *, nthread: int = 1, tol: float = 1e-6, max_periods: int = 200,
-                   min_periods: int = 3, options: SimOptions | None = None,
-                   prototype: PrototypeOptions | None = None, start: str = "paper"
+                   min_periods: int | None = None, options: SimOptions | None = None,
+                   prototype: PrototypeOptions | None = None, start: str = DEFAULT_START
                    ) -> list[PeriodicResult | Exception]:
     """:func:`snake_mj.mujoco_engine.sim.periodic` for each (robot, gait) of ``cases``, stepped in batches.
 
@@ -103,7 +105,7 @@ def periodic_batch(cases: Sequence[Case], *, nthread: int = 1, tol: float = 1e-6
     batch (>= 1; 1 steps on the calling thread). Bad settings (tol, periods, start, nthread) raise ValueError
     or TypeError for the whole call, as periodic would for every case.
     """
-    tol = check_periodic(tol, max_periods, min_periods, start)
+    tol, min_periods = check_periodic(tol, max_periods, min_periods, start)
     if not isinstance(nthread, int) or isinstance(nthread, bool) or nthread < 1:
         raise ValueError(f"nthread must be an integer >= 1, got {nthread!r}")
     opts = resolve_options(options, prototype)
@@ -113,13 +115,12 @@ def periodic_batch(cases: Sequence[Case], *, nthread: int = 1, tol: float = 1e-6
         t0 = time.perf_counter()
         try:
             runner = Runner(robot, gait, opts)
-            v0, started = start_velocity(robot, gait, start)
-            state = runner.initial_state(v0)
+            state, warm, started = start_state(runner, start)
         except Exception as exc:  # noqa: BLE001 - the caller gets it for this case
             out[i] = exc
             continue
         groups.setdefault(_layout(runner), []).append(
-            _Point(i, runner, started, state, time.perf_counter() - t0,
+            _Point(i, runner, started, state, warm, time.perf_counter() - t0,
                    PeriodLoop(tol, min_periods, robot.length_scale)))
     for points in groups.values():
         n = points[0].runner.n
@@ -137,10 +138,10 @@ def _run_group(points: list[_Point], nthread: int, max_periods: int, out: list) 
     batch = Batch(first.model, nsim=len(points), nthread=nthread)
     batch.set_models([p.runner.model for p in points])
     rows = np.empty((len(points), batch.nstate))
-    for j, p in enumerate(points):  # the start state, zero warm start: mujoco.rollout's initial_warmstart=None
+    for j, p in enumerate(points):  # the start state and warm start (zero: mujoco.rollout's initial_warmstart=None)
         m, d = p.runner.model, p.runner.data
         mujoco.mj_setState(m, d, p.state, RECORDED_STATE)
-        d.qacc_warmstart[:] = 0.0
+        d.qacc_warmstart[:] = 0.0 if p.warm is None else p.warm
         mujoco.mj_getState(m, d, rows[j], _INTEGRATION)
     batch.state[:] = rows
     warm = batch.bind("qacc_warmstart")

@@ -197,7 +197,8 @@ class Runner:
         ctrl[:, self.ix.ctrl_vel] = qds.T
         return ctrl
 
-    def initial_state(self, body_velocity: np.ndarray | None = None) -> np.ndarray:
+    def initial_state(self, body_velocity: np.ndarray | None = None, *, k0: int = 0,
+                      servo_torque: np.ndarray | None = None) -> np.ndarray:
         """The paper's initial condition (Section 3) as a MuJoCo full-physics state at t = 0.
 
         q_b(0) = 0, the shape and its rate from the gait, qdot_b from the no-slip constraints
@@ -206,9 +207,17 @@ class Runner:
         longitudinal slip, each link resting at its contact's static penetration (found by holding
         the initial pose still for settle_steps). A free chain keeps the settled height and tilt,
         its heading reset to theta = 0 and its centre to x = y = 0.
+
+        k0: the state is that of step k0 (t = k0 T / n; negative: a lead-in before t = 0, :func:`orbit_start`).
+        servo_torque: (N - 1,) the joint torques tau_j the servos deliver at t (e.g. the hybrid orbit's, Eq. 13):
+            the shape is then the servos' discrete tracking state instead of the gait's exact phi_j, phidot_j:
+            phidot_j = (phi_j(t) - phi_j(t - dt)) / dt (the integrator's velocity is the step's backward
+            difference) and phi_j = phi_j(t) + e_j with kp e_j + kv (phidot_j - gait rate) = -tau_j (the servo law
+            at the end-of-step state, :meth:`controls`), so the servos start on their own steady tracking.
         """
         m, d, ix = self.model, self.data, self.ix
-        qs, qds, _ = self.gait.shape(0.0)
+        t0 = float(self.times(k0))
+        qs, qds, _ = self.gait.shape(t0)
         mujoco.mj_resetData(m, d)
         d.qpos[ix.phi_qpos] = qs
         d.ctrl[ix.ctrl_pos] = qs
@@ -217,9 +226,12 @@ class Runner:
         lift = d.qpos[ix.lift_qpos].copy()
         root = d.qpos[ix.root_qpos].copy()
         mujoco.mj_resetData(m, d)
-        d.qpos[ix.phi_qpos] = qs
+        phi, phid = qs, qds
+        if servo_torque is not None:
+            phi, phid = self.servo_tracking(t0, np.asarray(servo_torque, dtype=float))
+        d.qpos[ix.phi_qpos] = phi
         d.qpos[ix.lift_qpos] = lift
-        d.qvel[ix.phi_dof] = qds
+        d.qvel[ix.phi_dof] = phid
         qd_b = (initial_body_velocity(np.r_[0.0, 0.0, 0.0, qs], qds, self.robot) if body_velocity is None
                 else np.asarray(body_velocity, dtype=float))
         if qd_b.shape != (3,) or not np.all(np.isfinite(qd_b)):
@@ -241,11 +253,26 @@ class Runner:
             x_axis = d.xmat[ix.link_body[ix.wheel_link[k]]].reshape(3, 3)[:, 0]
             d.qvel[ix.spin_dof[k]] = vel[3:] @ x_axis / ix.wheel_radius[k]
         self._theta_end = 0.0
-        d.time = 0.0
+        d.time = t0
         mujoco.mj_forward(m, d)
         state = np.empty(self.nstate)
         mujoco.mj_getState(m, d, state, RECORDED_STATE)
         return state
+
+    def servo_tracking(self, t: float, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(phi_j, phidot_j) of the servos tracking the gait at time t while delivering the torques ``tau``.
+
+        The discrete integrator's phidot is the backward difference of phi over a step; the servo law at the
+        end-of-step state, kp (phi_gait - phi) + kv (phidot_gait - phidot) = tau, gives the position error (the
+        error's own rate, of order omega e, is left out)."""
+        m, ix = self.model, self.ix
+        if tau.shape != (ix.phi_dof.size,) or not np.all(np.isfinite(tau)):
+            raise ValueError(f"servo_torque must be {ix.phi_dof.size} finite numbers, got {tau!r}")
+        qs, qds, _ = self.gait.shape(t)
+        qs_prev, _, _ = self.gait.shape(t - self.dt)
+        phid = (np.asarray(qs) - np.asarray(qs_prev)) / self.dt
+        kp, kv = m.actuator_gainprm[ix.ctrl_pos, 0], m.actuator_gainprm[ix.ctrl_vel, 0]
+        return np.asarray(qs) - (tau + kv * (phid - np.asarray(qds))) / kp, phid
 
     # -- stepping -------------------------------------------------------------------------------
 
@@ -423,46 +450,119 @@ def simulate(robot: Robot, gait: AnyGait, periods: float, *, options: SimOptions
     return traj
 
 
-#: Where a MuJoCo periodic run starts: the paper's initial condition, or the hybrid model's periodic orbit.
-STARTS = ("paper", "hybrid")
+#: Where a MuJoCo periodic run starts (:func:`start_state`): "hybrid" (the default) the hybrid model's periodic orbit
+#: as a whole state after a lead-in, "paper" the paper's initial condition (Section 3), "hybrid-velocity" the paper's
+#: initial condition with the orbit's body velocity only (the hybrid start before issue 21; kept for the benchmark).
+STARTS = ("hybrid", "paper", "hybrid-velocity")
+DEFAULT_START = "hybrid"
+#: What "hybrid" means, in the cache identity of MuJoCo results (snake_mj.studies.engines.engine_identity): 2, the
+#: orbit's whole state after a lead-in (issue 21); before, its body velocity only (results differ by ~1e-6).
+START_VERSION = 2
+#: The fewest periods :func:`periodic` runs by start: from the paper's start, three; from the hybrid orbit, two (the
+#: convergence test needs two periods to compare).
+MIN_PERIODS = {"paper": 3, "hybrid": 2, "hybrid-velocity": 2}
+#: The hybrid start's lead-in [periods]: MuJoCo starts this long before t = 0 from the hybrid orbit's state there and
+#: steps to t = 0 before the first period (the servos' and contacts' own transients, ~3 ms, die out on the way).
+LEAD_IN = 0.02
+
+
+def hybrid_orbit(robot: Robot, gait: AnyGait) -> PeriodicResult:
+    """The hybrid model's periodic orbit of ``gait`` (analytic.poincare.periodic_fixed_point, ideal normal forces, no
+    Floquet multipliers: the start needs the orbit only). RuntimeError if it finds no converged orbit."""
+    from dataclasses import replace as _replace
+
+    from analytic.poincare import periodic_fixed_point
+
+    res = periodic_fixed_point(_replace(robot, load=None), gait, floquet=False)
+    if not res.converged:
+        raise RuntimeError(f"no hybrid periodic orbit to start MuJoCo from: {res.info.get('reason', 'not converged')}")
+    return res
 
 
 def hybrid_start(robot: Robot, gait: AnyGait) -> np.ndarray:
     """The body velocity (xdot, ydot, thetadot) at t = 0 of the hybrid model's periodic orbit, in the frame of
     q_b(0) = 0: where MuJoCo lands after its transient if the two models agree (issue 10: fewer transient
     periods). Raises RuntimeError if the hybrid model finds no converged orbit."""
-    from dataclasses import replace as _replace
+    traj = hybrid_orbit(robot, gait).trajectory
+    return _heading_zero(traj.q[0], traj.qd[0])
 
-    from analytic.poincare import periodic_fixed_point
 
-    res = periodic_fixed_point(_replace(robot, load=None), gait)
-    if not res.converged:
-        raise RuntimeError(f"no hybrid periodic orbit to start MuJoCo from: {res.info.get('reason', 'not converged')}")
-    q, qd = res.trajectory.q[0], res.trajectory.qd[0]
+def _heading_zero(q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+    """(xdot, ydot, thetadot) of one sample rotated to heading 0 (the body frame)."""
     c, s_ = math.cos(q[2]), math.sin(q[2])
-    return np.array([c * qd[0] + s_ * qd[1], -s_ * qd[0] + c * qd[1], qd[2]])  # rotated to heading 0
+    return np.array([c * qd[0] + s_ * qd[1], -s_ * qd[0] + c * qd[1], qd[2]])
+
+
+def orbit_sample(traj: Trajectory, t: float) -> tuple[np.ndarray, np.ndarray | None]:
+    """(body velocity in the body frame (xdot, ydot, thetadot), joint torques tau or None) of a recorded period at
+    time t in [traj.t[0], traj.t[-1]], each linearly interpolated between the samples (both are continuous along
+    the orbit but at stick-slip events, where the torque jumps)."""
+    c, s_ = np.cos(traj.q[:, 2]), np.sin(traj.q[:, 2])
+    xi = np.column_stack([c * traj.qd[:, 0] + s_ * traj.qd[:, 1], -s_ * traj.qd[:, 0] + c * traj.qd[:, 1],
+                          traj.qd[:, 2]])
+    v = np.array([np.interp(t, traj.t, xi[:, j]) for j in range(3)])
+    tau = None if traj.tau is None else np.array([np.interp(t, traj.t, traj.tau[:, j])
+                                                  for j in range(traj.tau.shape[1])])
+    return v, tau
+
+
+def lead_in_steps(n: int) -> int:
+    """Steps of the hybrid start's lead-in for a period of n steps (LEAD_IN periods, at least one step)."""
+    return max(1, math.ceil(LEAD_IN * n))
+
+
+def start_state(runner: Runner, start: str = DEFAULT_START) -> tuple[np.ndarray, np.ndarray | None, str]:
+    """(state at t = 0, its warm start or None, info["start"]) of :func:`periodic`'s ``start`` on ``runner``.
+
+    "paper": Runner.initial_state (Section 3). "hybrid-velocity": the same with the hybrid orbit's body velocity.
+    "hybrid": the hybrid orbit's state m = lead_in_steps(n) steps before t = 0 (the time T - m dt of its recorded
+    period): its body velocity, the shape as the servos track it delivering the orbit's joint torques
+    (Runner.servo_tracking; the stiff servos of the ideal model only: a finite-bandwidth or torque-limited servo lags
+    by more than the quasi-static error, and gets the gait's exact shape), wheels rolling, contacts at rest
+    penetration; then MuJoCo steps the m steps to t = 0 (its servo and contact transients die out there) and the
+    first period starts from where it got, with the solver's warm start. Where the hybrid model has no orbit, the
+    paper's start, said in the returned string."""
+    robot, gait = runner.robot, runner.gait
+    if start == "paper":
+        return runner.initial_state(), None, start
+    try:
+        orbit = hybrid_orbit(robot, gait)
+    except (RuntimeError, ArithmeticError) as exc:  # no hybrid orbit: MuJoCo still runs, from the paper's start
+        return runner.initial_state(), None, f"paper (no hybrid orbit to start from: {exc})"
+    traj = orbit.trajectory
+    if start == "hybrid-velocity":
+        return runner.initial_state(_heading_zero(traj.q[0], traj.qd[0])), None, start
+    m = lead_in_steps(runner.n)
+    v, tau = orbit_sample(traj, float(traj.t[-1]) - m * runner.dt)
+    p = runner.options.prototype
+    stiff = p.servo_bandwidth is None and p.servo_torque_limit is None
+    state = runner.initial_state(v, k0=-m, servo_torque=tau if stiff and tau is not None else None)
+    _, state, ws = runner.run(state, None, -m, m)
+    return state, ws, start
 
 
 def periodic(robot: Robot, gait: AnyGait, *, tol: float = 1e-6, max_periods: int = 200,
-             min_periods: int = 3, options: SimOptions | None = None,
-             prototype: PrototypeOptions | None = None, start: str = "paper") -> PeriodicResult:
+             min_periods: int | None = None, options: SimOptions | None = None,
+             prototype: PrototypeOptions | None = None, start: str = DEFAULT_START) -> PeriodicResult:
     """Periodic steady state: run period after period until the per-period metrics repeat.
 
     Converged when two consecutive periods agree: |change of Delta d / l|, |change of Delta theta|
-    [rad] and |change of slip %| / 100 all below ``tol``, after at least ``min_periods`` periods.
+    [rad] and |change of slip %| / 100 all below ``tol``, after at least ``min_periods`` periods
+    (default MIN_PERIODS[start]: 3 from the paper's start, 2 from the hybrid orbit).
     The metrics reported are those of the last period simulated; if ``max_periods`` runs out first,
     ``converged`` is False and info["residual"] says how far the last two periods disagree.
     info["normal_force_ratio"]: [min, max] of N_i / (m_i g) over the measured period, per link.
     prototype: overrides options.prototype (snake_mj.mujoco_engine.prototype.PrototypeOptions).
-    start: "paper" (the paper's initial condition, Section 3) or "hybrid" (:func:`hybrid_start`: the hybrid
-        model's periodic orbit; the same criterion then decides, so a different attractor still shows; where
-        the hybrid model has no orbit, the paper's start, said in info["start"]).
+    start: "hybrid" (default; :func:`start_state`: the hybrid model's periodic orbit as a whole state, after a
+        lead-in of LEAD_IN periods), "paper" (the paper's initial condition, Section 3) or "hybrid-velocity" (the
+        paper's with the orbit's body velocity, :func:`hybrid_start`). The same criterion decides from any start,
+        so a different attractor still shows; where the hybrid model has no orbit, the paper's start, said in
+        info["start"].
     """
-    tol = check_periodic(tol, max_periods, min_periods, start)
+    tol, min_periods = check_periodic(tol, max_periods, min_periods, start)
     t_start = time.perf_counter()
     runner = Runner(robot, gait, resolve_options(options, prototype))
-    v0, started = start_velocity(robot, gait, start)
-    state, ws = runner.initial_state(v0), None
+    state, ws, started = start_state(runner, start)
     loop = PeriodLoop(tol, min_periods, robot.length_scale)
     while loop.periods < max_periods:
         raw, state, ws = runner.run(state, ws, loop.periods * runner.n, runner.n)
@@ -502,26 +602,19 @@ class PeriodLoop:
         return self.converged
 
 
-def check_periodic(tol: float, max_periods: int, min_periods: int, start: str) -> float:
-    """Validate :func:`periodic`'s settings (ValueError / TypeError naming them); returns tol."""
+def check_periodic(tol: float, max_periods: int, min_periods: int | None, start: str) -> tuple[float, int]:
+    """Validate :func:`periodic`'s settings (ValueError / TypeError naming them); returns (tol, min_periods), the
+    latter MIN_PERIODS[start] where None."""
     if start not in STARTS:
         raise ValueError(f"start must be one of {', '.join(STARTS)}, got {start!r}")
     tol = require_positive("tol", tol)
+    if min_periods is None:
+        min_periods = MIN_PERIODS[start]
     if not isinstance(max_periods, int) or not isinstance(min_periods, int):
         raise TypeError("max_periods and min_periods must be integers")
     if min_periods < 2 or max_periods < min_periods:
         raise ValueError(f"need 2 <= min_periods <= max_periods, got {min_periods}, {max_periods}")
-    return tol
-
-
-def start_velocity(robot: Robot, gait: AnyGait, start: str) -> tuple[np.ndarray | None, str]:
-    """(body velocity for Runner.initial_state, info["start"]) of :func:`periodic`'s ``start``."""
-    if start != "hybrid":
-        return None, start
-    try:
-        return hybrid_start(robot, gait), start
-    except (RuntimeError, ArithmeticError) as exc:  # no hybrid orbit: MuJoCo still runs, from the paper's start
-        return None, f"paper (no hybrid orbit to start from: {exc})"
+    return tol, min_periods
 
 
 #: Slip as motion (analytic.metrics.moving_percent) in MuJoCo: |v_i| above MOVING_FLOOR l omega, 2.3x the largest

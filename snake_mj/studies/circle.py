@@ -285,7 +285,9 @@ def circle_study(out: Path, robot: RobotParams | None = None, grid: str = "defau
     out.mkdir(parents=True, exist_ok=True)
     cache = OrbitCache(out / "orbits.json")
     ident = robot_identity(robot)
-    hyb_fn = PeriodicPoint("analytic", robot, preset_gait("circle", plan.hybrid[0]))
+    # the orbit reached from the paper's initial condition at every point (its branch is the study's subject):
+    # no continuation between the sweep's points (the study's own continuation follows every branch)
+    hyb_fn = PeriodicPoint("analytic", robot, preset_gait("circle", plan.hybrid[0]), continuation=False)
     hybrid = _rows(hyb_fn, plan.hybrid, out / "hybrid.csv", "hybrid circle", jobs, progress, ("friction_usage",))
     mj_fn = PeriodicPoint("mujoco", robot, preset_gait("circle", plan.mujoco[0]))
     mujoco = _rows(mj_fn, plan.mujoco, out / "mujoco.csv", "mujoco circle", jobs, progress)

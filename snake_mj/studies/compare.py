@@ -35,9 +35,9 @@ from snake_mj.studies.store import (
 from snake_mj.studies.sweep import frange, identity_of, run_sweep, slip_columns
 
 ENGINE_PAIR = ("analytic", "mujoco")
-#: MuJoCo starts from the hybrid model's periodic orbit (snake_mj.mujoco_engine.sim.hybrid_start) and may stop
+#: MuJoCo starts from the hybrid model's periodic orbit (snake_mj.mujoco_engine.sim.start_state) and may stop
 #: after two periods: the same convergence test decides, in fewer transient periods (shifted circle omega =
-#: 10: 6 instead of 14, Delta d within 1e-6 relative; issue 10). `snake periodic` keeps the paper's start.
+#: 10: 6 instead of 14, Delta d within 1e-6 relative; issues 10, 21). Written out, so it enters the cache identity.
 MUJOCO_START = (("start", "hybrid"), ("min_periods", 2))
 COMPARED = ("delta_d_over_l", "delta_theta", "d_p_over_l")
 FULL_SLIP_PERCENT = 99.5

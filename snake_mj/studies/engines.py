@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, is_dataclass
 
+import numpy as np
+
 from analytic.gaits import AnyGait
 from analytic.robot import Robot, robot_identity
 from analytic.trajectory import PeriodicResult
@@ -16,6 +18,17 @@ ENGINES = ("analytic", "mujoco", "smooth", "timestep")
 
 
 METHODS = ("fixed-point", "transient")
+def releases_gil(engine: str, method: str = "fixed-point") -> bool:
+    """Whether ``engine``'s points (by ``method``) spend their time in numba kernels compiled ``nogil``
+    (analytic.jit), so that threads of one process run them in parallel (snake_mj.studies.executor): the hybrid
+    model's fixed points (whole periods in the compiled driver) and the time stepper, where numba is installed.
+    Not the hybrid model's transient method and the smooth engine (scipy's solve_ivp drives them: Python between
+    short compiled calls), nor MuJoCo (each period recorded and post-processed in numpy): worker processes there.
+    Measured on the 321-point shifted-circle sweep, 2 cores: fixed points 5.7 s on threads against 8.5 s on
+    processes; transient points 197 s on threads (scripts/bench_sweep.py)."""
+    from analytic.jit import HAVE_NUMBA
+
+    return HAVE_NUMBA and ((engine == "analytic" and method == "fixed-point") or engine == "timestep")
 
 
 def run_periodic(engine: str, robot: Robot, gait: AnyGait, method: str = "fixed-point", **kw) -> PeriodicResult:
@@ -75,6 +88,10 @@ class PeriodicPoint:
     param: str = "omega"
     options: tuple = ()
     method: str = "fixed-point"
+    #: Runs of neighbours, each fixed point started from the last one's (see :func:`continued_json`). Off where a
+    #: study wants the orbit reached from the paper's initial condition at every point (the circle study: its
+    #: gait has coexisting orbits, and it follows them itself).
+    continuation: bool = True
 
     def identity(self) -> dict:
         """What a cached result depends on (snake_mj.studies.sweep refuses to mix settings in one file)."""
@@ -89,6 +106,10 @@ class PeriodicPoint:
             ident["gait"].update(beta1=None, beta2=None)
         return ident
 
+    @property
+    def releases_gil(self) -> bool:
+        return releases_gil(self.engine, self.method)
+
     def warm(self) -> None:
         """Compile (or load) the analytic engine's kernels in this process before workers start."""
         if self.engine == "analytic":
@@ -102,18 +123,30 @@ class PeriodicPoint:
 
             warm_timestep()
 
-    def __call__(self, value: float) -> dict:
+    @property
+    def continues(self) -> bool:
+        """Whether a sweep hands this function runs of neighbours (:meth:`continue_from`)."""
+        return self.continuation and continues(self.engine, self.method)
+
+    def setting(self, value: float) -> tuple[Robot, AnyGait]:
+        """(robot, gait) at the sweep parameter's ``value``."""
         if self.param == "omega":
-            gait = self.gait.with_omega(value)
-        elif self.param == "beta":
+            return self.robot, self.gait.with_omega(value)
+        if self.param == "beta":
             from analytic.gaits import preset_gait
 
-            gait = preset_gait(self.gait.name, self.gait.omega, beta=value)
-        else:
-            raise ValueError(f"unknown sweep parameter {self.param!r}")
-        out = periodic_json(self.engine, self.robot, gait, self.method, self.options)
+            return self.robot, preset_gait(self.gait.name, self.gait.omega, beta=value)
+        raise ValueError(f"unknown sweep parameter {self.param!r}")
+
+    def __call__(self, value: float) -> dict:
+        return self.continue_from(value, None)[0]
+
+    def continue_from(self, value: float, history: History | None) -> tuple[dict, History | None]:
+        """(the periodic --json dict at ``value``, the history for its neighbour): see :func:`continue_point`."""
+        robot, gait = self.setting(value)
+        out, nxt = continue_point(self.engine, robot, gait, self.method, self.options, value, history)
         out[self.param] = value
-        return out
+        return out, nxt
 
 
 def _option_identity(v):
@@ -126,12 +159,100 @@ def _option_identity(v):
 
 def periodic_json(engine: str, robot: Robot, gait: AnyGait, method: str = "fixed-point", options: tuple = ()) -> dict:
     """The `snake periodic --json` dict of one point, with the residual and, if it did not converge, the reason."""
-    res = run_periodic(engine, robot, gait, method=method, **dict(options))
+    return _json_of(run_periodic(engine, robot, gait, method=method, **dict(options)))
+
+
+def _json_of(res: PeriodicResult) -> dict:
     out = res.as_json()
     out["residual"] = res.info.get("residual")
     if res.info.get("reason"):
         out["reason"] = res.info["reason"]
     return out
+
+
+#: A fixed point's (section state xi, section mode) (analytic.poincare): where a neighbour's Newton starts.
+Start = tuple[np.ndarray, tuple[int, ...]]
+#: A continued run so far: (parameter value, xi, mode) of its last (up to) three fixed points.
+History = tuple[tuple, ...]
+
+
+def continues(engine: str, method: str) -> bool:
+    """Whether points of ``engine`` / ``method`` can start from a neighbour's orbit: the hybrid model's Newton."""
+    return engine == "analytic" and method == "fixed-point"
+
+
+def _along(values: list) -> list[float] | None:
+    """Positions of sweep values on one line (floats, or (x, y) pairs that differ in one coordinate only)."""
+    if all(isinstance(v, (int, float)) for v in values):
+        return [float(v) for v in values]
+    if not all(isinstance(v, tuple) and len(v) == len(values[0]) for v in values):
+        return None
+    moving = [i for i in range(len(values[0])) if len({v[i] for v in values}) > 1]
+    return [float(v[moving[0]]) for v in values] if len(moving) == 1 else None
+
+
+def predict(history: History, value) -> Start | None:
+    """Newton's start at ``value`` from the run's last fixed points: the polynomial through the last three (or
+    two) that share the section mode and lie on one line with ``value``, extrapolated (an O(step^3) guess: one
+    Newton step then reaches the solver's target, where the secant's O(step^2) guess needed two), else the last
+    fixed point (O(step)), else None (a cold start)."""
+    if not history:
+        return None
+    _, xi1, m1 = history[-1]
+    same = [h for h in history[-3:] if h[2] == m1]
+    while len(same) >= 2:
+        pos = _along([h[0] for h in same] + [value])
+        if pos is not None and len(set(pos[:-1])) == len(pos) - 1:
+            guess = np.zeros_like(xi1)
+            for j, h in enumerate(same):  # Lagrange's form of the interpolating polynomial, at value
+                w = 1.0
+                for k in range(len(same)):
+                    if k != j:
+                        w *= (pos[-1] - pos[k]) / (pos[j] - pos[k])
+                guess = guess + w * h[1]
+            return guess, m1
+        same = same[1:]
+    return xi1, m1
+
+
+def continue_point(engine: str, robot: Robot, gait: AnyGait, method: str, options: tuple, value,
+                   history: History | None) -> tuple[dict, History | None]:
+    """(the periodic --json dict at ``value``, the history for the next point): :func:`continued_json` from the
+    run's :func:`predict`-ed start."""
+    out, fixed = continued_json(engine, robot, gait, method, options, predict(history or (), value))
+    return out, (None if fixed is None else tuple((history or ())[-2:]) + ((value, *fixed),))
+
+
+def continued_json(engine: str, robot: Robot, gait: AnyGait, method: str, options: tuple,
+                   start: Start | None) -> tuple[dict, Start | None]:
+    """(the periodic --json dict, its fixed point as a start for the next point): the point's fixed point found
+    by Newton started at ``start`` (a neighbour's section state, or the secant through two: xi is normalised by
+    l omega, so it carries over), no transient; where that does not converge, or there is no start, the cold
+    start from the paper's initial condition, as :func:`periodic_json`. A continued result says so: ``branch``
+    "continued" (the cold one: "periodic").
+
+    Issue 21: a sweep point's fixed point is a near-perfect guess for its neighbour's. The results agree with
+    the cold start's to Newton's accuracy (tests/test_continuation.py, on the dense sweeps) wherever the
+    orbit is unique; where orbits coexist, a run keeps the branch it starts on, and the sweep's runs audit
+    it (snake_mj.studies.executor.continued_calls).
+    """
+    kw = dict(options)
+    res = None
+    if start is not None and continues(engine, method):
+        try:
+            res = run_periodic(engine, robot, gait, method, xi0=start[0], mode0=start[1], transient_periods=0, **kw)
+        except (ArithmeticError, RuntimeError):  # HybridSimulationError (a RuntimeError): the cold start decides
+            res = None
+        if res is not None and res.converged:
+            res.info["branch"] = "continued"
+        else:
+            res = None
+    if res is None:
+        res = run_periodic(engine, robot, gait, method, **kw)
+    nxt = None
+    if res.converged and continues(engine, method) and "section_state" in res.info:
+        nxt = (np.array(res.info["section_state"], dtype=float), tuple(int(c) for c in res.info["section_mode"]))
+    return _json_of(res), nxt
 
 
 def engine_identity(engine: str) -> dict:
@@ -143,8 +264,10 @@ def engine_identity(engine: str) -> dict:
     import mujoco
 
     from snake_mj.mujoco_engine.model import MODEL_PATH
+    from snake_mj.mujoco_engine.sim import START_VERSION
 
-    return {"mujoco": mujoco.__version__, "model_sha256": hashlib.sha256(MODEL_PATH.read_bytes()).hexdigest()[:16]}
+    return {"mujoco": mujoco.__version__, "model_sha256": hashlib.sha256(MODEL_PATH.read_bytes()).hexdigest()[:16],
+            "start_version": START_VERSION}
 
 
 def warm_kernel() -> None:

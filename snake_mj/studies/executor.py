@@ -1,9 +1,14 @@
 """Where study points run: in this process, or as tasks on dask.distributed.
 
 :class:`PointPool` is the one place that knows where points run. With one job they run here, one by
-one. Otherwise they run on a dask cluster: an embedded ``LocalCluster`` (one single-threaded worker
-process per job, reused by every study of this process), or an existing scheduler given by address
-(``snake map --scheduler tcp://host:8786``; workers started there with ``dask worker``). Guarantees:
+one. Otherwise they run on a dask cluster: an embedded ``LocalCluster``, or an existing scheduler given by
+address (``snake map --scheduler tcp://host:8786``; workers started there with ``dask worker``). The embedded
+cluster (reused by every study of this process) is one worker with a thread per job where the point function
+says its points run in compiled code that releases the GIL (``fn.releases_gil``: the hybrid model's fixed points
+and the time stepper, numba kernels compiled ``nogil``), else one single-threaded worker process per job
+(MuJoCo, the reference driver). Threads start in ~0.3 s and load nothing: worker processes each import
+numpy, scipy, numba and load the kernels again, which cost more than the points of a typical sweep (issue 21).
+``SNAKE_DASK_WORKERS=processes`` (or ``threads``) overrides the choice. Guarantees:
   - points go out in batches sized so that dask's per-task cost stays under 5 % of the compute
     and a task holds about MAX_BATCH_S of it at most (the first task per worker measures a point's
     cost, every result re-estimates it: ``BatchPlanner``), large batches first and small ones last
@@ -12,8 +17,10 @@ process per job, reused by every study of this process), or an existing schedule
     and the caller records each result as it arrives;
   - SIGINT / SIGTERM raise :class:`Interrupted` in the main process (:func:`stop_on_signals`);
     leaving the pool on an exception cancels what has not run and, for the embedded cluster, stops
-    its workers at once, so the caller keeps every finished point and exits within a second or two;
-  - workers of the embedded cluster die with their parent, even a SIGKILLed one (dask's worker
+    its workers at once (worker threads finish the point they are in: a compiled point cannot be interrupted,
+    and the hybrid model's take milliseconds), so the caller keeps every finished point and exits within a
+    second or two;
+  - worker processes of the embedded cluster die with their parent, even a SIGKILLed one (dask's worker
     processes watch their parent's pipe); a study with one job runs no extra process at all.
 """
 
@@ -204,6 +211,84 @@ def run_batch(fn: Callable, points: list) -> tuple[list[tuple], list[float]]:
     return out, seconds
 
 
+#: Points per run of neighbours for a point function that continues (``fn.continues``, ``fn.continue_from``):
+#: each run's first point starts cold, the others from their neighbour's orbit. Longer runs start fewer points
+#: cold; shorter ones balance the workers' load better and lose less to a failed audit.
+RUN_LENGTH = 16
+#: A continued run's audit: its last point's result and the cold start's agree when every metric does to this
+#: (relative to max(1, |value|)); one orbit agrees to Newton's accuracy (~1e-9), another differs by far more.
+AUDIT_TOL = 1e-6
+_AUDITED = ("delta_d_over_l", "delta_theta", "slip_percent")
+
+
+def runs_of(points: list, length: int = RUN_LENGTH) -> list[tuple]:
+    """``points`` sorted (a map's (x, y) pairs: along y for each x), in runs of ``length`` neighbours."""
+    ordered = sorted(points)
+    return [tuple(ordered[i:i + length]) for i in range(0, len(ordered), length)]
+
+
+def _same_result(a: dict, b: dict) -> bool:
+    for k in _AUDITED:
+        va, vb = a.get(k), b.get(k)
+        va, vb = (va, vb) if isinstance(va, list) else ([va], [vb])
+        if not isinstance(vb, list) or len(va) != len(vb):
+            return False
+        if any(not (isinstance(x, (int, float)) and isinstance(y, (int, float)))
+               or abs(x - y) > AUDIT_TOL * max(1.0, abs(x)) for x, y in zip(va, vb)):
+            return False
+    return True
+
+
+def continued_calls(fn: Callable, run: tuple) -> list[tuple[tuple, float]]:
+    """((p, result or None, error), compute seconds) for each point of ``run``, in order, each started from the
+    previous converged point's orbit (``fn.continue_from(p, start) -> (result, next start)``; a failed point, or
+    one without a start to give, makes the next one start cold).
+
+    The audit: where the run's last point was continued, the cold start is solved there too; if the two differ
+    (another orbit: continuation kept a branch that the paper's initial condition no longer reaches), every
+    continued point of the run is solved cold again, so that a sweep's values never depend on how its points
+    were run (counted in the result's ``continuation_audit``)."""
+
+    def call(p, start):
+        t = time.perf_counter()
+        try:
+            res, nxt = fn.continue_from(p, start)
+            out = (p, res, "")
+        except Exception as exc:
+            out, nxt = (p, None, f"{type(exc).__name__}: {exc}".replace("\n", " ")[:500]), None
+        return out, nxt, time.perf_counter() - t
+
+    done, start, continued = [], None, []
+    for p in run:
+        warm = start is not None
+        out, start, sec = call(p, start)
+        if warm and out[1] is not None:
+            continued.append(len(done))
+        done.append((out, sec))
+    if continued and continued[-1] == len(done) - 1:
+        (p, last, _), sec = done[-1]
+        cold, _, csec = call(p, None)
+        done[-1] = ((p, last, ""), sec + csec)
+        if cold[1] is None or not _same_result(last, cold[1]):
+            for i in continued:
+                (q, _, _), s0 = done[i]
+                redo, _, s1 = call(q, None) if i != len(done) - 1 else (cold, None, 0.0)
+                if redo[1] is not None:
+                    redo[1]["continuation_audit"] = "recomputed cold: the continued run ended on another orbit"
+                done[i] = (redo, s0 + s1)
+    return done
+
+
+def run_runs(fn: Callable, runs: list[tuple]) -> tuple[list[tuple], list[float]]:
+    """A task of a continuing point function: :func:`continued_calls` over each run; the compute seconds per run."""
+    out, seconds = [], []
+    for run in runs:
+        done = continued_calls(fn, run)
+        out += [o for o, _ in done]
+        seconds.append(sum(s for _, s in done))
+    return out, seconds
+
+
 @contextmanager
 def _sigint_ignored() -> Iterator[None]:
     """SIGINT ignored while worker processes start (an ignored signal stays ignored in a child, even across
@@ -226,46 +311,69 @@ EMBEDDED_CLUSTER_CONFIG = {"distributed.worker.profile.enabled": False,
                            "distributed.scheduler.worker-saturation": 1.0}
 
 
+#: Environment variable that picks the embedded cluster's workers: "processes", "threads", or unset (by the point
+#: function's ``releases_gil``).
+WORKERS_ENV = "SNAKE_DASK_WORKERS"
+
+
+def use_threads(fn: Callable) -> bool:
+    """Whether the embedded cluster runs ``fn``'s points on threads of this process (see the module docstring)."""
+    choice = os.environ.get(WORKERS_ENV, "").strip().lower()
+    if choice not in ("", "processes", "threads"):
+        raise ValueError(f"{WORKERS_ENV}={choice!r}: choose processes or threads (or leave it unset)")
+    if choice:
+        return choice == "threads"
+    return bool(getattr(fn, "releases_gil", False))
+
+
 class _Cluster:
-    """The embedded LocalCluster of this process (one per worker count), started on first use."""
+    """The embedded LocalCluster of this process (one per worker count and kind), started on first use."""
 
     lock = threading.Lock()
-    clusters: dict[int, tuple] = {}
+    clusters: dict[tuple[int, bool], tuple] = {}
 
     @classmethod
-    def client(cls, workers: int, quiet: bool):
+    def client(cls, workers: int, quiet: bool, threads: bool = False):
         import dask
         from dask.distributed import Client, LocalCluster
 
+        key = (workers, threads)
         with cls.lock:
-            if workers not in cls.clusters:
-                # The workers inherit SIG_IGN (a terminal's Ctrl-C is the parent's to handle) and, through their
-                # nannies, EMBEDDED_CLUSTER_CONFIG (the scheduler, made here, reads it too).
+            if key not in cls.clusters:
+                # Worker processes inherit SIG_IGN (a terminal's Ctrl-C is the parent's to handle) and, through
+                # their nannies, EMBEDDED_CLUSTER_CONFIG (the scheduler, made here, reads it too).
                 with _sigint_ignored(), dask.config.set(EMBEDDED_CLUSTER_CONFIG):
-                    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                           dashboard_address="127.0.0.1:0", silence_logs=50, memory_limit=0)
-                cls.clusters[workers] = (cluster, Client(cluster, set_as_default=False))
+                    if threads:
+                        cluster = LocalCluster(n_workers=1, threads_per_worker=workers, processes=False,
+                                               dashboard_address="127.0.0.1:0", silence_logs=50, memory_limit=0)
+                    else:
+                        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                               dashboard_address="127.0.0.1:0", silence_logs=50, memory_limit=0)
+                cls.clusters[key] = (cluster, Client(cluster, set_as_default=False))
                 if not quiet:
-                    print(f"snake: {workers} dask workers on this machine; dashboard {cluster.dashboard_link}",
-                          file=sys.stderr)
-            return cls.clusters[workers][1]
+                    kind = "worker threads in this process" if threads else "worker processes on this machine"
+                    print(f"snake: {workers} dask {kind}; dashboard {cluster.dashboard_link}", file=sys.stderr)
+            return cls.clusters[key][1]
 
     @classmethod
-    def stop(cls, workers: int | None = None, kill: bool = False) -> None:
-        """Close the embedded cluster(s) now; with ``kill``, SIGKILL the worker processes first.
+    def stop(cls, workers: int | None = None, kill: bool = False, threads: bool | None = None) -> None:
+        """Close the embedded cluster(s) now (those of ``workers`` and ``threads`` where given); with ``kill``,
+        SIGKILL the worker processes first.
 
         Why kill: a worker inside a compiled point holds the GIL until the point ends, so it cannot hear dask's
         stop; its nanny then waits ~1.6 s before killing it, our close times out at 2 s, and dask's own atexit
         hook closes the cluster again with a 10 s timeout (a SIGTERMed sweep took >10 s to exit). Their results
-        are not wanted: every finished point is already with the caller.
+        are not wanted: every finished point is already with the caller. Worker threads cannot be killed: they
+        finish the point they are in (compiled nogil code: the main thread stops meanwhile).
         """
         with cls.lock:
-            keys = list(cls.clusters) if workers is None else [workers]
+            keys = [k for k in cls.clusters if (workers is None or k[0] == workers)
+                    and (threads is None or k[1] == threads)]
             for k in keys:
                 cluster, client = cls.clusters.pop(k, (None, None))
                 if cluster is None:
                     continue
-                if kill:
+                if kill and not k[1]:
                     _kill_workers(cluster)
                 for closing in (client.close, cluster.close):
                     try:
@@ -382,6 +490,7 @@ class PointPool:
         self.client = None
         self._own_client = False
         self._shared = False  # the client of an enclosing on_scheduler block: used, never closed here
+        self._threads = False  # the embedded cluster's workers are threads of this process
         self._futs: list = []
 
     def __enter__(self) -> PointPool:
@@ -393,16 +502,19 @@ class PointPool:
             self.scheduler, self.client = shared
             self._shared = True
         elif self.jobs > 1:
+            self._threads = use_threads(self.fn)
             warm = getattr(self.fn, "warm", None)
-            if warm is not None:  # compile here once, so that each worker loads the on-disk cache (~1 s)
+            if warm is not None:  # compile here once, so that each worker process loads the on-disk cache (~1 s)
                 warm()
-            self.client = _Cluster.client(self.jobs, self.quiet)
+            self.client = _Cluster.client(self.jobs, self.quiet, self._threads)
         return self
 
     def workers(self) -> int:
+        """Points that run at once: the threads of every worker."""
         if self.client is None:
             return 1
-        return max(1, len(self.client.scheduler_info(n_workers=-1).get("workers", {})))
+        info = self.client.scheduler_info(n_workers=-1).get("workers", {})
+        return max(1, sum(int(w.get("nthreads", 1)) for w in info.values()))
 
     def results(self, points: Iterable) -> Iterator[tuple]:
         """``(p, result or None, error)`` for every point, in completion order.
@@ -414,15 +526,23 @@ class PointPool:
         raises :class:`ClusterError` naming the cause, after every result that arrived before it was yielded.
         """
         points = list(points)
+        continuing = bool(getattr(self.fn, "continues", False)) and len(points) > 1
         if self.client is None:
+            if continuing:
+                for run in runs_of(points):
+                    yield from (o for o, _ in continued_calls(self.fn, run))
+                return
             for p in points:
                 yield safe_call(self.fn, p)
             return
+        # A task's items: points, or runs of neighbours for a function that continues (each run one item).
+        items, task = (runs_of(points), run_runs) if continuing else (points, run_batch)
         from dask.distributed import as_completed
 
         nw = self.workers()
         warm = getattr(self.fn, "warm", None)
-        if warm is not None:  # every worker loads what the points need first, so batch sizing measures compute
+        if warm is not None and not self._threads:  # every worker process loads what the points need first, so
+            # batch sizing measures compute (worker threads share this process, warmed in __enter__)
             try:
                 self.client.run(warm)
             except Exception as exc:  # noqa: BLE001 - e.g. a worker with another version of this package
@@ -431,12 +551,12 @@ class PointPool:
         # one that sticks), so batches of neighbours differ in cost and the first points misjudge it: the last
         # task of a frequency sweep took half the run while the other worker waited. The points go out in a
         # fixed pseudo-random order instead (results come back in completion order either way).
-        points = shuffled(points)
-        probe, rest = points[:nw], points[nw:]
-        held: dict[str, list] = {}  # task key -> its points
+        items = shuffled(items)
+        probe, rest = items[:nw], items[nw:]
+        held: dict[str, list] = {}  # task key -> its items
 
         def submit(batches: list[list]) -> list:
-            futs = [self.client.submit(run_batch, self.fn, b, pure=False) for b in batches]
+            futs = [self.client.submit(task, self.fn, b, pure=False) for b in batches]
             held.update((f.key, b) for f, b in zip(futs, batches))
             self._futs += futs
             return futs
@@ -455,9 +575,10 @@ class PointPool:
                     queue.update(submit([[p] for p in batch]))
                 else:
                     why = str(exc).replace("\n", " ")[:300]
-                    out = [(batch[0], None, f"KilledWorker: the dask workers running this point kept dying (an "
-                                            f"engine crash or out of memory, in this point or one queued beside it "
-                                            f"on the same worker): {why}")]
+                    lost = batch[0] if continuing else (batch[0],)
+                    out = [(p, None, f"KilledWorker: the dask workers running this point kept dying (an engine "
+                                     f"crash or out of memory, in this point or one queued beside it on the same "
+                                     f"worker): {why}") for p in lost]
             else:
                 plan.record(took)
             # Two tasks per worker submitted (one running, one waiting at the scheduler), each sized from every
@@ -491,7 +612,7 @@ class PointPool:
         else:
             with _quiet_dask_teardown():
                 self._cancel()
-                _Cluster.stop(self.jobs, kill=True)
+                _Cluster.stop(self.jobs, kill=True, threads=self._threads)
         self.client = None
 
     def _cancel(self) -> None:

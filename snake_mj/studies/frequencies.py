@@ -10,8 +10,6 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 
-from scipy.optimize import brentq, minimize_scalar
-
 Evaluate = Callable[[float], dict]  # omega -> a `periodic --json` dict
 
 FREQUENCY_KEYS = ("slip_onset", "all_slip_onset", "center_full_slip", "reversal", "max_delta_d", "max_kappa")
@@ -93,6 +91,8 @@ def characteristic_frequencies(evaluate: Evaluate, points: Sequence[dict], xtol:
 
     def slip(r: dict) -> list[float]:
         return [float(s) for s in r["slip_percent"]]
+
+    from scipy.optimize import brentq, minimize_scalar  # here: importing scipy.optimize costs every command 0.6 s
 
     preds = {
         "slip_onset": lambda r: max(slip(r)) > slip_eps,

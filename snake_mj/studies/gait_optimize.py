@@ -20,7 +20,7 @@ from scipy.optimize import differential_evolution, minimize
 
 from analytic.gaits import Gait
 from analytic.robot import Robot
-from snake_mj.studies.engines import periodic_json
+from snake_mj.studies.engines import periodic_json, releases_gil
 from snake_mj.studies.executor import PointPool
 
 PI = math.pi
@@ -81,6 +81,10 @@ class GaitObjective:
         vals = {k: getattr(self.base, k) for k in OVER}
         vals.update({k: float(v) for k, v in zip(self.over, x)})
         return Gait(vals["alpha1"], vals["alpha2"], vals["beta1"], vals["beta2"], vals["omega"], "optimised")
+
+    @property
+    def releases_gil(self) -> bool:
+        return releases_gil(self.engine, self.method)
 
     def warm(self) -> None:
         if self.engine == "analytic":

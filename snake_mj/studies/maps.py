@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from analytic.robot import Robot, robot_identity
-from snake_mj.studies.engines import engine_identity, periodic_json
+from snake_mj.studies.engines import PeriodicPoint, continue_point, continues, engine_identity, releases_gil
 from snake_mj.studies.params import MAP_PARAMS, GaitSpec, apply_params
 from snake_mj.studies.sweep import MAX_POINTS, SweepOutcome, frange, sweep
 
@@ -66,6 +66,8 @@ class MapPoint:
     y: str
     method: str = "fixed-point"
     options: tuple = field(default=())
+    #: Runs of neighbours along y, each fixed point started from its neighbours' (engines.continue_point).
+    continuation: bool = True
 
     def identity(self) -> dict:
         ident = {"engine": self.engine, "robot": robot_identity(self.robot), "gait": self.spec.identity(),
@@ -75,19 +77,30 @@ class MapPoint:
         ident.update(engine_identity(self.engine))
         return ident
 
+    @property
+    def releases_gil(self) -> bool:
+        return releases_gil(self.engine, self.method)
+
     def warm(self) -> None:
         """Compile (or load) the engine's kernels in this process before workers start."""
-        from snake_mj.studies.engines import PeriodicPoint
-
         PeriodicPoint(self.engine, self.robot, None).warm()  # what the engine's points load (none for MuJoCo)
 
     def setting(self, xy: tuple[float, float]):
         """(robot, gait) at the point (x, y)."""
         return apply_params(self.robot, self.spec, self.omega, {self.x: xy[0], self.y: xy[1]})
 
+    @property
+    def continues(self) -> bool:
+        """Whether the map hands this function runs of neighbours along y (:meth:`continue_from`)."""
+        return self.continuation and continues(self.engine, self.method)
+
     def __call__(self, xy: tuple[float, float]) -> dict:
+        return self.continue_from(xy, None)[0]
+
+    def continue_from(self, xy: tuple[float, float], history):
+        """(the periodic --json dict at (x, y), the history for its neighbour): engines.continue_point."""
         robot, gait = self.setting(xy)
-        return periodic_json(self.engine, robot, gait, self.method, self.options)
+        return continue_point(self.engine, robot, gait, self.method, self.options, xy, history)
 
 
 def run_map(point: MapPoint, x: Axis, y: Axis, out_dir: Path, *, jobs: int = 1, scheduler: str | None = None,
