@@ -51,6 +51,18 @@ ATTACKS = [
      "--omega-max", 5),
     ("optimize --over beta1 --budget -5", ["optimize", "--over", "beta1", "--budget", "-5", "--jobs", "1"], 2,
      "--budget", 5),
+    ("map --scheduler garbage (was: a 20 s hang, then a traceback)", MAP + ["--omega", "2", "--scheduler", "garbage"],
+     2, "--scheduler", 3),
+    ("sweep --scheduler on a refused port (was: 10 s)", ["sweep", "--omega-min", "2", "--omega-max", "2",
+                                                         "--scheduler", "tcp://127.0.0.1:1", "--out", "s.csv"],
+     2, "--scheduler", 3),
+    ("torque --dt 1 (was: Delta d / l 27.1 against 1.39, exit 0)", ["torque", "--engine", "mujoco", "--dt", "1"], 2,
+     "--dt", 5),
+    ("torque --engine mujoco --tau1 1e6 (was: ran on without end, MuJoCo's NaN reset and stepped on)",
+     ["torque", "--engine", "mujoco", "--tau1", "1e6", "--tau2", "0"], 4, "unstable", 20),
+    ("periodic --engine mujoco --com-height 1e6 (was: converged, a NaN normal force, 2,505 MuJoCo lines)",
+     ["periodic", "--engine", "mujoco", "--model", "prototype", "--gait", "shifted-circle", "--omega", "3.6",
+      "--com-height", "1e6", "--json"], 4, "unstable", 30),
     ("periodic --gait-file non-UTF-8", ["periodic", "--gait-file", "GAIT:non-utf8", "--omega", "2"], 2,
      "--gait-file", 5),
     ("periodic --gait-file empty", ["periodic", "--gait-file", "GAIT:empty", "--omega", "2"], 2, "--gait-file", 5),
@@ -100,3 +112,24 @@ def test_gait_file_dev_zero_is_refused_by_size(tmp_path):
     assert r.returncode == 2 and len(lines) == 1 and "--gait-file" in lines[0] and "Traceback" not in r.stderr, \
         r.stderr[-500:]
     assert took < 10
+
+
+def test_a_scheduler_with_no_workers_is_reported_and_the_job_stops(tmp_path, monkeypatch, capsys):
+    """A dask scheduler that has no workers: the sweep says so on stderr ("0 workers; waiting up to ..."), waits
+    the stated time and stops with a ClusterError naming the cure, its file kept (issue 19: it waited forever,
+    silently)."""
+    from dask.distributed import LocalCluster
+
+    from analytic import RobotParams, preset_gait
+    from snake_mj.studies import executor
+    from snake_mj.studies.engines import PeriodicPoint
+    from snake_mj.studies.sweep import sweep
+
+    monkeypatch.setattr(executor, "WORKER_WAIT_S", 1.0)
+    with LocalCluster(n_workers=0, processes=False, dashboard_address=None) as cluster:
+        fn = PeriodicPoint("analytic", RobotParams(), preset_gait("ellipse", 3.0))
+        t = time.perf_counter()
+        with pytest.raises(executor.ClusterError, match="no workers"):
+            sweep(fn, [3.0, 3.5], tmp_path / "s.csv", scheduler=cluster.scheduler_address)
+        assert time.perf_counter() - t < 10
+    assert "0 workers; waiting up to 1 s" in capsys.readouterr().err

@@ -59,12 +59,13 @@ def test_json_keys_are_the_cli_contract():
     from analytic.poincare import periodic_fixed_point
 
     fp = periodic_fixed_point(RobotParams(), preset_gait("shifted-circle", 10.0)).as_json()
-    assert set(fp) == CONTRACT | {"method", "floquet", "stable"}
+    assert set(fp) == CONTRACT | {"method", "floquet", "stable", "section_mode"}  # each wheel's mode at t = 0
+    assert fp["section_mode"] == [1, 0, 0]  # beyond the reversal wheel 0 slips all period, the side wheels stick
     from snake_mj.studies.engines import run_periodic
 
     # every engine's entry point adds the friction usage max |lambda_i| / (mu_i N_i) (docs/design.md)
     cli = run_periodic("analytic", RobotParams(), preset_gait("shifted-circle", 10.0)).as_json()
-    assert set(cli) == CONTRACT | {"method", "floquet", "stable", "friction_usage"}
+    assert set(cli) == CONTRACT | {"method", "floquet", "stable", "friction_usage", "section_mode"}
 
 
 def test_ellipse_symmetry_zero_rotation():

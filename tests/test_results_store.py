@@ -658,3 +658,27 @@ def test_property_a_rerun_restores_the_sweep(data):
         sweep(eng, GRID, out, progress=False)
         assert eng.calls == [w for w in GRID if w not in kept]
         assert load_csv_rows(out, COLUMNS, "omega").rows == want
+
+
+class _MultiLineFailure:
+    """A point function whose points do not converge, with a reason over several lines (an engine's message)."""
+
+    def identity(self) -> dict:
+        return {"engine": "test-multiline"}
+
+    def __call__(self, p: float) -> dict:
+        return {"delta_d_over_l": 0.1, "delta_theta": 0.0, "slip_percent": [0.0, 0.0, 0.0], "d_p_over_l": 0.1,
+                "gamma": 1.0, "kappa": 0.0, "mean_speed": 0.01, "periods": 3, "converged": False,
+                "reason": "first line\nsecond line\r\nthird", "method": "transient"}
+
+
+def test_a_failed_row_whose_reason_has_line_breaks_is_reused_not_recomputed(tmp_path):
+    """A non-converged point's reason is stored on one line: a rerun reuses the row (issue 19: a line break in
+    the error field made the row unreadable, so it was recomputed on every rerun and .rejected grew)."""
+    out = tmp_path / "s.csv"
+    first = sweep(_MultiLineFailure(), [1.0, 2.0], out, progress=False)
+    assert first.computed == 2 and "\n" not in first.rows[0]["error"]
+    assert first.rows[0]["error"] == "not converged: first line second line third"
+    again = sweep(_MultiLineFailure(), [1.0, 2.0], out, progress=False)
+    assert again.computed == 0 and again.reused == 2
+    assert not list(tmp_path.glob("*.rejected*"))

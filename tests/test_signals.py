@@ -137,6 +137,24 @@ def test_signal_stops_a_threaded_sweep(tmp_path, how, code):
         kill_all(p, [])
 
 
+@pytest.mark.parametrize("delay", [0.7, 1.2, 1.8])
+def test_ctrl_c_during_start_up_stops_a_threaded_map(tmp_path, delay):
+    """Ctrl-C while `snake map` imports, loads the kernels or starts its (threaded) cluster is not lost (issue 19:
+    it was ignored while the worker processes started, and the map ran on to exit 0): exit 130 within 3 s, one
+    line, no traceback."""
+    p = start(["map", "--x", "omega=2:10:0.1", "--y", "mu=0.1:0.3:0.05", "--gait", "shifted-circle", "--jobs", "2",
+               "--out", str(tmp_path / "m")], tmp_path)
+    try:
+        time.sleep(delay)
+        t = time.perf_counter()
+        os.killpg(p.pid, signal.SIGINT)
+        _, err = p.communicate(timeout=10)
+        assert p.returncode == 130 and time.perf_counter() - t < 3.0, (p.returncode, err[-2000:])
+        assert "Traceback" not in err and err.strip().splitlines()[-1].startswith("snake: stopped by SIGINT")
+    finally:
+        kill_all(p, [])
+
+
 def test_sigkill_of_the_main_process_leaves_no_worker(tmp_path):
     """SIGKILL of the main process: every worker exits within 10 s (they notice their parent is gone), so a
     wrapper reading the pipe sees EOF instead of hanging."""

@@ -345,6 +345,10 @@ def _run(argv: list[str] | None) -> int:
         print(f"snake: error: --jobs must be >= 1, got {args.jobs}", file=sys.stderr)
         return EXIT_BAD_INPUT
     try:
+        if getattr(args, "scheduler", None) is not None:  # a bad or unreachable address refused before any work
+            from snake_mj.studies.executor import probe
+
+            probe(args.scheduler)
         return int(args.fn(args) or 0)
     except Exception as exc:
         if _interruption(exc) is not None:  # a signal that came back wrapped: stop, do not report a failure

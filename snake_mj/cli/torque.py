@@ -87,8 +87,11 @@ def cmd_torque(a: argparse.Namespace) -> int:
 
     torques = torques_from_args(a)
     t_end = _t_end(a, torques)
-    if not (math.isfinite(a.dt) and a.dt > 0):
-        raise ValueError(f"--dt must be > 0, got {a.dt!r}")
+    from snake_mj.mujoco_engine.torque import MAX_DT  # mujoco is a dependency; imported here, not to build the parser
+
+    if not (math.isfinite(a.dt) and 0 < a.dt <= MAX_DT):
+        raise ValueError(f"--dt must be in (0, {MAX_DT:g}] s (a longer MuJoCo step does not resolve the run: at "
+                         f"{MAX_DT:g} s Delta d is within 0.3 % of the dt -> 0 limit), got {a.dt!r}")
     robot = robot_from_args(a)
     out_dir = check_output_dir(a.out) if a.out is not None else None
     out, trajs = run_torque(a.engine, robot, torques, t_end, a.dt)

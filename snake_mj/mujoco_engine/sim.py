@@ -26,6 +26,8 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 
 import mujoco
@@ -49,6 +51,40 @@ MAX_STEPS_PER_PERIOD = 2_000_000
 #: floor [m], about 10 x the free chain's rest penetration (~1.1e-5 m); closer, it is a hop of the compliant contact
 #: (counted in Trajectory.info["wheel_hops"]), e.g. for one step after a stick-slip switch.
 LIFTOFF_CLEARANCE = 1e-4
+#: MuJoCo warnings that mean the simulation left its valid range (MuJoCo then resets or patches the state and
+#: steps on): a point that raises one is a failed point with the reason, never a result (issue 19).
+UNSTABLE_WARNINGS = ("mjWARN_INERTIA", "mjWARN_BADQPOS", "mjWARN_BADQVEL", "mjWARN_BADQACC")
+#: MuJoCo's own warning texts kept per runner (the rest are counted): they go into a failed point's reason.
+MAX_MESSAGES = 5
+
+
+class MujocoInstabilityError(RuntimeError):
+    """The MuJoCo simulation left its valid range (NaN or inf, a singular inertia, MuJoCo's unstable-state
+    warnings): no result can be read off it."""
+
+
+@contextmanager
+def mujoco_messages(sink: list[str]) -> Iterator[None]:
+    """MuJoCo's warning texts (mju_warning: "Inertia matrix is too close to singular", ...) collected into ``sink``
+    (the first MAX_MESSAGES; the count in ``sink``'s last place) instead of printed: a diverging model printed
+    thousands of lines into stdout, the JSON's stream, and lost them in the noise."""
+    old = mujoco.get_mju_user_warning()
+    seen = [0]
+
+    def keep(msg: str) -> None:
+        seen[0] += 1
+        if len(sink) < MAX_MESSAGES:
+            sink.append(" ".join(str(msg).split()))
+
+    mujoco.set_mju_user_warning(keep)
+    try:
+        yield
+    finally:
+        mujoco.set_mju_user_warning(old)
+        if seen[0] > MAX_MESSAGES:
+            sink.append(f"... {seen[0] - MAX_MESSAGES} more")
+
+
 #: Fewest steps of dt_max one gait period must span: below that the step does not resolve the gait
 #: (and the servos' implicit update turns unstable: NaN accelerations at omega = 1e6).
 MIN_STEPS_PER_PERIOD = 20
@@ -160,6 +196,7 @@ class Runner:
         self._force = (q.force_adr[:, None] + np.arange(1, 4)[None, :])
         self._found = q.force_adr
         self._theta_end = 0.0  # a free chain's unwrapped heading at the end of the last stretch
+        self.start_messages: list[str] = []  # MuJoCo's warnings while the initial state settled
 
     def coordinates(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(q, qd) of full-physics state rows in the paper's coordinates (Section 2).
@@ -221,8 +258,9 @@ class Runner:
         mujoco.mj_resetData(m, d)
         d.qpos[ix.phi_qpos] = qs
         d.ctrl[ix.ctrl_pos] = qs
-        for _ in range(self.options.settle_steps):
-            mujoco.mj_step(m, d)
+        with mujoco_messages(self.start_messages):  # a model that cannot stand still says so in the first run
+            for _ in range(self.options.settle_steps):
+                mujoco.mj_step(m, d)
         lift = d.qpos[ix.lift_qpos].copy()
         root = d.qpos[ix.root_qpos].copy()
         mujoco.mj_resetData(m, d)
@@ -284,12 +322,15 @@ class Runner:
         the next call to continue exactly as one long rollout would).
         """
         ctrl = self.controls(k0, nstep)
-        st, sd = rollout.rollout(self.model, self.data, state[None, :], ctrl[None], nstep=nstep,
-                                 initial_warmstart=None if warmstart is None else warmstart[None, :])
-        return self.record(state, ctrl, st[0], sd[0], self.data.qacc_warmstart.copy(), k0)
+        messages: list[str] = []
+        with mujoco_messages(messages):
+            st, sd = rollout.rollout(self.model, self.data, state[None, :], ctrl[None], nstep=nstep,
+                                     initial_warmstart=None if warmstart is None else warmstart[None, :])
+            return self.record(state, ctrl, st[0], sd[0], self.data.qacc_warmstart.copy(), k0, messages=messages)
 
     def record(self, state: np.ndarray, ctrl: np.ndarray, st: np.ndarray, sd: np.ndarray, ws: np.ndarray, k0: int,
-               rollout_warnings: np.ndarray | None = None) -> tuple[_Raw, np.ndarray, np.ndarray]:
+               rollout_warnings: np.ndarray | None = None, messages: list[str] | None = None
+               ) -> tuple[_Raw, np.ndarray, np.ndarray]:
         """The samples of a stepped stretch: what :meth:`run` returns, from the rollout's outputs.
 
         state: the start state; ctrl (nstep, nu) the controls the rollout applied; st, sd (nstep, .) the states
@@ -298,12 +339,15 @@ class Runner:
         counts (mjNWARNING,) where it ran on another MjData (snake_mj.mujoco_engine.batch); they replace this
         data's counters, as mujoco.rollout clears and counts them on the data it steps. Uses this runner's
         MjData for the end sample, so a stretch stepped elsewhere gives the same bits as :meth:`run`.
+        MujocoInstabilityError where the stretch left MuJoCo's valid range (UNSTABLE_WARNINGS, or a state that is
+        not finite); ``messages``: MuJoCo's warning texts of the stretch, for its reason.
         """
         m, d = self.model, self.data
         nstep = len(st)
         if rollout_warnings is not None:
             for i, count in enumerate(rollout_warnings):
                 d.warning[i].number = int(count)
+        self.check_stable(st, k0, messages or [])
         end = st[-1].copy()
         # The end sample's forces: forward dynamics at the end state with the rollout's warm start,
         # exactly what the next step will compute first.
@@ -370,6 +414,21 @@ class Runner:
         """
         T = self.ix.torque_limit[None, :]
         return np.where(np.abs(start) >= T, np.clip(start, -T, T), implicit)
+
+    def check_stable(self, st: np.ndarray, k0: int, messages: list[str]) -> None:
+        """MujocoInstabilityError naming when and how, if the stepped states ``st`` (from step k0) are not all finite
+        or MuJoCo counted one of UNSTABLE_WARNINGS on this data."""
+        bad = {k: v for k, v in self.warnings().items() if k in UNSTABLE_WARNINGS}
+        finite = np.isfinite(st).all(axis=1)
+        if bad or not finite.all():
+            where = (f"a non-finite state at t = {self.times(k0 + 1 + int(np.argmin(finite))):.6g} s"
+                     if not finite.all() else f"within t = {self.times(k0):.6g} .. {self.times(k0 + len(st)):.6g} s")
+            messages = self.start_messages + messages
+            said = f"; MuJoCo: {' | '.join(messages[:MAX_MESSAGES + 1])}" if messages else ""
+            raise MujocoInstabilityError(f"the MuJoCo simulation became unstable ({where}; warnings "
+                                         f"{', '.join(f'{k} x{v}' for k, v in bad.items()) or 'none'}{said}): "
+                                         f"no result; check the model options (a prototype knob far outside its "
+                                         f"range, or a time step too long for its servo or contact)")
 
     def warnings(self) -> dict[str, int]:
         """MuJoCo warning counters of the data (non-zero ones only)."""

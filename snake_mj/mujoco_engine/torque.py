@@ -50,6 +50,9 @@ MAX_STEPS = 5_000_000
 #: at 1e-4 the main solve's residual friction then inflates a sliding wheel's normal force (+4 % of
 #: m_i g at t = 0.32 s) until the wheel lifts off the floor; at 1e-5 N_i = m_i g holds to 1e-9.
 TORQUE_IMPRATIO = 1e-5
+#: Largest physics step of a torque run [s]: Delta d of Appendix C's run is first order in dt, 0.3 % off the dt -> 0
+#: limit at 1e-3 s (1.3999 against 1.3954 at 1e-4, 1.4231 at 5e-3); --dt 1 gave 27.1 against 1.39.
+MAX_DT = 1e-3
 
 
 def motor_name(joint: str) -> str:
@@ -146,6 +149,9 @@ class TorqueSimOptions:
 
     def __post_init__(self) -> None:
         require_positive("dt", self.dt)
+        if self.dt > MAX_DT:
+            raise ValueError(f"dt = {self.dt:g} s is too long a MuJoCo step for the torque runs (at most {MAX_DT:g} s: "
+                             f"Delta d is then within 0.3 % of the dt -> 0 limit; the default is 2e-4 s)")
         check_recording(self.slip_eps, self.settle_steps)
 
 
@@ -201,6 +207,45 @@ def first_crossing(t: np.ndarray, gap: np.ndarray) -> tuple[float | None, int | 
     return float(t[k] + (t[k + 1] - t[k]) * gap[k] / (gap[k] - gap[k + 1])), k
 
 
+#: Most seconds one torque run may be projected to take (its steps measured as it goes): an absurd input (a torque of
+#: 1e6 N m on this 1 kg robot: MuJoCo's solver then needs ~0.3 s a step) is a failed run with the reason, not a run
+#: without end (issue 19). Appendix C's run takes ~0.15 s.
+WALL_BUDGET_S = 30.0
+
+
+def _bounded_rollout(model: mujoco.MjModel, data: mujoco.MjData, s0: np.ndarray, ctrl: np.ndarray, dt: float
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """mujoco.rollout of every control row from s0, in stretches (each continued from the last one's state and
+    warm start, so the same bits as one rollout), checked after each: MujocoInstabilityError where MuJoCo left its
+    valid range, RuntimeError where the measured cost per step projects the run past WALL_BUDGET_S."""
+    from snake_mj.mujoco_engine.sim import UNSTABLE_WARNINGS, MujocoInstabilityError, mujoco_messages
+
+    nstep, states, sens = len(ctrl), [], []
+    state, warm, k, chunk, t0 = s0, None, 0, 50, time.perf_counter()
+    messages: list[str] = []
+    while k < nstep:
+        n = min(chunk, nstep - k)
+        with mujoco_messages(messages):
+            st, sd = rollout.rollout(model, data, state[None, :], ctrl[None, k:k + n], nstep=n,
+                                     initial_warmstart=None if warm is None else warm[None, :])
+        bad = {mujoco.mjtWarning(i).name: int(w.number) for i, w in enumerate(data.warning)
+               if w.number and mujoco.mjtWarning(i).name in UNSTABLE_WARNINGS}
+        if bad or not np.isfinite(st).all():
+            said = f"; MuJoCo: {' | '.join(messages)}" if messages else ""
+            raise MujocoInstabilityError(f"the MuJoCo torque run became unstable between t = {k * dt:.6g} and "
+                                         f"{(k + n) * dt:.6g} s (warnings {bad or 'none'}{said}): no result")
+        states.append(st[0])
+        sens.append(sd[0])
+        state, warm, k = st[0, -1].copy(), data.qacc_warmstart.copy(), k + n
+        took = time.perf_counter() - t0
+        if k < nstep and took / k * nstep > WALL_BUDGET_S:
+            raise RuntimeError(f"the MuJoCo torque run would take ~{took / k * nstep:.0f} s ({took / k * 1e3:.3g} ms "
+                               f"a step over {nstep:,} steps; the budget is {WALL_BUDGET_S:g} s): the input drives "
+                               f"the model far outside its range (check the torques)")
+        chunk = max(50, min(nstep, int(2.0 * k / max(took, 1e-9))))  # about 2 s of steps per stretch
+    return np.concatenate(states), np.concatenate(sens)
+
+
 def simulate_torque(robot: Robot, torques: TorqueInput, t_end: float, q0: np.ndarray | None = None,
                     qd0: np.ndarray | None = None, options: TorqueSimOptions | None = None) -> TorqueTrajectory:
     """Run the motor model under tau(t) for t_end seconds (module docstring); every step recorded.
@@ -233,8 +278,7 @@ def simulate_torque(robot: Robot, torques: TorqueInput, t_end: float, q0: np.nda
     t = opts.dt * np.arange(nstep + 1)
     ctrl = np.zeros((nstep, model.nu))
     ctrl[:, ix.motor] = torques.at(t[:-1] + 0.5 * opts.dt)
-    st, sd = rollout.rollout(model, data, s0[None, :], ctrl[None], nstep=nstep)
-    st, sd = st[0], sd[0]
+    st, sd = _bounded_rollout(model, data, s0, ctrl, opts.dt)
     # The end sample's sensors: forward dynamics at the end state.
     mujoco.mj_setState(model, data, st[-1], RECORDED_STATE)
     data.ctrl[ix.motor] = torques.at(t[-1])
@@ -270,4 +314,4 @@ def simulate_torque(robot: Robot, torques: TorqueInput, t_end: float, q0: np.nda
 
 
 __all__ = ["torque_spec", "build_torque_model", "TorqueIndex", "TorqueSimOptions", "initial_state",
-           "simulate_torque", "first_crossing", "motor_name", "MAX_STEPS", "TORQUE_IMPRATIO"]
+           "simulate_torque", "first_crossing", "motor_name", "MAX_STEPS", "MAX_DT", "TORQUE_IMPRATIO", "WALL_BUDGET_S"]

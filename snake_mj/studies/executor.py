@@ -30,6 +30,7 @@ import atexit
 import math
 import os
 import random
+import re
 import signal
 import sys
 import threading
@@ -340,13 +341,21 @@ class _Cluster:
         key = (workers, threads)
         with cls.lock:
             if key not in cls.clusters:
+                # dask's INFO lines (workers retiring, nannies closing: dask's own exit hook closes the clusters
+                # before ours) are not the user's: its loggers stay at ERROR in a process that embeds a cluster.
+                import logging
+
+                logging.getLogger("distributed").setLevel(logging.ERROR)
                 # Worker processes inherit SIG_IGN (a terminal's Ctrl-C is the parent's to handle) and, through
-                # their nannies, EMBEDDED_CLUSTER_CONFIG (the scheduler, made here, reads it too).
-                with _sigint_ignored(), dask.config.set(EMBEDDED_CLUSTER_CONFIG):
-                    if threads:
+                # their nannies, EMBEDDED_CLUSTER_CONFIG (the scheduler, made here, reads it too). Worker threads
+                # start no process: SIGINT stays the job's own, so a Ctrl-C during the start-up (~0.3 s) stops
+                # the job (a process cluster's start, ~3 s here, still ignores it: issue 19).
+                if threads:
+                    with dask.config.set(EMBEDDED_CLUSTER_CONFIG):
                         cluster = LocalCluster(n_workers=1, threads_per_worker=workers, processes=False,
                                                dashboard_address="127.0.0.1:0", silence_logs=50, memory_limit=0)
-                    else:
+                else:
+                    with _sigint_ignored(), dask.config.set(EMBEDDED_CLUSTER_CONFIG):
                         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                                dashboard_address="127.0.0.1:0", silence_logs=50, memory_limit=0)
                 cls.clusters[key] = (cluster, Client(cluster, set_as_default=False))
@@ -366,7 +375,9 @@ class _Cluster:
         are not wanted: every finished point is already with the caller. Worker threads cannot be killed: they
         finish the point they are in (compiled nogil code: the main thread stops meanwhile).
         """
-        with cls.lock:
+        # dask logs its own shutdown at INFO once a closed cluster has restored the log levels it silenced (a
+        # threaded and a process cluster in one job: 14 lines after the report's last): quiet while closing.
+        with cls.lock, _quiet_dask_teardown():
             keys = [k for k in cls.clusters if (workers is None or k[0] == workers)
                     and (threads is None or k[1] == threads)]
             for k in keys:
@@ -423,13 +434,52 @@ def _quiet_dask_teardown() -> Iterator[None]:
             lg.setLevel(level)
 
 
+#: Seconds for a TCP connection to a scheduler given by --scheduler (a refused port fails at once, an unreachable
+#: host after this), then seconds for dask's own handshake with one that accepted it.
+PROBE_TIMEOUT_S = 2.0
+CONNECT_TIMEOUT_S = 10.0
+#: Seconds a job waits for a scheduler with no workers to get one, saying so, before it stops with a ClusterError.
+WORKER_WAIT_S = 30.0
+_ADDRESS = re.compile(r"^(?:(?P<scheme>[a-z]+)://)?(?P<host>\[[0-9a-fA-F:.]+\]|[^:/\s\[\]]+):(?P<port>\d{1,5})/?$")
+
+
+def check_address(address: str) -> tuple[str, str, int]:
+    """(scheme, host, port) of a scheduler address (tcp://host:8786, host:8786, tls://..., ws://...), else
+    ValueError naming --scheduler. Checked before a Client is made: one made of a bad address hung 20 s in its
+    own clean-up and printed a traceback (issue 19). No dask import: this runs before the command does anything."""
+    if str(address).startswith("inproc://"):  # a cluster inside this process (tests): nothing to probe
+        return "inproc", "", 0
+    m = _ADDRESS.match(str(address).strip())
+    scheme = (m.group("scheme") or "tcp") if m else ""
+    if not m or scheme not in ("tcp", "tls", "ws", "wss") or not 0 < int(m.group("port")) < 65536:
+        raise ValueError(f"--scheduler {address!r} is not a scheduler address (like tcp://host:8786)")
+    return scheme, m.group("host").strip("[]"), int(m.group("port"))
+
+
+def probe(address: str) -> None:
+    """ValueError naming --scheduler unless ``address`` parses (:func:`check_address`) and accepts a TCP connection
+    within PROBE_TIMEOUT_S (the CLI probes before a command writes anything)."""
+    import socket
+
+    scheme, host, port = check_address(address)
+    if scheme == "inproc":
+        return
+    try:
+        socket.create_connection((host, port), timeout=PROBE_TIMEOUT_S).close()
+    except OSError as exc:
+        raise ValueError(f"--scheduler {address}: cannot connect ({exc.strerror or exc})") from None
+
+
 def connect(address: str, quiet: bool = False):
-    """A dask Client of the scheduler at ``address``; ValueError naming --scheduler when it cannot be reached."""
+    """A dask Client of the scheduler at ``address``; ValueError naming --scheduler when it cannot be reached: a
+    refused port at once, a host that does not answer within PROBE_TIMEOUT_S (a refused port cost dask's 10 s of
+    retries)."""
     from dask.distributed import Client
 
+    probe(address)
     try:
-        client = Client(address, timeout="10s", set_as_default=False)
-    except (OSError, ValueError, TypeError) as exc:  # refused, timed out, or not an address at all
+        client = Client(address, timeout=f"{CONNECT_TIMEOUT_S}s", set_as_default=False)
+    except (OSError, ValueError, TypeError) as exc:  # timed out, or not a dask scheduler
         raise ValueError(f"--scheduler {address}: cannot connect ({exc})") from None
     if not quiet:
         print(f"snake: dask scheduler {address}; dashboard {client.dashboard_link}", file=sys.stderr)
@@ -510,10 +560,21 @@ class PointPool:
         return self
 
     def workers(self) -> int:
-        """Points that run at once: the threads of every worker."""
+        """Points that run at once: the threads of every worker. A scheduler with none is given WORKER_WAIT_S to
+        get one, said on stderr; then ClusterError (a job on a scheduler with no workers waited forever, silently)."""
         if self.client is None:
             return 1
         info = self.client.scheduler_info(n_workers=-1).get("workers", {})
+        if not info:
+            if not self.quiet:
+                print(f"snake: the dask scheduler {self.scheduler} has 0 workers; waiting up to {WORKER_WAIT_S:g} s "
+                      f"for one", file=sys.stderr)
+            try:
+                self.client.wait_for_workers(1, timeout=WORKER_WAIT_S)
+            except TimeoutError as exc:
+                raise ClusterError(f"the dask scheduler {self.scheduler} has no workers (waited "
+                                   f"{WORKER_WAIT_S:g} s): start some with `dask worker {self.scheduler}`") from exc
+            info = self.client.scheduler_info(n_workers=-1).get("workers", {})
         return max(1, sum(int(w.get("nthreads", 1)) for w in info.values()))
 
     def results(self, points: Iterable) -> Iterator[tuple]:

@@ -73,10 +73,16 @@ def row_from_json(param, result: dict, key="omega") -> dict:
     return row
 
 
+def one_line(text: str, limit: int = 500) -> str:
+    """An error text as one CSV-safe line: a row whose error held a line break was read back as corrupt and
+    recomputed on every rerun (issue 19)."""
+    return " ".join(str(text).split())[:limit]
+
+
 def failed_row(param, error: str, key="omega", n_links: int = 3) -> dict:
     row = dict.fromkeys(columns_for(n_links, key), "")
     row.update(_key_fields(key, param))
-    row.update(converged=False, error=error)
+    row.update(converged=False, error=one_line(error))
     return row
 
 
@@ -141,7 +147,7 @@ def result_row(p, res: dict | None, err: str, key="omega", n_links: int = 3, ext
     for k in extra:
         row[k] = "" if res.get(k) is None else json.dumps(res[k])
     if not res["converged"]:
-        row["error"] = "not converged: " + str(res.get("reason") or f"residual {res.get('residual')}")
+        row["error"] = one_line("not converged: " + str(res.get("reason") or f"residual {res.get('residual')}"))
     return row
 
 
