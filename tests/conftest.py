@@ -45,3 +45,11 @@ def tiny_report(tmp_path_factory):
         for p in procs:
             stop(p)
     return out, summary, wall
+
+
+def pytest_collection_modifyitems(config, items):
+    """Under pytest-xdist (``-n``, with ``--dist loadgroup``), every test that reads the tiny report runs on one
+    worker, so the report is built once per run rather than once per worker."""
+    for item in items:
+        if "tiny_report" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.xdist_group("tiny_report"))
