@@ -81,6 +81,9 @@ def test_hostile_invocation(tmp_path, monkeypatch, capsys, name, argv, code, say
     line that names ``says`` and holds no traceback, and writes nothing into the working directory but what the
     test put there. Fails where the option is silently replaced or ignored (the command then computes and exits
     0 or 3), or where the error is a traceback or several lines."""
+    from snake_mj.studies.engines import warm_kernel
+
+    warm_kernel()  # the compiled kernels loaded (compiled, on a cold cache) before the clock starts
     monkeypatch.chdir(tmp_path)
     argv = [gait_file(a.split(":", 1)[1], tmp_path) if a.startswith("GAIT:") else a for a in argv]
     before = sorted(p.name for p in tmp_path.iterdir())

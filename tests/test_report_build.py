@@ -116,13 +116,20 @@ def test_report_images_have_alt_text_and_no_negative_zero(tiny_report):
 
 @pytest.mark.slow
 def test_tiny_report_is_quick(tiny_report):
-    """The tiny grid exists so that the whole build can be tested: it must stay well below the default
-    build (measured 99-101 s on 2 cores shared at load 5-8, of which the paper reproduction's fixed figures
-    take about a third; the default build took 261 s there). With the three-method and geometric-view
-    sections it took 146 s on a quiet 2-core machine and 172 s beside a parallel test run (paper 33 s, compare
-    21 s, chains 14 s, map 12 s, real physics 37 s, figures 12 s, writing 17 s); the geometric gait design is
-    then left out of the tiny build (-4 s). Fails above 200 s: a tiny grid that grew into a real build."""
-    assert tiny_report[2] < 200
+    """The tiny grid exists so that the whole build can be tested: it must stay far below the default build.
+    Measured by what it computes, which does not depend on the machine's load: at most 200 sweep rows over all
+    its CSV files (135 now; the default build writes 622), and by a wall-time ceiling of 600 s that only a
+    runaway build reaches. The wall time alone was the guard (200 s) until the suite ran on two pytest-xdist
+    workers: the tiny build took 134 s alone (embedded cluster), 166 s on the real scheduler of the shared
+    fixture, 346 s beside the other worker's tests, while the default build takes 454 s alone on this 2-core
+    machine. Fails when a tiny grid grows into a real one."""
+    out, _, wall = tiny_report
+    rows = 0
+    for path in out.rglob("*.csv"):
+        with path.open() as f:
+            rows += max(0, sum(1 for _ in f) - 1)
+    assert rows <= 200, f"{rows} sweep rows in the tiny build"
+    assert wall < 600, f"{wall:.0f} s"
 
 
 # -- headless Chromium through the DevTools protocol ------------------------------------------------
