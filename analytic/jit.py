@@ -96,3 +96,12 @@ def njit(fn=None, *, inline: bool = False, refcount: bool = True):
     # nogil: a compiled call releases the GIL, so that study points run in parallel on threads of one process
     # (snake_mj.studies.executor) instead of worker processes that each import and load everything again.
     return _numba_njit(cache=True, nogil=True, inline="always" if inline else "never", **opts)(fn)
+
+
+def kernels_cached(module: str = "fast_kernel") -> bool:
+    """Whether ``module``'s compiled functions are in the on-disk cache (numba's index files there), i.e. whether
+    the first call loads them (~1 s) rather than compiling them (~1 min): a long job says which it is doing."""
+    if numba is None:
+        return True
+    d = Path(numba.config.CACHE_DIR) if numba.config.CACHE_DIR else None
+    return bool(d and d.is_dir() and any(d.rglob(f"{module}.*.nbi")))

@@ -435,3 +435,14 @@ def test_same_physics_uncompiled(name):
         assert run.events and [[list(a), list(b)] for a, b in _modes(run)] == p["events"]
         assert math.hypot(*run.y_end[:2]) / robot.length_scale == pytest.approx(p["dd"], abs=1e-12)
         np.testing.assert_allclose(run.y_end, p["y"], rtol=0, atol=1e-12)
+
+
+def test_the_cache_check_sees_compiled_kernels():
+    """analytic.jit.kernels_cached (how `snake report` knows to say it is compiling, ~1 min, instead of a silent
+    first stage): true once the compiled driver has been loaded or compiled, false for a module never compiled."""
+    from analytic.fast_kernel import warm
+    from analytic.jit import HAVE_NUMBA, kernels_cached
+
+    warm()
+    assert kernels_cached("fast_kernel") == HAVE_NUMBA
+    assert not kernels_cached("no_such_module") or not HAVE_NUMBA

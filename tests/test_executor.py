@@ -181,3 +181,35 @@ def test_planner_keeps_cheap_points_in_large_tasks():
     assert plan.size(150) == 150  # a remainder below the floor goes with this task
     assert BatchPlanner(2).size(5) == 1  # nothing measured yet: one point
     assert BatchPlanner(2).size(0) == 0
+
+
+def test_a_stopped_job_ends_its_thread_tasks_before_their_next_point():
+    """Worker threads cannot be killed: once a job stops (executor._STOP, set by PointPool.kill), a task running on
+    one returns before its next point, plain or continued, instead of finishing a batch that can hold seconds
+    of points (a forced-thread transient sweep took over 10 s to exit after SIGTERM); a new pool clears it."""
+    from snake_mj.studies import executor
+
+    calls = []
+
+    class Point:
+        continues = True
+
+        def __call__(self, p):
+            calls.append(p)
+            return {"p": p}
+
+        def continue_from(self, p, start):
+            calls.append(p)
+            return {"p": p}, None
+
+    executor._STOP.set()
+    try:
+        assert executor.run_batch(Point(), [1.0, 2.0])[0] == []
+        assert executor.run_runs(Point(), [(1.0, 2.0), (3.0,)])[0] == []
+        assert calls == []
+    finally:
+        executor._STOP.clear()
+    with executor.PointPool(Point(), 1) as pool:
+        executor._STOP.set()
+        pool.__enter__()  # what every new pool does first
+        assert [p for p, _, _ in pool.results([1.0, 2.0])] == [1.0, 2.0]

@@ -144,3 +144,21 @@ def test_report_on_a_real_scheduler(tiny_report, tmp_path):
     assert summary["scheduler_tasks"] >= 10  # every stage's sweeps, not one
     assert main(["report", "--grid", "tiny", "--scheduler", "tcp://127.0.0.1:1", "--out", str(tmp_path / "x")]) == 2
     assert not (tmp_path / "x" / "index.html").exists()
+
+
+def test_map_axes_carry_units_and_the_wheel_count_a_discrete_colour_bar(tmp_path, monkeypatch):
+    """Issue 20: every map axis says its unit (omega [rad/s]; mu has none), and the number of slipping wheels, a
+    count, gets one colour per value with a tick at each (0 .. 3), not a continuous 0-3 scale."""
+    import snake_mj.report.maps as maps
+
+    assert main(["map", *SMALL, "--out", str(tmp_path)]) == 0
+    rows = list(_rows(tmp_path, "omega", "mu").values())
+    figs = []
+    monkeypatch.setattr(maps, "save", lambda fig, path: figs.append(fig) or path)
+    maps.map_figures(rows, "omega", "mu", tmp_path / "again")
+    axes = [ax for ax in figs[0].axes if ax.get_title()]
+    assert {ax.get_xlabel() for ax in axes} == {"omega [rad/s]"} and {ax.get_ylabel() for ax in axes} == {"mu"}
+    wheels = next(ax for ax in axes if ax.get_title() == "wheels that slip")
+    mesh = wheels.collections[0]
+    assert mesh.norm.vmin == -0.5 and mesh.norm.vmax == 3.5 and mesh.cmap.N == 4
+    assert list(mesh.colorbar.get_ticks()) == [0, 1, 2, 3]

@@ -115,7 +115,9 @@ def test_signal_stops_a_threaded_sweep(tmp_path, how, code):
     the compiled engines): exit 130 / 143 within 3 s, one 'stopped by' line, no traceback, no worker process
     started at all, and a valid file with the points written before the signal."""
     out = tmp_path / "k.csv"
-    p = start(["sweep", *LONG, "--out", str(out)], tmp_path, THREADS)
+    # 4001 fixed points (~20 s on 2 threads, ms each): the default threaded case, so the signal lands mid-sweep
+    dense = ["--omega-min", "2", "--omega-max", "10", "--omega-step", "0.002", "--jobs", "2"]
+    p = start(["sweep", *dense, "--out", str(out)], tmp_path, THREADS)
     try:
         assert wait_for(out.exists, 60), "the sweep never wrote its file"
         assert children(p.pid) == []

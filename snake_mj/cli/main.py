@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 
@@ -321,6 +322,12 @@ def main(argv: list[str] | None = None) -> int:
             raise
         name = signal.Signals(stop.signum).name
         print(f"snake: stopped by {name}" + (f"; {stop.kept}" if stop.kept else ""), file=sys.stderr)
+        if argv is None:  # run as the `snake` program (in-process callers pass argv): every result is saved by now
+            # A worker thread cannot be killed and the interpreter would wait at exit for the point it is in (a
+            # forced-thread transient sweep took 13 s to exit after SIGTERM): exit now, as a killed worker would.
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(stop.exit_code)
         return stop.exit_code
 
 

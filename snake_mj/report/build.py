@@ -304,6 +304,11 @@ def _build_report(out: Path, *, full: bool, jobs: int, videos: bool, robot: Robo
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     robot = robot or RobotParams()
+    from analytic.jit import kernels_cached
+
+    if not (kernels_cached("fast_kernel") and kernels_cached("timestep_kernel")):
+        print("[0/6] compiling the compiled kernels (hybrid model, time stepper): once, about a minute on 2 cores; "
+              "cached for every later run", file=sys.stderr)
     print("[1/6] paper reproduction (analytic engine)", file=sys.stderr)
     paper = reproduce(out / "paper", jobs=jobs, robot=robot, step=PAPER_STEP[grid])
     t = lap("paper", t0)

@@ -10,9 +10,11 @@ import json
 import math
 from pathlib import Path
 
+import matplotlib
 import numpy as np
 
 from snake_mj.report.plotting import save, subplots
+from snake_mj.studies.params import axis_label
 
 
 def _num(v) -> float:
@@ -92,10 +94,15 @@ def map_figures(rows: list[dict], x: str, y: str, out_dir: Path, title: str = ""
             if key == "d_p_over_l" and not np.all(np.isnan(z)):
                 lim = np.nanmax(np.abs(z)) or 1.0
                 kw = {"vmin": -lim, "vmax": lim}
-            pc = ax.pcolormesh(m["x"], m["y"], np.ma.masked_invalid(z), cmap=cmap, shading="nearest", **kw)
-            fig.colorbar(pc, ax=ax)
+            if key == "slipping_wheels":  # a count: one colour per number of wheels, a tick at each
+                n = len(m["wheels"])
+                kw = {"cmap": matplotlib.colormaps[cmap].resampled(n + 1), "vmin": -0.5, "vmax": n + 0.5}
+            pc = ax.pcolormesh(m["x"], m["y"], np.ma.masked_invalid(z), shading="nearest", **({"cmap": cmap} | kw))
+            bar = fig.colorbar(pc, ax=ax)
+            if key == "slipping_wheels":
+                bar.set_ticks(range(len(m["wheels"]) + 1))
             _boundaries(ax, m)
-            ax.set(xlabel=x, ylabel=y, title=label)
+            ax.set(xlabel=axis_label(x), ylabel=axis_label(y), title=label)
         for ax in list(axs.flat)[len(group):]:
             ax.set_visible(False)
         fig.suptitle(f"{title}{note}; dashed: slip onset, dotted: all wheels slip")

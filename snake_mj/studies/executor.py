@@ -202,10 +202,18 @@ def shuffled(points: list, seed: int = 0) -> list:
     return out
 
 
+#: Set when a job stops: tasks running on worker threads of this process then end before their next point (a
+#: thread cannot be killed, and a task holds up to MAX_BATCH_S of points; under load a transient point takes
+#: seconds). Worker processes never see it set: they are SIGKILLed instead.
+_STOP = threading.Event()
+
+
 def run_batch(fn: Callable, points: list) -> tuple[list[tuple], list[float]]:
     """A task: ``safe_call`` over a batch of points, with the compute seconds of each (for batch sizing)."""
     out, seconds = [], []
     for p in points:
+        if _STOP.is_set():  # the job stopped: what is left is not wanted
+            break
         t = time.perf_counter()
         out.append(safe_call(fn, p))
         seconds.append(time.perf_counter() - t)
@@ -261,6 +269,8 @@ def continued_calls(fn: Callable, run: tuple) -> list[tuple[tuple, float]]:
 
     done, start, continued = [], None, []
     for p in run:
+        if _STOP.is_set():  # the job stopped (see _STOP)
+            return done
         warm = start is not None
         out, start, sec = call(p, start)
         if warm and out[1] is not None:
@@ -386,6 +396,8 @@ class _Cluster:
                     continue
                 if kill and not k[1]:
                     _kill_workers(cluster)
+                elif kill:  # worker threads: closing waits for the points they are in (seconds); they end at
+                    continue  # their next point (_STOP) and the process exits; dask's exit hook closes the rest
                 for closing in (client.close, cluster.close):
                     try:
                         closing(timeout=2)
@@ -544,6 +556,7 @@ class PointPool:
         self._futs: list = []
 
     def __enter__(self) -> PointPool:
+        _STOP.clear()  # a new job: tasks run again (a stopped one set it)
         shared = _SCHEDULER.get()
         if self.scheduler:
             self.client = connect(self.scheduler, self.quiet)
@@ -671,6 +684,8 @@ class PointPool:
         elif self._shared:
             self._cancel()
         else:
+            if self._threads:
+                _STOP.set()
             with _quiet_dask_teardown():
                 self._cancel()
                 _Cluster.stop(self.jobs, kill=True, threads=self._threads)

@@ -16,6 +16,17 @@ from analytic.robot import ChainParams, Robot, RobotParams
 
 #: Parameters a map or a sweep may vary (the command line's names).
 MAP_PARAMS = ("omega", "beta", "alpha1", "alpha2", "beta1", "beta2", "mu", "eta", "lag")
+
+
+def axis_label(name: str) -> str:
+    """A map parameter with its unit, for an axis: omega [rad/s], the angles [rad], mu and eta (= h / l) unitless."""
+    if name == "omega":
+        return "omega [rad/s]"
+    if name in ("beta", "beta1", "beta2", "lag") or (name.startswith("alpha") and name[5:].isdigit()):
+        return f"{name} [rad]"
+    if name == "eta":
+        return "eta = h / l"
+    return name
 #: Defaults of the wave gait: amplitude and phase lag between neighbouring joints [rad].
 WAVE_BETA, WAVE_LAG = 0.3 * math.pi, 0.5 * math.pi
 #: --gait choices: the paper's presets (Eq. 9, three links) and the travelling wave (any N).
