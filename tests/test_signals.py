@@ -73,6 +73,17 @@ def kill_all(p: subprocess.Popen, pids: list[int]) -> None:
     p.communicate()
 
 
+def stop(p: subprocess.Popen, how: str) -> tuple[str, float]:
+    """Ctrl-C (SIGINT to the whole process group) or SIGTERM to the main process; (stderr, seconds to exit)."""
+    t = time.perf_counter()
+    if how == "SIGINT":
+        os.killpg(p.pid, signal.SIGINT)
+    else:
+        p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=10)
+    return err, time.perf_counter() - t
+
+
 def running_sweep(tmp_path: Path) -> tuple[subprocess.Popen, list[int], int]:
     """A long 2-worker sweep that has written its first rows: (process, worker pids, rows written so far)."""
     out = tmp_path / "k.csv"
@@ -90,13 +101,7 @@ def test_signal_stops_a_parallel_sweep_and_keeps_finished_points(tmp_path, how, 
     been written (and those finished since) still there."""
     p, workers, before = running_sweep(tmp_path)
     try:
-        t = time.perf_counter()
-        if how == "SIGINT":
-            os.killpg(p.pid, signal.SIGINT)
-        else:
-            p.send_signal(signal.SIGTERM)
-        _, err = p.communicate(timeout=10)
-        latency = time.perf_counter() - t
+        err, latency = stop(p, how)
         assert p.returncode == code and latency < 3.0, (p.returncode, latency)
         assert "Traceback" not in err
         assert err.strip().splitlines()[-1].startswith(f"snake: stopped by {how};")
@@ -122,13 +127,7 @@ def test_signal_stops_a_threaded_sweep(tmp_path, how, code):
         assert wait_for(out.exists, 60), "the sweep never wrote its file"
         assert children(p.pid) == []
         before = len(load_csv_rows(out, COLUMNS, "omega").rows)
-        t = time.perf_counter()
-        if how == "SIGINT":
-            os.killpg(p.pid, signal.SIGINT)
-        else:
-            p.send_signal(signal.SIGTERM)
-        _, err = p.communicate(timeout=10)
-        latency = time.perf_counter() - t
+        err, latency = stop(p, how)
         assert p.returncode == code and latency < 3.0, (p.returncode, latency, err[-2000:])
         assert "Traceback" not in err and err.count("snake: stopped") == 1
         assert err.strip().splitlines()[-1].startswith(f"snake: stopped by {how};")
@@ -148,10 +147,8 @@ def test_ctrl_c_during_start_up_stops_a_threaded_map(tmp_path, delay):
                "--out", str(tmp_path / "m")], tmp_path)
     try:
         time.sleep(delay)
-        t = time.perf_counter()
-        os.killpg(p.pid, signal.SIGINT)
-        _, err = p.communicate(timeout=10)
-        assert p.returncode == 130 and time.perf_counter() - t < 3.0, (p.returncode, err[-2000:])
+        err, latency = stop(p, "SIGINT")
+        assert p.returncode == 130 and latency < 3.0, (p.returncode, err[-2000:])
         assert "Traceback" not in err and err.strip().splitlines()[-1].startswith("snake: stopped by SIGINT")
     finally:
         kill_all(p, [])

@@ -20,7 +20,7 @@ from scipy.optimize import differential_evolution, minimize
 
 from analytic.gaits import Gait
 from analytic.robot import Robot
-from snake_mj.studies.engines import periodic_json, releases_gil
+from snake_mj.studies.engines import PeriodicPoint, periodic_json, releases_gil
 from snake_mj.studies.executor import PointPool
 
 PI = math.pi
@@ -87,10 +87,8 @@ class GaitObjective:
         return releases_gil(self.engine, self.method)
 
     def warm(self) -> None:
-        if self.engine == "analytic":
-            from snake_mj.studies.engines import warm_kernel
-
-            warm_kernel()
+        """What the engine's points load, as a sweep's (engines.PeriodicPoint.warm)."""
+        PeriodicPoint(self.engine, self.robot, self.base, method=self.method).warm()
 
     def __call__(self, item) -> dict:
         """item = (index, x): the periodic --json dict at x plus "cost" (what DE minimises)."""
