@@ -28,12 +28,41 @@ def _time_share(t: np.ndarray, flags: np.ndarray) -> np.ndarray:
     return (flags[:-1] * dt[:, None]).sum(axis=0) / total
 
 
+#: The common slip floor, relative to l omega: every engine resolves a wheel's lateral motion above it. MuJoCo's
+#: soft contacts let a wheel held inside its friction cone creep at up to 1.3e-3 l omega (the ellipse at 4.8 rad/s;
+#: measured on the shifted circle 3.6 and 10, the ellipse 4.8, the circle gait 4 and 6, a four-link wave), so its
+#: slip % counts motion above 2.3x that. ``slip_percent_common`` is every engine's count at this floor: what
+#: MuJoCo's slip % is compared with (docs/design.md, "Slip %: one meaning").
+COMMON_SLIP_FLOOR = 3e-3
+
+
 def moving_percent(traj: Trajectory, floor: float) -> list[float]:
-    """Percent of the window's duration each wheel's lateral velocity |v_i| exceeds ``floor`` [m/s] (left-point
-    rule): slip as motion, the one definition that means the same in every engine. The hybrid model's sticking
-    wheels have v_i = 0 exactly and the time stepper's are zero to round-off; MuJoCo's soft contacts creep, so
-    its floor must sit above its creep (docs/design.md, "Slip: motion or force")."""
-    return [float(x) for x in 100.0 * _time_share(traj.t, np.abs(traj.slip_velocity) > floor)]
+    """Percent of the window's duration each wheel's lateral velocity |v_i| exceeds ``floor`` [m/s]: slip as motion,
+    the one definition that means the same in every engine. The hybrid model's sticking wheels have v_i = 0
+    exactly and the time stepper's are zero to round-off; MuJoCo's soft contacts creep, so its floor sits above its
+    creep (COMMON_SLIP_FLOOR). A crossing of the floor between two samples is placed by linear interpolation of
+    |v_i|, so a coarsely sampled trajectory (the hybrid model's 256 samples a period) is not off by a sample per
+    crossing; an interval that starts at an event (a sample repeated at one time) has no length."""
+    t = np.asarray(traj.t, dtype=float)
+    total = t[-1] - t[0]
+    if total <= 0:
+        raise ValueError("a time share needs a window of positive duration")
+    v = np.asarray(traj.slip_velocity, dtype=float)
+    a, d = v[:-1], np.diff(v, axis=0)  # v on [t_k, t_k+1] is a + d s, s in [0, 1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s1, s2 = (-floor - a) / d, (floor - a) / d
+    lo, hi = np.clip(np.minimum(s1, s2), 0.0, 1.0), np.clip(np.maximum(s1, s2), 0.0, 1.0)
+    # the part of the step on which |v| <= floor (the whole step or none where v is constant on it)
+    still = np.where(d == 0.0, (np.abs(a) <= floor).astype(float), hi - lo)
+    return [float(x) for x in 100.0 * ((1.0 - still) * np.diff(t)[:, None]).sum(axis=0) / total]
+
+
+def force_percent(traj: Trajectory) -> list[float] | None:
+    """Percent of the window's duration each wheel's friction force sits at the Coulomb bound
+    (Trajectory.friction_at_bound; left-point rule), or None where the engine's slip flags are that already."""
+    if traj.friction_at_bound is None:
+        return None
+    return [float(x) for x in 100.0 * _time_share(traj.t, traj.friction_at_bound)]
 
 
 def mean_heading(traj: Trajectory) -> float:

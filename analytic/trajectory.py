@@ -25,6 +25,9 @@ class Trajectory:
     tau: (S, N - 1) joint torques [N m], or None if the engine does not report them.
     normal: (S, N) normal force N_i(t) on wheel i [N] (with wheel pairs: the axle's total), or None
          where it is the paper's constant m_i g (Section 4).
+    friction_at_bound: (S, N) bool, the friction force at the Coulomb bound |F_t,i| = mu_i N_i (up to the
+         engine's slack), for an engine whose slip flags are not that already (MuJoCo: its ``slipping`` is
+         slip as motion, docs/design.md "Slip %: one meaning"); None elsewhere.
     engine: "analytic" or "mujoco".
     info: free-form engine details (event log, solver statistics).
     """
@@ -40,13 +43,15 @@ class Trajectory:
     engine: str = "analytic"
     info: dict = field(default_factory=dict)
     normal: np.ndarray | None = None
+    friction_at_bound: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.t)
         wheels = self.lam.shape[1] if self.lam.ndim == 2 else -1
         shapes = [("q", wheels + 2), ("qd", wheels + 2), ("lam", wheels), ("slip_velocity", wheels),
                   ("slipping", wheels)] + ([("tau", wheels - 1)] if self.tau is not None else []) + \
-                 ([("normal", wheels)] if self.normal is not None else [])
+                 ([("normal", wheels)] if self.normal is not None else []) + \
+                 ([("friction_at_bound", wheels)] if self.friction_at_bound is not None else [])
         for name, cols in shapes:
             a = getattr(self, name)
             if wheels < 2 or a.shape != (n, cols):
@@ -66,7 +71,8 @@ class Trajectory:
         return Trajectory(self.t[m], self.q[m], self.qd[m], self.lam[m], self.slip_velocity[m],
                           self.slipping[m], self.period,
                           None if self.tau is None else self.tau[m], self.engine, dict(self.info),
-                          None if self.normal is None else self.normal[m])
+                          None if self.normal is None else self.normal[m],
+                          None if self.friction_at_bound is None else self.friction_at_bound[m])
 
 
 @dataclass(frozen=True)
@@ -127,8 +133,9 @@ class PeriodicResult:
         for k in ("method", "floquet", "stable", "normal_force_ratio", "friction_usage", "branch", "section_mode",
                   # the time-stepping engine (analytic.timestep): its grid and, with --converge, the error bars
                   "steps_per_period", "delta_d_error", "observed_order", "slip_percent_error", "levels",
-                  # MuJoCo: slip as motion beside its force count (snake_mj.mujoco_engine.sim.MOVING_FLOOR)
-                  "slip_percent_moving", "moving_floor",
+                  # slip % as motion at the engine's own floor (slip_floor, l omega) and at the common floor
+                  # every engine resolves; MuJoCo's friction-at-the-cone count (docs/design.md, "Slip %")
+                  "slip_floor", "slip_percent_common", "slip_percent_force",
                   # MuJoCo: where its run started (snake_mj.mujoco_engine.sim.start_state)
                   "start"):
             if k in self.info:

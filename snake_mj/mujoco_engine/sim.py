@@ -10,7 +10,10 @@ Quantities recorded, in the paper's coordinates and sign conventions (Section 2,
   lam_i = F_i . u_i: the ground's horizontal force on wheel i (contact sensor, world frame)
           projected on the lateral direction u_i of Eq. 2.
   v_i = w_i(q) . qd (Eq. 3): the lateral velocity of wheel i.
-  slipping_i: the friction force has reached the Coulomb cone (see :func:`slip_flags`).
+  slipping_i: slip as motion, |v_i| > COMMON_SLIP_FLOOR l omega (above the contacts' creep; the one meaning of
+          slip % in every engine, docs/design.md "Slip %: one meaning").
+  friction_at_bound_i: the friction force has reached the Coulomb cone (see :func:`slip_flags`): MuJoCo's
+          force count, ``slip_percent_force``.
   tau = (tau_1 .. tau_{N-1}): the servos' total joint torques (Eq. 13) applied over each step.
   normal: N_i, the ground's vertical force on wheel i (m_i g up to solver noise on the ideal model).
 On a prototype (SimOptions.prototype, snake_mj.mujoco_engine.prototype) with wheel pairs, lam_i, N_i and
@@ -36,7 +39,7 @@ from mujoco import rollout
 
 from analytic.gaits import AnyGait, FourierGait, Gait
 from analytic.kinematics import initial_body_velocity, lateral_directions, lateral_velocities
-from analytic.metrics import cycle_metrics, normal_force_ratio
+from analytic.metrics import COMMON_SLIP_FLOOR, cycle_metrics, force_percent, normal_force_ratio
 from analytic.robot import Robot, as_chain
 from analytic.trajectory import CycleMetrics, PeriodicResult, Trajectory
 from analytic.validation import require_positive
@@ -109,8 +112,9 @@ class SimOptions:
     """Settings of the MuJoCo runner.
 
     dt_max: largest physics timestep [s]; the actual dt = T / ceil(T / dt_max).
-    slip_eps: a wheel is "slipping" while its friction force is within a fraction slip_eps of the
-        Coulomb bound, |F_t,i| >= (1 - slip_eps) mu_i N_i (N_i the measured normal force).
+    slip_eps: a wheel's friction is "at the bound" (the force count, ``slip_percent_force``) while it is within a
+        fraction slip_eps of the Coulomb bound, |F_t,i| >= (1 - slip_eps) mu_i N_i (N_i the measured normal
+        force). Slip % itself is motion (MOVING_FLOOR).
     settle_steps: steps of the static initial pose used to find the contacts' rest penetration.
     model: solver/contact overrides passed to build_model.
     prototype: which of the paper's idealisations the model keeps (default: all, today's model).
@@ -460,17 +464,18 @@ class Runner:
         lam = np.einsum("nij,nij->ni", fxy, u)
         normal = force[:, :, 2]
         friction = np.linalg.norm(fxy, axis=2)
-        slipping = slip_flags(friction, normal, self.robot.mus, eps)
+        v = lateral_velocities(raw.q, raw.qd, self.robot)
         return Trajectory(
-            t=self.times(raw.k), q=raw.q, qd=raw.qd, lam=lam,
-            slip_velocity=lateral_velocities(raw.q, raw.qd, self.robot), slipping=slipping,
+            t=self.times(raw.k), q=raw.q, qd=raw.qd, lam=lam, slip_velocity=v,
+            slipping=np.abs(v) > MOVING_FLOOR * self.robot.length_scale * self.gait.omega,
             period=self.gait.period, tau=raw.tau, engine="mujoco",
             info={"dt": self.dt, "steps_per_period": self.n, "slip_eps": eps,
-                  "slip_rule": "|F_t,i| >= (1 - slip_eps) mu_i N_i",
+                  "slip_rule": f"|v_i| > {MOVING_FLOOR:g} l omega",
+                  "force_rule": "|F_t,i| >= (1 - slip_eps) mu_i N_i",
                   "prototype": self.options.prototype.identity(),
                   "contact_timeconst": float(self.model.pair_solref[:, 0].min()),
                   "wheel_hops": {self.ix.wheels[w]: int(c) for w, c in enumerate((raw.found < 1).sum(axis=0)) if c}},
-            normal=normal.copy(),
+            normal=normal.copy(), friction_at_bound=slip_flags(friction, normal, self.robot.mus, eps),
         )
 
 
@@ -676,17 +681,14 @@ def check_periodic(tol: float, max_periods: int, min_periods: int | None, start:
     return tol, min_periods
 
 
-#: Slip as motion (analytic.metrics.moving_percent) in MuJoCo: |v_i| above MOVING_FLOOR l omega, 2.3x the largest
-#: lateral velocity of a wheel MuJoCo holds inside its friction cone (1.3e-3 l omega, the ellipse at 4.8 rad/s;
-#: measured on the shifted circle 3.6 and 10, the ellipse 4.8, the circle gait 4 and a four-link wave).
-#: ``slip_percent`` stays MuJoCo's force count (friction within slip_eps of the cone); both are in the JSON.
-MOVING_FLOOR = 3e-3
+#: Slip as motion in MuJoCo: |v_i| above MOVING_FLOOR l omega, the common floor (analytic.metrics.COMMON_SLIP_FLOOR,
+#: 2.3x the largest creep of a wheel MuJoCo holds inside its friction cone). The friction-at-the-cone count is
+#: ``slip_percent_force``.
+MOVING_FLOOR = COMMON_SLIP_FLOOR
 
 
 def periodic_result(runner: Runner, loop: PeriodLoop, started: str, wall_s: float) -> PeriodicResult:
     """:func:`periodic`'s result after ``loop.periods`` periods (the last one ``loop.traj``)."""
-    from analytic.metrics import moving_percent
-
     traj, tol = loop.traj, loop.tol
     robot, gait = runner.robot, runner.gait
     traj.info["warnings"] = runner.warnings()
@@ -698,8 +700,8 @@ def periodic_result(runner: Runner, loop: PeriodLoop, started: str, wall_s: floa
               "dt": runner.dt, "steps_per_period": runner.n, "slip_eps": runner.options.slip_eps,
               "history": loop.history, "warnings": runner.warnings(), "start": started,
               "normal_force_ratio": normal_force_ratio(traj, robot),
-              "slip_percent_moving": moving_percent(traj, MOVING_FLOOR * robot.length_scale * gait.omega),
-              "moving_floor": MOVING_FLOOR,
+              "slip_floor": MOVING_FLOOR, "slip_percent_common": list(loop.cur.slip_percent),
+              "slip_percent_force": force_percent(traj),
               "prototype": runner.options.prototype.identity()},
     )
 

@@ -32,7 +32,7 @@ from snake_mj.studies.store import (
     check_output_dir,
     report_rejected,
 )
-from snake_mj.studies.sweep import frange, identity_of, run_sweep, slip_columns
+from snake_mj.studies.sweep import columns_for, frange, identity_of, run_sweep, slip_columns
 
 ENGINE_PAIR = ("analytic", "mujoco")
 #: MuJoCo starts from the hybrid model's periodic orbit (snake_mj.mujoco_engine.sim.start_state) and may stop
@@ -40,6 +40,9 @@ ENGINE_PAIR = ("analytic", "mujoco")
 #: 10: 6 instead of 14, Delta d within 1e-6 relative; issues 10, 21). Written out, so it enters the cache identity.
 MUJOCO_START = (("start", "hybrid"), ("min_periods", 2))
 COMPARED = ("delta_d_over_l", "delta_theta", "d_p_over_l")
+#: The slip counts a comparison's sweeps keep beside slip_percent (docs/design.md, "Slip %: one meaning"): every
+#: engine's count at the common floor, and MuJoCo's friction-at-the-cone count (its onsets are read from it).
+SLIP_COLUMNS = ("slip_percent_common", "slip_percent_force")
 FULL_SLIP_PERCENT = 99.5
 #: Grid names: "tiny" (two points a sweep: tests of the whole pipeline), "default", "full" (--full).
 GRIDS = ("tiny", "default", "full")
@@ -139,6 +142,9 @@ def row_to_result(row: dict, key: str) -> dict:
         out[k] = num(row.get(k))
     cols = slip_columns(row) or [f"slip_percent_{i}" for i in range(3)]
     out["slip_percent"] = [num(row.get(c)) for c in cols]
+    for k in SLIP_COLUMNS:  # JSON lists (sweep extra columns); absent or empty where the engine has none
+        v = row.get(k)
+        out[k] = (json.loads(v) if isinstance(v, str) else v) if v else None
     p = num(row.get("periods"))
     out["periods"] = int(p) if p is not None else None
     out["converged"] = str(row.get("converged")).lower() == "true"
@@ -154,8 +160,14 @@ def difference(a: dict, m: dict) -> dict:
     for k in COMPARED:
         d[k] = m[k] - a[k]
     d["delta_d_rel"] = (m["delta_d_over_l"] - a["delta_d_over_l"]) / abs(a["delta_d_over_l"])
-    d["slip_percent"] = [ms - as_ for ms, as_ in zip(m["slip_percent"], a["slip_percent"])]
+    d["slip_percent"] = [ms - as_ for ms, as_ in zip(*(_compared_slip(r) for r in (m, a)))]
     return d
+
+
+def _compared_slip(r: dict) -> list[float]:
+    """The slip % a comparison holds against the other engine's: the count at the common floor (slip_percent_common,
+    like with like: MuJoCo cannot see slip slower than its contacts' creep), where the row has it."""
+    return r.get("slip_percent_common") or r["slip_percent"]
 
 
 def _check_record(line: str) -> tuple[float, dict] | str:
@@ -261,8 +273,10 @@ def compare_points(fns: dict[str, PeriodicPoint], grid: Sequence[float], out: Pa
     """
     rows: dict[str, list[dict]] = {}
     for eng, fn in fns.items():
+        n_links = getattr(getattr(fn, "robot", None), "n_links", 3)
         raw = run_sweep(fn, list(grid), out / f"{getattr(fn, 'engine', eng)}.csv", key=key, jobs=jobs,
-                        label=f"{getattr(fn, 'engine', eng)} {label}".strip(), progress=progress, scheduler=scheduler)
+                        label=f"{getattr(fn, 'engine', eng)} {label}".strip(), progress=progress, scheduler=scheduler,
+                        columns=columns_for(n_links, key) + SLIP_COLUMNS)
         rows[eng] = [row_to_result(r, key) for r in raw]
     a_eng, m_eng = fns
     points = [{key: x, "analytic": a, "mujoco": m, "difference": difference(a, m)}

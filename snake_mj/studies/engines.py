@@ -44,11 +44,35 @@ def run_periodic(engine: str, robot: Robot, gait: AnyGait, method: str = "fixed-
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
     res = _run(engine, robot, gait, method, kw)
-    from analytic.metrics import friction_usage, normal_force_ratio
+    from analytic.metrics import COMMON_SLIP_FLOOR, friction_usage, moving_percent, normal_force_ratio
 
     res.info.setdefault("normal_force_ratio", normal_force_ratio(res.trajectory, robot))
     res.info.setdefault("friction_usage", friction_usage(res.trajectory, robot))
+    # Slip % is motion in every engine, each at its own floor; slip_percent_common is the count at the floor
+    # every engine resolves, what MuJoCo's slip % is compared with (docs/design.md, "Slip %: one meaning")
+    res.info.setdefault("slip_floor", slip_floor(engine, kw))
+    tr = res.trajectory
+    last = tr.window(tr.t[-1] - tr.period, tr.t[-1])
+    res.info.setdefault("slip_percent_common",
+                        moving_percent(last, COMMON_SLIP_FLOOR * robot.length_scale * gait.omega))
     return res
+
+
+def slip_floor(engine: str, kw: dict | None = None) -> float | None:
+    """The lateral velocity [l omega] above which ``engine`` counts a wheel as slipping: 0 for the hybrid model
+    (its mode: a slipping wheel moves), the time stepper's creep_floor, MuJoCo's MOVING_FLOOR; None for the
+    smooth engine, whose slip threshold is its own regularised law's (analytic.smooth)."""
+    if engine == "analytic":
+        return 0.0
+    if engine == "timestep":
+        from analytic.timestep import TimestepOptions
+
+        return float((kw or {}).get("creep_floor", TimestepOptions.creep_floor))
+    if engine == "mujoco":
+        from analytic.metrics import COMMON_SLIP_FLOOR
+
+        return COMMON_SLIP_FLOOR
+    return None
 
 
 def _run(engine: str, robot: Robot, gait: AnyGait, method: str, kw: dict) -> PeriodicResult:

@@ -47,13 +47,21 @@ class RefinementError(RuntimeError):
     """A refinement evaluation failed or did not converge: the frequency is not located."""
 
 
+def onset_slip(r: dict) -> list[float]:
+    """The slip % per wheel a slip onset or full slip is read from: Coulomb's events are the friction force
+    reaching, or staying at, its bound. In the rigid engines that is the instant the wheel moves (slip_percent);
+    MuJoCo's slowest slip hides under its contacts' creep, so its events are read from its friction-at-the-cone
+    count (slip_percent_force) where the result has one (docs/design.md, "Slip %: one meaning")."""
+    return r.get("slip_percent_force") or r["slip_percent"]
+
+
 def characteristic_frequencies(evaluate: Evaluate, points: Sequence[dict], xtol: float = 1e-4,
                                slip_eps: float = 1e-6, flat_tol: float = 1e-6,
                                full_slip_percent: float = 100.0 - 1e-6,
                                failures: dict[str, str] | None = None) -> dict[str, float | None]:
     """Frequencies of a sweep (each point a dict with "omega" and the periodic --json keys).
 
-    slip_onset: lowest omega where some wheel slips (slip % > slip_eps).
+    slip_onset: lowest omega where some wheel slips (slip % > slip_eps, read by :func:`onset_slip`).
     all_slip_onset: lowest omega where every wheel slips during the period.
     center_full_slip: lowest omega where wheel 0 slips the whole period (>= full_slip_percent; a
         time-stepping engine loses a step or two at each slip reversal, so it needs a lower bar).
@@ -90,7 +98,7 @@ def characteristic_frequencies(evaluate: Evaluate, points: Sequence[dict], xtol:
             failures[key] = str(exc)
 
     def slip(r: dict) -> list[float]:
-        return [float(s) for s in r["slip_percent"]]
+        return [float(s) for s in onset_slip(r)]
 
     from scipy.optimize import brentq, minimize_scalar  # here: importing scipy.optimize costs every command 0.6 s
 

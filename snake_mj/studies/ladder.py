@@ -35,9 +35,9 @@ import numpy as np
 
 from analytic.gaits import preset_gait
 from analytic.robot import Robot, RobotParams, robot_identity
-from snake_mj.studies.compare import MUJOCO_START, CachedEvaluate, row_to_result
+from snake_mj.studies.compare import MUJOCO_START, SLIP_COLUMNS, CachedEvaluate, row_to_result
 from snake_mj.studies.engines import PeriodicPoint, engine_identity
-from snake_mj.studies.frequencies import characteristic_frequencies
+from snake_mj.studies.frequencies import characteristic_frequencies, onset_slip
 from snake_mj.studies.store import atomic_write_text, check_output_dir
 from snake_mj.studies.sweep import columns_for, frange, run_sweep
 
@@ -132,7 +132,7 @@ def grid_frequencies(points: Sequence[dict]) -> dict[str, float | None]:
     if len(pts) < 2:
         return out
     w = [float(p["omega"]) for p in pts]
-    slips = [max(p["slip_percent"]) > 1e-6 for p in pts]
+    slips = [max(onset_slip(p)) > 1e-6 for p in pts]
     for k, (a, b, fa, fb) in enumerate(zip(w, w[1:], slips, slips[1:])):
         if not fa and fb:
             out["slip_onset"] = 0.5 * (a + b)
@@ -165,7 +165,7 @@ def _point(engine: str, robot: Robot, gait: str, omega: float, rung: Rung | None
 def _sweep(fn: PeriodicPoint, grid: list[float], path: Path, label: str, jobs: int, progress: bool,
            refine: bool, scheduler: str | None) -> dict:
     rows = run_sweep(fn, grid, path, key="omega", jobs=jobs, label=label, progress=progress, scheduler=scheduler,
-                     columns=columns_for(fn.robot.n_links) + ("normal_force_ratio", "friction_usage"))
+                     columns=columns_for(fn.robot.n_links) + ("normal_force_ratio", "friction_usage") + SLIP_COLUMNS)
     pts = [row_to_result(r, "omega") for r in rows]
     for p, r in zip(pts, rows):
         p["friction_usage"] = json.loads(r["friction_usage"]) if r.get("friction_usage") else None

@@ -47,7 +47,7 @@ TEXT_FIELDS = ("converged", "method", "stable", "floquet", "error")
 #: Optional columns holding JSON (snake_mj.studies.sweep's extra columns): a list of [min, max] pairs, a list
 #: of numbers.
 PAIR_FIELDS = ("normal_force_ratio",)
-LIST_FIELDS = ("friction_usage",)
+LIST_FIELDS = ("friction_usage", "slip_percent_common", "slip_percent_force")
 
 
 class ResultsFileError(ValueError):

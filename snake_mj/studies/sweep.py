@@ -107,7 +107,7 @@ def progress_bar(total: int, done: int, label: str, quiet: bool = False):
                 dynamic_ncols=True, leave=True)
 
 
-CACHE_VERSION = 2  # bump when engine results change, so old caches are not reused
+CACHE_VERSION = 3  # bump when engine results change (3: slip % as motion in MuJoCo), so old caches are not reused
 #: Seconds between rewrites of a sweep file while points finish (and always at the end or on a signal):
 #: one rewrite per point would make a long sweep quadratic in its size.
 FLUSH_EVERY_S = 1.0
