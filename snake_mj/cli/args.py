@@ -64,8 +64,9 @@ def add_gait_args(p: argparse.ArgumentParser, omega: bool = True) -> None:
 
 def add_method_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--method", choices=METHODS, default="fixed-point",
-                   help="analytic engine: Newton on the Poincare map with Floquet multipliers (default), or "
-                        "the transient method (period after period; the checked reference)")
+                   help="the hybrid model (analytic) and the smooth-friction engine (smooth): Newton on the "
+                        "Poincare map with Floquet multipliers (default), or the transient method (period after "
+                        "period; the checked reference)")
 
 
 #: --friction-law choices and the defaults of --engine smooth (analytic.smooth's LAWS, DEFAULT_SLIP_VELOCITY,
