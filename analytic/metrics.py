@@ -57,6 +57,14 @@ def moving_percent(traj: Trajectory, floor: float) -> list[float]:
     return [float(x) for x in 100.0 * ((1.0 - still) * np.diff(t)[:, None]).sum(axis=0) / total]
 
 
+def common_slip_percent(res: PeriodicResult, length_scale: float) -> list[float]:
+    """Slip % per wheel of ``res``'s measured (last) period at the common floor, COMMON_SLIP_FLOOR l omega
+    (``slip_percent_common``): the count every engine resolves, what MuJoCo's slip % is compared with."""
+    tr = res.trajectory
+    last = tr.window(tr.t[-1] - tr.period, tr.t[-1])
+    return moving_percent(last, COMMON_SLIP_FLOOR * length_scale * res.omega)
+
+
 def force_percent(traj: Trajectory) -> list[float] | None:
     """Percent of the window's duration each wheel's friction force sits at the Coulomb bound
     (Trajectory.friction_at_bound; left-point rule), or None where the engine's slip flags are that already."""

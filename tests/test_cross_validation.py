@@ -4,7 +4,9 @@ Tolerances are the agreement measured with mujoco 4.0.1 (snake report, default g
 margin of a few times the measured gap, not the issue's targets:
   Delta d: measured |diff| <= 0.23% at omega = 2, 3.6, 10 and ellipse 4.8 -> tolerance 0.5%;
   Delta theta: measured <= 1.1e-4 rad over the shifted-circle sweep -> 3e-4 rad;
-  slip %: measured <= 0.25 points (shifted circle), 2.4 (ellipse, near-zero-velocity ambiguity) -> 1 / 3;
+  slip %: MuJoCo's (motion above the common floor 3e-3 l omega) against the hybrid model's at the same floor:
+    measured <= 0.063 points (shifted circle), 0.58 (ellipse) -> 0.3 / 1.5; MuJoCo's friction-at-the-cone count
+    against the hybrid model's exact slip %: measured <= 0.06 / 0.16 -> 0.3 / 0.5;
   reversal frequency: measured -0.0004 rad/s (light wheels; -0.0085 with 1 g wheels) -> 0.03 rad/s.
 """
 
@@ -15,6 +17,7 @@ import pytest
 from scipy.optimize import brentq
 
 from analytic import RobotParams, preset_gait
+from analytic.metrics import common_slip_percent
 from analytic.periodic import periodic_solution
 from snake_mj.mujoco_engine.sim import periodic
 from snake_mj.studies.compare import compare
@@ -40,7 +43,9 @@ def test_engines_agree(gait, omega, regime):
     assert m.delta_d_over_l == pytest.approx(a.delta_d_over_l, rel=5e-3), regime
     assert m.delta_theta == pytest.approx(a.delta_theta, abs=3e-4), regime
     assert m.d_p_over_l == pytest.approx(a.d_p_over_l, rel=5e-3, abs=1e-3), regime
-    np.testing.assert_allclose(m.slip_percent, a.slip_percent, atol=1.0 if gait != "ellipse" else 3.0)
+    ell = gait == "ellipse"
+    np.testing.assert_allclose(m.slip_percent, common_slip_percent(ra, ROBOT.length_scale), atol=1.5 if ell else 0.3)
+    np.testing.assert_allclose(rm.info["slip_percent_force"], a.slip_percent, atol=0.5 if ell else 0.3)
 
 
 @pytest.mark.slow
@@ -55,10 +60,12 @@ def test_reversal_frequency_agrees():
 def test_mujoco_golden_values():
     """Golden values of the MuJoCo engine (mujoco 4.0.*, default model): a change in MuJoCo or in the
     model shows up here. Tolerance 1e-6 relative: runs are deterministic; allows for other CPUs' rounding."""
-    m = periodic(ROBOT, preset_gait("shifted-circle", 3.6)).metrics
+    res = periodic(ROBOT, preset_gait("shifted-circle", 3.6))
+    m = res.metrics
     assert m.delta_d_over_l == pytest.approx(0.5358394, rel=1e-6)
     assert m.delta_theta == pytest.approx(0.0285578, rel=1e-5)
-    assert m.slip_percent[0] == pytest.approx(65.54371, rel=1e-6)
+    assert m.slip_percent[0] == pytest.approx(61.063367, rel=1e-6)  # slip as motion
+    assert res.info["slip_percent_force"][0] == pytest.approx(65.54371, rel=1e-6)
 
 
 @pytest.mark.slow

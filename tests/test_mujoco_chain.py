@@ -213,7 +213,7 @@ def test_joints_track_a_wave_gait_and_friction_obeys_coulomb(n):
     assert traj.tau.shape[1] == n - 1 and traj.info["warnings"] == {}
     assert np.abs(traj.q[:, 3:] - gait.shape(traj.t)[0].T).max() < 1e-4
     bound = np.broadcast_to(robot.friction_bounds, traj.lam.shape)
-    s = traj.slipping
+    s = traj.friction_at_bound
     assert s.any() and (~s).any()
     np.testing.assert_allclose(np.abs(traj.lam[s]), bound[s], rtol=1e-3)
     assert np.all(np.abs(traj.lam[~s]) < bound[~s])
@@ -267,8 +267,9 @@ AGREEMENT = {
 @pytest.mark.parametrize("case", AGREEMENT)
 def test_chain_agrees_with_hybrid_model(case):
     """Wave gaits (lag pi/2) with stick-slip on chains of 2, 4, 5 links: Delta d / l within 0.5 % and Delta
-    theta within 1e-3 rad of run_periodic("analytic", ...), slip time per wheel within 5 points
-    (measured <= 0.16 %, 0 rad, 2.5 points)."""
+    theta within 1e-3 rad of run_periodic("analytic", ...); slip % (motion above the common floor) within 5
+    points of the hybrid model's at the same floor, and MuJoCo's friction-at-the-cone count within 5 points of the
+    hybrid model's exact slip % (measured <= 0.16 %, 0 rad, 3.75 points (N4 at 6 rad/s), 2.4 points)."""
     from snake_mj.studies.engines import run_periodic
 
     robot, gait, _ = AGREEMENT[case]
@@ -278,4 +279,5 @@ def test_chain_agrees_with_hybrid_model(case):
     a, m = an.metrics, mj.metrics
     assert m.delta_d_over_l == pytest.approx(a.delta_d_over_l, rel=5e-3)
     assert m.delta_theta == pytest.approx(a.delta_theta, abs=1e-3)
-    np.testing.assert_allclose(m.slip_percent, a.slip_percent, atol=5.0)
+    np.testing.assert_allclose(m.slip_percent, an.info["slip_percent_common"], atol=5.0)
+    np.testing.assert_allclose(mj.info["slip_percent_force"], a.slip_percent, atol=5.0)

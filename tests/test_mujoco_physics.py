@@ -107,7 +107,7 @@ def test_stick_and_slip_in_a_gait():
     wheels stick; slipping friction opposes the slip velocity, sticking wheels do not creep."""
     traj = simulate(ROBOT, preset_gait("shifted-circle", 3.6), 2.0)
     n = traj.info["steps_per_period"]
-    lam, v, s = traj.lam[n:], traj.slip_velocity[n:], traj.slipping[n:]
+    lam, v, s = traj.lam[n:], traj.slip_velocity[n:], traj.friction_at_bound[n:]
     bound, lw = ROBOT.friction_bounds, ROBOT.l * 3.6
     assert s[:, 0].any() and not s[:, 1:].any()
     np.testing.assert_allclose(np.abs(lam[s[:, 0], 0]), bound[0], rtol=1e-3)
@@ -187,28 +187,36 @@ def test_low_frequency_matches_kinematic_motion():
 
 
 def test_agrees_with_analytic_where_wheel_0_slips():
-    """omega = 3.6: Delta d within 1%, Delta theta within 3%, slip % within 1 point of the hybrid model."""
+    """omega = 3.6: Delta d within 1%, Delta theta within 3%; slip % (motion above the common floor) within 0.1
+    point of the hybrid model's at the same floor (measured 6e-5), and MuJoCo's friction-at-the-cone count within
+    0.3 point of the hybrid model's exact slip % (measured 0.06)."""
+    from analytic.metrics import common_slip_percent
     from analytic.periodic import periodic_solution
 
     gait = preset_gait("shifted-circle", 3.6)
-    mj, an = periodic(ROBOT, gait).metrics, periodic_solution(ROBOT, gait).metrics
+    rm, ra = periodic(ROBOT, gait), periodic_solution(ROBOT, gait)
+    mj, an = rm.metrics, ra.metrics
     assert mj.delta_d_over_l == pytest.approx(an.delta_d_over_l, rel=0.01)
     assert mj.delta_theta == pytest.approx(an.delta_theta, rel=0.03)
-    np.testing.assert_allclose(mj.slip_percent, an.slip_percent, atol=1.0)
+    np.testing.assert_allclose(mj.slip_percent, common_slip_percent(ra, ROBOT.length_scale), atol=0.1)
+    np.testing.assert_allclose(rm.info["slip_percent_force"], an.slip_percent, atol=0.3)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name,omega", [("shifted-circle", 2.0), ("shifted-circle", 6.0),
                                         ("shifted-circle", 10.0), ("ellipse", 4.8)])
 def test_agrees_with_analytic(name, omega):
-    """Delta d within 1% (no slip) / 3% (slip) and slip % within 5 points of the hybrid model."""
+    """Delta d within 1% (no slip) / 3% (slip) and slip % within 1 point of the hybrid model's at the same
+    (common) floor (measured <= 0.58, the ellipse)."""
+    from analytic.metrics import common_slip_percent
     from analytic.periodic import periodic_solution
 
     gait = preset_gait(name, omega)
-    mj, an = periodic(ROBOT, gait).metrics, periodic_solution(ROBOT, gait).metrics
+    ra = periodic_solution(ROBOT, gait)
+    mj, an = periodic(ROBOT, gait).metrics, ra.metrics
     rel = 0.01 if max(an.slip_percent) == 0 else 0.03
     assert mj.delta_d_over_l == pytest.approx(an.delta_d_over_l, rel=rel)
-    np.testing.assert_allclose(mj.slip_percent, an.slip_percent, atol=5.0)
+    np.testing.assert_allclose(mj.slip_percent, common_slip_percent(ra, ROBOT.length_scale), atol=1.0)
 
 
 def test_wheel_names_cover_all_contacts():
@@ -218,3 +226,17 @@ def test_wheel_names_cover_all_contacts():
     mujoco.mj_forward(model, data)
     names = sorted(model.geom(int(c.geom[1])).name for c in data.contact[:data.ncon])
     assert names == list(WHEELS)
+
+
+@pytest.mark.parametrize("name,omega", [("shifted-circle", 3.6), ("ellipse", 4.8), ("circle", 4.0)])
+def test_a_wheel_moving_above_the_common_floor_has_its_friction_at_the_cone(name, omega):
+    """Slip as motion is MuJoCo's slip %: the common floor (3e-3 l omega) must sit above its contacts' creep, so a
+    wheel that moves faster than the floor has its friction force on the Coulomb cone at every such step (Eq. 19);
+    sticking wheels creep at up to 1.3e-3 l omega (the ellipse). A floor below the creep would count the circle
+    gait's sticking wheels below its onset as slipping."""
+    from analytic.metrics import COMMON_SLIP_FLOOR
+
+    traj = periodic(ROBOT, preset_gait(name, omega)).trajectory
+    assert np.all(traj.friction_at_bound[traj.slipping])
+    inside = ~traj.friction_at_bound
+    assert np.abs(traj.slip_velocity[inside]).max() < 0.5 * COMMON_SLIP_FLOOR * ROBOT.l * omega

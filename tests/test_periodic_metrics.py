@@ -65,7 +65,11 @@ def test_json_keys_are_the_cli_contract():
 
     # every engine's entry point adds the friction usage max |lambda_i| / (mu_i N_i) (docs/design.md)
     cli = run_periodic("analytic", RobotParams(), preset_gait("shifted-circle", 10.0)).as_json()
-    assert set(cli) == CONTRACT | {"method", "floquet", "stable", "friction_usage", "section_mode"}
+    # ... and slip % at the common floor (slip_percent_common) with the engine's own floor (slip_floor: 0 for the
+    # hybrid model, whose slipping wheels move), docs/design.md "Slip %: one meaning"
+    assert set(cli) == CONTRACT | {"method", "floquet", "stable", "friction_usage", "section_mode", "slip_floor",
+                                   "slip_percent_common"}
+    assert cli["slip_floor"] == 0.0 and cli["slip_percent_common"][0] < cli["slip_percent"][0]
 
 
 def test_ellipse_symmetry_zero_rotation():

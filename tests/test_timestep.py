@@ -286,9 +286,9 @@ def test_arbiter_verdict_rule_reads_the_numbers():
     def case(dt, slip_t, err=1e-6):
         return {"hybrid": {"compiled": {"delta_d_over_l": 1.0, "slip_percent": [10.0, 0.0, 0.0]}},
                 "timestep": {"delta_d_over_l": 1.0 + dt, "slip_percent": slip_t, "delta_d_error": err,
-                             "converged": True},
-                "mujoco": {"delta_d_over_l": 0.99, "slip_percent": [12.0, 0.0, 0.0],
-                           "slip_percent_moving": [9.0, 0.0, 0.0]}}
+                             "slip_percent_common": [s - 1.0 for s in slip_t], "converged": True},
+                "mujoco": {"delta_d_over_l": 0.99, "slip_percent": [9.0, 0.0, 0.0],
+                           "slip_percent_force": [12.0, 0.0, 0.0], "common_floor": 3e-3}}
 
     assert verdict(case(2e-6, [10.1, 0.0, 0.0])).startswith("the hybrid model is right")
     assert verdict(case(1e-4, [10.1, 0.0, 0.0])).startswith("the rigid methods disagree")
@@ -307,14 +307,15 @@ def test_a_point_that_does_not_converge_is_reported_not_converged():
     assert res.as_json()["delta_d_error"] is None
 
 
-def test_mujoco_reports_slip_as_motion_beside_its_force_count():
-    """MuJoCo's periodic JSON carries slip as motion (|v_i| above its creep floor) beside its force count, with
-    the floor the arbiter uses; on the circle gait below its onset the force count shows slip where the wheels do
-    not move (the rigid answer: no slip), so the two differ - the reason both are kept and named."""
+def test_mujoco_slip_percent_is_motion_and_its_force_count_is_named():
+    """MuJoCo's slip % is slip as motion (|v_i| above the common floor, its slip_floor), its force count is
+    slip_percent_force; on the circle gait below its onset the force count shows slip where the wheels do not move
+    (the rigid answer: no slip), so slip % must be the motion count there."""
+    from analytic.metrics import COMMON_SLIP_FLOOR
     from snake_mj.mujoco_engine.sim import MOVING_FLOOR
-    from snake_mj.studies.arbiter import MUJOCO_MOVING_FLOOR
 
-    assert MOVING_FLOOR == MUJOCO_MOVING_FLOOR
+    assert MOVING_FLOOR == COMMON_SLIP_FLOOR
     out = run_periodic("mujoco", RobotParams(), preset_gait("circle", 4.0), start="hybrid").as_json()
-    assert out["moving_floor"] == MOVING_FLOOR and len(out["slip_percent_moving"]) == 3
-    assert out["slip_percent"][0] > 5.0 and out["slip_percent_moving"][0] < 1.0
+    assert out["slip_floor"] == MOVING_FLOOR and len(out["slip_percent_force"]) == 3
+    assert out["slip_percent_force"][0] > 5.0 and out["slip_percent"] == [0.0, 0.0, 0.0]
+    assert out["slip_percent_common"] == out["slip_percent"]  # MuJoCo's own floor is the common one

@@ -114,23 +114,22 @@ class ArbiterRun:
         return out
 
 
-#: MuJoCo's creep floor for slip as motion (snake_mj.mujoco_engine.sim.MOVING_FLOOR, relative to l omega).
-MUJOCO_MOVING_FLOOR = 3e-3  # the same value; sim is not imported here so that the module loads without MuJoCo
-
-
 def _metrics(res, robot) -> dict:
-    """The compared numbers of one engine's result; slip both as the engine counts it and as motion."""
-    from analytic.metrics import moving_percent
+    """The compared numbers of one engine's result: slip % (motion at the engine's floor), the count at the common
+    floor every engine resolves (like with like against MuJoCo) and MuJoCo's friction-at-the-cone count."""
+    from analytic.metrics import COMMON_SLIP_FLOOR, common_slip_percent
 
-    floor = MUJOCO_MOVING_FLOOR if res.engine == "mujoco" else 1e-9
     tr = res.trajectory
     last = tr.window(tr.t[-1] - tr.period, tr.t[-1])
+    common = res.info.get("slip_percent_common")
+    if common is None:  # a run made here, not through engines.run_periodic
+        common = common_slip_percent(res, robot.length_scale)
     return {"delta_d_over_l": res.metrics.delta_d_over_l, "delta_theta": res.metrics.delta_theta,
-            "slip_percent": list(res.metrics.slip_percent),
-            "slip_percent_moving": moving_percent(last, floor * robot.length_scale * res.omega),
-            "moving_floor": floor, "max_lateral_velocity": float(np.max(np.abs(last.slip_velocity)))
-            / (robot.length_scale * res.omega), "converged": bool(res.converged),
-            "periods": res.periods, "wall_s": res.wall_s, "reason": res.info.get("reason")}
+            "slip_percent": list(res.metrics.slip_percent), "slip_percent_common": list(common),
+            "slip_percent_force": res.info.get("slip_percent_force"), "common_floor": COMMON_SLIP_FLOOR,
+            "max_lateral_velocity": float(np.max(np.abs(last.slip_velocity))) / (robot.length_scale * res.omega),
+            "converged": bool(res.converged), "periods": res.periods, "wall_s": res.wall_s,
+            "reason": res.info.get("reason")}
 
 
 def compliance_runs(robot, gait) -> list[dict]:
@@ -158,8 +157,9 @@ def verdict(case: dict) -> str:
     err = t.get("delta_d_error")
     bar = max(AGREE_SIGMAS * err if err is not None else 0.0, AGREE_REL_FLOOR * abs(h["delta_d_over_l"]))
     slip_ht = max(abs(a - b) for a, b in zip(t["slip_percent"], h["slip_percent"]))
-    slip_mt = max(abs(a - b) for a, b in zip(m["slip_percent"], t["slip_percent"]))
-    move_mt = max(abs(a - b) for a, b in zip(m["slip_percent_moving"], t["slip_percent"]))
+    # MuJoCo's slip % against the time stepper's at the same (common) floor; its force count against the rigid slip
+    slip_mt = max(abs(a - b) for a, b in zip(m["slip_percent"], t["slip_percent_common"]))
+    force_mt = max(abs(a - b) for a, b in zip(m["slip_percent_force"], t["slip_percent"]))
     # MuJoCo's Delta d relative to the hybrid model's, as every comparison of the report states it
     d_mt = (m["delta_d_over_l"] - h["delta_d_over_l"]) / h["delta_d_over_l"] if h["delta_d_over_l"] else math.nan
     if not t["converged"] and err is None:
@@ -176,9 +176,9 @@ def verdict(case: dict) -> str:
     if agree:
         return (f"the hybrid model is right: the time stepper agrees ({d_ht / h['delta_d_over_l']:+.1e} in Delta d, "
                 f"bar {bar / h['delta_d_over_l']:.1e}; slip within {slip_ht:.2f} points); MuJoCo differs from it by "
-                f"{100 * d_mt:+.2f} % in Delta d and {slip_mt:.1f} slip points as it counts slip (friction at "
-                f"the cone), {move_mt:.1f} as motion (|v_i| > {MUJOCO_MOVING_FLOOR:g} l omega): its compliance "
-                "and step"
+                f"{100 * d_mt:+.2f} % in Delta d and {slip_mt:.1f} slip points at the common floor (|v_i| > "
+                f"{m['common_floor']:g} l omega in both), {force_mt:.1f} as its friction-at-the-cone count: its "
+                "compliance and step"
                 + drivers)
     return (f"the rigid methods disagree beyond the bar: Delta d {d_ht / h['delta_d_over_l']:+.1e} (bar "
             f"{bar / h['delta_d_over_l']:.1e}), slip {slip_ht:.2f} points" + (" (time stepper not settled: "
@@ -198,7 +198,7 @@ def arbiter_study(out, robot=None, grid: str = "default", jobs: int = 1) -> dict
     if robot != RobotParams():
         raise ValueError("the three-method study runs the paper's robot and the uniform chains (CASES)")
     names = [c[0] for c in CASES] if grid != "tiny" else ["shifted-circle 3.6", "circle 4"]
-    key = {"version": 3, "grid": grid, "cases": names, "ladder": list(GRID_LADDER[grid]),
+    key = {"version": 4, "grid": grid, "cases": names, "ladder": list(GRID_LADDER[grid]),
            "robot": robot_identity(robot), "timestep": asdict(TimestepOptions()),
            "compliance": [list(c) for c in COMPLIANCE]}
 

@@ -45,7 +45,7 @@ from snake_mj.studies.sweep import columns_for, frange, run_sweep
 
 GRIDS = ("tiny", "default", "full")
 #: Bump when a search's or a continuation's result would change (the cache keys carry it).
-CACHE_VERSION = 2
+CACHE_VERSION = 3  # 3: slip % as motion in MuJoCo, slip_percent_common in the orbit records
 #: Two orbits at one omega are "the same" when Delta d / l, Delta theta and every slip % agree to this.
 SAME_ORBIT = 1e-6
 #: The section tolerance of every fixed point here (periodic_fixed_point's default).
@@ -90,11 +90,16 @@ def plan_for(grid: str) -> CirclePlan:
 # ---- orbits as plain JSON ------------------------------------------------------------------------
 
 
-def orbit_record(res, extra: dict | None = None) -> dict:
-    """A PeriodicResult of the hybrid model as the study's JSON record of one orbit."""
+def orbit_record(res, extra: dict | None = None, robot: Robot | None = None) -> dict:
+    """A PeriodicResult of the hybrid model as the study's JSON record of one orbit; with ``robot``, also its slip %
+    at the common floor (slip_percent_common: what MuJoCo's slip % is compared with)."""
+    from analytic.metrics import common_slip_percent
+
     m = res.metrics
     rec = {"omega": float(res.omega), "delta_d_over_l": float(m.delta_d_over_l), "delta_theta": float(m.delta_theta),
-           "slip_percent": [float(s) for s in m.slip_percent], "floquet": res.info.get("floquet"),
+           "slip_percent": [float(s) for s in m.slip_percent],
+           "slip_percent_common": None if robot is None else common_slip_percent(res, robot.length_scale),
+           "floquet": res.info.get("floquet"),
            "stable": res.info.get("stable"), "section_mode": list(res.info.get("section_mode", [])),
            "section_state": res.info.get("section_state"), "coulomb_violation": res.info.get("coulomb_violation"),
            "method": res.info.get("method"), "converged": bool(res.converged)}
@@ -129,7 +134,7 @@ def search_orbits(robot: Robot, gait: str, omega: float, starts: int, seed: int 
         label = "periodic" if k == found["periodic_branch"] else f"start-{k}"
         orbits.append(orbit_record(res, {"basin": extra["basin"], "branch": label,
                                          **{key: extra[key] for key in ("symmetric", "mirror", "mirror_of")
-                                            if key in extra}}))
+                                            if key in extra}}, robot))
     return {"gait": gait, "omega": omega, "starts": starts, "seed": seed, "orbits": orbits,
             "unresolved": list(found["unresolved"]), "symmetric_gait": found["symmetric_gait"],
             "wall_s": round(time.perf_counter() - t0, 3)}
@@ -149,7 +154,7 @@ def _fixed_point(robot: Robot, omega: float, start: dict | None) -> dict:
     if not res.converged:
         return {"omega": omega, "converged": False,
                 "reason": res.info.get("reason") or f"not converged (residual {res.info.get('residual')})"}
-    return orbit_record(res)
+    return orbit_record(res, robot=robot)
 
 
 def continue_orbit(robot: Robot, omegas: Sequence[float], from_omega: float, start: dict,
@@ -265,7 +270,10 @@ def _match_mujoco(mj: Sequence[dict], hybrid: dict[float, dict], searches: list[
             rec.update(branch=best["branch"], hybrid_delta_d_over_l=best["delta_d_over_l"],
                        mujoco_delta_d_over_l=p["delta_d_over_l"],
                        delta_d_rel=(p["delta_d_over_l"] - best["delta_d_over_l"]) / abs(best["delta_d_over_l"]),
-                       slip_diff=[m - a for m, a in zip(p["slip_percent"], best["slip_percent"])])
+                       # like with like: MuJoCo's slip % against the hybrid orbit's at the same (common) floor
+                       slip_diff=[m - a for m, a in zip(p["slip_percent"], best.get("slip_percent_common")
+                                                        or best["slip_percent"])],
+                       slip_force=p.get("slip_percent_force"))
         out.append(rec)
     return out
 
@@ -288,9 +296,10 @@ def circle_study(out: Path, robot: RobotParams | None = None, grid: str = "defau
     # the orbit reached from the paper's initial condition at every point (its branch is the study's subject):
     # no continuation between the sweep's points (the study's own continuation follows every branch)
     hyb_fn = PeriodicPoint("analytic", robot, preset_gait("circle", plan.hybrid[0]), continuation=False)
-    hybrid = _rows(hyb_fn, plan.hybrid, out / "hybrid.csv", "hybrid circle", jobs, progress, ("friction_usage",))
+    hybrid = _rows(hyb_fn, plan.hybrid, out / "hybrid.csv", "hybrid circle", jobs, progress,
+                   ("friction_usage", "slip_percent_common"))
     mj_fn = PeriodicPoint("mujoco", robot, preset_gait("circle", plan.mujoco[0]))
-    mujoco = _rows(mj_fn, plan.mujoco, out / "mujoco.csv", "mujoco circle", jobs, progress)
+    mujoco = _rows(mj_fn, plan.mujoco, out / "mujoco.csv", "mujoco circle", jobs, progress, ("slip_percent_force",))
     onset = cache.get({"what": "onset", "robot": ident, "grid": list(plan.hybrid)},
                       lambda: slip_onset(robot, hybrid))
     search_ws = list(plan.search)

@@ -44,17 +44,14 @@ def run_periodic(engine: str, robot: Robot, gait: AnyGait, method: str = "fixed-
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
     res = _run(engine, robot, gait, method, kw)
-    from analytic.metrics import COMMON_SLIP_FLOOR, friction_usage, moving_percent, normal_force_ratio
+    from analytic.metrics import common_slip_percent, friction_usage, normal_force_ratio
 
     res.info.setdefault("normal_force_ratio", normal_force_ratio(res.trajectory, robot))
     res.info.setdefault("friction_usage", friction_usage(res.trajectory, robot))
     # Slip % is motion in every engine, each at its own floor; slip_percent_common is the count at the floor
     # every engine resolves, what MuJoCo's slip % is compared with (docs/design.md, "Slip %: one meaning")
     res.info.setdefault("slip_floor", slip_floor(engine, kw))
-    tr = res.trajectory
-    last = tr.window(tr.t[-1] - tr.period, tr.t[-1])
-    res.info.setdefault("slip_percent_common",
-                        moving_percent(last, COMMON_SLIP_FLOOR * robot.length_scale * gait.omega))
+    res.info.setdefault("slip_percent_common", common_slip_percent(res, robot.length_scale))
     return res
 
 
