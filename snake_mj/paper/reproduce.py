@@ -75,7 +75,8 @@ class Row:
 
 
 def _sweep(out: Path, name: str, engine_fn, params, key="omega", jobs=1) -> list[dict]:
-    rows = run_sweep(engine_fn, params, out / "sweeps" / f"{name}.csv", key=key, jobs=jobs, label=name)
+    rows = run_sweep(engine_fn, params, out / "sweeps" / f"{name}.csv", key=key, jobs=jobs,
+                     label=f"paper: sweep analytic {name}")
     return [_parse(r) for r in rows]
 
 

@@ -296,10 +296,11 @@ def circle_study(out: Path, robot: RobotParams | None = None, grid: str = "defau
     # the orbit reached from the paper's initial condition at every point (its branch is the study's subject):
     # no continuation between the sweep's points (the study's own continuation follows every branch)
     hyb_fn = PeriodicPoint("analytic", robot, preset_gait("circle", plan.hybrid[0]), continuation=False)
-    hybrid = _rows(hyb_fn, plan.hybrid, out / "hybrid.csv", "hybrid circle", jobs, progress,
+    hybrid = _rows(hyb_fn, plan.hybrid, out / "hybrid.csv", "circle study: sweep analytic", jobs, progress,
                    ("friction_usage", "slip_percent_common"))
     mj_fn = PeriodicPoint("mujoco", robot, preset_gait("circle", plan.mujoco[0]))
-    mujoco = _rows(mj_fn, plan.mujoco, out / "mujoco.csv", "mujoco circle", jobs, progress, ("slip_percent_force",))
+    mujoco = _rows(mj_fn, plan.mujoco, out / "mujoco.csv", "circle study: sweep mujoco", jobs, progress,
+                   ("slip_percent_force",))
     onset = cache.get({"what": "onset", "robot": ident, "grid": list(plan.hybrid)},
                       lambda: slip_onset(robot, hybrid))
     search_ws = list(plan.search)

@@ -275,7 +275,8 @@ def compare_points(fns: dict[str, PeriodicPoint], grid: Sequence[float], out: Pa
     for eng, fn in fns.items():
         n_links = getattr(getattr(fn, "robot", None), "n_links", 3)
         raw = run_sweep(fn, list(grid), out / f"{getattr(fn, 'engine', eng)}.csv", key=key, jobs=jobs,
-                        label=f"{getattr(fn, 'engine', eng)} {label}".strip(), progress=progress, scheduler=scheduler,
+                        label=f"compare {label}: sweep {getattr(fn, 'engine', eng)}", progress=progress,
+                        scheduler=scheduler,
                         columns=columns_for(n_links, key) + SLIP_COLUMNS)
         rows[eng] = [row_to_result(r, key) for r in raw]
     a_eng, m_eng = fns

@@ -307,12 +307,12 @@ def run_ladder(out: Path, *, robot: RobotParams | None = None, prototype: Protot
         xs = plan.grid(grid)
         per: dict = {"rungs": {}, "hybrid": {}}
         fn = _point("analytic", robot, g, xs[0], None)
-        per["hybrid"]["paper"] = _sweep(fn, xs, out / g / "hybrid.csv", f"hybrid {g}", jobs, progress, refine,
-                                        scheduler)
+        per["hybrid"]["paper"] = _sweep(fn, xs, out / g / "hybrid.csv", f"ladder {g}: sweep analytic", jobs, progress,
+                                        refine, scheduler)
         for rung in rungs:
             fn = _point("mujoco", robot, g, xs[0], rung)
-            entry = _sweep(fn, xs, out / g / f"{rung.name}.csv", f"{rung.name} {g}", jobs, progress, refine,
-                           scheduler)
+            entry = _sweep(fn, xs, out / g / f"{rung.name}.csv", f"ladder {g}: sweep mujoco, rung {rung.name}", jobs,
+                           progress, refine, scheduler)
             entry.update(name=rung.name, relaxation=rung.relaxation, prototype=rung.prototype.identity())
             entry["normal_force_ratio"] = _ratio_range(out / g / f"{rung.name}.csv")
             per["rungs"][rung.name] = entry
@@ -320,7 +320,8 @@ def run_ladder(out: Path, *, robot: RobotParams | None = None, prototype: Protot
             if rung.prototype.com_height > 0 and load is not None:
                 fn = _point("analytic", replace(robot, load=load), g, xs[0], None)
                 per["hybrid"][rung.name] = _sweep(fn, xs, out / g / f"hybrid_{rung.name}.csv",
-                                                  f"hybrid {rung.name} {g}", jobs, progress, refine, scheduler)
+                                                  f"ladder {g}: sweep analytic, rung {rung.name}'s normal forces",
+                                                  jobs, progress, refine, scheduler)
         ideal = per["rungs"]["ideal"]
         per["ideal_vs_hybrid"] = _shifts(ideal, per["hybrid"]["paper"])
         for entry in per["rungs"].values():
