@@ -46,7 +46,7 @@ def convergence_figure(study: dict, path: Path) -> Path:
 
 
 def _fmt_slip(s) -> str:
-    return " / ".join(f"{x:.1f}" for x in s)
+    return "-" if s is None else " / ".join(f"{x:.1f}" for x in s)
 
 
 def arbiter_section(doc: Document, study: dict, figure: Path) -> None:
@@ -74,22 +74,24 @@ def arbiter_section(doc: Document, study: dict, figure: Path) -> None:
                      f"{t['delta_d_over_l']:.6f}" + (f" +- {err:.1e}" if err is not None else "")
                      + ("" if t["converged"] else " (not settled)"),
                      "-" if order is None else f"{order:.2f}", f"{m['delta_d_over_l']:.6f}",
-                     _fmt_slip(h["slip_percent"]), _fmt_slip(t["slip_percent"]), _fmt_slip(m["slip_percent"]),
-                     _fmt_slip(m["slip_percent_moving"])])
+                     _fmt_slip(h["slip_percent"]), _fmt_slip(t["slip_percent"]),
+                     _fmt_slip(t.get("slip_percent_common")), _fmt_slip(m["slip_percent"]),
+                     _fmt_slip(m.get("slip_percent_force"))])
     doc.table(["case", "hybrid Delta d / l", "time stepper Delta d / l", "observed order", "MuJoCo Delta d / l",
-               "hybrid slip % per wheel", "time stepper slip %", "MuJoCo slip % (force at the cone)",
-               "MuJoCo slip % (moving)"], rows)
-    floor = cases[0]["mujoco"]["moving_floor"] if cases else None
-    doc.para("Slip % is the share of the period in which a wheel's lateral velocity is nonzero: exactly so in the "
-             "hybrid model (v_i = 0 while sticking) and the time stepper (u+_i = 0 to round-off on its free set). "
-             "MuJoCo's soft contacts creep, so its slip is shown both ways: as MuJoCo's runner counts it (friction "
-             "force within 0.1 % of the cone, models/README.md) and as motion, |v_i| above "
-             + (f"{floor:g} l omega" if floor is not None else "a floor")
-             + " (above the largest creep of a wheel held inside its cone). A wheel that slides slowly sits "
-               "between the two; the force count measures the statically indeterminate force split of chains "
-               "with more than three wheels near rest, the motion count does not.")
+               "hybrid slip % per wheel", "time stepper slip %", "time stepper slip %, at the common floor",
+               "MuJoCo slip %", "MuJoCo friction at the cone [% of T]"], rows)
+    floor = cases[0]["mujoco"].get("common_floor") if cases else None
+    doc.para("Slip % is the share of the period in which a wheel's lateral velocity is nonzero, in every engine, "
+             "each above its own floor: exactly so in the hybrid model (v_i = 0 while sticking), above 1e-9 l omega "
+             "in the time stepper (u+_i = 0 to round-off on its free set), and above the common floor "
+             + (f"{floor:g} l omega" if floor is not None else "")
+             + " in MuJoCo, whose soft contacts let a sticking wheel creep (at most 1.3e-3 l omega measured). "
+               "MuJoCo's slip % is held against the rigid engines' at the same floor (like with like: a slip's slow "
+               "start and end are below it). Beside it, MuJoCo's friction-at-the-cone count (friction within 0.1 % "
+               "of the Coulomb bound): a separate measure, which for chains with more than three wheels near rest "
+               "measures the statically indeterminate force split, not the motion.")
     slow = [c for c in cases if any(x > 0 for x in c["hybrid"]["compiled"]["slip_percent"])
-            and c["hybrid"]["compiled"].get("max_lateral_velocity", math.inf) < c["mujoco"]["moving_floor"]]
+            and c["hybrid"]["compiled"].get("max_lateral_velocity", math.inf) < c["mujoco"].get("common_floor", 0)]
     if slow:
         doc.para("Where the slip is slow: in " + ", ".join(
             f"{c['case']} (largest |v_i| {c['hybrid']['compiled']['max_lateral_velocity']:.1e} l omega)" for c in slow)
@@ -113,8 +115,8 @@ def arbiter_section(doc: Document, study: dict, figure: Path) -> None:
                  "limit (critically damped contacts with a shorter solref time constant, a smaller step), against "
                  f"the rigid time stepper's slip ({_fmt_slip(low['timestep']['slip_percent'])} %) and Delta d / l "
                  f"{low['timestep']['delta_d_over_l']:.6f}:")
-        doc.table(["MuJoCo setting", "slip % (force at the cone)", "slip % (moving)", "Delta d / l", "converged"],
-                  [[r["setting"], _fmt_slip(r["slip_percent"]), _fmt_slip(r["slip_percent_moving"]),
+        doc.table(["MuJoCo setting", "slip % (motion)", "friction at the cone [% of T]", "Delta d / l", "converged"],
+                  [[r["setting"], _fmt_slip(r["slip_percent"]), _fmt_slip(r.get("slip_percent_force")),
                     f"{r['delta_d_over_l']:.6f}", r["converged"]] for r in comp])
     mid = next((c for c in cases if c.get("midpoint_constraint")), None)
     if mid is not None:
@@ -133,13 +135,13 @@ def arbiter_section(doc: Document, study: dict, figure: Path) -> None:
         stiff = next((r for r in comp if r["solref"] is not None and r["dt_max"] is None), None)
         fine = next((r for r in comp if r["solref"] is None and r["dt_max"] is not None), None)
         if shipped and stiff and fine:
-            f0, m0 = max(shipped["slip_percent"]), max(shipped["slip_percent_moving"])
+            f0, m0 = max(shipped["slip_percent_force"]), max(shipped["slip_percent"])
+            fs, ms = max(stiff["slip_percent_force"]), max(stiff["slip_percent"])
             doc.para(f"So MuJoCo below the onset: as shipped its wheels {'do not move' if m0 == 0 else 'move'} "
-                     f"(slip as motion {m0:.1f} %) while its force count says {f0:.1f} %; stiffer contacts "
-                     f"({stiff['setting']}) {'raise' if max(stiff['slip_percent']) > f0 else 'lower'} the force count "
-                     f"to {max(stiff['slip_percent']):.1f} % and the motion count to "
-                     f"{max(stiff['slip_percent_moving']):.1f} %; a smaller step ({fine['setting']}) gives "
-                     f"{max(fine['slip_percent']):.1f} % and {max(fine['slip_percent_moving']):.1f} %. "
+                     f"(slip % {m0:.1f}) while its friction sits at the cone {f0:.1f} % of the period; stiffer "
+                     f"contacts ({stiff['setting']}) {'raise' if fs > f0 else 'lower'} the force count to {fs:.1f} % "
+                     f"and slip % to {ms:.1f}; a smaller step ({fine['setting']}) gives "
+                     f"{max(fine['slip_percent_force']):.1f} % and {max(fine['slip_percent']):.1f}. "
                      "Neither setting moves MuJoCo towards the rigid answer of no slip: its difference there is "
                      "its contact model near the singular configuration, not its step.")
     if any(math.isfinite(c["wall_s"]) for c in cases):

@@ -80,6 +80,10 @@ def overlay_figure(cmp: dict, dense: list[dict], path: Path) -> Path:
                 if dense:
                     ax.plot([r[param] for r in dense], [r["slip_percent"][i] for r in dense], "-",
                             color=WHEEL_COLORS[i], label=f"analytic wheel {i}")
+                common = [p for p in pts if not p["analytic"]["error"] and p["analytic"].get("slip_percent_common")]
+                if common:  # like with like: the hybrid model at MuJoCo's floor (docs/design.md, "Slip %")
+                    ax.plot([p[param] for p in common], [p["analytic"]["slip_percent_common"][i] for p in common],
+                            "x", ms=4, color=WHEEL_COLORS[i], label=f"analytic wheel {i}, |v| > 3e-3 l omega")
                 ax.plot([p[param] for p in pts if not p["mujoco"]["error"]],
                         [p["mujoco"]["slip_percent"][i] for p in pts if not p["mujoco"]["error"]], "o",
                         mfc="none", color=WHEEL_COLORS[i], label=f"MuJoCo wheel {i}")
@@ -103,7 +107,7 @@ def overlay_figure(cmp: dict, dense: list[dict], path: Path) -> Path:
                 axs[4].axvline(rev, ls=ls, color="gray", label=f"reversal ({eng}) {rev:.3f}")
         axs[4].axhline(0, color="k", lw=0.5)
         axs[4].legend(fontsize=7)
-    fig.suptitle(f"{cmp['gait']}: hybrid model (lines) vs MuJoCo (circles)")
+    fig.suptitle(f"{cmp['gait']}: hybrid model (lines; crosses: its slip % at MuJoCo's floor) vs MuJoCo (circles)")
     return save(fig, path)
 
 
@@ -129,17 +133,19 @@ def agreement_table(cmp: dict) -> tuple[list[str], list[list]]:
     param = cmp["param"]
     head = [param + (" [rad]" if param == "beta" else " [rad/s]" if param == "omega" else ""), "Delta d/l analytic",
             "Delta d/l MuJoCo", "rel. diff [%]", "Delta theta analytic [rad]", "Delta theta MuJoCo [rad]",
-            "d_p/l analytic", "d_p/l MuJoCo", "slip % analytic (per wheel)", "slip % MuJoCo (per wheel)"]
+            "d_p/l analytic", "d_p/l MuJoCo", "slip % analytic (per wheel)",
+            "slip % analytic, at the common floor", "slip % MuJoCo (per wheel)"]
     rows = []
     for p in cmp["points"]:
         a, m, d = p["analytic"], p["mujoco"], p["difference"]
         if "error" in d:
             rows.append([p[param], a.get("delta_d_over_l"), m.get("delta_d_over_l"), "failed: " + d["error"][:60],
-                         None, None, None, None, None, None])
+                         None, None, None, None, None, None, None])
             continue
         rows.append([p[param], a["delta_d_over_l"], m["delta_d_over_l"], 100 * d["delta_d_rel"], a["delta_theta"],
                      m["delta_theta"], a["d_p_over_l"], m["d_p_over_l"],
                      " / ".join(f"{s:.1f}" for s in a["slip_percent"]),
+                     " / ".join(f"{s:.1f}" for s in a.get("slip_percent_common") or []) or None,
                      " / ".join(f"{s:.1f}" for s in m["slip_percent"])])
     return head, rows
 
@@ -207,7 +213,7 @@ def disagreement_section(doc: Document, cmps: dict[str, dict],
                 f"**{gait}, {reg}** ({len(ps)} points): |Delta d| differs by median {statistics.median(rel):.2f}%, "
                 f"at most {max(rel):.2f}% (at {param} = {worst[param]:g}: analytic "
                 f"{worst['analytic']['delta_d_over_l']:.4f} l, MuJoCo {worst['mujoco']['delta_d_over_l']:.4f} l); "
-                f"slip time differs by at most {slip:.1f} points.")
+                f"slip time (at the common floor) differs by at most {slip:.1f} points.")
         worst = max(good, key=lambda p: abs(p["difference"]["delta_d_rel"]))
         shift = _equivalent_shift(worst, dense_by_gait.get(gait, []), param)
         if shift is not None:
@@ -236,7 +242,7 @@ def creep_evidence(robot: RobotParams) -> list[str]:
     for gait, w in (("shifted-circle", 2.0), ("shifted-circle", 10.0), ("ellipse", 4.8)):
         res = run_periodic("mujoco", robot, preset_gait(gait, w))
         tr = res.trajectory
-        stick = ~tr.slipping[:-1]
+        stick = ~tr.friction_at_bound[:-1]  # sticking by Coulomb's law: friction inside the cone
         dt = np.diff(tr.t)[:, None]
         creep = np.abs(tr.slip_velocity[:-1]) * dt * stick
         creep_l = creep.sum(axis=0) / robot.l
@@ -442,7 +448,7 @@ def _range(vals: list[float], fmt: str = ".4f") -> str:
 def chain_table(chains: dict[int, dict]) -> tuple[list[str], list[list]]:
     head = ["N", "beta [rad]", "lag [rad]", "omega [rad/s]", "points", "failed", "Delta d/l (analytic)",
             "max |Delta d| diff [%]", "median |Delta d| diff [%]", "max |Delta theta| diff [rad]",
-            "max slip % diff [points]"]
+            "max slip % diff at the common floor [points]"]
     rows = []
     for n, c in chains.items():
         s, g = c["summary"], c["gait"]
@@ -525,10 +531,12 @@ def chain_section(doc: Document, chains: dict[int, dict], notes: dict, fig: Path
              "indeterminate and each engine picks its own split (the hybrid model a solution of its constraint "
              "equations, MuJoCo whatever its soft contacts settle to): the motion is the same, but which wheel "
              "reaches its Coulomb bound first, and so the slip time per wheel, is not (models/README.md has a "
-             "uniform 4-chain with lag 2 pi / 3 where Delta d agrees and slip % does not). (2) MuJoCo counts a "
-             "wheel as slipping by a threshold rule on its friction force, step by step, so a wheel that creeps "
-             "near its bound is counted differently by the two engines; Delta d integrates the motion and has no "
-             "such rule. Measured here, more than three wheels stick together for " + measured + ". "
+             "uniform 4-chain with lag 2 pi / 3 where Delta d agrees and slip % does not). (2) Slip % is motion: "
+             "MuJoCo sees a wheel move only above its contacts' creep (the common floor, 3e-3 l omega), and a "
+             "chain's wheels often slide slower than that, so the tables hold MuJoCo's slip % against the hybrid "
+             "model's at the same floor; slip slower than the floor is invisible to MuJoCo (the three-method section "
+             "measures it). Delta d integrates the motion and has no floor. Measured here, more than three wheels "
+             "stick together for " + measured + ". "
              + (("On this gait that is a small part of the period. " if parts and worst_frac < 5.0 else "")
                 + (f"For the three-link robot, where (1) cannot occur, slip time differs by up to "
                    f"{three_link_slip:.1f} points (headline table), from (2) and soft contacts alone."
@@ -571,7 +579,7 @@ def _write_doc(doc, out, paper, cmps, figs, vids, vid_problems, creep, grid, rob
                      100 * s.get("delta_d_rel_max", math.nan), 100 * s.get("delta_d_rel_median", math.nan),
                      s.get("slip_percent_abs_max"), None])
     doc.table(["sweep", "points", "failed", "max |Delta d| diff [%]", "median |Delta d| diff [%]",
-               "max slip % diff [points]", "reversal freq. diff [rad/s]"], rows)
+               "max slip % diff at the common floor [points]", "reversal freq. diff [rad/s]"], rows)
     doc.image(figs["difference"], "MuJoCo minus the hybrid model: relative Delta d difference in % against omega "
                                   "[rad/s] (left) and against the amplitude beta [rad] at omega = 0.3 (right, log "
                                   "axis); inside the dotted lines the engines agree to 1 %")
@@ -660,9 +668,11 @@ WHY_TEXT = (
     "What differs between the two models, by construction: (1) MuJoCo's contacts are soft, so a 'sticking' "
     "wheel creeps laterally by the amounts above; the hybrid model holds v_i = 0 exactly. (2) The servos track "
     "the gait with a small error, so MuJoCo's shape is not exactly Eq. 9. (3) MuJoCo resolves friction once per "
-    "time step, so a stick-slip switch is located to within one step dt = T / n, and slip time per wheel is "
-    "counted by a threshold rule on the friction force (models/README.md); near a slip onset, where a wheel "
-    "slips for a vanishing fraction of the period, that rule decides whether a few steps count. (4) Wheels are "
+    "time step, so a stick-slip switch is located to within one step dt = T / n; slip % is motion, and MuJoCo "
+    "sees a wheel move only above its creep (the common floor |v_i| > 3e-3 l omega), so a slip's slow start and "
+    "end are below it: the tables compare MuJoCo's slip % with the hybrid model's at the same floor (like with "
+    "like), and MuJoCo's slip onsets and full slip are read from its friction force at the cone, Coulomb's own "
+    "event (docs/design.md, \"Slip %: one meaning\"). (4) Wheels are "
     "light spheres on axles with vertical slides so that N_i = m_i g exactly, as the paper assumes; their "
     "spin inertia (at most {spin} of a link's mass as effective inertia along it, in this model) would lower every "
     "MuJoCo frequency by about half that ratio (models/README.md measures the shift with heavier wheels). Where a "

@@ -251,13 +251,18 @@ def engine_bullets(study: dict) -> list[str]:
         below = [m for m in good if m["omega"] < on]
         if above:
             sw = max(above, key=lambda m: max(abs(x) for x in m["slip_diff"]))
-            text += (f" Above the onset slip time differs by at most {max(abs(x) for x in sw['slip_diff']):.1f} "
-                     f"points (omega = {sw['omega']:g}).")
+            text += (f" Above the onset slip time (MuJoCo's, against the hybrid orbit's at the same floor, |v_i| > "
+                     f"3e-3 l omega) differs by at most {max(abs(x) for x in sw['slip_diff']):.1f} points (omega = "
+                     f"{sw['omega']:g}).")
         if below:
-            sw = max(below, key=lambda m: max(m["slip_diff"]))
-            text += (f" Below it the hybrid orbit does not slip, while MuJoCo's soft contacts slip up to "
-                     f"{max(sw['slip_diff']):.1f} % of the period (omega = {sw['omega']:g}; "
-                     "near the singular crossing).")
+            sw = max(below, key=lambda m: max(abs(x) for x in m["slip_diff"]))
+            force = max((max(m.get("slip_force") or [0.0]) for m in below), default=0.0)
+            text += (" Below it the hybrid orbit does not slip and MuJoCo's wheels "
+                     + ("do not move either" if max(abs(x) for x in sw["slip_diff"]) == 0 else
+                        f"move for up to {max(sw['slip_diff']):.1f} % of the period (omega = {sw['omega']:g})")
+                     + f"; MuJoCo's friction sits at the cone for up to {force:.1f} % of the period there (near the "
+                       "singular crossing: its contacts hold the wheels with the friction at its bound, the "
+                       "three-method section has the verdict).")
         slow = max((p for p in study["mujoco"] if _ok(p) and p.get("periods")), key=lambda p: p["periods"],
                    default=None)
         if slow is not None:

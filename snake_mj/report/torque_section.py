@@ -77,7 +77,9 @@ def torque_section(doc, st: dict) -> None:
                      r.get("agreement"), " / ".join(f"{x:.1f}" for x in e["analytic"]["slip_percent"]),
                      " / ".join(f"{x:.1f}" for x in e["mujoco"]["slip_percent"])])
     doc.table(["run", "mu", "t_singular hybrid [s]", "t_singular MuJoCo [s]", "t_singular rel. difference",
-               "slip % hybrid", "slip % MuJoCo"], rows)
+               "slip % hybrid", "MuJoCo friction at the cone [% of the run]"], rows)
+    doc.para("Torque input has no gait frequency to scale a motion floor by, so MuJoCo's column here is its "
+             "friction-at-the-cone count (friction within 0.1 % of the Coulomb bound), not slip as motion.")
     ns = st["runs"]["paper mu"].get("no_slip") or {}
     if ns:
         ratio = ", ".join(f"{x:.2f}" for x in ns["coulomb_ratio"])
