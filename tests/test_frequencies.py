@@ -27,7 +27,8 @@ def test_located_between_grid_points():
     f = characteristic_frequencies(fake, [fake(w) for w in GRID], xtol=1e-6)
     assert f["slip_onset"] == pytest.approx(2.7, abs=1e-5)
     assert f["all_slip_onset"] == pytest.approx(9.35, abs=1e-5)
-    assert f["center_full_slip"] == pytest.approx(6.55, abs=1e-5)
+    # full slip is wheel 0 at >= 99.5 % of the period (FULL_SLIP_PERCENT, every engine): here at 2.7 + 69.5 / 70 * 3.85
+    assert f["center_full_slip"] == pytest.approx(2.7 + 69.5 / 70 * 3.85, abs=1e-5)
     assert f["reversal"] == pytest.approx(6.47, abs=1e-6)
     assert f["max_delta_d"] == pytest.approx(3.56, abs=1e-4)
     assert f["max_kappa"] == pytest.approx(6.21, abs=1e-4)  # of |kappa|: this gait turns clockwise
@@ -45,3 +46,14 @@ def test_absent_and_flat():
     pts = [dict(fake(w), d_p_over_l=-1.0, kappa=1e-12 * math.sin(w)) for w in GRID]
     f = characteristic_frequencies(lambda w: dict(fake(w), d_p_over_l=-1.0, kappa=0.0), pts)
     assert f["reversal"] is None and f["max_kappa"] is None
+
+
+def test_one_value_whatever_grid_brackets_it():
+    """Issue 20, one value per quantity: two studies that sweep different grids of the same engine (the paper's
+    0.1 rad/s grid, a comparison's coarser one) locate every characteristic frequency on the same lattice, so they
+    quote the same number, to the last bit - not two values within a tolerance."""
+    fine = [2.0 + 0.1 * k for k in range(81)]
+    a = characteristic_frequencies(fake, [fake(w) for w in GRID], xtol=1e-4)
+    b = characteristic_frequencies(fake, [fake(w) for w in fine], xtol=1e-4)
+    assert a == b and None not in a.values()
+    assert a["reversal"] == pytest.approx(6.47, abs=1e-9)  # linear in its lattice cell: exact for a linear d_p

@@ -502,8 +502,8 @@ def paper_rows(robot, robot10, sc_freq, c_rows, e_rows, t_s, amp_c, amp_e) -> li
             "bisection on the engine; wheel 0 first (exactly omega_ref sqrt(mu N / max|lambda_0|))"),
         Row("all wheels slip above omega [rad/s] (Fig. 9a)", "9.4", *fr("all_slip_onset"), AUTO,
             "onset of side-wheel slip, by bisection"),
-        Row("wheel 0 slips the whole period above omega [rad/s]", "< 6.6", *fr("center_full_slip"), None,
-            "paper: the reversal lies 'slightly beyond' this point"),
+        Row("full slip: wheel 0 slips >= 99.5 % of the period above omega [rad/s]", "< 6.6",
+            *fr("center_full_slip"), None, "paper: the reversal lies 'slightly beyond' this point"),
         Row("reversal of net motion, d_p = 0, omega [rad/s] (Fig. 9e)", "≈ 6.6", *fr("reversal"), AUTO,
             "Brent root of d_p(omega). Ours comes *before* wheel 0 slips all period, not after; the paper's "
             "'≈ 6.6' reads its plotted grid. snake compare locates it on the MuJoCo engine too"),

@@ -30,7 +30,7 @@ from snake_mj.report.smooth_section import smooth_paragraph
 from snake_mj.report.studies_section import run_studies, studies_section
 from snake_mj.report.torque_section import torque_section, torque_study
 from snake_mj.studies.compare import CHAIN_PLANS, GRIDS, compare, compare_chain, row_to_result
-from snake_mj.studies.frequencies import FREQUENCY_KEYS
+from snake_mj.studies.frequencies import FREQUENCY_KEYS, FREQUENCY_LABELS, frequency_xtol
 from snake_mj.studies.store import artefact_ok, keyed_result, set_aside_stale_results
 from snake_mj.studies.sweep import atomic_write_text, run_sweep
 
@@ -155,8 +155,9 @@ def frequency_table(cmp: dict) -> tuple[list[str], list[list]]:
     rows = []
     for k in FREQUENCY_KEYS:
         a, m = f["analytic"].get(k), f["mujoco"].get(k)
-        rows.append([k, a, m, (m - a) if a is not None and m is not None else None])
-    return ["frequency [rad/s]", "analytic", "MuJoCo", "MuJoCo - analytic"], rows
+        rows.append([FREQUENCY_LABELS[k], a, m, (m - a) if a is not None and m is not None else None])
+    xa, xm = (frequency_xtol(e) for e in cmp.get("engines", ("analytic", "mujoco")))
+    return ["frequency [rad/s]", f"analytic (lattice {xa:g})", f"MuJoCo (lattice {xm:g})", "MuJoCo - analytic"], rows
 
 
 def _regime(a: dict) -> str:

@@ -23,7 +23,7 @@ from pathlib import Path
 from analytic.gaits import FourierGait, preset_gait, wave_gait
 from analytic.robot import ChainParams, LinkParams, RobotParams, robot_identity
 from snake_mj.studies.engines import PeriodicPoint
-from snake_mj.studies.frequencies import FREQUENCY_KEYS, characteristic_frequencies
+from snake_mj.studies.frequencies import FREQUENCY_KEYS, characteristic_frequencies, frequency_xtol
 from snake_mj.studies.store import (
     FileLock,
     Loaded,
@@ -43,7 +43,6 @@ COMPARED = ("delta_d_over_l", "delta_theta", "d_p_over_l")
 #: The slip counts a comparison's sweeps keep beside slip_percent (docs/design.md, "Slip %: one meaning"): every
 #: engine's count at the common floor, and MuJoCo's friction-at-the-cone count (its onsets are read from it).
 SLIP_COLUMNS = ("slip_percent_common", "slip_percent_force")
-FULL_SLIP_PERCENT = 99.5
 #: Grid names: "tiny" (two points a sweep: tests of the whole pipeline), "default", "full" (--full).
 GRIDS = ("tiny", "default", "full")
 
@@ -304,7 +303,7 @@ def engine_options(engine: str) -> tuple:
 
 
 def compare(gait: str, out: Path, *, robot: RobotParams | None = None, values: Sequence[float] | None = None,
-            full: bool = False, jobs: int = 2, xtol: float = 2e-3, engines: tuple[str, str] = ENGINE_PAIR,
+            full: bool = False, jobs: int = 2, xtol: float | None = None, engines: tuple[str, str] = ENGINE_PAIR,
             progress: bool = True, grid: str | None = None, scheduler: str | None = None) -> dict:
     """Run ``gait`` through both engines over its sweep plan; write and return OUT/agreement.json.
 
@@ -335,10 +334,9 @@ def compare(gait: str, out: Path, *, robot: RobotParams | None = None, values: S
         for label, fn in fns.items():
             ev = CachedEvaluate(fn, out / f"{fn.engine}_refine.jsonl")
             pts = [dict(r, omega=r["omega"]) for r in rows[label]]
-            # One bar for both engines: MuJoCo's wheel 0 never shows 100.000% (a step or two per slip
-            # reversal sits below the cone), so "slips all period" means >= 99.5% here.
+            # each engine on its own lattice (frequencies.FREQUENCY_XTOL), the one every study of it uses
             frequency_failures[label] = {}
-            frequencies[label] = characteristic_frequencies(ev, pts, xtol=xtol, full_slip_percent=FULL_SLIP_PERCENT,
+            frequencies[label] = characteristic_frequencies(ev, pts, xtol=xtol or frequency_xtol(fn.engine),
                                                             failures=frequency_failures[label])
     result = {"gait": gait, "param": plan.param, "omega": plan.omega, "robot": robot_identity(robot),
               "engines": list(engines), "points": points, "frequencies": frequencies,

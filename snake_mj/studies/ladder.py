@@ -37,7 +37,7 @@ from analytic.gaits import preset_gait
 from analytic.robot import Robot, RobotParams, robot_identity
 from snake_mj.studies.compare import MUJOCO_START, SLIP_COLUMNS, CachedEvaluate, row_to_result
 from snake_mj.studies.engines import PeriodicPoint, engine_identity
-from snake_mj.studies.frequencies import characteristic_frequencies, onset_slip
+from snake_mj.studies.frequencies import characteristic_frequencies, frequency_xtol, onset_slip
 from snake_mj.studies.store import atomic_write_text, check_output_dir
 from snake_mj.studies.sweep import columns_for, frange, run_sweep
 
@@ -172,7 +172,7 @@ def _sweep(fn: PeriodicPoint, grid: list[float], path: Path, label: str, jobs: i
     failures: dict[str, str] = {}
     if refine:
         ev = CachedEvaluate(fn, path.with_name(path.stem + "_refine.jsonl"))
-        freq = characteristic_frequencies(ev, pts, xtol=2e-2, full_slip_percent=99.5, failures=failures)
+        freq = characteristic_frequencies(ev, pts, xtol=frequency_xtol(fn.engine), failures=failures)
         freq = {k: freq[k] for k in LADDER_FREQUENCIES}
     else:
         freq = grid_frequencies(pts)
@@ -300,8 +300,8 @@ def run_ladder(out: Path, *, robot: RobotParams | None = None, prototype: Protot
     ident = {"robot": robot_identity(robot), "grid": grid, "rungs": [[r.name, r.prototype.identity()] for r in rungs]}
     refine = grid == "full"
     result: dict = {"robot": robot_identity(robot), "grid": grid,
-                    "frequency_method": "refined on the engine to 0.02 rad/s" if refine else
-                    "read off the grid (about half a grid step)", "gaits": {}}
+                    "frequency_method": ("refined on the engine (lattice 2e-3 rad/s, 1e-4 for the hybrid model)"
+                                         if refine else "read off the grid (about half a grid step)"), "gaits": {}}
     for plan in plans:
         g = plan.gait
         xs = plan.grid(grid)
