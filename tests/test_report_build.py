@@ -39,6 +39,10 @@ def test_tiny_report_has_every_section(tiny_report):
         assert f"## {title}" in md, title
         assert f"<h2>{html.escape(title)}" in page, title
     assert "tiny (--grid tiny)" in md and summary["grid"] == "tiny"
+    # the headline (issue 20): a bold verdict first, then every sweep, the circle gait and the chains included
+    head = md[md.index("## Headline agreement"):md.index("## The paper's numbers")]
+    assert head.split("\n\n")[1].startswith("**Over ") and "| circle gait (the circle study) |" in head
+    assert all(f"| wave, N = {n} (longer chains) |" in head for n in (2, 4, 5))
     for n in (2, 4, 5):
         assert f"### N = {n}: point by point" in md and f"wave N{n}" in summary
     n_img = md.count("![")

@@ -11,7 +11,6 @@ this run's data. All sweeps are resumable caches under DIR. Grids: "default", "f
 from __future__ import annotations
 
 import json
-import math
 import statistics
 import sys
 import time
@@ -24,6 +23,7 @@ from snake_mj.report.arbiter_section import arbiter_section, run_arbiter_stage
 from snake_mj.report.circle_section import circle_section, run_circle_stage
 from snake_mj.report.document import Document
 from snake_mj.report.geometry_section import engine_sweeps, geometry_section
+from snake_mj.report.headline_section import headline_rows, headline_section
 from snake_mj.report.ladder_section import ladder_section, run_ladder_stage
 from snake_mj.report.plotting import WHEEL_COLORS, save, subplots
 from snake_mj.report.smooth_section import smooth_paragraph
@@ -56,13 +56,16 @@ PAPER_FIGURES = (
 
 
 def _dense(paper_dir: Path, gait: str, key: str) -> list[dict]:
-    import csv
+    """The paper reproduction's dense sweep of ``gait`` over ``key`` (the overlays' analytic curve), in parameter
+    order. Read through the results store (sweep.read_rows): a row that is cut short, edited after it was written
+    or holds a value no engine writes is not drawn; the next run of that sweep sets it aside and recomputes it."""
+    from snake_mj.studies.sweep import read_rows
 
     path = paper_dir / "sweeps" / f"analytic_{gait}.csv"
     if not path.exists():
         return []
-    with path.open() as f:
-        return [row_to_result(r, key) for r in csv.DictReader(f)]
+    rows = read_rows(path, key)
+    return [row_to_result(rows[k], key) for k in sorted(rows)]
 
 
 def overlay_figure(cmp: dict, dense: list[dict], path: Path) -> Path:
@@ -567,23 +570,8 @@ def _write_doc(doc, out, paper, cmps, figs, vids, vid_problems, creep, grid, rob
              "physics model with soft frictional contacts and position servos following the same gait "
              f"(models/README.md). Robot: {_robot_text(robot)}"
              + (" (the paper's)" if robot == RobotParams() else "") + f". Grid: {_grid_text(grid)}.")
-    doc.heading("Headline agreement")
-    rows = []
-    for g, c in cmps.items():
-        s = c["summary"]
-        fd = (s.get("frequency_difference") or {}).get("reversal")
-        rows.append([g, s["points"], s["failed"], 100 * s.get("delta_d_rel_max", math.nan),
-                     100 * s.get("delta_d_rel_median", math.nan), s.get("slip_percent_abs_max"), fd])
-    for n, c in chains.items():
-        s = c["summary"]
-        rows.append([f"wave, N = {n} (Longer chains)", s["points"], s["failed"],
-                     100 * s.get("delta_d_rel_max", math.nan), 100 * s.get("delta_d_rel_median", math.nan),
-                     s.get("slip_percent_abs_max"), None])
-    doc.table(["sweep", "points", "failed", "max |Delta d| diff [%]", "median |Delta d| diff [%]",
-               "max slip % diff at the common floor [points]", "reversal freq. diff [rad/s]"], rows)
-    doc.image(figs["difference"], "MuJoCo minus the hybrid model: relative Delta d difference in % against omega "
-                                  "[rad/s] (left) and against the amplitude beta [rad] at omega = 0.3 (right, log "
-                                  "axis); inside the dotted lines the engines agree to 1 %")
+    headline_section(doc, headline_rows(cmps, chains, physics["circle"][0]), physics["arbiter"][0],
+                     figs["difference"])
     doc.heading("The paper's numbers, reproduced (analytic engine)")
     prow = [[r["quantity"], r["paper"], r["ours"], r["ours_g10"], r["status"], r["note"]] for r in paper["rows"]]
     doc.table(["quantity", "paper", "ours (g = 9.81)", "ours (g = 10)", "status", "note"], prow)

@@ -1,0 +1,97 @@
+"""The report's headline: a one-sentence verdict, then every sweep the report holds the two engines against each
+other on - the paper's gaits, the circle gait and the longer chains - worst agreement first (issue 20, item 2).
+Every number comes from this run's studies; nothing is typed in by hand."""
+
+from __future__ import annotations
+
+import math
+import statistics
+from dataclasses import dataclass
+from pathlib import Path
+
+from snake_mj.report.document import Document
+
+
+@dataclass(frozen=True)
+class HeadlineRow:
+    """One sweep's agreement: MuJoCo against the hybrid model (Delta d relative to the hybrid model's; slip % at
+    the common floor, docs/design.md "Slip %: one meaning")."""
+
+    sweep: str
+    points: int
+    failed: int
+    delta_d_rel_max: float | None     # max |Delta d_MuJoCo / Delta d_hybrid - 1|
+    delta_d_rel_median: float | None
+    slip_abs_max: float | None        # max |slip % difference| [points]
+    reversal_difference: float | None  # MuJoCo - hybrid [rad/s]
+
+    def cells(self) -> list:
+        def pct(v: float | None) -> float | None:
+            return None if v is None else 100.0 * v
+
+        return [self.sweep, self.points, self.failed, pct(self.delta_d_rel_max), pct(self.delta_d_rel_median),
+                self.slip_abs_max, self.reversal_difference]
+
+
+HEADER = ["sweep", "points", "failed", "max |Delta d| diff [%]", "median |Delta d| diff [%]",
+          "max slip % diff at the common floor [points]", "reversal freq. diff [rad/s]"]
+
+
+def _from_summary(name: str, s: dict) -> HeadlineRow:
+    return HeadlineRow(name, s["points"], s["failed"], s.get("delta_d_rel_max"), s.get("delta_d_rel_median"),
+                       s.get("slip_percent_abs_max"), (s.get("frequency_difference") or {}).get("reversal"))
+
+
+def circle_row(study: dict) -> HeadlineRow | None:
+    """The circle study's MuJoCo points against the nearest hybrid orbit (snake_mj.studies.circle._match_mujoco)."""
+    match = study.get("mujoco_match") or []
+    if not match:
+        return None
+    good = [m for m in match if m.get("delta_d_rel") is not None]
+    rel = [abs(m["delta_d_rel"]) for m in good]
+    slips = [abs(x) for m in good for x in (m.get("slip_diff") or [])]
+    return HeadlineRow("circle gait (the circle study)", len(match), len(match) - len(good), max(rel, default=None),
+                       statistics.median(rel) if rel else None, max(slips, default=None), None)
+
+
+def headline_rows(cmps: dict[str, dict], chains: dict[int, dict], circle: dict | None) -> list[HeadlineRow]:
+    """Every compared sweep, worst max |Delta d| difference first (a sweep with no compared point last)."""
+    rows = [_from_summary(g, c["summary"]) for g, c in cmps.items()]
+    rows += [_from_summary(f"wave, N = {n} (longer chains)", c["summary"]) for n, c in chains.items()]
+    cr = circle_row(circle) if circle else None
+    if cr is not None:
+        rows.append(cr)
+    return sorted(rows, key=lambda r: -math.inf if r.delta_d_rel_max is None else -r.delta_d_rel_max)
+
+
+def verdict_sentence(rows: list[HeadlineRow], arbiter: dict | None) -> str:
+    """One sentence: how far MuJoCo is from the hybrid model at worst and where, and what the rigid time stepper
+    decided on the disagreements (snake_mj.studies.arbiter)."""
+    measured = [r for r in rows if r.delta_d_rel_max is not None]
+    if not measured:
+        return "No sweep could be compared in this run."
+    worst = measured[0]
+    points = sum(r.points - r.failed for r in measured)
+    text = (f"Over {points} compared points in {len(measured)} sweeps, MuJoCo's net displacement per cycle is "
+            f"within {100 * worst.delta_d_rel_max:.2f} % of the hybrid model's (the worst: {worst.sweep}; the "
+            f"median sweep's worst {100 * statistics.median(r.delta_d_rel_max for r in measured):.2f} %)")
+    cases = (arbiter or {}).get("cases") or []
+    if cases:
+        right = [c for c in cases if str(c.get("verdict", "")).startswith("the hybrid model is right")]
+        undecided = [c for c in cases if str(c.get("verdict", "")).startswith("undecided")]
+        text += (f", and where the two disagree the rigid time stepper sides with the hybrid model in {len(right)} "
+                 f"of {len(cases)} cases" + (f" ({len(undecided)} undecided)" if undecided else "")
+                 + " (\"Three methods\", below)")
+    return text + "."
+
+
+def headline_section(doc: Document, rows: list[HeadlineRow], arbiter: dict | None, figure: Path) -> None:
+    doc.heading("Headline agreement")
+    doc.para("**" + verdict_sentence(rows, arbiter) + "**")
+    doc.table(HEADER, [r.cells() for r in rows])
+    doc.para("Worst agreement first. Delta d differences are MuJoCo's relative to the hybrid model's; slip % is "
+             "compared at the common floor (|v_i| > 3e-3 l omega in both engines: MuJoCo cannot see slower slip); "
+             "the circle gait's points are held against the nearest hybrid orbit at their frequency.")
+    doc.image(figure, "MuJoCo minus the hybrid model: relative Delta d difference in % against omega [rad/s] (left) "
+                      "and against the amplitude beta [rad] at omega = 0.3 (right, log axis); inside the dotted "
+                      "lines the engines agree to 1 %")
