@@ -40,3 +40,34 @@ def test_smooth_paragraph_without_a_rate():
          "vs_at_1pct": None, "vs_at_1pct_extrapolated": False}]}
     text = smooth_paragraph(study)
     assert "slip % error ~ (no rate: fewer than two non-zero errors)" in text and "error ~ v_s^1.00" in text
+
+
+def test_a_torque_run_whose_links_pass_through_each_other_is_flagged():
+    """Issue 20, item 4: a run whose joint angle reaches pi (a link folded through its neighbour, which no engine
+    models) is flagged in its JSON (physical False, with the angle and the time) and in the report's table and
+    prose; a run that stays below pi is not."""
+    import numpy as np
+
+    from analytic.torque_hybrid import TorqueTrajectory
+    from snake_mj.studies.torque import physical_range
+
+    t = np.linspace(0.0, 0.8, 9)
+    q = np.zeros((9, 5))
+    q[:, 3] = np.linspace(0.8, 5.2, 9)  # phi1 runs past pi between the samples at t = 0.4 (3.0) and 0.5 (3.55)
+    z = np.zeros((9, 3))
+    tr = TorqueTrajectory(t, q, q.copy(), z, z, z.astype(bool), z, np.zeros((9, 2)), np.full(3, 0.2), None, None,
+                          "analytic")
+    flag = physical_range(tr)
+    assert not flag["physical"] and flag["max_abs_phi"][0] == 5.2 and "t = 0.5 s" in flag["validity"]
+    q[:, 3] = 0.5
+    assert physical_range(tr)["physical"] and physical_range(tr)["validity"] is None
+    st = {"mu_no_slip": 10.0, "runs": {
+        "paper mu": {"t_singular": {"analytic": None, "mujoco": None}, "mu": [0.2] * 3, "agreement": None,
+                     "t_end": 0.8, "figure": "x.png",
+                     "engines": {"analytic": dict(_engine(None), **flag),
+                                 "mujoco": dict(_engine(None), physical=True, max_abs_phi=[1.0, 1.0])}}}}
+    doc = Document("t")
+    torque_section(doc, st)
+    text = " ".join(str(b) for b in doc.blocks)
+    assert "analytic: NO (max |phi| 5.20 rad > pi); mujoco: yes" in text
+    assert "**Outside the model's physical range**" in text and "|phi_1| reaches 5.20 rad" in text

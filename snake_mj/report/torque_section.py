@@ -75,9 +75,17 @@ def torque_section(doc, st: dict) -> None:
         e = r["engines"]
         rows.append([label, ", ".join(f"{m:g}" for m in sorted(set(r["mu"]))), ts.get("analytic"), ts.get("mujoco"),
                      r.get("agreement"), " / ".join(f"{x:.1f}" for x in e["analytic"]["slip_percent"]),
-                     " / ".join(f"{x:.1f}" for x in e["mujoco"]["slip_percent"])])
+                     " / ".join(f"{x:.1f}" for x in e["mujoco"]["slip_percent"]),
+                     "; ".join(f"{eng}: " + ("yes" if x.get("physical", True) else
+                                             f"NO (max |phi| {max(x['max_abs_phi']):.2f} rad > pi)")
+                               for eng, x in e.items())])
     doc.table(["run", "mu", "t_singular hybrid [s]", "t_singular MuJoCo [s]", "t_singular rel. difference",
-               "slip % hybrid", "MuJoCo friction at the cone [% of the run]"], rows)
+               "slip % hybrid", "MuJoCo friction at the cone [% of the run]", "links apart (|phi_j| < pi)"], rows)
+    flagged = [f"{label}, {'the hybrid model' if eng == 'analytic' else 'MuJoCo'}: {x['validity']}"
+               for label, r in st["runs"].items() for eng, x in r["engines"].items() if not x.get("physical", True)]
+    if flagged:
+        doc.para("**Outside the model's physical range** (these runs are shown for what the equations do, not as "
+                 "the robot's motion): " + "; ".join(flagged) + ".")
     doc.para("Torque input has no gait frequency to scale a motion floor by, so MuJoCo's column here is its "
              "friction-at-the-cone count (friction within 0.1 % of the Coulomb bound), not slip as motion.")
     ns = st["runs"]["paper mu"].get("no_slip") or {}

@@ -20,11 +20,32 @@ from analytic.torque_hybrid import TorqueInput, TorqueTrajectory, appendix_c_sta
 TORQUE_ENGINES = ("analytic", "mujoco", "both")
 
 
+#: A joint folds its link onto its neighbour at |phi_j| = pi; beyond it the links have passed through each other,
+#: which neither engine models (no link collisions): a run that gets there is flagged, not shown as ordinary.
+FOLD_ANGLE = np.pi
+
+
+def physical_range(tr: TorqueTrajectory) -> dict:
+    """{"max_abs_phi": per joint, "physical": whether every |phi_j| stayed below FOLD_ANGLE, "validity": why not}
+    (issue 20, item 4: a run that leaves the model's physical range is flagged in the JSON and the report)."""
+    phi = np.abs(tr.q[:, 3:])
+    peak = [float(x) for x in phi.max(axis=0)]
+    bad = [j for j, x in enumerate(peak) if x >= FOLD_ANGLE]
+    why = None
+    if bad:
+        j = bad[0]
+        k = int(np.argmax(phi[:, j] >= FOLD_ANGLE))
+        why = (f"|phi_{j + 1}| reaches {peak[j]:.2f} rad (first pi at t = {tr.t[k]:.3g} s): link {j + 1} passes "
+               "through its neighbour, which the model does not resolve (no link collisions)")
+    return {"max_abs_phi": peak, "physical": not bad, "validity": why}
+
+
 def engine_summary(tr: TorqueTrajectory, robot: Robot, wall_s: float) -> dict:
     """The JSON of one engine's run (docs/design.md, "Torque input")."""
     d = tr.q[-1, :2] - tr.q[0, :2]
     ratio = tr.coulomb_ratio()
     out = {
+        **physical_range(tr),
         "t_singular": tr.t_singular,
         "crossed": tr.t_singular is not None,
         "qd_singular": None if tr.qd_singular is None else [float(x) for x in tr.qd_singular],
