@@ -71,3 +71,22 @@ def test_a_torque_run_whose_links_pass_through_each_other_is_flagged():
     text = " ".join(str(b) for b in doc.blocks)
     assert "analytic: NO (max |phi| 5.20 rad > pi); mujoco: yes" in text
     assert "**Outside the model's physical range**" in text and "|phi_1| reaches 5.20 rad" in text
+
+
+def test_a_quantity_zero_by_symmetry_is_stated_not_plotted(tmp_path):
+    """Issue 20, item 5: the ellipse's Delta theta (and kappa) is zero by the gait's symmetry; the hybrid model
+    gives ~1e-14 round-off there, which a plot would show as a curve with MuJoCo's 1e-6 as outliers. Such a curve
+    is recognised (below 1e-8) and its panel states the zero; a real turn (the shifted circle's 0.03 rad) is not."""
+    from snake_mj.report.build import _zero_by_symmetry, overlay_figure
+
+    sym = [{"omega": w, "delta_theta": 1e-14 * w, "kappa": -2e-15, "error": ""} for w in (3.0, 4.0, 5.0)]
+    assert _zero_by_symmetry(sym, "delta_theta") and _zero_by_symmetry(sym, "kappa")
+    assert not _zero_by_symmetry([dict(r, delta_theta=0.03) for r in sym], "delta_theta")
+    assert not _zero_by_symmetry([{"omega": 1.0, "delta_theta": None}], "delta_theta")  # nothing measured
+    side = {"delta_d_over_l": 4.6, "mean_speed": 0.3, "d_p_over_l": -4.6, "delta_theta": 1e-14, "kappa": 1e-15,
+            "slip_percent": [60.0, 50.0, 50.0], "slip_percent_common": [58.0, 49.0, 49.0], "error": ""}
+    cmp = {"param": "omega", "gait": "ellipse", "frequencies": None,
+           "points": [{"omega": w, "analytic": side, "mujoco": dict(side, delta_theta=2e-6)} for w in (4.0, 4.8)]}
+    path = overlay_figure(cmp, sym and [dict(r, **{k: v for k, v in side.items() if k not in r}) for r in sym],
+                          tmp_path / "ellipse.png")
+    assert path.is_file() and path.stat().st_size > 1000

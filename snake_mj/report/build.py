@@ -68,6 +68,16 @@ def _dense(paper_dir: Path, gait: str, key: str) -> list[dict]:
     return [row_to_result(rows[k], key) for k in sorted(rows)]
 
 
+#: |Delta theta| [rad] or |kappa| below which a hybrid-model curve is zero to round-off (a gait symmetric about
+#: phi = 0 turns by exactly nothing: the ellipse's is ~1e-14).
+SYMMETRY_ZERO = 1e-8
+
+
+def _zero_by_symmetry(rows: list[dict], col: str) -> bool:
+    vals = [r.get(col) for r in rows if r.get(col) is not None and not r.get("error")]
+    return bool(vals) and max(abs(float(v)) for v in vals) < SYMMETRY_ZERO
+
+
 def overlay_figure(cmp: dict, dense: list[dict], path: Path) -> Path:
     """Analytic curve (dense sweep) with MuJoCo points overlaid, panel per metric (Figs. 9 / 11 / 12)."""
     param = cmp["param"]
@@ -91,6 +101,13 @@ def overlay_figure(cmp: dict, dense: list[dict], path: Path) -> Path:
                         [p["mujoco"]["slip_percent"][i] for p in pts if not p["mujoco"]["error"]], "o",
                         mfc="none", color=WHEEL_COLORS[i], label=f"MuJoCo wheel {i}")
             ax.legend(fontsize=7)
+        elif col in ("kappa", "delta_theta") and _zero_by_symmetry(dense or [p["analytic"] for p in pts], col):
+            # a symmetric gait turns by nothing: plotting 1e-14 round-off would make MuJoCo's 1e-6 look like outliers
+            mj = [abs(p["mujoco"][col]) for p in pts if not p["mujoco"]["error"] and p["mujoco"].get(col) is not None]
+            ax.text(0.5, 0.5, f"{label} = 0 by the gait's symmetry\n(hybrid model: |{col}| < {SYMMETRY_ZERO:g};\n"
+                    + (f"MuJoCo: at most {max(mj):.1e})" if mj else "MuJoCo: none)"),
+                    ha="center", va="center", transform=ax.transAxes, fontsize=9)
+            ax.set_yticks([])
         else:
             src = dense or [p["analytic"] for p in pts]
             ax.plot([r[param] for r in src], [r[col] for r in src], "-", color="k", label="analytic (hybrid model)")
