@@ -28,6 +28,7 @@ from snake_mj.cli.args import (
     model_from_args,
     robot_from_args,
 )
+from snake_mj.cli.progress import engine_text, orbit_starts_bar, ticking
 from snake_mj.studies.engines import PeriodicPoint, run_periodic
 
 
@@ -35,8 +36,9 @@ def cmd_optimize(a: argparse.Namespace) -> int:
     if a.over.strip() != "omega":
         return cmd_optimize_gait(a)
     from analytic.optimize import optimal_frequency
+    from snake_mj.studies.gait_optimize import METRIC_TEXT
 
-    # The frequency-only optimum is the analytic engine's bracketing search: refuse what it would ignore
+    # The frequency-only optimum is the hybrid model's bracketing search: refuse what it would ignore
     # (a value other than the parser's default, build_parser's "optimize").
     ignored = [flag for flag, given in (("--engine", a.engine != "analytic"), ("--bounds", a.bounds is not None),
                                         ("--budget", a.budget != 1500), ("--method", a.method != "fixed-point"),
@@ -45,18 +47,21 @@ def cmd_optimize(a: argparse.Namespace) -> int:
     if ignored:
         raise ValueError(f"{', '.join(ignored)} {'applies' if len(ignored) == 1 else 'apply'} only with --over "
                          "naming gait parameters (e.g. --over beta1,omega); the frequency-only optimum (--over "
-                         "omega, the default) is the analytic engine's search over --omega-min..--omega-max")
+                         "omega, the default) is the hybrid model's (analytic) search over --omega-min..--omega-max")
     if not (0 < a.omega_min < a.omega_max < float("inf")):  # nan fails every comparison
         raise ValueError(f"need 0 < --omega-min < --omega-max < inf, got {a.omega_min}, {a.omega_max}")
     robot = robot_from_args(a)
     gait = gait_from_args(a, a.omega_min)
     try:
-        res = optimal_frequency(robot, gait, a.objective, a.omega_min, a.omega_max)
+        with ticking(f"optimize analytic {METRIC_TEXT[a.objective]}: the best frequency in [{a.omega_min:g}, "
+                     f"{a.omega_max:g}] rad/s (scan, then Brent)"):
+            res = optimal_frequency(robot, gait, a.objective, a.omega_min, a.omega_max)
     except RuntimeError as exc:
         if "no periodic orbit" not in str(exc):
             raise
         print(f"snake: not converged: {exc}", file=sys.stderr)
         return EXIT_NOT_CONVERGED
+    res = {"engine": "analytic", **res}  # the key every other optimum and result carries
     print(json.dumps(res if a.json else {k: res[k] for k in ("objective", "omega", "value", "at_boundary",
                                                              "bracket", "evaluations")}, indent=None if a.json else 1))
     return 0
@@ -91,7 +96,11 @@ def cmd_optimize_gait(a: argparse.Namespace) -> int:
 def cmd_periodic(a: argparse.Namespace) -> int:
     robot, model_options = _model(a, robot_from_args(a))
     gait = gait_from_args(a, a.omega)
-    res = run_periodic(a.engine, robot, gait, method=a.method, **dict(engine_options_from_args(a) + model_options))
+    # One orbit reports no count of its own; the smooth engine's takes up to a minute, MuJoCo's and the time
+    # stepper's seconds: a line that ticks (from TICK_DELAY_S on, so a fast run says nothing).
+    with ticking(f"periodic orbit, {a.engine}, {a.gait_file or a.gait} at omega = {a.omega:g} rad/s"):
+        res = run_periodic(a.engine, robot, gait, method=a.method,
+                           **dict(engine_options_from_args(a) + model_options))
     out = res.as_json()
     if a.json:
         print(json.dumps(out, allow_nan=False))
@@ -128,7 +137,7 @@ def cmd_sweep(a: argparse.Namespace) -> int:
         check_resolved(a.omega_max)
     fn = PeriodicPoint(a.engine, robot, gait, method=a.method, options=engine_options_from_args(a) + model_options,
                        continuation=not a.cold_starts)
-    res = sweep(fn, omegas, out, jobs=a.jobs, label=f"{a.engine} {a.gait}", scheduler=a.scheduler)
+    res = sweep(fn, omegas, out, jobs=a.jobs, label=f"sweep {a.engine} {a.gait_file or a.gait}", scheduler=a.scheduler)
     bad = [r for r in res.rows if str(r["converged"]).lower() != "true" or r["error"]]
     print(f"wrote {out}: {len(res.rows)} points asked, {res.computed} computed by this run, {res.reused} reused; "
           f"the file holds {res.held} points; {len(bad)} failed or not converged", file=sys.stderr)
@@ -164,7 +173,7 @@ def cmd_map(a: argparse.Namespace) -> int:
     jobs = a.jobs if a.jobs is not None else available_cores()
     res = run_map(point, x, y, out, jobs=jobs, scheduler=a.scheduler)
     bad = [r for r in res.rows if str(r["converged"]) != "True" or r["error"]]
-    figs = map_figures(res.rows, x.name, y.name, out, title=f"{a.engine}, {a.gait_file or a.gait}, "
+    figs = map_figures(res.rows, x.name, y.name, out, title=f"{engine_text(a.engine)}, {a.gait_file or a.gait}, "
                                                               f"{robot_from_args(a).n_links} links")
     print(f"wrote {res.path}: {len(res.rows)} points asked, {res.computed} computed by this run, {res.reused} "
           f"reused; the file holds {res.held} points; {len(bad)} failed or not converged; figures: "
@@ -176,19 +185,29 @@ def cmd_map(a: argparse.Namespace) -> int:
 
 def cmd_orbits(a: argparse.Namespace) -> int:
     """`snake orbits`: every periodic orbit a multi-start search finds (analytic.poincare.all_orbits)."""
+    from analytic.metrics import common_slip_percent, friction_usage
+    from snake_mj.studies.engines import slip_floor
+
     robot = robot_from_args(a)
     gait = gait_from_args(a, a.omega)
+    what = f"orbits {a.engine} {a.gait_file or a.gait} at omega = {a.omega:g} rad/s"
     if a.engine in ("mujoco", "smooth", "timestep"):  # one start: the engine's run from the paper's initial condition
-        res = run_periodic(a.engine, robot, gait)
+        with ticking(f"{what}: the one start"):
+            res = run_periodic(a.engine, robot, gait)
         found = {"orbits": [(res, {"basin": 1.0})] if res.converged else [], "starts": 1,
                  "unresolved": [] if res.converged else [res.info.get("reason") or "not converged"],
                  "periodic_branch": 0 if res.converged else None, "symmetric_gait": None}
     else:
         from analytic.poincare import all_orbits
 
-        found = all_orbits(robot, gait, n_starts=a.starts, seed=a.seed)
+        with orbit_starts_bar(a.starts, f"{what}: starts"):
+            found = all_orbits(robot, gait, n_starts=a.starts, seed=a.seed)
     orbits = []
     for k, (res, extra) in enumerate(found["orbits"]):
+        # the keys periodic --json has (engines.run_periodic adds them; all_orbits does not)
+        res.info.setdefault("friction_usage", friction_usage(res.trajectory, robot))
+        res.info.setdefault("slip_floor", slip_floor(a.engine))
+        res.info.setdefault("slip_percent_common", common_slip_percent(res, robot.length_scale))
         o = res.as_json()
         o.update({"basin": extra["basin"], "branch": "periodic" if k == found["periodic_branch"] else f"start-{k}",
                   "section_state": res.info.get("section_state"), "section_mode": res.info.get("section_mode"),
@@ -291,7 +310,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     ob = sub.add_parser("orbits", help="every periodic orbit a multi-start search finds, with basins and mirrors")
     ob.add_argument("--engine", choices=ENGINES, default="analytic",
-                    help="analytic: multi-start over the Poincare section; mujoco: its one run")
+                    help="analytic (the hybrid model): multi-start over the Poincare section; mujoco, smooth, "
+                         "timestep: the engine's one run from the paper's initial condition")
     add_gait_args(ob)
     add_robot_args(ob)
     ob.add_argument("--starts", type=int, default=16, help="section states to start from (the first: the paper's)")

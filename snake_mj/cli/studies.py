@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from snake_mj.cli.args import add_gait_args, add_robot_args, gait_from_args, robot_from_args
+from snake_mj.cli.progress import engine_text, ticking
 from snake_mj.studies.executor import on_scheduler
 
 
@@ -52,7 +53,11 @@ def cmd_compare(a: argparse.Namespace) -> int:
     for pair in pairs:
         # two engines: OUT/agreement.json as always; three: one directory per pair, OUT/<a>-<b>/agreement.json
         where = Path(a.out) if len(pairs) == 1 else Path(a.out) / f"{pair[0]}-{pair[1]}"
-        res = _compare_pair(a, pair, where, values)
+        # The sweeps show their own bars; the characteristic frequencies after them (root finding on both engines,
+        # up to a minute with MuJoCo) report nothing: a line that ticks over the whole pair.
+        stages = "sweeps" if a.gait == "wave" else "sweeps, then characteristic frequencies by root finding"
+        with ticking(f"compare {a.gait}: {pair[0]} vs {pair[1]} ({stages})"):
+            res = _compare_pair(a, pair, where, values)
         summaries[f"{pair[0]}-{pair[1]}"] = res["summary"]
         failed += res["summary"]["failed"]
         print(f"wrote {where / 'agreement.json'}", file=sys.stderr)
@@ -158,7 +163,7 @@ def add_commands(sub) -> None:
     add_robot_args(r)
     r.set_defaults(fn=cmd_report)
 
-    p = sub.add_parser("reproduce", help="the paper's analytic figures and table of numbers")
+    p = sub.add_parser("reproduce", help="the paper's figures and table of numbers, from the hybrid model (analytic)")
     p.add_argument("--out", default="results/paper")
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--step", type=float, default=0.1)
@@ -176,9 +181,10 @@ _ENGINE_MODES = {"mujoco": "mujoco", "analytic": "analytic", "both": "side-by-si
 
 def add_render_command(subparsers) -> argparse.ArgumentParser:
     """Register ``snake render`` on the `snake` subparsers."""
-    p = subparsers.add_parser("render", help="offscreen MP4 of a gait (MuJoCo, analytic, or both side by side)")
+    p = subparsers.add_parser("render", help="offscreen MP4 of a gait (MuJoCo, the hybrid model (analytic), or both "
+                                             "side by side)")
     p.add_argument("--engine", choices=tuple(_ENGINE_MODES), default="mujoco",
-                   help="both = side by side: left MuJoCo physics, right analytic playback")
+                   help=f"both = side by side: left MuJoCo's physics, right the {engine_text('analytic')} played back")
     add_gait_args(p)
     add_robot_args(p)
     p.add_argument("--periods", type=float, default=3.0, help="gait periods to show (from t = 0)")

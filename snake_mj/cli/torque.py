@@ -18,6 +18,7 @@ import math
 
 from analytic.torque_hybrid import APPENDIX_C_TAU, TorqueInput
 from snake_mj.cli.args import add_robot_args, robot_from_args
+from snake_mj.cli.progress import ticking
 from snake_mj.studies.torque import TORQUE_ENGINES, run_torque
 
 #: Default run length: Appendix C's Fig. 13 spans 0.8 s; periodic torques run PERIODS periods.
@@ -94,7 +95,8 @@ def cmd_torque(a: argparse.Namespace) -> int:
                          f"{MAX_DT:g} s Delta d is within 0.3 % of the dt -> 0 limit), got {a.dt!r}")
     robot = robot_from_args(a)
     out_dir = check_output_dir(a.out) if a.out is not None else None
-    out, trajs = run_torque(a.engine, robot, torques, t_end, a.dt)
+    with ticking(f"torque {a.engine}: {t_end:g} s from Appendix C's start"):  # MuJoCo: up to its WALL_BUDGET_S
+        out, trajs = run_torque(a.engine, robot, torques, t_end, a.dt)
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
         out["figure"] = str(torque_figure(trajs, out_dir))
@@ -105,7 +107,7 @@ def cmd_torque(a: argparse.Namespace) -> int:
         print(f"t_singular: {out['t_singular']}" + (f", agreement {out['agreement']}" if "agreement" in out else ""))
         for eng, e in out["engines"].items():
             print(f"  {eng:>8}: crossed {e['crossed']}, slip % {[round(x, 2) for x in e['slip_percent']]}, "
-                  f"max |qdot| {e['max_qdot']:.4g}, max |lambda| {e['max_abs_lambda']:.4g} N, "
+                  f"max |qdot| {e['max_qdot']:.4g} (m/s and rad/s mixed), max |lambda| {e['max_abs_lambda']:.4g} N, "
                   f"Delta d / l {e['delta_d_over_l']:.5g}, wall {e['wall_s']:.2f} s")
         if "no_slip" in out:
             ns = out["no_slip"]

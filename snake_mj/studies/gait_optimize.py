@@ -8,6 +8,9 @@ gradients. Constraint: the joint limit |alpha_j| + beta_j <= JOINT_LIMIT; an inf
 point whose orbit does not converge get a penalty (never a value), and are counted in the result.
 For comparison: the best of the paper's presets inside the box (each at its own best frequency) and
 the no-slip optimum (the kinematic Delta d of Eq. 6 alone), which friction pulls the optimum away from.
+
+Each stage shows a bar on stderr (the sweeps' convention: a terminal only) with its evaluations and the best value
+so far: the search runs for minutes and printed nothing before (issue 20).
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from analytic.gaits import Gait
 from analytic.robot import Robot
 from snake_mj.studies.engines import PeriodicPoint, periodic_json, releases_gil
 from snake_mj.studies.executor import PointPool
+from snake_mj.studies.sweep import progress_bar
 
 PI = math.pi
 OVER = ("alpha1", "alpha2", "beta1", "beta2", "omega")
@@ -30,6 +34,8 @@ DEFAULT_BOUNDS = {"alpha1": (-0.5 * PI, 0.5 * PI), "alpha2": (-0.5 * PI, 0.5 * P
                   "beta2": (0.0, 0.3 * PI), "omega": (1.0, 10.0)}
 JOINT_LIMIT = 0.6 * PI
 METRIC = {"delta_d": "delta_d_over_l", "mean_speed": "mean_speed"}
+#: The objectives in the bars' words.
+METRIC_TEXT = {"delta_d": "Delta d / l", "mean_speed": "mean speed [m/s]"}
 #: Objective value of an infeasible or failed point (DE minimises -objective; real values are ~0.1 .. 10).
 PENALTY = 1e3
 
@@ -106,14 +112,30 @@ class GaitObjective:
         return out
 
 
+class _Best:
+    """The best cost seen, shown as the bar's postfix in the objective's words."""
+
+    def __init__(self, bar, objective: str) -> None:
+        self.bar, self.text, self.cost = bar, METRIC_TEXT[objective], math.inf
+
+    def see(self, cost: float) -> None:
+        self.bar.update(1)
+        if cost < self.cost:
+            self.cost = cost
+            self.bar.set_postfix_str(f"best {self.text} {-cost:.6g}" if cost < PENALTY else "no feasible point yet",
+                                     refresh=False)
+
+
 class _PoolMap:
     """A map-like for scipy's ``workers=``: the population through one PointPool, results in input order."""
 
-    def __init__(self, pool: PointPool, counts: dict) -> None:
-        self.pool, self.counts = pool, counts
+    def __init__(self, pool: PointPool, counts: dict, best: _Best, generations: int) -> None:
+        self.pool, self.counts, self.best, self.generations = pool, counts, best, generations
 
     def __call__(self, func, xs) -> list[float]:
         xs = [np.asarray(x, dtype=float) for x in xs]
+        if self.best.bar.total is None:  # the first call is the initial population: the bar's length follows
+            self.best.bar.total = len(xs) * (self.generations + 1)
         costs = [PENALTY] * len(xs)
         for (i, _), res, _err in self.pool.results(list(enumerate(xs))):
             self.counts["evaluations"] += 1
@@ -125,13 +147,23 @@ class _PoolMap:
                 self.counts["failed"] += 1
             if res is not None:
                 costs[i] = res["cost"]
+            self.best.see(costs[i])
         return costs
 
 
+def _bar(total: int | None, label: str, progress: bool):
+    """A bar of evaluations on stderr (snake_mj.studies.sweep.progress_bar: a terminal only)."""
+    bar = progress_bar(total, 0, label, quiet=not progress)
+    bar.unit = "eval"
+    return bar
+
+
 def optimise_gait(obj: GaitObjective, bounds: dict[str, tuple[float, float]], *, budget: int = 1500,
-                  jobs: int = 1, scheduler: str | None = None, seed: int = 1, polish: int = 150) -> dict:
+                  jobs: int = 1, scheduler: str | None = None, seed: int = 1, polish: int = 150,
+                  progress: bool = True, label: str = "") -> dict:
     """The best gait in the box: differential evolution (about ``budget`` evaluations, population through
-    the executor), then a bounded Nelder-Mead polish (at most ``polish`` evaluations, here)."""
+    the executor), then a bounded Nelder-Mead polish (at most ``polish`` evaluations, here). ``progress``: a bar
+    per stage, named ``label`` (default "optimize ENGINE OBJECTIVE")."""
     if budget < 10 * len(obj.over):
         raise ValueError(f"--budget {budget} is too small for {len(obj.over)} parameters "
                          f"(at least {10 * len(obj.over)})")
@@ -139,22 +171,31 @@ def optimise_gait(obj: GaitObjective, bounds: dict[str, tuple[float, float]], *,
     popsize = 10
     maxiter = max(1, budget // (popsize * len(obj.over)) - 1)
     counts = {"evaluations": 0, "failed": 0, "infeasible": 0}
-    with PointPool(obj, jobs, scheduler, quiet=True) as pool:
+    label = label or f"optimize {obj.engine} {METRIC_TEXT[obj.objective]}"
+    with _bar(None, f"{label}: global search", progress) as bar, \
+            PointPool(obj, jobs, scheduler, quiet=True) as pool:
         de = differential_evolution(lambda x: 0.0, lo_hi, popsize=popsize, maxiter=maxiter, seed=seed, tol=1e-6,
-                                    polish=False, updating="deferred", workers=_PoolMap(pool, counts), init="sobol")
+                                    polish=False, updating="deferred", init="sobol",
+                                    workers=_PoolMap(pool, counts, _Best(bar, obj.objective), maxiter))
+        bar.total = bar.n  # it may stop early (tol): the bar ends full
     seen: dict[tuple, dict] = {}
 
-    def cost(x) -> float:
-        key = tuple(np.round(x, 12))
-        if key not in seen:
-            seen[key] = obj((0, x))
-            counts["evaluations"] += 1
-        return seen[key]["cost"]
+    with _bar(polish, f"{label}: polish", progress) as bar:
+        shown = _Best(bar, obj.objective)
 
-    x0 = np.clip(de.x, [b[0] for b in lo_hi], [b[1] for b in lo_hi])
-    nm = minimize(cost, x0, method="Nelder-Mead", bounds=lo_hi,
-                  options={"maxfev": polish, "xatol": 1e-5, "fatol": 1e-8})
-    best_x = nm.x if nm.fun <= cost(x0) else x0
+        def cost(x) -> float:
+            key = tuple(np.round(x, 12))
+            if key not in seen:
+                seen[key] = obj((0, x))
+                counts["evaluations"] += 1
+                shown.see(seen[key]["cost"])
+            return seen[key]["cost"]
+
+        x0 = np.clip(de.x, [b[0] for b in lo_hi], [b[1] for b in lo_hi])
+        nm = minimize(cost, x0, method="Nelder-Mead", bounds=lo_hi,
+                      options={"maxfev": polish, "xatol": 1e-5, "fatol": 1e-8})
+        best_x = nm.x if nm.fun <= cost(x0) else x0
+        bar.total = bar.n
     best = obj((0, best_x))
     g = obj.gait(best_x)
     converged = bool(best.get("converged")) and not best.get("infeasible")
@@ -176,7 +217,8 @@ class NoSlipObjective(GaitObjective):
 
 
 def kinematic_optimum(robot: Robot, bounds: dict[str, tuple[float, float]], over: tuple[str, ...], base: Gait,
-                      objective: str, *, budget: int = 600, jobs: int = 1, scheduler: str | None = None) -> dict:
+                      objective: str, *, budget: int = 600, jobs: int = 1, scheduler: str | None = None,
+                      progress: bool = True) -> dict:
     """The no-slip optimum: the shape maximising the kinematic Delta d (independent of omega and friction) in
     the same box and joint limit; for the mean speed, that shape's Delta d omega / 2 pi at the largest omega."""
     from snake_mj.studies.params import with_robot_param
@@ -189,14 +231,19 @@ def kinematic_optimum(robot: Robot, bounds: dict[str, tuple[float, float]], over
                                                     base.with_omega(1.0), ())((0, []))}
     else:
         obj = NoSlipObjective("analytic", with_robot_param(robot, "mu", 1e6), base.with_omega(1.0), shape)
-        res = optimise_gait(obj, bounds, budget=budget, jobs=jobs, scheduler=scheduler, polish=60)
+        res = optimise_gait(obj, bounds, budget=budget, jobs=jobs, scheduler=scheduler, polish=60,
+                            progress=progress, label="optimize: no-slip optimum")
         g = res["gait"].with_omega(omega_max)
     dd = -res["result"]["cost"] if res["result"]["cost"] < PENALTY else None
-    value = None if dd is None else (dd if objective == "delta_d" else dd * robot.l * g.omega / (2 * PI))
-    return {"gait": g, "value": value, "delta_d_over_l": dd}
+    speed = None if dd is None else dd * robot.l * g.omega / (2 * PI)
+    return {"gait": g, "value": dd if objective == "delta_d" else speed, "delta_d_over_l": dd, "mean_speed": speed}
 
 
-def best_preset(robot: Robot, bounds: dict[str, tuple[float, float]], objective: str) -> dict | None:
+PRESETS = ("shifted-circle", "ellipse", "circle")
+
+
+def best_preset(robot: Robot, bounds: dict[str, tuple[float, float]], objective: str, progress: bool = True
+                ) -> dict | None:
     """The best of the paper's presets whose shape lies in the box and the joint limit, each at its best
     frequency in the box's omega range (analytic.optimize.optimal_frequency)."""
     from analytic.gaits import preset_gait
@@ -204,46 +251,61 @@ def best_preset(robot: Robot, bounds: dict[str, tuple[float, float]], objective:
 
     lo, hi = bounds.get("omega", DEFAULT_BOUNDS["omega"])
     best = None
-    for name in ("shifted-circle", "ellipse", "circle"):
-        g = preset_gait(name, lo)
-        inside = all(bounds[k][0] <= getattr(g, k) <= bounds[k][1] for k in bounds if k != "omega")
-        if not inside or joint_excess(g) > 0:
-            continue
-        try:
-            r = optimal_frequency(robot, g, objective, lo, hi, n_coarse=17)
-        except (RuntimeError, ArithmeticError) as exc:  # e.g. the circle gait's orbit does not converge somewhere
-            r = {"omega": None, "value": None, "error": f"{type(exc).__name__}: {exc}"}
-        if r.get("value") is not None and (best is None or r["value"] > best["value"]):
-            best = {"preset": name, "omega": r["omega"], "value": r["value"]}
+    with progress_bar(len(PRESETS), 0, "optimize: presets at their best frequency",
+                      quiet=not progress) as bar:
+        bar.unit = "preset"
+        for name in PRESETS:
+            bar.set_postfix_str(name)
+            g = preset_gait(name, lo)
+            inside = all(bounds[k][0] <= getattr(g, k) <= bounds[k][1] for k in bounds if k != "omega")
+            if inside and joint_excess(g) <= 0:
+                try:
+                    r = optimal_frequency(robot, g, objective, lo, hi, n_coarse=17)
+                except (RuntimeError, ArithmeticError) as exc:  # e.g. the circle gait's orbit does not converge
+                    r = {"omega": None, "value": None, "error": f"{type(exc).__name__}: {exc}"}
+                if r.get("value") is not None and (best is None or r["value"] > best["value"]):
+                    best = {"preset": name, "omega": r["omega"], "value": r["value"]}
+            bar.update(1)
     return best
 
 
 def optimal_gait(engine: str, robot: Robot, base: Gait, over: tuple[str, ...], objective: str,
                  bounds: dict[str, tuple[float, float]], *, budget: int = 1500, jobs: int = 1,
-                 scheduler: str | None = None, method: str = "fixed-point") -> dict:
-    """Everything `snake optimize --over` reports, as one JSON-ready dict (docs/design.md): the optimal gait
-    and its objective, slip %, Floquet multipliers, the other engine's value there, the best preset in the
-    box and the no-slip optimum, with the evaluation counts."""
+                 scheduler: str | None = None, method: str = "fixed-point", progress: bool = True) -> dict:
+    """Everything `snake optimize --over` reports, as one JSON-ready dict (docs/schema.md): the optimal gait
+    and its objective's value, its metrics under the names every command uses, slip %, Floquet multipliers, the
+    other engine's values there, the best preset in the box and the no-slip optimum, with the evaluation counts.
+    ``progress``: a bar per stage on stderr (a terminal only)."""
     obj = GaitObjective(engine, robot, base, over, objective, method)
-    res = optimise_gait(obj, bounds, budget=budget, jobs=jobs, scheduler=scheduler)
+    res = optimise_gait(obj, bounds, budget=budget, jobs=jobs, scheduler=scheduler, progress=progress)
     g, best = res["gait"], res["result"]
     other = "mujoco" if engine == "analytic" else "analytic"
-    try:
-        cross = periodic_json(other, robot, g)
-        cross_value = cross[METRIC[objective]] if cross["converged"] else None
-    except (ArithmeticError, RuntimeError, ValueError) as exc:
-        cross, cross_value = {"error": f"{type(exc).__name__}: {exc}"}, None
-    preset = best_preset(robot, bounds, objective) if engine == "analytic" else None
+    with progress_bar(1, 0, f"optimize: the optimum on {other}", quiet=not progress) as bar:
+        try:
+            cross = periodic_json(other, robot, g)
+        except (ArithmeticError, RuntimeError, ValueError) as exc:
+            cross = {"converged": False, "error": f"{type(exc).__name__}: {exc}"}
+        bar.update(1)
+    ok = bool(cross.get("converged"))
+    cross_side = {"engine": other, "value": cross[METRIC[objective]] if ok else None,
+                  "delta_d_over_l": cross["delta_d_over_l"] if ok else None,
+                  "mean_speed": cross["mean_speed"] if ok else None, "converged": ok}
+    if "error" in cross:
+        cross_side["error"] = cross["error"]
+    preset = best_preset(robot, bounds, objective, progress) if engine == "analytic" else None
     kin = kinematic_optimum(robot, bounds, over, base, objective, budget=max(100, budget // 2), jobs=jobs,
-                            scheduler=scheduler)
+                            scheduler=scheduler, progress=progress)
     kg = kin["gait"]
-    return {"alpha1": g.alpha1, "alpha2": g.alpha2, "beta1": g.beta1, "beta2": g.beta2, "omega": g.omega,
-            objective: best.get(METRIC[objective]), "objective": objective, "engine": engine,
-            "converged": res["converged"], "slip_percent": best.get("slip_percent"), "floquet": best.get("floquet"),
-            "stable": best.get("stable"),
-            "other_engine": {"engine": other, objective: cross_value, "converged": bool(cross.get("converged"))},
-            "best_preset": preset,
-            "no_slip_optimum": {"alpha1": kg.alpha1, "alpha2": kg.alpha2, "beta1": kg.beta1, "beta2": kg.beta2,
-                                "omega": kg.omega, objective: kin["value"]},
-            "evaluations": res["evaluations"], "failed": res["failed"], "infeasible": res["infeasible"],
-            "over": list(over), "bounds": {k: list(v) for k, v in bounds.items()}}
+    no_slip = {"alpha1": kg.alpha1, "alpha2": kg.alpha2, "beta1": kg.beta1, "beta2": kg.beta2, "omega": kg.omega,
+               "value": kin["value"], "delta_d_over_l": kin["delta_d_over_l"], "mean_speed": kin["mean_speed"]}
+    out = {"alpha1": g.alpha1, "alpha2": g.alpha2, "beta1": g.beta1, "beta2": g.beta2, "omega": g.omega,
+           "objective": objective, "value": best.get(METRIC[objective]), "engine": engine,
+           "delta_d_over_l": best.get("delta_d_over_l"), "mean_speed": best.get("mean_speed"),
+           "converged": res["converged"], "slip_percent": best.get("slip_percent"), "floquet": best.get("floquet"),
+           "stable": best.get("stable"), "other_engine": cross_side, "best_preset": preset, "no_slip_optimum": no_slip,
+           "evaluations": res["evaluations"], "failed": res["failed"], "infeasible": res["infeasible"],
+           "over": list(over), "bounds": {k: list(v) for k, v in bounds.items()}}
+    if objective == "delta_d":  # the old key of the value, kept while snake_mj/report/studies_section.py reads it
+        for d in (out, cross_side, no_slip):
+            d["delta_d"] = d["value"]
+    return out
