@@ -23,6 +23,9 @@ from pathlib import Path
 
 import pytest
 
+#: One pytest-xdist worker runs the whole module (--dist loadgroup), so the commands run once.
+pytestmark = pytest.mark.xdist_group("cli_progress")
+
 ROOT = Path(__file__).resolve().parent.parent
 SNAKE = [sys.executable, "-m", "snake_mj.cli.main"]
 TIMEOUT_S = 600
