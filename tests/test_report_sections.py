@@ -77,7 +77,7 @@ def test_a_quantity_zero_by_symmetry_is_stated_not_plotted(tmp_path):
     """Issue 20, item 5: the ellipse's Delta theta (and kappa) is zero by the gait's symmetry; the hybrid model
     gives ~1e-14 round-off there, which a plot would show as a curve with MuJoCo's 1e-6 as outliers. Such a curve
     is recognised (below 1e-8) and its panel states the zero; a real turn (the shifted circle's 0.03 rad) is not."""
-    from snake_mj.report.build import _zero_by_symmetry, overlay_figure
+    from snake_mj.report.comparison_section import _zero_by_symmetry, overlay_figure
 
     sym = [{"omega": w, "delta_theta": 1e-14 * w, "kappa": -2e-15, "error": ""} for w in (3.0, 4.0, 5.0)]
     assert _zero_by_symmetry(sym, "delta_theta") and _zero_by_symmetry(sym, "kappa")

@@ -1,0 +1,300 @@
+"""The report's comparison of the two engines gait by gait and its disagreement section: the sweep figures with the
+hybrid model's curve and MuJoCo's points, the agreement and frequency tables, the difference figure, and the prose
+on where and why the engines disagree (issue 20, item 8: every claim of the section in one module; build.py only
+runs the stages and assembles the document)."""
+
+from __future__ import annotations
+
+import statistics
+from pathlib import Path
+
+import numpy as np
+
+from analytic.robot import RobotParams
+from snake_mj.report.document import Document
+from snake_mj.report.plotting import WHEEL_COLORS, save, subplots
+from snake_mj.studies.compare import row_to_result
+from snake_mj.studies.frequencies import FREQUENCY_KEYS, FREQUENCY_LABELS, frequency_xtol
+
+
+def _dense(paper_dir: Path, gait: str, key: str) -> list[dict]:
+    """The paper reproduction's dense sweep of ``gait`` over ``key`` (the overlays' analytic curve), in parameter
+    order. Read through the results store (sweep.read_rows): a row that is cut short, edited after it was written
+    or holds a value no engine writes is not drawn; the next run of that sweep sets it aside and recomputes it."""
+    from snake_mj.studies.sweep import read_rows
+
+    path = paper_dir / "sweeps" / f"analytic_{gait}.csv"
+    if not path.exists():
+        return []
+    rows = read_rows(path, key)
+    return [row_to_result(rows[k], key) for k in sorted(rows)]
+
+
+#: |Delta theta| [rad] or |kappa| below which a hybrid-model curve is zero to round-off (a gait symmetric about
+#: phi = 0 turns by exactly nothing: the ellipse's is ~1e-14).
+SYMMETRY_ZERO = 1e-8
+
+
+def _zero_by_symmetry(rows: list[dict], col: str) -> bool:
+    vals = [r.get(col) for r in rows if r.get(col) is not None and not r.get("error")]
+    return bool(vals) and max(abs(float(v)) for v in vals) < SYMMETRY_ZERO
+
+
+def overlay_figure(cmp: dict, dense: list[dict], path: Path) -> Path:
+    """Analytic curve (dense sweep) with MuJoCo points overlaid, panel per metric (Figs. 9 / 11 / 12)."""
+    param = cmp["param"]
+    amplitude = param == "beta"
+    cols = [("slip", "slip time [%]"), ("delta_d_over_l", "Delta d / l"), ("mean_speed", "mean speed [m/s]"),
+            ("kappa", "kappa"), ("d_p_over_l", "d_p / l"), ("delta_theta", "Delta theta [rad]")]
+    fig, axs = subplots(2, 3, figsize=(14, 7.5))
+    axs = axs.ravel()
+    pts = cmp["points"]
+    for ax, (col, label) in zip(axs, cols):
+        if col == "slip":
+            for i in range(3):
+                if dense:
+                    ax.plot([r[param] for r in dense], [r["slip_percent"][i] for r in dense], "-",
+                            color=WHEEL_COLORS[i], label=f"analytic wheel {i}")
+                common = [p for p in pts if not p["analytic"]["error"] and p["analytic"].get("slip_percent_common")]
+                if common:  # like with like: the hybrid model at MuJoCo's floor (docs/design.md, "Slip %")
+                    ax.plot([p[param] for p in common], [p["analytic"]["slip_percent_common"][i] for p in common],
+                            "x", ms=4, color=WHEEL_COLORS[i], label=f"analytic wheel {i}, |v| > 3e-3 l omega")
+                ax.plot([p[param] for p in pts if not p["mujoco"]["error"]],
+                        [p["mujoco"]["slip_percent"][i] for p in pts if not p["mujoco"]["error"]], "o",
+                        mfc="none", color=WHEEL_COLORS[i], label=f"MuJoCo wheel {i}")
+            ax.legend(fontsize=7)
+        elif col in ("kappa", "delta_theta") and _zero_by_symmetry(dense or [p["analytic"] for p in pts], col):
+            # a symmetric gait turns by nothing: plotting 1e-14 round-off would make MuJoCo's 1e-6 look like outliers
+            mj = [abs(p["mujoco"][col]) for p in pts if not p["mujoco"]["error"] and p["mujoco"].get(col) is not None]
+            ax.text(0.5, 0.5, f"{label} = 0 by the gait's symmetry\n(hybrid model: |{col}| < {SYMMETRY_ZERO:g};\n"
+                    + (f"MuJoCo: at most {max(mj):.1e})" if mj else "MuJoCo: none)"),
+                    ha="center", va="center", transform=ax.transAxes, fontsize=9)
+            ax.set_yticks([])
+        else:
+            src = dense or [p["analytic"] for p in pts]
+            ax.plot([r[param] for r in src], [r[col] for r in src], "-", color="k", label="analytic (hybrid model)")
+            ax.plot([p[param] for p in pts if not p["mujoco"]["error"]],
+                    [p["mujoco"][col] for p in pts if not p["mujoco"]["error"]], "o", mfc="none",
+                    color="tab:orange", label="MuJoCo")
+            ax.legend(fontsize=7)
+        ax.set(xlabel=param + (" [rad]" if amplitude else " [rad/s]"), ylabel=label)
+        if amplitude and col in ("delta_d_over_l", "slip"):
+            ax.set_xscale("log")
+            if col == "delta_d_over_l":
+                ax.set_yscale("log")
+    if cmp.get("frequencies"):
+        for eng, ls in (("analytic", "--"), ("mujoco", ":")):
+            rev = cmp["frequencies"][eng].get("reversal")
+            if rev:
+                axs[4].axvline(rev, ls=ls, color="gray", label=f"reversal ({eng}) {rev:.3f}")
+        axs[4].axhline(0, color="k", lw=0.5)
+        axs[4].legend(fontsize=7)
+    fig.suptitle(f"{cmp['gait']}: hybrid model (lines; crosses: its slip % at MuJoCo's floor) vs MuJoCo (circles)")
+    return save(fig, path)
+
+
+def difference_figure(cmps: dict[str, dict], path: Path) -> Path:
+    fig, axs = subplots(1, 2, figsize=(12, 4))
+    for gait, cmp in cmps.items():
+        param = cmp["param"]
+        pts = [p for p in cmp["points"] if "error" not in p["difference"]]
+        x = [p[param] for p in pts]
+        axs[0 if param == "omega" else 1].plot(x, [100 * p["difference"]["delta_d_rel"] for p in pts], "o-",
+                                               label=gait)
+    for ax, xl in zip(axs, ("omega [rad/s]", "beta [rad] (omega = 0.3)")):
+        ax.axhline(0, color="k", lw=0.5)
+        for lim in (-1, 1):
+            ax.axhline(lim, color="gray", ls=":", lw=0.8)
+        ax.set(xlabel=xl, ylabel="MuJoCo - analytic, Delta d [%]")
+        ax.legend(fontsize=8)
+    axs[1].set_xscale("log")
+    return save(fig, path)
+
+
+def agreement_table(cmp: dict) -> tuple[list[str], list[list]]:
+    param = cmp["param"]
+    head = [param + (" [rad]" if param == "beta" else " [rad/s]" if param == "omega" else ""), "Delta d/l analytic",
+            "Delta d/l MuJoCo", "rel. diff [%]", "Delta theta analytic [rad]", "Delta theta MuJoCo [rad]",
+            "d_p/l analytic", "d_p/l MuJoCo", "slip % analytic (per wheel)",
+            "slip % analytic, at the common floor", "slip % MuJoCo (per wheel)"]
+    rows = []
+    for p in cmp["points"]:
+        a, m, d = p["analytic"], p["mujoco"], p["difference"]
+        if "error" in d:
+            rows.append([p[param], a.get("delta_d_over_l"), m.get("delta_d_over_l"), "failed: " + d["error"][:60],
+                         None, None, None, None, None, None, None])
+            continue
+        rows.append([p[param], a["delta_d_over_l"], m["delta_d_over_l"], 100 * d["delta_d_rel"], a["delta_theta"],
+                     m["delta_theta"], a["d_p_over_l"], m["d_p_over_l"],
+                     " / ".join(f"{s:.1f}" for s in a["slip_percent"]),
+                     " / ".join(f"{s:.1f}" for s in a.get("slip_percent_common") or []) or None,
+                     " / ".join(f"{s:.1f}" for s in m["slip_percent"])])
+    return head, rows
+
+
+def frequency_table(cmp: dict) -> tuple[list[str], list[list]]:
+    f = cmp["frequencies"]
+    rows = []
+    for k in FREQUENCY_KEYS:
+        a, m = f["analytic"].get(k), f["mujoco"].get(k)
+        rows.append([FREQUENCY_LABELS[k], a, m, (m - a) if a is not None and m is not None else None])
+    xa, xm = (frequency_xtol(e) for e in cmp.get("engines", ("analytic", "mujoco")))
+    return ["frequency [rad/s]", f"analytic (lattice {xa:g})", f"MuJoCo (lattice {xm:g})", "MuJoCo - analytic"], rows
+
+
+def _regime(a: dict) -> str:
+    s = a["slip_percent"]
+    if max(s) == 0:
+        return "no slip"
+    if s[0] >= 99.999 and min(s[1:]) > 0:
+        return "wheel 0 slips all period, side wheels stick-slip"
+    if s[0] >= 99.999:
+        return "wheel 0 slips all period"
+    return "partial slip"
+
+
+def _equivalent_shift(point: dict, dense: list[dict], param: str) -> float | None:
+    """The parameter shift over which the dense analytic Delta d curve changes by the point's gap."""
+    pts = [r for r in dense if r.get("delta_d_over_l") is not None and not r.get("error")]
+    if len(pts) < 3:
+        return None
+    x = np.array([r[param] for r in pts])
+    y = np.array([r["delta_d_over_l"] for r in pts])
+    slope = float(np.interp(point[param], x, np.gradient(y, x)))
+    if abs(slope) < 1e-9:
+        return None
+    return point["difference"]["delta_d_over_l"] / slope
+
+
+def _shift_verdict(shift: float, cmp: dict) -> str:
+    fd = [abs(v) for v in (cmp["summary"].get("frequency_difference") or {}).values() if v is not None]
+    if fd and abs(shift) <= 2 * max(fd):
+        return (", no more than the characteristic-frequency differences: MuJoCo's curve is the hybrid model's "
+                "slightly displaced in frequency, not a different shape.")
+    return "."
+
+
+def disagreement_section(doc: Document, cmps: dict[str, dict],
+                         dense_by_gait: dict[str, list[dict]] | None = None) -> list[str]:
+    """Bullets written from the numbers: worst points per regime, slip and frequency gaps."""
+    dense_by_gait = dense_by_gait or {}
+    notes = []
+    for gait, cmp in cmps.items():
+        param = cmp["param"]
+        good = [p for p in cmp["points"] if "error" not in p["difference"]]
+        if not good:
+            notes.append(f"**{gait}**: no point could be compared.")
+            continue
+        by: dict[str, list] = {}
+        for p in good:
+            by.setdefault(_regime(p["analytic"]), []).append(p)
+        for reg, ps in by.items():
+            worst = max(ps, key=lambda p: abs(p["difference"]["delta_d_rel"]))
+            rel = [abs(p["difference"]["delta_d_rel"]) * 100 for p in ps]
+            slip = max(abs(s) for p in ps for s in p["difference"]["slip_percent"])
+            notes.append(
+                f"**{gait}, {reg}** ({len(ps)} points): |Delta d| differs by median {statistics.median(rel):.2f}%, "
+                f"at most {max(rel):.2f}% (at {param} = {worst[param]:g}: analytic "
+                f"{worst['analytic']['delta_d_over_l']:.4f} l, MuJoCo {worst['mujoco']['delta_d_over_l']:.4f} l); "
+                f"slip time (at the common floor) differs by at most {slip:.1f} points.")
+        worst = max(good, key=lambda p: abs(p["difference"]["delta_d_rel"]))
+        shift = _equivalent_shift(worst, dense_by_gait.get(gait, []), param)
+        if shift is not None:
+            notes.append(
+                f"**{gait}**: the largest relative gap ({100 * worst['difference']['delta_d_rel']:+.2f}% at "
+                f"{param} = {worst[param]:g}) is {worst['difference']['delta_d_over_l']:+.5f} l in absolute terms, "
+                f"where Delta d is {worst['analytic']['delta_d_over_l']:.3f} l; the analytic curve changes that much "
+                f"over a {param} shift of {shift:+.4f}" + _shift_verdict(shift, cmp))
+        failed = [p for p in cmp["points"] if "error" in p["difference"]]
+        if failed:
+            notes.append(f"**{gait}**: {len(failed)} point(s) failed in one engine: "
+                         + "; ".join(f"{p[param]:g}: {p['difference']['error'][:80]}" for p in failed))
+        if cmp.get("frequencies"):
+            fd = cmp["summary"]["frequency_difference"]
+            parts = [f"{k} {v:+.3f}" for k, v in fd.items() if v is not None]
+            notes.append(f"**{gait}** characteristic frequencies, MuJoCo minus analytic [rad/s]: " + ", ".join(parts))
+    return notes
+
+
+def creep_evidence(robot: RobotParams) -> list[str]:
+    """Measured soft-contact creep of MuJoCo's sticking wheels: what the physics model cannot avoid."""
+    from analytic.gaits import preset_gait
+    from snake_mj.studies.engines import run_periodic
+
+    out = []
+    for gait, w in (("shifted-circle", 2.0), ("shifted-circle", 10.0), ("ellipse", 4.8)):
+        res = run_periodic("mujoco", robot, preset_gait(gait, w))
+        tr = res.trajectory
+        stick = ~tr.friction_at_bound[:-1]  # sticking by Coulomb's law: friction inside the cone
+        dt = np.diff(tr.t)[:, None]
+        creep = np.abs(tr.slip_velocity[:-1]) * dt * stick
+        creep_l = creep.sum(axis=0) / robot.l
+        vmax = np.max(np.abs(tr.slip_velocity[:-1][stick])) if stick.any() else 0.0
+        over = np.max(np.abs(tr.lam) / robot.friction_bounds)
+        out.append(f"{gait} at omega = {w:g}: lateral creep of the wheels while sticking adds up to "
+                   + ", ".join(f"{c:.1e} l" for c in creep_l) + f" per period (max {vmax:.1e} m/s = "
+                   f"{vmax / (robot.l * w):.1e} l omega); the largest |lambda_i| / mu_i N_i is {over:.4f}.")
+    return out
+
+
+def _spin_inertia_ratio(robot: RobotParams) -> str:
+    """A MuJoCo wheel's spin inertia as effective mass along its link, I_spin / r^2, over the link's mass."""
+    try:
+        from snake_mj.mujoco_engine.model import SnakeIndex, build_model
+
+        model = build_model(robot)
+        ix = SnakeIndex.of(model)
+        ratio = max(float(model.body_inertia[b].max()) / r**2 / m
+                    for b, r, m in zip(ix.wheel_body, ix.wheel_radius, robot.masses))
+        return f"{ratio:.1e}"
+    except Exception as exc:  # the text says what is missing rather than printing a stale number
+        return f"(not measured: {type(exc).__name__})"
+
+
+WHY_TEXT = (
+    "What differs between the two models, by construction: (1) MuJoCo's contacts are soft, so a 'sticking' "
+    "wheel creeps laterally by the amounts above; the hybrid model holds v_i = 0 exactly. (2) The servos track "
+    "the gait with a small error, so MuJoCo's shape is not exactly Eq. 9. (3) MuJoCo resolves friction once per "
+    "time step, so a stick-slip switch is located to within one step dt = T / n; slip % is motion, and MuJoCo "
+    "sees a wheel move only above its creep (the common floor |v_i| > 3e-3 l omega), so a slip's slow start and "
+    "end are below it: the tables compare MuJoCo's slip % with the hybrid model's at the same floor (like with "
+    "like), and MuJoCo's slip onsets and full slip are read from its friction force at the cone, Coulomb's own "
+    "event (docs/design.md, \"Slip %: one meaning\"). (4) Wheels are "
+    "light spheres on axles with vertical slides so that N_i = m_i g exactly, as the paper assumes; their "
+    "spin inertia (at most {spin} of a link's mass as effective inertia along it, in this model) would lower every "
+    "MuJoCo frequency by about half that ratio (models/README.md measures the shift with heavier wheels). Where a "
+    "difference above exceeds these effects, it is listed as a finding, not tuned away."
+)
+
+
+def comparison_figures(out: Path, cmps: dict[str, dict]) -> dict[str, Path]:
+    """Each gait's overlay figure (its dense hybrid curve from the paper reproduction under OUT/paper) and the
+    difference figure, under OUT/figures."""
+    figs = {g: overlay_figure(c, _dense(out / "paper", g, c["param"]), out / "figures" / f"compare_{g}.png")
+            for g, c in cmps.items()}
+    figs["difference"] = difference_figure(cmps, out / "figures" / "delta_d_difference.png")
+    return figs
+
+
+def gait_by_gait_section(doc: Document, cmps: dict[str, dict], figs: dict[str, Path]) -> None:
+    """"Hybrid model vs MuJoCo, gait by gait": per gait its figure, frequency table and agreement table."""
+    doc.heading("Hybrid model vs MuJoCo, gait by gait")
+    for g, c in cmps.items():
+        doc.heading(g, 3)
+        doc.image(figs[g], f"{g}: slip time per wheel, Delta d / l, mean speed, kappa, d_p / l and Delta theta "
+                           f"against {c['param']} [{'rad' if c['param'] == 'beta' else 'rad/s'}]; lines: the hybrid "
+                           "model, circles: MuJoCo; a circle off its line is a disagreement (table below)")
+        if c.get("frequencies"):
+            doc.table(*frequency_table(c))
+        doc.table(*agreement_table(c))
+
+
+def why_section(doc: Document, out: Path, cmps: dict[str, dict], creep: list[str], robot: RobotParams) -> None:
+    """"Where the engines disagree and why": the worst points per regime, MuJoCo's measured creep, and what differs
+    between the models by construction."""
+    doc.heading("Where the engines disagree and why")
+    dense = {g: _dense(out / "paper", g, c["param"]) for g, c in cmps.items()}
+    doc.bullets(disagreement_section(doc, cmps, dense))
+    doc.para("Evidence from the MuJoCo runs (soft contacts never hold a wheel exactly still):")
+    doc.bullets(creep)
+    doc.para(WHY_TEXT.format(spin=_spin_inertia_ratio(robot)))
