@@ -21,7 +21,8 @@ def test_optimum_beats_the_preset_and_respects_the_joint_limit(capsys):
                  "--omega-max", "3", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     preset = GaitObjective("analytic", RobotParams(), preset_gait("shifted-circle", 2.0), ())((0, []))
-    assert out["converged"] and out["delta_d"] > preset["delta_d_over_l"]
+    assert out["converged"] and out["value"] > preset["delta_d_over_l"] and out["value"] == out["delta_d_over_l"]
+    assert "delta_d" not in out  # one name for Delta d / l in every command (issue 20)
     assert 0 <= out["beta1"] <= 0.3 * math.pi and 0 <= out["beta2"] <= 0.3 * math.pi
     assert abs(out["alpha1"]) + out["beta1"] <= JOINT_LIMIT + 1e-12
     assert out["omega"] == 2.0 and set(out) >= {"other_engine", "best_preset", "no_slip_optimum", "floquet"}
@@ -44,3 +45,23 @@ def test_bad_search_options_are_refused(over, bounds, word):
     """Unknown parameters, empty or foreign bounds and a non-positive omega are ValueErrors naming the option."""
     with pytest.raises(ValueError, match=word):
         parse_bounds(bounds, parse_over(over))
+
+
+def test_an_optimum_on_the_box_edge_and_an_unbounded_no_slip_value_are_flagged():
+    """Issue 20, item 4: an optimum whose omega sits on the box's lower bound (the report's 1.019 on a box from 1)
+    or whose amplitudes fill the joint limit is named as the box's edge, an interior one is not; a shape that
+    passes a singular configuration (the circle gait crosses det W_b = 0) has singular margin ~0, the shifted
+    circle does not, so a no-slip 'optimum' there is flagged as unbounded rather than quoted."""
+    from analytic.gaits import Gait
+    from snake_mj.studies.gait_optimize import DEFAULT_BOUNDS, SINGULAR_SHARE, box_edges, singular_margin
+
+    over = ("alpha1", "alpha2", "beta1", "beta2", "omega")
+    edge = Gait(alpha1=0.1, alpha2=0.1, beta1=0.5, beta2=0.2, omega=1.019)  # 0.2 % of the omega range from 1
+    assert box_edges(edge, over, DEFAULT_BOUNDS) == ["omega = 1.019 at its lower bound 1"]
+    limit = Gait(alpha1=-1.0, alpha2=0.1, beta1=JOINT_LIMIT - 1.0, beta2=0.2, omega=5.0)
+    assert box_edges(limit, over, DEFAULT_BOUNDS) == [f"|alpha1| + beta1 = {JOINT_LIMIT:.4g} at the joint limit "
+                                                      f"{JOINT_LIMIT:.4g}"]
+    assert box_edges(Gait(alpha1=0.1, alpha2=0.1, beta1=0.5, beta2=0.2, omega=5.0), over, DEFAULT_BOUNDS) == []
+    assert box_edges(edge, ("beta1", "beta2"), DEFAULT_BOUNDS) == []  # omega not searched: not the search's edge
+    assert singular_margin(RobotParams(), preset_gait("circle", 2.0)) < 1e-12
+    assert singular_margin(RobotParams(), preset_gait("shifted-circle", 2.0)) > 10 * SINGULAR_SHARE

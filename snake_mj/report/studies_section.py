@@ -34,7 +34,7 @@ def run_studies(out: Path, robot: Robot, grid: str, jobs: int) -> dict:
     res = run_map(point, x, y, out / "map", jobs=jobs, progress=True)
     figs = map_figures(res.rows, x.name, y.name, out / "map", title="analytic, shifted circle")
     over, budget = SEARCH[grid]
-    key = {"robot": robot_identity(robot), "over": list(over), "budget": budget, "objective": "delta_d"}
+    key = {"robot": robot_identity(robot), "over": list(over), "budget": budget, "objective": "delta_d", "version": 2}
     bounds = {k: DEFAULT_BOUNDS[k] for k in set(over) | {"omega"}}  # omega: also the presets' range
     opt = keyed_result(out / "optimal_gait.json", key, lambda: optimal_gait(
         "analytic", robot, preset_gait("shifted-circle", 2.0), over, "delta_d", bounds, budget=budget, jobs=jobs))
@@ -69,20 +69,29 @@ def studies_section(doc: Document, st: dict) -> None:
         doc.image(p, _map_caption(p, st["x"], st["y"]))
     o = st["optimum"]
     other = o["other_engine"]
-    rel = (None if other.get("delta_d") is None or not o.get("delta_d") else
-           100 * (other["delta_d"] - o["delta_d"]) / o["delta_d"])
+    rel = (None if other.get("value") is None or not o.get("value") else
+           100 * (other["value"] - o["value"]) / o["value"])
+    edge = o.get("on_box_edge") or []
     rows = [["optimal gait (analytic)", f"alpha = ({o['alpha1']:.3f}, {o['alpha2']:.3f}), beta = ({o['beta1']:.3f}, "
-             f"{o['beta2']:.3f}), omega = {o['omega']:.3f}", o.get("delta_d"),
-             ", ".join(f"{s:.1f}" for s in o.get("slip_percent") or [])],
-            [f"the same gait, {other['engine']}", "", other.get("delta_d"),
+             f"{o['beta2']:.3f}), omega = {o['omega']:.3f}", o.get("value"),
+             ", ".join(f"{s:.1f}" for s in o.get("slip_percent") or [])
+             + (f"; ON THE BOX EDGE: {'; '.join(edge)}" if edge else "")],
+            [f"the same gait, {other['engine']}", "", other.get("value"),
              "" if rel is None else f"{rel:+.2f}% vs analytic"]]
     if o.get("best_preset"):
         b = o["best_preset"]
         rows.append([f"best paper preset in the box: {b['preset']}", f"omega = {b['omega']:.3f}", b["value"], ""])
     k = o["no_slip_optimum"]
+    unbounded = k.get("bounded") is False
     rows.append(["no-slip optimum (Eq. 6 alone)", f"alpha = ({k['alpha1']:.3f}, {k['alpha2']:.3f}), beta = "
-                 f"({k['beta1']:.3f}, {k['beta2']:.3f})", k.get("delta_d"), "no friction limit"])
+                 f"({k['beta1']:.3f}, {k['beta2']:.3f})", None if unbounded else k.get("value"),
+                 (f"UNBOUNDED: the shape passes within {100 * k['singular_margin']:.1g} % of a singular configuration "
+                  f"(abs(det W_b) / (h + 2 l)), where Eq. 6's Delta d grows without bound; the search stopped at "
+                  f"{k.get('value'):.4g}, which is not an optimum") if unbounded else "no friction limit"])
     doc.table(["case", "gait (angles [rad], omega [rad/s])", "Delta d / l", "slip % per wheel / note"], rows)
+    if edge:
+        doc.para("**The optimum sits on the search box's edge** (" + "; ".join(edge) + "): a larger box could "
+                 "give more, so it is the best gait of this box, not an interior optimum of the gait.")
     doc.para(f"Search over {', '.join(o['over'])} (`snake optimize --over`): {o['evaluations']} evaluations, "
              f"{o['failed']} failed, {o['infeasible']} outside the joint limit |alpha_j| + beta_j <= 0.6 pi; "
              f"converged: {o['converged']}. The no-slip optimum lies where the kinematic velocity of Eq. 6 is "

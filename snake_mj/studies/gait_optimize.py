@@ -36,6 +36,12 @@ JOINT_LIMIT = 0.6 * PI
 METRIC = {"delta_d": "delta_d_over_l", "mean_speed": "mean_speed"}
 #: The objectives in the bars' words.
 METRIC_TEXT = {"delta_d": "Delta d / l", "mean_speed": "mean speed [m/s]"}
+#: A parameter within this share of its range from a bound sits "on the box edge" (as the joint limit within this
+#: share of JOINT_LIMIT): the optimum is then the box's, not the gait's, and the result says so (issue 20).
+EDGE_SHARE = 0.01
+#: A gait whose |det W_b| falls below this share of h + 2 l (its largest possible value) during the period passes a
+#: singular configuration: Eq. 6's no-slip velocity, and so the kinematic Delta d, grows without bound there.
+SINGULAR_SHARE = 0.02
 #: Objective value of an infeasible or failed point (DE minimises -objective; real values are ~0.1 .. 10).
 PENALTY = 1e3
 
@@ -269,6 +275,33 @@ def best_preset(robot: Robot, bounds: dict[str, tuple[float, float]], objective:
     return best
 
 
+def box_edges(g: Gait, over: tuple[str, ...], bounds: dict[str, tuple[float, float]]) -> list[str]:
+    """Which searched parameters of ``g`` sit on their bound (EDGE_SHARE), and which joint limits are active: an
+    optimum there is the box's edge, not an interior optimum of the gait."""
+    out = []
+    for k in over:
+        lo, hi = bounds[k]
+        v, tol = getattr(g, k), EDGE_SHARE * (hi - lo)
+        if v - lo <= tol:
+            out.append(f"{k} = {v:.4g} at its lower bound {lo:g}")
+        elif hi - v <= tol:
+            out.append(f"{k} = {v:.4g} at its upper bound {hi:g}")
+    if any(k.startswith(("alpha", "beta")) for k in over):
+        for j, (a, b) in enumerate(((g.alpha1, g.beta1), (g.alpha2, g.beta2)), start=1):
+            if JOINT_LIMIT - (abs(a) + b) <= EDGE_SHARE * JOINT_LIMIT:
+                out.append(f"|alpha{j}| + beta{j} = {abs(a) + b:.4g} at the joint limit {JOINT_LIMIT:.4g}")
+    return out
+
+
+def singular_margin(robot: Robot, g: Gait, samples: int = 1025) -> float:
+    """min over the period of |det W_b(phi(t))| / (h + 2 l) (analytic.kinematics.det_wb, Eq. 7): 0 where the gait
+    passes a singular configuration."""
+    from analytic.kinematics import det_wb
+
+    phi = g.shape(np.linspace(0.0, g.period, samples))[0]
+    return float(np.min(np.abs(det_wb(phi[0], phi[1], robot))) / (robot.h + 2.0 * robot.l))
+
+
 def optimal_gait(engine: str, robot: Robot, base: Gait, over: tuple[str, ...], objective: str,
                  bounds: dict[str, tuple[float, float]], *, budget: int = 1500, jobs: int = 1,
                  scheduler: str | None = None, method: str = "fixed-point", progress: bool = True) -> dict:
@@ -297,15 +330,16 @@ def optimal_gait(engine: str, robot: Robot, base: Gait, over: tuple[str, ...], o
                             scheduler=scheduler, progress=progress)
     kg = kin["gait"]
     no_slip = {"alpha1": kg.alpha1, "alpha2": kg.alpha2, "beta1": kg.beta1, "beta2": kg.beta2, "omega": kg.omega,
-               "value": kin["value"], "delta_d_over_l": kin["delta_d_over_l"], "mean_speed": kin["mean_speed"]}
+               "value": kin["value"], "delta_d_over_l": kin["delta_d_over_l"], "mean_speed": kin["mean_speed"],
+               "singular_margin": singular_margin(robot, kg), "on_box_edge": box_edges(kg, over, bounds)}
+    # Near a singular shape Eq. 6's velocity grows without bound: the search stops where the box or its step does
+    no_slip["bounded"] = no_slip["singular_margin"] >= SINGULAR_SHARE
     out = {"alpha1": g.alpha1, "alpha2": g.alpha2, "beta1": g.beta1, "beta2": g.beta2, "omega": g.omega,
            "objective": objective, "value": best.get(METRIC[objective]), "engine": engine,
            "delta_d_over_l": best.get("delta_d_over_l"), "mean_speed": best.get("mean_speed"),
            "converged": res["converged"], "slip_percent": best.get("slip_percent"), "floquet": best.get("floquet"),
            "stable": best.get("stable"), "other_engine": cross_side, "best_preset": preset, "no_slip_optimum": no_slip,
            "evaluations": res["evaluations"], "failed": res["failed"], "infeasible": res["infeasible"],
-           "over": list(over), "bounds": {k: list(v) for k, v in bounds.items()}}
-    if objective == "delta_d":  # the old key of the value, kept while snake_mj/report/studies_section.py reads it
-        for d in (out, cross_side, no_slip):
-            d["delta_d"] = d["value"]
+           "over": list(over), "bounds": {k: list(v) for k, v in bounds.items()},
+           "on_box_edge": box_edges(g, over, bounds), "singular_margin": singular_margin(robot, g)}
     return out
