@@ -95,9 +95,10 @@ def arbiter_section(doc: Document, study: dict, figure: Path) -> None:
     if slow:
         doc.para("Where the slip is slow: in " + ", ".join(
             f"{c['case']} (largest |v_i| {c['hybrid']['compiled']['max_lateral_velocity']:.1e} l omega)" for c in slow)
-            + " the rigid models' slipping wheels slide slower than MuJoCo's sticking wheels creep, so MuJoCo can "
-              "tell slip from stick by neither motion nor force there; the time stepper, rigid, can, and it "
-              "sides with the hybrid model's slip %.")
+            + " the rigid models' slipping wheels slide no faster than MuJoCo's slip floor (the common floor, "
+              "set above its sticking wheels' creep), so MuJoCo tells slip from stick there by neither motion (its "
+              "slip % sees next to none) nor force (its force count measures the indeterminate force split); the "
+              "time stepper, rigid, can, and it sides with the hybrid model's slip %.")
     doc.para("Verdicts, one per case (what was in question, then what the numbers say):")
     items = [f"**{c['case']}** ({study['questions'].get(c['case'], '')}): {c['verdict']}." for c in cases]
     for c in cases:
