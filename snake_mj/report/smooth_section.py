@@ -87,5 +87,5 @@ def smooth_paragraph(study) -> str:
                  "(analytic/smooth.py). ")
     if bad:
         text += "Not converged: " + "; ".join(bad) + ". "
-    text += f"({st['wall_s']:.0f} s.)"
+    text += f"(Computed in {st['wall_s']:.0f} s.)"
     return text

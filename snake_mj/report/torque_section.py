@@ -105,8 +105,11 @@ def torque_section(doc, st: dict) -> None:
                 bits.append(f"{label}: {name} does not reach phi1 = phi2 within {r['t_end']:g} s")
             else:
                 bits.append(f"{label}: {name} reaches phi1 = phi2 at {e['t_singular']:.5g} s with "
-                            + ("bounded" if e["bounded"] else "UNBOUNDED") + f" velocities and forces (max |qdot| "
-                            f"{e['max_qdot']:.3g}, max |lambda| {e['max_abs_lambda']:.3g} N)")
+                            + ("bounded" if e["bounded"] else "UNBOUNDED") + " velocities and forces ("
+                            + (f"body speed up to {e['max_body_speed']:.3g} m/s, joint rates up to "
+                               f"{e['max_joint_rate']:.3g} rad/s" if "max_body_speed" in e else
+                               f"max |qdot| {e['max_qdot']:.3g}")
+                            + f", max |lambda| {e['max_abs_lambda']:.3g} N)")
     doc.bullets(bits)
     for label, r in st["runs"].items():
         doc.image(Path(r["figure"]), f"Torque input, {label}, against t [s] (hybrid model solid, MuJoCo dashed): (a) "

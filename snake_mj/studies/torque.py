@@ -51,6 +51,9 @@ def engine_summary(tr: TorqueTrajectory, robot: Robot, wall_s: float) -> dict:
         "qd_singular": None if tr.qd_singular is None else [float(x) for x in tr.qd_singular],
         "slip_percent": [float(x) for x in tr.slip_percent()],
         "max_qdot": tr.max_speed(),
+        # the same motion in units: the body's speed [m/s] and the fastest joint [rad/s] (max_qdot mixes both)
+        "max_body_speed": float(np.max(np.hypot(tr.qd[:, 0], tr.qd[:, 1]))),
+        "max_joint_rate": float(np.max(np.abs(tr.qd[:, 3:]))),
         "max_abs_lambda": tr.max_force(),
         "coulomb_ratio": [float(x) for x in ratio],
         "bounded": bool(np.all(np.isfinite(tr.qd)) and np.all(np.isfinite(tr.lam))),
