@@ -184,18 +184,37 @@ def test_friction_usage_scales_as_omega_squared_without_slip():
         assert b == pytest.approx(4.0 * a, rel=1e-6)
 
 
+def _ratio_rows(tmp_path, ratios: dict) -> tuple:
+    """A ladder sweep CSV written by the store (signed): omega -> normal_force_ratio (None: no column value; a
+    string: the point failed with that reason); its path and columns."""
+    from snake_mj.studies.ladder import EXTRA_COLUMNS
+    from snake_mj.studies.store import atomic_write_text, csv_text
+    from snake_mj.studies.sweep import columns_for, result_row
+
+    columns = columns_for(3) + EXTRA_COLUMNS
+    rows = []
+    for w, ratio in ratios.items():
+        if isinstance(ratio, str):
+            rows.append(result_row(w, None, ratio, extra=EXTRA_COLUMNS))
+            continue
+        res = {"delta_d_over_l": 0.5, "delta_theta": 0.03, "slip_percent": [10.0, 0.0, 0.0], "d_p_over_l": 0.4,
+               "gamma": 0.2, "kappa": 0.06, "mean_speed": 0.03, "periods": 3, "converged": True, "wall_s": 0.1,
+               "method": "transient", "normal_force_ratio": ratio, "friction_usage": [0.5, 0.4, 0.4]}
+        rows.append(result_row(w, res, "", extra=EXTRA_COLUMNS))
+    path = tmp_path / "r.csv"
+    atomic_write_text(path, csv_text(rows, columns))
+    return path, columns
+
+
 def test_normal_force_range_skips_failed_rows(tmp_path):
-    """A rung's N_i / (m_i g) range is the envelope over its converged points only: a failed row (with junk in
-    the column) and a point without the column do not enter it."""
+    """A rung's N_i / (m_i g) range is the envelope over its converged points only: a failed row and a point
+    without the column do not enter it."""
     from snake_mj.studies.ladder import _ratio_range
 
-    path = tmp_path / "r.csv"
-    path.write_text('omega,normal_force_ratio,error\n'
-                    '2.0,"[[0.9, 1.1], [0.95, 1.05]]",\n'
-                    '3.0,"[[0.8, 1.0], [0.99, 1.2]]",\n'
-                    '4.0,"[[0.0, 9.0], [0.0, 9.0]]",not converged: test\n'
-                    '5.0,,\n')
-    assert _ratio_range(path) == [[0.8, 1.1], [0.95, 1.2]]
+    path, columns = _ratio_rows(tmp_path, {2.0: [[0.9, 1.1], [0.95, 1.05], [0.9, 1.0]],
+                                           3.0: [[0.8, 1.0], [0.99, 1.2], [0.9, 1.0]],
+                                           4.0: "not converged: test", 5.0: None})
+    assert _ratio_range(path, columns) == [[0.8, 1.1], [0.95, 1.2], [0.9, 1.0]]
 
 
 def test_coupling_bullets_compare_the_engines_shifts_on_rung_b_only():

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -38,9 +39,9 @@ import numpy as np
 
 from analytic.gaits import preset_gait
 from analytic.robot import Robot, RobotParams, robot_identity
-from snake_mj.studies.compare import row_to_result
+from snake_mj.studies.compare import is_number, json_safe, number_list, row_to_result
 from snake_mj.studies.engines import PeriodicPoint
-from snake_mj.studies.store import FileLock, atomic_write_text, check_output_dir
+from snake_mj.studies.store import SLIP_RANGE, FileLock, atomic_write_text, check_output_dir
 from snake_mj.studies.sweep import columns_for, frange, run_sweep
 
 GRIDS = ("tiny", "default", "full")
@@ -183,32 +184,184 @@ def continue_orbit(robot: Robot, omegas: Sequence[float], from_omega: float, sta
 # ---- the cache -----------------------------------------------------------------------------------
 
 
-class OrbitCache:
-    """OUT/orbits.json: {key: record}, each key the JSON of the settings its record was made with."""
+#: slip % is a share of the period: [0, 100], 1e-9 over for the rounding of a sum of time steps (as the store's rows).
+_SLIP = (0.0, SLIP_RANGE[1])
 
-    def __init__(self, path: Path) -> None:
-        self.path = path
+
+def _floquet_ok(v) -> bool:
+    """Whether ``v`` is null or a list of Floquet multipliers: finite reals or [re, im] pairs of them."""
+    return v is None or (isinstance(v, list) and all(is_number(m) or (isinstance(m, list) and len(m) == 2
+                                                                      and all(map(is_number, m))) for m in v))
+
+
+def _first_bad(rec: dict, checks: Sequence[tuple[str, bool]]) -> str:
+    """ "KEY is VALUE" for the first failed (key, ok) check, or ""."""
+    bad = next((k for k, ok in checks if not ok), None)
+    return "" if bad is None else f"{bad} is {str(rec.get(bad))[:60]}"
+
+
+def orbit_problem(o, n_links: int) -> str:
+    """Why ``o`` is not a record :func:`orbit_record` (or, not converged, :func:`_fixed_point`) writes for a chain of
+    ``n_links`` wheels, or "": finite numbers, Delta d >= 0, slip % in [0, 100] per wheel, section modes -1 / 0 / 1."""
+    if not isinstance(o, dict):
+        return "not a record"
+    if not isinstance(o.get("converged"), bool):
+        return _first_bad(o, [("converged", False)])
+    if not o["converged"]:
+        return _first_bad(o, [("omega", is_number(o.get("omega"), 0.0)), ("reason", isinstance(o.get("reason"), str))])
+    mode = o.get("section_mode")
+    return _first_bad(o, [
+        ("omega", is_number(o.get("omega"), 0.0)), ("delta_d_over_l", is_number(o.get("delta_d_over_l"), 0.0)),
+        ("delta_theta", is_number(o.get("delta_theta"))), ("slip_percent", number_list(o.get("slip_percent"),
+                                                                                      n_links, *_SLIP)),
+        ("slip_percent_common", o.get("slip_percent_common") is None
+         or number_list(o["slip_percent_common"], n_links, *_SLIP)),
+        ("floquet", _floquet_ok(o.get("floquet"))),
+        ("stable", o.get("stable") is None or isinstance(o["stable"], bool)),
+        ("section_mode", isinstance(mode, list) and all(type(m) is int and m in (-1, 0, 1) for m in mode)),
+        ("section_state", o.get("section_state") is None or number_list(o["section_state"])),
+        ("coulomb_violation", o.get("coulomb_violation") is None or is_number(o["coulomb_violation"])),
+        ("method", o.get("method") is None or isinstance(o["method"], str))])
+
+
+def _steps_problem(steps, n_links: int) -> str:
+    """Why ``steps`` is not a list of :func:`continue_orbit` steps (orbit records with ``on_periodic``), or ""."""
+    if not isinstance(steps, list):
+        return "steps are not a list"
+    for k, st in enumerate(steps):
+        why = orbit_problem(st, n_links) or _first_bad(st, [("on_periodic", isinstance(st.get("on_periodic"), bool))])
+        if why:
+            return f"step {k}: {why}"
+    return ""
+
+
+def _search_problem(rec: dict, settings: dict, n_links: int) -> str:
+    """Why ``rec`` is not what :func:`search_orbits` returns for ``settings``, or ""."""
+    why = _first_bad(rec, [
+        ("gait", rec.get("gait") == settings.get("gait")),
+        ("omega", is_number(rec.get("omega")) and abs(rec["omega"] - settings.get("omega", math.nan)) <= 1e-9),
+        ("starts", rec.get("starts") == settings.get("starts")), ("seed", rec.get("seed") == settings.get("seed")),
+        ("orbits", isinstance(rec.get("orbits"), list)),
+        ("unresolved", isinstance(rec.get("unresolved"), list) and all(isinstance(u, str) for u in rec["unresolved"])),
+        ("symmetric_gait", isinstance(rec.get("symmetric_gait"), bool)), ("wall_s", is_number(rec.get("wall_s"), 0.0))])
+    if why:
+        return why
+    for k, o in enumerate(rec["orbits"]):
+        why = orbit_problem(o, n_links) or _first_bad(o, [
+            ("converged", o["converged"]), ("basin", is_number(o.get("basin"), 0.0, 1.0)),
+            ("branch", isinstance(o.get("branch"), str)),
+            ("symmetric", "symmetric" not in o or isinstance(o["symmetric"], bool)),
+            ("mirror", "mirror" not in o or type(o["mirror"]) in (int, str)),
+            ("mirror_of", o.get("mirror_of") is None or type(o["mirror_of"]) is int)])
+        if why:
+            return f"orbit {k}: {why}"
+    return ""
+
+
+def _onset_problem(rec: dict, n_links: int) -> str:
+    """Why ``rec`` is not what :func:`slip_onset` returns, or ""."""
+    if rec.get("omega") is None:
+        return _first_bad(rec, [("reason", isinstance(rec.get("reason"), str))])
+    wheels, check = rec.get("wheels"), rec.get("check")
+    why = _first_bad(rec, [
+        ("omega", is_number(rec["omega"], 0.0)), ("from_omega", is_number(rec.get("from_omega"), 0.0)),
+        ("friction_usage", number_list(rec.get("friction_usage"), n_links, 0.0)),
+        ("wheels", isinstance(wheels, list) and bool(wheels)
+         and all(type(i) is int and 0 <= i < n_links for i in wheels)),
+        ("check", isinstance(check, dict) and all(isinstance(check.get(t), dict) for t in ("below", "above"))),
+        ("confirmed", isinstance(rec.get("confirmed"), bool))])
+    if why:
+        return why
+    for tag in ("below", "above"):
+        c = check[tag]
+        why = _first_bad(c, [
+            ("omega", is_number(c.get("omega"), 0.0)), ("converged", isinstance(c.get("converged"), bool)),
+            ("slip_percent", c.get("slip_percent") is None or number_list(c["slip_percent"], n_links, *_SLIP)),
+            ("reason", c.get("reason") is None or isinstance(c["reason"], str))])
+        if why:
+            return f"check {tag}: {why}"
+    return ""
+
+
+def _continuation_problem(rec: dict, n_links: int) -> str:
+    """Why ``rec`` is not what :func:`_continuation` returns, or ""."""
+    why = _first_bad(rec, [("passes", isinstance(rec.get("passes"), list)),
+                           ("other_orbits", isinstance(rec.get("other_orbits"), list)),
+                           ("wall_s", is_number(rec.get("wall_s"), 0.0))])
+    if why:
+        return why
+    for k, p in enumerate(rec["passes"]):
+        failed = p.get("failed", []) if isinstance(p, dict) else None
+        why = "not a record" if not isinstance(p, dict) else _first_bad(p, [
+            ("name", isinstance(p.get("name"), str)), ("from_omega", is_number(p.get("from_omega"), 0.0)),
+            ("off_periodic", "off_periodic" not in p or number_list(p["off_periodic"])),
+            ("failed", isinstance(failed, list) and all(isinstance(f, dict) and is_number(f.get("omega"))
+                                                        for f in failed))]) or _steps_problem(p.get("steps"), n_links)
+        if why:
+            return f"pass {k}: {why}"
+    for k, o in enumerate(rec["other_orbits"]):
+        why = "not a record" if not isinstance(o, dict) else _first_bad(o, [
+            ("omega", is_number(o.get("omega"), 0.0)), ("branch", isinstance(o.get("branch"), str)),
+            ("delta_d_over_l", is_number(o.get("delta_d_over_l"), 0.0))]) \
+            or _steps_problem(o.get("up"), n_links) or _steps_problem(o.get("down"), n_links)
+        if why:
+            return f"other orbit {k}: {why}"
+    return ""
+
+
+def record_problem(settings: dict, rec, n_links: int) -> str:
+    """Why ``rec`` cannot be the cached result of ``settings`` (its "what": a search, the onset or the
+    continuation), or "" if it can; records of any other kind are only required to be JSON objects."""
+    if not isinstance(rec, dict):
+        return f"a JSON {type(rec).__name__}, not a record"
+    what = settings.get("what")
+    if what == "search":
+        return _search_problem(rec, settings, n_links)
+    if what == "onset":
+        return _onset_problem(rec, n_links)
+    if what == "continuation":
+        return _continuation_problem(rec, n_links)
+    return ""
+
+
+class OrbitCache:
+    """OUT/orbits.json: {key: record}, each key the JSON of the settings its record was made with.
+
+    A record read back is reused only if its values are what its kind writes (:func:`record_problem`: finite
+    numbers, slip % in [0, 100], the right types and one entry per wheel); one that is not (edited, or junk) is
+    recomputed, said in one line on stderr, never used or raised from."""
+
+    def __init__(self, path: Path, n_links: int = 3) -> None:
+        self.path, self.n_links = path, n_links
         self.store: dict = self._read()
         self.computed = 0
+        self._fresh: set[str] = set()  # keys computed by this process (checked where they were made)
 
     def _read(self) -> dict:
         if not self.path.is_file():
             return {}
         try:
             data = json.loads(self.path.read_text())
-        except ValueError:  # junk: recomputed
+        except (ValueError, UnicodeDecodeError, RecursionError):  # junk: recomputed
             return {}
         return data if isinstance(data, dict) else {}
 
     def get(self, settings: dict, compute):
         key = json.dumps({**settings, "cache_version": CACHE_VERSION}, sort_keys=True)
-        if key not in self.store:
+        why = "" if key not in self.store or key in self._fresh else record_problem(settings, self.store[key],
+                                                                                     self.n_links)
+        if why:
+            print(f"snake: {self.path}: the cached {settings.get('what', 'record')} "
+                  f"({', '.join(f'{k} {v}' for k, v in settings.items() if k in ('gait', 'omega'))}) is not valid "
+                  f"({why}): recomputed", file=sys.stderr)
+        if key not in self.store or why:
             self.store[key] = compute()
+            self._fresh.add(key)
             self.computed += 1
             # Read again under the lock: another study in the same directory may have added entries since.
             with FileLock(self.path, quiet=True):
                 self.store = {**self._read(), **self.store}
-                atomic_write_text(self.path, json.dumps(self.store, allow_nan=False))
+                atomic_write_text(self.path, json.dumps(json_safe(self.store), allow_nan=False))
         return self.store[key]
 
 
@@ -291,7 +444,7 @@ def circle_study(out: Path, robot: RobotParams | None = None, grid: str = "defau
     plan = plan_for(grid)
     out = check_output_dir(out)
     out.mkdir(parents=True, exist_ok=True)
-    cache = OrbitCache(out / "orbits.json")
+    cache = OrbitCache(out / "orbits.json", robot.n_links)
     ident = robot_identity(robot)
     # the orbit reached from the paper's initial condition at every point (its branch is the study's subject):
     # no continuation between the sweep's points (the study's own continuation follows every branch)

@@ -25,14 +25,17 @@ from analytic.robot import ChainParams, LinkParams, RobotParams, robot_identity
 from snake_mj.studies.engines import PeriodicPoint
 from snake_mj.studies.frequencies import FREQUENCY_KEYS, characteristic_frequencies, frequency_xtol
 from snake_mj.studies.store import (
+    LIST_FIELDS,
+    PAIR_FIELDS,
     FileLock,
     Loaded,
     atomic_write_text,
     check_identity,
     check_output_dir,
+    check_row,
     report_rejected,
 )
-from snake_mj.studies.sweep import columns_for, frange, identity_of, run_sweep, slip_columns
+from snake_mj.studies.sweep import columns_for, frange, identity_of, result_row, run_sweep, slip_columns
 
 ENGINE_PAIR = ("analytic", "mujoco")
 #: MuJoCo starts from the hybrid model's periodic orbit (snake_mj.mujoco_engine.sim.start_state) and may stop
@@ -169,8 +172,58 @@ def _compared_slip(r: dict) -> list[float]:
     return r.get("slip_percent_common") or r["slip_percent"]
 
 
-def _check_record(line: str) -> tuple[float, dict] | str:
-    """(x, result) of one JSON-lines cache record, or why it is not a valid one."""
+def json_safe(o):
+    """``o`` with every non-finite float replaced by None (JSON null), recursively: what json.dumps(allow_nan=False)
+    can write."""
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {k: json_safe(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [json_safe(v) for v in o]
+    return o
+
+
+def is_number(x, lo: float = -math.inf, hi: float = math.inf) -> bool:
+    """Whether ``x`` is a finite JSON number (not a bool) in [lo, hi]: a cache record's check of one value."""
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and lo <= x <= hi
+
+
+def number_list(v, n: int | None = None, lo: float = -math.inf, hi: float = math.inf) -> bool:
+    """Whether ``v`` is a list of finite numbers in [lo, hi], of length ``n`` where given."""
+    return isinstance(v, list) and (n is None or len(v) == n) and all(is_number(x, lo, hi) for x in v)
+
+
+def check_result(x: float, res: dict, n_links: int | None = None) -> str:
+    """Why ``res`` is not a `periodic --json` result an engine could have returned at ``x``, or "" if it could be.
+
+    The same checks as a sweep row's (store.check_row, on the row the result would be written as): finite numbers,
+    slip % in [0, 100], periods an integer >= 1, nulls only where undefined; and types the row's text would hide:
+    converged and stable true/false (stable also null), slip_percent one entry per wheel (``n_links``)."""
+    if not isinstance(res.get("converged"), bool):
+        return f"converged is {res.get('converged')!r}, not true/false"
+    if res.get("stable") is not None and not isinstance(res["stable"], bool):
+        return f"stable is {res['stable']!r}, not true/false/null"
+    slip = res.get("slip_percent")
+    if not isinstance(slip, list) or not slip or (n_links is not None and len(slip) != n_links):
+        return f"slip_percent is {slip!r}, not a list of {n_links or 'the'} wheels' slip %"
+    # a number's text would pass the row check: the result's numbers must be JSON numbers (periods an integer)
+    for k in ("delta_d_over_l", "delta_theta", "d_p_over_l", "gamma", "kappa", "mean_speed", "wall_s"):
+        if res.get(k) is not None and (isinstance(res[k], bool) or not isinstance(res[k], (int, float))):
+            return f"{k} is {res[k]!r}, not a number"
+    if any(isinstance(s, (bool, str)) for s in slip) or type(res.get("periods")) is not int:
+        return f"slip_percent {slip!r} or periods {res.get('periods')!r} is not a number"
+    extra = tuple(k for k in PAIR_FIELDS + LIST_FIELDS if k in res)
+    try:
+        row = result_row(x, res, "", "omega", len(slip), extra)
+    except (KeyError, TypeError, ValueError) as exc:  # a key missing, a number that is not one
+        return f"not a result ({type(exc).__name__}: {exc})"
+    # as the csv module writes the row: None empty, everything else its str()
+    return check_row({k: "" if v is None else str(v) for k, v in row.items()}, "omega")
+
+
+def _check_record(line: str, n_links: int | None = None) -> tuple[float, dict] | str:
+    """(x, result) of one JSON-lines cache record, or why it is not a valid one (:func:`check_result`)."""
     try:
         rec = json.loads(line)
     except json.JSONDecodeError as exc:
@@ -178,15 +231,16 @@ def _check_record(line: str) -> tuple[float, dict] | str:
     if not isinstance(rec, dict) or not isinstance(rec.get("result"), dict):
         return "not a {x, result} record"
     x, res = rec.get("x"), rec["result"]
-    if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+    if not is_number(x):
         return f"x {x!r} is not a finite number"
-    if not isinstance(res.get("converged"), bool) or not isinstance(res.get("slip_percent"), list):
-        return "result lacks converged / slip_percent"
-    return float(x), res
+    why = check_result(float(x), res, n_links)
+    return why or (float(x), res)
 
 
-def load_records(path: Path) -> tuple[dict[float, dict], list[tuple[int, str, str]]]:
-    """Valid records of a JSON-lines cache by x (rounded to 1e-12), and the rejected (line, reason, text)."""
+def load_records(path: Path, n_links: int | None = None) -> tuple[dict[float, dict], list[tuple[int, str, str]]]:
+    """Valid records of a JSON-lines cache by x (rounded to 1e-12), and the rejected (line, reason, text).
+
+    n_links: the wheels every result must have a slip % for (None: any number)."""
     cache: dict[float, dict] = {}
     bad: list[tuple[int, str, str]] = []
     if not path.is_file():
@@ -199,7 +253,7 @@ def load_records(path: Path) -> tuple[dict[float, dict], list[tuple[int, str, st
         if no == len(lines):  # the last line has no newline: cut short by a killed writer
             bad.append((no, "cut short (no line end)", b.decode(errors="replace")))
             continue
-        got = _check_record(b.decode(errors="replace"))
+        got = _check_record(b.decode(errors="replace"), n_links)
         if isinstance(got, str):
             bad.append((no, got, b.decode(errors="replace")))
         else:
@@ -210,17 +264,19 @@ def load_records(path: Path) -> tuple[dict[float, dict], list[tuple[int, str, st
 class CachedEvaluate:
     """An engine's omega -> result, memoised in a JSON-lines file (root-finding reuses old runs).
 
-    Records are checked on read (a bad one is set aside and redone); each new record is merged
-    into the file under its lock and the file rewritten atomically, so concurrent runs lose nothing.
+    Records are checked on read, values included (:func:`check_result`: a record that does not parse, or holds a
+    value no engine returns, is set aside and redone); each new record is merged into the file under its lock and
+    the file rewritten atomically, so concurrent runs lose nothing.
     """
 
     def __init__(self, fn: PeriodicPoint, path: Path) -> None:
         self.fn, self.path = fn, path
+        self.n_links = getattr(getattr(fn, "robot", None), "n_links", None)
         with FileLock(path):
             ident = identity_of(fn)
             if ident is not None:
                 check_identity(path, ident)
-            self.cache, bad = load_records(path)
+            self.cache, bad = load_records(path, self.n_links)
             if bad:
                 report_rejected(path, Loaded(rejected=bad), what="records")
                 self._write()
@@ -233,7 +289,7 @@ class CachedEvaluate:
         if k not in self.cache:
             res = self.fn(x)
             with FileLock(self.path, quiet=True):
-                self.cache = {**load_records(self.path)[0], **self.cache, k: res}
+                self.cache = {**load_records(self.path, self.n_links)[0], **self.cache, k: res}
                 self._write()
         return self.cache[k]
 

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -35,11 +36,19 @@ import numpy as np
 
 from analytic.gaits import preset_gait
 from analytic.robot import Robot, RobotParams, robot_identity
-from snake_mj.studies.compare import MUJOCO_START, SLIP_COLUMNS, CachedEvaluate, row_to_result
+from snake_mj.studies.compare import (
+    MUJOCO_START,
+    SLIP_COLUMNS,
+    CachedEvaluate,
+    is_number,
+    json_safe,
+    number_list,
+    row_to_result,
+)
 from snake_mj.studies.engines import PeriodicPoint, engine_identity
 from snake_mj.studies.frequencies import characteristic_frequencies, frequency_xtol, onset_slip
 from snake_mj.studies.store import atomic_write_text, check_output_dir
-from snake_mj.studies.sweep import columns_for, frange, run_sweep
+from snake_mj.studies.sweep import columns_for, frange, read_rows, run_sweep, slip_columns
 
 if TYPE_CHECKING:  # MuJoCo is imported only when a ladder runs (the CLI's parser stays light)
     from snake_mj.mujoco_engine.prototype import PrototypeOptions
@@ -54,6 +63,8 @@ LADDER_MAX_PERIODS = 60
 #: The frequencies a ladder reports (snake_mj.studies.frequencies keys).
 LADDER_FREQUENCIES = ("slip_onset", "reversal", "max_delta_d")
 GRIDS = ("tiny", "default", "full")
+#: The columns a ladder sweep CSV has beyond a sweep's: the JSON of the result's keys of these names.
+EXTRA_COLUMNS = ("normal_force_ratio", "friction_usage") + SLIP_COLUMNS
 
 
 @dataclass(frozen=True)
@@ -243,18 +254,53 @@ class NormalForceTrace:
                                          "ratio": (tr.normal / weight).tolist(), "converged": res.converged}
             except Exception as exc:
                 rec["hybrid_coupled"] = {"error": f"{type(exc).__name__}: {exc}"}
-        return _json_safe(rec)
+        return json_safe(rec)
+
+
+def _series_problem(tr, n_links: int) -> str:
+    """Why one engine's part of a trace record (``{"t_over_T", "ratio", "converged"}`` or ``{"error"}``) is not
+    what NormalForceTrace writes, or ""."""
+    if not isinstance(tr, dict):
+        return "missing"
+    if "error" in tr:
+        return "" if isinstance(tr["error"], str) and tr["error"] else "an empty or non-text error"
+    t, ratio = tr.get("t_over_T"), tr.get("ratio")
+    if not number_list(t) or len(t) < 2 or any(b < a for a, b in zip(t, t[1:])):
+        return "t_over_T is not a non-decreasing list of finite numbers"
+    if not isinstance(ratio, list) or len(ratio) != len(t) or not all(number_list(r, n_links) for r in ratio):
+        return f"ratio is not {len(t)} rows of {n_links} finite numbers"
+    if not isinstance(tr.get("converged"), bool):
+        return f"converged is {tr.get('converged')!r}, not true/false"
+    return ""
+
+
+def _trace_problem(rec: dict, point: tuple, robot: Robot) -> str:
+    """Why a cached trace record (with the identity of ``point``) is not one NormalForceTrace could have written for
+    it, or "": the rung and omega its key says, and every part the rung has (MuJoCo's; the coupled hybrid model's
+    with a raised centre of mass) with finite N_i / (m_i g) for each wheel at each time."""
+    rung, omega = point
+    if rec.get("rung") != rung.name or not is_number(rec.get("omega")) or abs(rec["omega"] - omega) > 1e-9:
+        return f"it is a record of rung {rec.get('rung')!r} at omega {rec.get('omega')!r}"
+    parts = ["mujoco"]
+    if rung.prototype.load_geometry() is not None and rung.prototype.com_height > 0:
+        parts.append("hybrid_coupled")
+    for part in parts:
+        why = _series_problem(rec.get(part), robot.n_links)
+        if why:
+            return f"{part}: {why}"
+    return ""
 
 
 def _normal_force_traces(points: list[tuple], robot: Robot, cache: Path, jobs: int,
                          scheduler: str | None) -> list[dict]:
     """The traces of (rung, omega) ``points``, cached in ``cache`` with their identities; the missing ones run
-    on the study executor."""
+    on the study executor. A cached record is reused only if its values are a trace's (:func:`_trace_problem`);
+    one that is not (edited, or junk) is recomputed, said in one line on stderr, never used or raised from."""
     store = {}
     if cache.is_file():  # a cache that does not parse (cut, edited) is recomputed, never raised from
         try:
             store = json.loads(cache.read_text())
-        except (ValueError, UnicodeDecodeError):
+        except (ValueError, UnicodeDecodeError, RecursionError):
             store = {}
         if not isinstance(store, dict):
             store = {}
@@ -266,7 +312,17 @@ def _normal_force_traces(points: list[tuple], robot: Robot, cache: Path, jobs: i
         rec = store.get(key(p))
         return rec if isinstance(rec, dict) else {}
 
-    todo = [p for p in points if held(p).get("identity") != _trace_identity(p[0], robot)]
+    todo, bad = [], []
+    for p in points:
+        rec = held(p)
+        if rec.get("identity") != _trace_identity(p[0], robot):  # not there, or made with other settings
+            todo.append(p)
+        elif why := _trace_problem(rec, p, robot):
+            todo.append(p)
+            bad.append(f"{key(p)}: {why}")
+    if bad:
+        print(f"snake: {len(bad)} records in {cache} are not valid traces and are recomputed: "
+              f"{'; '.join(bad[:3])}{'; ...' if len(bad) > 3 else ''}", file=sys.stderr)
     if todo:
         from snake_mj.studies.executor import PointPool
 
@@ -274,7 +330,8 @@ def _normal_force_traces(points: list[tuple], robot: Robot, cache: Path, jobs: i
             for p, rec, err in pool.results(todo):
                 store[key(p)] = rec if rec is not None else {"rung": p[0].name, "omega": p[1], "mujoco": {
                     "error": err}}
-        atomic_write_text(cache, json.dumps(store, allow_nan=False))
+        # json_safe: a non-finite number left in another point's record would make allow_nan=False raise
+        atomic_write_text(cache, json.dumps(json_safe(store), allow_nan=False))
     return [store[key(p)] for p in points]
 
 
@@ -314,7 +371,8 @@ def run_ladder(out: Path, *, robot: RobotParams | None = None, prototype: Protot
             entry = _sweep(fn, xs, out / g / f"{rung.name}.csv", f"ladder {g}: sweep mujoco, rung {rung.name}", jobs,
                            progress, refine, scheduler)
             entry.update(name=rung.name, relaxation=rung.relaxation, prototype=rung.prototype.identity())
-            entry["normal_force_ratio"] = _ratio_range(out / g / f"{rung.name}.csv")
+            entry["normal_force_ratio"] = _ratio_range(out / g / f"{rung.name}.csv",
+                                                       columns_for(robot.n_links) + EXTRA_COLUMNS)
             per["rungs"][rung.name] = entry
             load = rung.prototype.load_geometry()
             if rung.prototype.com_height > 0 and load is not None:
@@ -337,35 +395,27 @@ def run_ladder(out: Path, *, robot: RobotParams | None = None, prototype: Protot
     result["failed_points"] = sum(len(e["failed"]) for per in result["gaits"].values()
                                   for group in (per["rungs"], per["hybrid"]) for e in group.values())
     result["identity"] = ident
-    result = _json_safe(result)
+    result = json_safe(result)
     atomic_write_text(out / "ladder.json", json.dumps(result, indent=1, allow_nan=False))
     return result
 
 
-def _json_safe(o):
-    """``o`` with every non-finite float replaced by None (JSON null), recursively."""
-    if isinstance(o, float):
-        return o if math.isfinite(o) else None
-    if isinstance(o, dict):
-        return {k: _json_safe(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_json_safe(v) for v in o]
-    return o
-
-
-def _ratio_range(csv_path: Path) -> list[list[float]] | None:
+def _ratio_range(csv_path: Path, columns: Sequence[str]) -> list[list[float]] | None:
     """[[min, max], ...] of N_i / (m_i g) over every converged point of a sweep (its normal_force_ratio
-    column), or None where the sweep recorded none."""
-    import csv
+    column), or None where the sweep recorded none.
 
+    The rows are read through the results store (sweep.read_rows, with the sweep's ``columns``): a row that is cut
+    short, edited after it was written or holds a value no engine writes does not enter the range (issue 19: this
+    read went past the store)."""
     lo: list[float] | None = None
     hi: list[float] | None = None
-    with open(csv_path, newline="") as fh:
-        for row in csv.DictReader(fh):
-            raw = row.get("normal_force_ratio")
-            if not raw or row.get("error"):
-                continue
-            pairs = json.loads(raw)
-            lo = [p[0] for p in pairs] if lo is None else [min(a, p[0]) for a, p in zip(lo, pairs)]
-            hi = [p[1] for p in pairs] if hi is None else [max(a, p[1]) for a, p in zip(hi, pairs)]
+    for row in read_rows(csv_path, "omega", columns).values():
+        raw = row.get("normal_force_ratio")
+        if not raw or row.get("error"):
+            continue
+        pairs = json.loads(raw)  # the store checked it: a JSON list of [min, max] pairs of finite numbers
+        if len(pairs) != len(slip_columns(row)):  # one pair per wheel; a row of an unsigned older file may not be
+            continue
+        lo = [p[0] for p in pairs] if lo is None else [min(a, p[0]) for a, p in zip(lo, pairs)]
+        hi = [p[1] for p in pairs] if hi is None else [max(a, p[1]) for a, p in zip(hi, pairs)]
     return None if lo is None else [[a, b] for a, b in zip(lo, hi)]
