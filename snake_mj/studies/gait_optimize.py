@@ -331,7 +331,9 @@ def optimal_gait(engine: str, robot: Robot, base: Gait, over: tuple[str, ...], o
     kg = kin["gait"]
     no_slip = {"alpha1": kg.alpha1, "alpha2": kg.alpha2, "beta1": kg.beta1, "beta2": kg.beta2, "omega": kg.omega,
                "value": kin["value"], "delta_d_over_l": kin["delta_d_over_l"], "mean_speed": kin["mean_speed"],
-               "singular_margin": singular_margin(robot, kg), "on_box_edge": box_edges(kg, over, bounds)}
+               # omega is not a choice of the no-slip optimum (Eq. 6's Delta d does not depend on it)
+               "singular_margin": singular_margin(robot, kg),
+               "on_box_edge": box_edges(kg, tuple(k for k in over if k != "omega"), bounds)}
     # Near a singular shape Eq. 6's velocity grows without bound: the search stops where the box or its step does
     no_slip["bounded"] = no_slip["singular_margin"] >= SINGULAR_SHARE
     out = {"alpha1": g.alpha1, "alpha2": g.alpha2, "beta1": g.beta1, "beta2": g.beta2, "omega": g.omega,
