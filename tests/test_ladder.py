@@ -17,18 +17,21 @@ def _pt(omega: float, dd: float, dp: float, slip: list[float], ok: bool = True) 
             "error": "" if ok else "not converged: test"}
 
 
-def _curve(peak: float, reversal: float, onset: float) -> list[dict]:
-    """Delta d a parabola peaking at ``peak``, d_p linear through zero at ``reversal``, slip from ``onset``."""
+def _curve(peak: float, reversal: float, onset: float, step: float = 1.0) -> list[dict]:
+    """Delta d a parabola peaking at ``peak``, d_p linear through zero at ``reversal``, slip from ``onset``, on a
+    grid of ``step`` from 2 to 8 rad/s."""
     return [_pt(w, 1.0 - (w - peak) ** 2 / 50, reversal - w, [0.0 if w < onset else 10.0, 0.0, 0.0])
-            for w in (2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0)]
+            for w in (2.0 + step * k for k in range(round(6 / step) + 1))]
 
 
 def test_grid_frequencies_locate_features_to_the_grid_step():
     """Read off a grid: a parabola's vertex exactly, a linear d_p's zero exactly, a slip onset to half a step."""
-    f = grid_frequencies(_curve(peak=4.3, reversal=6.6, onset=3.7))
+    res: dict = {}
+    f = grid_frequencies(_curve(peak=4.3, reversal=6.6, onset=3.7), res)
     assert f["max_delta_d"] == pytest.approx(4.3, abs=1e-9)
     assert f["reversal"] == pytest.approx(6.6, abs=1e-9)
     assert f["slip_onset"] == 3.5  # bracket (3, 4): its middle, within half a step of 3.7
+    assert res == {"slip_onset": 0.5, "reversal": 0.5, "max_delta_d": 0.5}  # half a step each
 
 
 def test_grid_frequencies_ignore_failed_points_and_say_none_when_absent():
@@ -40,14 +43,15 @@ def test_grid_frequencies_ignore_failed_points_and_say_none_when_absent():
     assert 3.0 < f["max_delta_d"] < 5.0
 
 
-def _ladder() -> dict:
-    ideal = {"points": _curve(4.3, 6.6, 3.7), "failed": [], "relaxation": "ideal"}
-    moved = {"points": [dict(p, delta_d_over_l=1.1 * p["delta_d_over_l"]) for p in _curve(4.3, 7.1, 3.7)],
+def _ladder(step: float = 0.1) -> dict:
+    ideal = {"points": _curve(4.3, 6.6, 3.7, step), "failed": [], "relaxation": "ideal"}
+    moved = {"points": [dict(p, delta_d_over_l=1.1 * p["delta_d_over_l"]) for p in _curve(4.3, 7.1, 3.7, step)],
              "failed": [], "relaxation": "raised"}
-    same = {"points": _curve(4.3, 6.6, 3.7), "failed": [], "relaxation": "same"}
+    same = {"points": _curve(4.3, 6.6, 3.7, step), "failed": [], "relaxation": "same"}
     rungs = {"ideal": ideal, "b0.4": moved, "c": same}
     for e in rungs.values():
-        e["frequencies"] = grid_frequencies(e["points"])
+        e["frequency_resolution"] = {}
+        e["frequencies"] = grid_frequencies(e["points"], e["frequency_resolution"])
     for e in rungs.values():
         e["shift"] = _shifts(e, ideal)
     return {"gaits": {"shifted-circle": {"rungs": rungs, "hybrid": {"paper": ideal}}}, "frequency_method": "grid"}
@@ -63,12 +67,25 @@ def test_shifts_are_relative_to_the_ideal_rung():
 
 
 def test_verdicts_follow_the_shifts():
-    """The prose says a prediction broke exactly where its shift exceeds the bound, and survives elsewhere."""
-    text = survival_bullets(_ladder())
-    moved = next(t for t in text if "rung b0.4" in t)
-    same = next(t for t in text if "rung c" in t)
-    assert "Delta d moves by up to +10.0 %" in moved and "the reversal shifts by +0.50 rad/s" in moved
-    assert "every prediction survives" in same
+    """The prose says a prediction broke exactly where its shift exceeds the bound and its resolution (on a 0.1
+    rad/s grid: +-0.10), and the rungs where everything survives share one bullet."""
+    text = survival_bullets(_ladder(0.1))
+    moved = next(t for t in text if "rung b0.4**" in t)
+    assert "Delta d moves by up to +10.0 %" in moved
+    assert "the reversal shifts by +0.50 rad/s (resolution +- 0.10)" in moved
+    assert text[0].startswith("**Every prediction survives**") and text[0].endswith("on: shifted-circle rung c.")
+    assert sum("survives" in t for t in text) == 1  # one bullet, not one per rung
+
+
+def test_a_shift_below_the_grid_resolution_is_no_verdict():
+    """Issue 20: on a 1 rad/s grid each frequency estimate is good to half a step, so a 0.5 rad/s reversal shift is
+    within the two estimates' +-1.0: the prose says the grid does not resolve it instead of calling it broken (the
+    old ladder quoted shifts of -0.17 and -0.36 rad/s off a grid with 1.5 rad/s steps)."""
+    text = survival_bullets(_ladder(1.0))
+    moved = next(t for t in text if "rung b0.4**" in t)
+    assert "reversal" not in moved and "Delta d moves by up to +10.0 %" in moved
+    assert any(t.startswith("**Not resolved by the grid**") and "the reversal (+0.50 +- 1.00 rad/s)" in t
+               for t in text)
 
 
 def test_prediction_table_has_a_row_per_rung_and_is_json_safe():

@@ -124,7 +124,9 @@ def prediction_table(ladder: dict) -> tuple[list[str], list[list]]:
             if kind == "sc":
                 for k in ("slip_onset", "reversal", "max_delta_d"):
                     v, s = e["frequencies"].get(k), e["shift"]["frequencies"].get(k)
-                    row.append(f"{_val(v, '.2f')} ({_hz(s)})" if v is not None else "none in range")
+                    r = (e.get("frequency_resolution") or {}).get(k)
+                    row.append((f"{_val(v, '.2f')}" + (f" +- {r:.2f}" if r is not None else "") + f" ({_hz(s)})")
+                               if v is not None else "none in range")
             rel = [p["delta_d_rel"] for p in e["shift"]["points"] if p["delta_d_rel"] is not None]
             row.append(f"{_pct(sum(rel) / len(rel))} (max {_pct(max(rel, key=abs))})" if rel else "-")
             if kind == "el":
@@ -137,8 +139,11 @@ def prediction_table(ladder: dict) -> tuple[list[str], list[list]]:
 
 
 def survival_bullets(ladder: dict) -> list[str]:
-    """Which predictions survive which rung, from the shifts (bounds at the top of this module)."""
-    out = []
+    """Which predictions survive which rung, from the shifts (bounds at the top of this module). A frequency shift
+    is a verdict only above its resolution (the two grid estimates' half-steps added): below it the grid says
+    nothing, and the bullet says so. Rungs where everything survives share one bullet."""
+    out, survive = [], []
+    unresolved: list[str] = []
     sc = ladder["gaits"].get("shifted-circle")
     for gname, g in ladder["gaits"].items():
         for name, e in g["rungs"].items():
@@ -158,19 +163,29 @@ def survival_bullets(ladder: dict) -> list[str]:
                                  ("max_delta_d", "the frequency of largest Delta d")):
                     s = e["shift"]["frequencies"].get(k)
                     ref = g["rungs"]["ideal"]["frequencies"].get(k)
-                    if s is not None and abs(s) > SURVIVES_FREQUENCY:
-                        broke.append(f"{label} shifts by {s:+.2f} rad/s")
+                    res = (e["shift"].get("frequency_resolution") or {}).get(k) or 0.0
+                    if s is not None and abs(s) > max(SURVIVES_FREQUENCY, res):
+                        broke.append(f"{label} shifts by {s:+.2f} rad/s (resolution +- {res:.2f})")
+                    elif s is not None and res > SURVIVES_FREQUENCY:
+                        unresolved.append(f"{gname} rung {name}: {label} ({s:+.2f} +- {res:.2f} rad/s)")
                     elif ref is not None and e["frequencies"].get(k) is None:
                         broke.append(f"{label} is no longer found in the range")
             fails = len(e["failed"])
             if fails:
                 broke.append(f"{fails} point(s) failed or did not converge ("
                              + "; ".join(f"omega {f['omega']:g}: {f['reason']}" for f in e["failed"][:2]) + ")")
-            verdict = ("every prediction survives (Delta d within "
-                       f"{100 * SURVIVES_DELTA_D_REL:.0f} %, slip % within {SURVIVES_SLIP:g} points, frequencies "
-                       f"within {SURVIVES_FREQUENCY} rad/s)"
-                       if not broke else "; ".join(broke))
-            out.append(f"**{gname}, rung {name}** ({e['relaxation']}): {verdict}.")
+            if broke:
+                out.append(f"**{gname}, rung {name}** ({e['relaxation']}): " + "; ".join(broke) + ".")
+            else:
+                survive.append(f"{gname} rung {name}")
+    if survive:
+        out.insert(0, f"**Every prediction survives** (Delta d within {100 * SURVIVES_DELTA_D_REL:.0f} %, slip % "
+                      f"within {SURVIVES_SLIP:g} points, frequencies within {SURVIVES_FREQUENCY} rad/s or their grid "
+                      "resolution) on: " + ", ".join(survive) + ".")
+    if unresolved:
+        out.append("**Not resolved by the grid** (a shift smaller than the estimate's resolution, which exceeds "
+                   f"{SURVIVES_FREQUENCY} rad/s; `snake ladder --grid full` refines them on the engine): "
+                   + "; ".join(unresolved) + ".")
     return out
 
 

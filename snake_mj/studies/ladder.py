@@ -94,7 +94,8 @@ class LadderGait:
 #: The default grids bracket the shifted circle's features of the ideal model (slip onset near 3.5,
 #: Delta d largest near 3.6, the reversal near 6.6 rad/s) and the ellipse's range of Fig. 11.
 LADDER_GAITS = (
-    LadderGait("shifted-circle", (2.0, 3.0, 3.5, 4.0, 5.5, 7.0, 10.0), tuple(frange(2.0, 10.0, 0.25)),
+    # 6.0 and 6.5: the Delta d dip and the reversal between 5.5 and 7, which the curves would otherwise miss
+    LadderGait("shifted-circle", (2.0, 3.0, 3.5, 4.0, 5.5, 6.0, 6.5, 7.0, 10.0), tuple(frange(2.0, 10.0, 0.25)),
                (3.0, 4.0)),
     LadderGait("ellipse", (3.4, 4.2, 4.8), tuple(frange(3.0, 5.2, 0.2)), (4.8,)),
 )
@@ -127,7 +128,8 @@ def ladder_rungs(prototype: PrototypeOptions | None = None, dz_over_l: Sequence[
     return rungs
 
 
-def grid_frequencies(points: Sequence[dict]) -> dict[str, float | None]:
+def grid_frequencies(points: Sequence[dict], resolution: dict[str, float | None] | None = None
+                     ) -> dict[str, float | None]:
     """Characteristic frequencies read off a grid alone (no refinement): the default ladder's estimate.
 
     slip_onset: from the last point without slip, omega_0 / sqrt(max_i u_i) with u_i its friction usage
@@ -136,8 +138,11 @@ def grid_frequencies(points: Sequence[dict]) -> dict[str, float | None]:
     lag and compliance for MuJoCo), where that lands in the bracket of the
     first slip; else the bracket's middle; reversal: linear
     interpolation of d_p = 0; max_delta_d: the vertex of the parabola through the grid maximum and its
-    neighbours. Each is good to about half the local grid step; None where the grid shows none.
+    neighbours. Each is good to about half the local grid step, which ``resolution`` (if given) receives per key
+    (the bracket's half-width; for the maximum, half the mean step around it); None where the grid shows none.
     """
+    res = resolution if resolution is not None else {}
+    res.update(dict.fromkeys(LADDER_FREQUENCIES))
     pts = sorted((p for p in points if p.get("converged") and not p.get("error")), key=lambda p: p["omega"])
     out: dict[str, float | None] = dict.fromkeys(LADDER_FREQUENCIES)
     if len(pts) < 2:
@@ -146,7 +151,7 @@ def grid_frequencies(points: Sequence[dict]) -> dict[str, float | None]:
     slips = [max(onset_slip(p)) > 1e-6 for p in pts]
     for k, (a, b, fa, fb) in enumerate(zip(w, w[1:], slips, slips[1:])):
         if not fa and fb:
-            out["slip_onset"] = 0.5 * (a + b)
+            out["slip_onset"], res["slip_onset"] = 0.5 * (a + b), 0.5 * (b - a)
             usage = pts[k].get("friction_usage")
             if usage:  # no slip at a: the forces grow as omega^2 (Appendix A) until the first reaches mu N
                 est = a / math.sqrt(max(usage))
@@ -156,7 +161,7 @@ def grid_frequencies(points: Sequence[dict]) -> dict[str, float | None]:
     dp = [float(p["d_p_over_l"]) for p in pts]
     for a, b, fa, fb in zip(w, w[1:], dp, dp[1:]):
         if fa * fb < 0:
-            out["reversal"] = a + (b - a) * fa / (fa - fb)
+            out["reversal"], res["reversal"] = a + (b - a) * fa / (fa - fb), 0.5 * (b - a)
             break
     dd = [float(p["delta_d_over_l"]) for p in pts]
     i = int(np.argmax(dd))
@@ -164,6 +169,7 @@ def grid_frequencies(points: Sequence[dict]) -> dict[str, float | None]:
         x, y = np.array(w[i - 1:i + 2]), np.array(dd[i - 1:i + 2])
         c2, c1, _ = np.polyfit(x, y, 2)
         out["max_delta_d"] = float(-c1 / (2 * c2)) if c2 < 0 else w[i]
+        res["max_delta_d"] = 0.25 * (w[i + 1] - w[i - 1])
     return out
 
 
@@ -176,18 +182,21 @@ def _point(engine: str, robot: Robot, gait: str, omega: float, rung: Rung | None
 def _sweep(fn: PeriodicPoint, grid: list[float], path: Path, label: str, jobs: int, progress: bool,
            refine: bool, scheduler: str | None) -> dict:
     rows = run_sweep(fn, grid, path, key="omega", jobs=jobs, label=label, progress=progress, scheduler=scheduler,
-                     columns=columns_for(fn.robot.n_links) + ("normal_force_ratio", "friction_usage") + SLIP_COLUMNS)
+                     columns=columns_for(fn.robot.n_links) + EXTRA_COLUMNS)
     pts = [row_to_result(r, "omega") for r in rows]
     for p, r in zip(pts, rows):
         p["friction_usage"] = json.loads(r["friction_usage"]) if r.get("friction_usage") else None
     failures: dict[str, str] = {}
+    resolution: dict[str, float | None] = {}
     if refine:
         ev = CachedEvaluate(fn, path.with_name(path.stem + "_refine.jsonl"))
-        freq = characteristic_frequencies(ev, pts, xtol=frequency_xtol(fn.engine), failures=failures)
+        xtol = frequency_xtol(fn.engine)
+        freq = characteristic_frequencies(ev, pts, xtol=xtol, failures=failures)
         freq = {k: freq[k] for k in LADDER_FREQUENCIES}
+        resolution = {k: None if v is None else 0.5 * xtol for k, v in freq.items()}
     else:
-        freq = grid_frequencies(pts)
-    return {"points": pts, "frequencies": freq, "frequency_failures": failures,
+        freq = grid_frequencies(pts, resolution)
+    return {"points": pts, "frequencies": freq, "frequency_resolution": resolution, "frequency_failures": failures,
             "failed": [{"omega": p["omega"], "reason": p["error"] or "not converged"}
                        for p in pts if p["error"] or not p["converged"]]}
 
@@ -196,8 +205,17 @@ def _shift(value: float | None, ref: float | None) -> float | None:
     return None if value is None or ref is None else value - ref
 
 
+def _slip_pair(p: dict, r: dict) -> tuple[list, list]:
+    """Two points' slip % as compared: at the common floor where one is MuJoCo's and the other a rigid engine's
+    (like with like, docs/design.md "Slip %: one meaning"), else as each counts it."""
+    if (p.get("slip_percent_force") is None) != (r.get("slip_percent_force") is None):
+        return p.get("slip_percent_common") or p["slip_percent"], r.get("slip_percent_common") or r["slip_percent"]
+    return p["slip_percent"], r["slip_percent"]
+
+
 def _shifts(entry: dict, ideal: dict) -> dict:
-    """Each quantity minus the ideal rung's at the same omega (Delta d relative), and frequency shifts."""
+    """Each quantity minus the ideal rung's at the same omega (Delta d relative), and frequency shifts, each with
+    its resolution (the two frequencies' resolutions added: a shift below it is not resolved by the grid)."""
     ref = {p["omega"]: p for p in ideal["points"]}
     out = []
     for p in entry["points"]:
@@ -207,9 +225,12 @@ def _shifts(entry: dict, ideal: dict) -> dict:
         out.append({"omega": p["omega"],
                     "delta_d_rel": (p["delta_d_over_l"] - r["delta_d_over_l"]) / abs(r["delta_d_over_l"])
                     if ok and r["delta_d_over_l"] else None,
-                    "slip_percent": [a - b for a, b in zip(p["slip_percent"], r["slip_percent"])] if ok else None})
+                    "slip_percent": [a - b for a, b in zip(*_slip_pair(p, r))] if ok else None})
+    ra, rb = entry.get("frequency_resolution") or {}, ideal.get("frequency_resolution") or {}
     return {"points": out, "frequencies": {k: _shift(entry["frequencies"].get(k), ideal["frequencies"].get(k))
-                                           for k in LADDER_FREQUENCIES}}
+                                           for k in LADDER_FREQUENCIES},
+            "frequency_resolution": {k: None if ra.get(k) is None or rb.get(k) is None else ra[k] + rb[k]
+                                     for k in LADDER_FREQUENCIES}}
 
 
 def _trace_identity(rung: Rung, robot: Robot) -> dict:
