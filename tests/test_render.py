@@ -145,6 +145,20 @@ def test_render_video_mp4_frames_and_size(tmp_path, robot, gl_backend):
     assert all(f.std() > 5 for f in frames)  # not blank: robot, grid and text drawn
 
 
+def test_slow_motion_samples_the_simulation_more_densely(tmp_path, robot, gl_backend):
+    """Issue 20: --speed 0.25 plays one 0.63 s period (omega = 10) in 2.5 s: at 20 fps that is 4x the frames of
+    real time (floor(T * 80) + 1 = 51), each a distinct sim time, and the result says the speed; speeds <= 0, NaN
+    or beyond MAX_SPEED are refused before any work."""
+    gait = preset_gait("shifted-circle", 10.0)
+    info = video.render_video(robot, gait, 1, tmp_path / "slow.mp4", mode="mujoco", fps=20, width=160, height=120,
+                              speed=0.25)
+    assert info["frames"] == math.floor(gait.period * 80 + 1e-9) + 1 == 51 and info["speed"] == 0.25
+    assert len(_read_mp4(tmp_path / "slow.mp4")[1]) == 51
+    for bad in (0.0, -1.0, float("nan"), 1e3):
+        with pytest.raises(ValueError, match="speed"):
+            video.render_video(robot, gait, 1, tmp_path / "x.mp4", speed=bad)
+
+
 def test_slip_arrow_drawn_only_while_slipping(robot, gl_backend):
     """Wheel 0 slips all period at omega = 10 (Fig. 9a): a red arrow is in the frame; with no slip, none is."""
     from analytic.hybrid import initial_state, simulate

@@ -190,6 +190,8 @@ def add_render_command(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--periods", type=float, default=3.0, help="gait periods to show (from t = 0)")
     p.add_argument("--out", required=True, help="output file, .mp4")
     p.add_argument("--fps", type=float, default=30.0)
+    p.add_argument("--speed", type=float, default=1.0,
+                   help="playback speed in times real time (0.25: four times slower; default 1)")
     p.add_argument("--width", type=int, default=640, help="width of one pane [px], even")
     p.add_argument("--height", type=int, default=480, help="height [px], even")
     p.add_argument("--camera", choices=("fit", "follow"), default="fit")
@@ -198,15 +200,28 @@ def add_render_command(subparsers) -> argparse.ArgumentParser:
     return p
 
 
+def check_render_args(a: argparse.Namespace) -> None:
+    """Refuse a bad number of ``snake render`` before any work, naming its flag (render_video's own checks name its
+    parameters: "omega must be finite", "width must be ...")."""
+    from analytic.validation import require_positive
+
+    for flag, v in (("--omega", a.omega), ("--periods", a.periods), ("--fps", a.fps)):
+        require_positive(flag, v)  # finite and > 0: nan, inf, 0 and negatives refused
+    for flag, v in (("--width", a.width), ("--height", a.height)):
+        if v < 16 or v % 2:
+            raise ValueError(f"{flag} must be an even number of pixels >= 16, got {v}")
+
+
 def cmd_render(a: argparse.Namespace) -> int:
     """Handler of ``snake render``: writes the MP4 and prints the result as one JSON object."""
     from snake_mj.render.gl import RenderBackendError
     from snake_mj.render.video import render_video
 
+    check_render_args(a)
     try:
         info = render_video(robot_from_args(a), gait_from_args(a, a.omega), a.periods, a.out,
                             mode=_ENGINE_MODES[a.engine], fps=a.fps, width=a.width, height=a.height,
-                            camera=a.camera, shadows=a.shadows)
+                            camera=a.camera, shadows=a.shadows, speed=a.speed)
     except RenderBackendError as exc:
         print(f"snake render: {exc}", file=sys.stderr)
         return 4

@@ -265,8 +265,8 @@ class OffscreenScene:
         rect = mj.MjrRect(index * self.width, 0, self.width, self.height)
         mj.mjr_render(rect, self.scene, self.con)
         mj.mjr_overlay(mj.mjtFont.mjFONT_NORMAL, mj.mjtGridPos.mjGRID_TOPLEFT, rect, text[0], text[1], self.con)
-        if legend:
-            mj.mjr_overlay(mj.mjtFont.mjFONT_NORMAL, mj.mjtGridPos.mjGRID_BOTTOMLEFT, rect, legend, "", self.con)
+        if legend:  # at the top: a browser draws its video controls over the bottom of the frame
+            mj.mjr_overlay(mj.mjtFont.mjFONT_NORMAL, mj.mjtGridPos.mjGRID_TOPRIGHT, rect, legend, "", self.con)
 
     def read(self) -> np.ndarray:
         """The framebuffer as an (H, W, 3) uint8 image, top row first (a new array)."""

@@ -36,6 +36,8 @@ VIDEOS = (("shifted-circle", 2.0, 1), ("shifted-circle", 3.6, 2), ("shifted-circ
           ("circle", 6.0, 2))  # the circle just above its slip onset: its slowest orbit, MuJoCo's largest gap
 #: The tiny grid's one video: short and small (a test that videos are made and embedded, not a result).
 TINY_VIDEOS = (("shifted-circle", 10.0, 1),)
+#: Seconds a gait period lasts at least in the report's videos (slow motion below it: 10 rad/s is 0.63 s).
+VIDEO_PERIOD_S = 3.0
 #: Step of the paper reproduction's omega sweeps per grid (the tiny grid: 2, 6, 10 rad/s).
 PAPER_STEP = {"tiny": 4.0, "default": 0.1, "full": 0.1}
 
@@ -63,14 +65,18 @@ def make_videos(out: Path, robot: RobotParams, grid: str = "default") -> tuple[l
 
     tiny = grid == "tiny"
     for gait, w, periods in TINY_VIDEOS if tiny else VIDEOS:
-        path = out / "videos" / f"{gait}_w{w:g}{'_tiny' if tiny else ''}.mp4"
+        g = preset_gait(gait, w)
+        speed = min(1.0, g.period / VIDEO_PERIOD_S)  # a period lasts at least VIDEO_PERIOD_S on screen
+        path = out / "videos" / f"{gait}_w{w:g}{'_tiny' if tiny else ''}_x{speed:.3g}.mp4"
         try:
             if not artefact_ok(path):  # a missing, empty or cut MP4 is rendered again, never inlined
                 path.parent.mkdir(parents=True, exist_ok=True)
-                render_video(robot, preset_gait(gait, w), periods, path, mode="side-by-side",
-                             width=160 if tiny else 480, height=120 if tiny else 360)
-            made.append((path, f"{gait}, omega = {w:g} rad/s, {periods} period(s): MuJoCo (left) and the hybrid "
-                               "model played back kinematically (right); arrows mark slipping wheels"))
+                render_video(robot, g, periods, path, mode="side-by-side", width=160 if tiny else 480,
+                             height=120 if tiny else 360, camera="follow", speed=speed)
+            slow = f", slowed {1 / speed:.1f}x" if speed < 1 else ""
+            made.append((path, f"{gait}, omega = {w:g} rad/s, {periods} period(s){slow}: MuJoCo (left) and the "
+                               "hybrid model played back kinematically (right), the camera following the robot; "
+                               "arrows mark slipping wheels"))
         except Exception as exc:
             problems.append(f"video {path.name} failed: {type(exc).__name__}: {exc}")
     return made, problems
