@@ -78,7 +78,7 @@ def overlay_figure(cmp: dict, dense: list[dict], path: Path) -> Path:
                     color="tab:orange", label="MuJoCo")
             ax.legend(fontsize=7)
         ax.set(xlabel=param + (" [rad]" if amplitude else " [rad/s]"), ylabel=label)
-        if amplitude and col in ("delta_d_over_l", "slip"):
+        if amplitude:  # every panel of an amplitude sweep on one (log) beta axis, as Fig. 12
             ax.set_xscale("log")
             if col == "delta_d_over_l":
                 ax.set_yscale("log")
