@@ -57,3 +57,25 @@ def test_one_value_whatever_grid_brackets_it():
     b = characteristic_frequencies(fake, [fake(w) for w in fine], xtol=1e-4)
     assert a == b and None not in a.values()
     assert a["reversal"] == pytest.approx(6.47, abs=1e-9)  # linear in its lattice cell: exact for a linear d_p
+
+
+def test_the_paper_table_and_the_comparison_quote_one_value_on_the_real_engine():
+    """Issue 20: the report quotes the shifted circle's characteristic frequencies twice, from the paper
+    reproduction's sweep (0.1 rad/s from 2 to 10) and from the comparison's (snake_mj.studies.compare.PLANS'
+    default grid); on the hybrid model's lattice (FREQUENCY_XTOL) the two are the same numbers. Before, the two
+    bisections and Brent searches started from different brackets: 2.689 against 2.688 for the slip onset."""
+    from analytic.gaits import preset_gait
+    from analytic.robot import RobotParams
+    from snake_mj.studies.compare import PLANS
+    from snake_mj.studies.engines import PeriodicPoint
+    from snake_mj.studies.frequencies import frequency_xtol
+    from snake_mj.studies.sweep import frange
+
+    fn = PeriodicPoint("analytic", RobotParams(), preset_gait("shifted-circle", 2.0))
+
+    def located(grid):
+        return characteristic_frequencies(fn, [dict(fn(w), omega=w) for w in grid], xtol=frequency_xtol("analytic"))
+
+    paper, comparison = located(frange(2.0, 10.0, 0.1)), located(PLANS["shifted-circle"].grid("default"))
+    assert paper == comparison
+    assert paper["slip_onset"] == pytest.approx(2.689, abs=1e-3) and paper["reversal"] == pytest.approx(6.466, abs=1e-3)

@@ -74,7 +74,7 @@ def test_longer_chains_prose_is_the_runs_numbers(tiny_report):
         assert f"median {100 * s['delta_d_rel_median']:.3f}%, at most {100 * s['delta_d_rel_max']:.3f}%" in section
         worst = max((p for p in c["points"] if "error" not in p["difference"]),
                     key=lambda p: abs(p["difference"]["delta_d_rel"]))
-        assert (f"analytic {worst['analytic']['delta_d_over_l']:.5f} l, MuJoCo "
+        assert (f"hybrid {worst['analytic']['delta_d_over_l']:.5f} l, MuJoCo "
                 f"{worst['mujoco']['delta_d_over_l']:.5f} l") in section
     assert "A uniform two-link chain" in section and "does not move in the hybrid model" in section
 
@@ -333,3 +333,4 @@ def test_report_html_loads_in_headless_chromium(tiny_report, tmp_path):
     assert sum(m["tag"] == "video" for m in media) >= 1
     assert [m for m in media if not m["ok"]] == []
     assert errors == []
+

@@ -44,18 +44,18 @@ PAPER_STEP = {"tiny": 4.0, "default": 0.1, "full": 0.1}
 
 #: The paper's figures the analytic engine redraws (snake_mj.paper.reproduce), with what each shows.
 PAPER_FIGURES = (
-    ("fig09_shifted_circle_sweep.png", "Fig. 9 redrawn (analytic engine), the shifted circle against omega [rad/s]: "
+    ("fig09_shifted_circle_sweep.png", "Fig. 9 redrawn (hybrid model), the shifted circle against omega [rad/s]: "
      "(a) slip time per wheel, (b) Delta d / l, (c) mean speed, (d) kappa = l Delta theta / Delta d, (e) d_p / l, "
      "(f) gamma; dotted verticals: the largest Delta d, the largest kappa and the reversal d_p = 0; red: failed or "
      "not converged points"),
-    ("fig11_ellipse_sweep.png", "Fig. 11 redrawn (analytic engine), the ellipse against omega [rad/s]: (a) slip time "
+    ("fig11_ellipse_sweep.png", "Fig. 11 redrawn (hybrid model), the ellipse against omega [rad/s]: (a) slip time "
      "per wheel, (b) Delta d / l, (c) mean speed"),
-    ("fig12_amplitude.png", "Fig. 12 redrawn (analytic engine), against the amplitude beta [rad] on log axes: (a) "
+    ("fig12_amplitude.png", "Fig. 12 redrawn (hybrid model), against the amplitude beta [rad] on log axes: (a) "
      "the ellipse's slip time per wheel at omega = 0.3, (b) Delta d / l of the shifted circle and the ellipse"))
 
 
 def make_videos(out: Path, robot: RobotParams, grid: str = "default") -> tuple[list[tuple[Path, str]], list[str]]:
-    """Side-by-side videos (MuJoCo left, analytic playback right); failures are reported, not hidden."""
+    """Side-by-side videos (MuJoCo left, the hybrid model's playback right); failures are reported, not hidden."""
     made, problems = [], []
     try:
         from snake_mj.render.video import render_video
@@ -119,7 +119,7 @@ def _build_report(out: Path, *, full: bool, jobs: int, videos: bool, robot: Robo
     if not (kernels_cached("fast_kernel") and kernels_cached("timestep_kernel")):
         print("[0/6] compiling the compiled kernels (hybrid model, time stepper): once, about a minute on 2 cores; "
               "cached for every later run", file=sys.stderr)
-    print("[1/6] paper reproduction (analytic engine)", file=sys.stderr)
+    print("[1/6] paper reproduction (hybrid model)", file=sys.stderr)
     paper = reproduce(out / "paper", jobs=jobs, robot=robot, step=PAPER_STEP[grid])
     t = lap("paper", t0)
     cmps: dict[str, dict] = {}
@@ -133,7 +133,7 @@ def _build_report(out: Path, *, full: bool, jobs: int, videos: bool, robot: Robo
               for n, plan in CHAIN_PLANS.items()}
     chain_notes = chain_evidence(out / "chains", chains, grid, jobs)
     t = lap("chains", t)
-    print("[4/6] parameter map and optimal gait (analytic)", file=sys.stderr)
+    print("[4/6] parameter map and optimal gait (hybrid model)", file=sys.stderr)
     studies = run_studies(out, robot, grid, jobs)
     t = lap("map_optimum", t)
     print("[5/6] real physics: the assumption ladder (MuJoCo prototype), torque input; the circle gait; three "
@@ -186,14 +186,15 @@ def _robot_text(robot: RobotParams) -> str:
 
 def _write_doc(doc, out, paper, cmps, figs, vids, vid_problems, creep, grid, robot, chains, chain_notes, studies,
                physics):
-    doc.para("Two independent implementations of the robot of Yona & Or: **analytic**, the paper's hybrid "
-             "stick-slip model (ideal no-slip constraints until the Coulomb bound, Eq. 18-20), and **MuJoCo**, a 3D "
+    doc.para("Two independent implementations of the robot of Yona & Or: the **hybrid model** (`--engine "
+             "analytic`), the paper's stick-slip model (ideal no-slip constraints until the Coulomb bound, Eq. "
+             "18-20), and **MuJoCo**, a 3D "
              "physics model with soft frictional contacts and position servos following the same gait "
              f"(models/README.md). Robot: {_robot_text(robot)}"
              + (" (the paper's)" if robot == RobotParams() else "") + f". Grid: {_grid_text(grid)}.")
     headline_section(doc, headline_rows(cmps, chains, physics["circle"][0]), physics["arbiter"][0],
                      figs["difference"])
-    doc.heading("The paper's numbers, reproduced (analytic engine)")
+    doc.heading("The paper's numbers, reproduced (hybrid model)")
     prow = [[r["quantity"], r["paper"], r["ours"], r["ours_g10"], r["status"], r["note"]] for r in paper["rows"]]
     doc.table(["quantity", "paper", "ours (g = 9.81)", "ours (g = 10)", "status", "note"], prow)
     doc.para(f"Paper sweeps: {paper['failed_points']} failed points. Agreement rule: +-1 unit of the last "

@@ -24,7 +24,7 @@ def chain_figure(chains: dict[int, dict], path: Path) -> Path:
         a_pts = [p for p in c["points"] if not p["analytic"]["error"]]  # converged: error is "" then
         m_pts = [p for p in c["points"] if not p["mujoco"]["error"]]
         top.plot([p["omega"] for p in a_pts], [p["analytic"]["delta_d_over_l"] for p in a_pts], "-", marker=".",
-                 color="k", label="analytic (hybrid model)")
+                 color="k", label="hybrid model")
         top.plot([p["omega"] for p in m_pts], [p["mujoco"]["delta_d_over_l"] for p in m_pts], "o", mfc="none",
                  color="tab:orange", label="MuJoCo")
         failed = len(c["points"]) - len(ok)
@@ -34,7 +34,7 @@ def chain_figure(chains: dict[int, dict], path: Path) -> Path:
         top.legend(fontsize=7)
         bot.plot([p["omega"] for p in ok], [100 * p["difference"]["delta_d_rel"] for p in ok], "o-", color="tab:blue")
         bot.axhline(0, color="k", lw=0.5)
-        bot.set(xlabel="omega [rad/s]", ylabel="MuJoCo - analytic, Delta d [%]")
+        bot.set(xlabel="omega [rad/s]", ylabel="MuJoCo - hybrid model, Delta d [%]")
     fig.suptitle("Longer chains on the wave gait phi_j = beta sin(omega t - (j - 1) lag)")
     return save(fig, path)
 
@@ -90,7 +90,7 @@ def _range(vals: list[float], fmt: str = ".4f") -> str:
 
 
 def chain_table(chains: dict[int, dict]) -> tuple[list[str], list[list]]:
-    head = ["N", "beta [rad]", "lag [rad]", "omega [rad/s]", "points", "failed", "Delta d/l (analytic)",
+    head = ["N", "beta [rad]", "lag [rad]", "omega [rad/s]", "points", "failed", "Delta d/l (hybrid)",
             "max |Delta d| diff [%]", "median |Delta d| diff [%]", "max |Delta theta| diff [rad]",
             "max slip % diff at the common floor [points]"]
     rows = []
@@ -113,13 +113,14 @@ def chain_section(doc: Document, chains: dict[int, dict], notes: dict, fig: Path
              "sin(omega t - (j - 1) lag), j = 1 .. N-1, through both engines over an omega sweep. The analytic "
              "engine uses the method named per chain below; a point that fails in either engine is listed with "
              "its reason. **Delta d is the primary measure here**, slip time a secondary one (why: below).")
-    doc.image(fig, "Longer chains: Delta d / l of both engines (top) and MuJoCo minus analytic in percent (bottom)")
+    doc.image(fig, "Longer chains: Delta d / l of both engines (top) and MuJoCo minus the hybrid model in percent "
+                   "(bottom)")
     doc.table(*chain_table(chains))
     bullets = []
     for n, c in chains.items():
         s, plan = c["summary"], CHAIN_PLANS[n]
         good = [p for p in c["points"] if "error" not in p["difference"]]
-        what = (f"**N = {n}** ({plan.why}; analytic method {c['analytic_method']}, {s['points']} omegas "
+        what = (f"**N = {n}** ({plan.why}; hybrid model's method {c['analytic_method']}, {s['points']} omegas "
                 f"{_range([p['omega'] for p in c['points']], 'g')} rad/s)")
         if not good:
             bullets.append(what + ": no point could be compared.")
@@ -132,7 +133,7 @@ def chain_section(doc: Document, chains: dict[int, dict], notes: dict, fig: Path
             bullets.append(
                 what + f": Delta d / l is {_range([p['analytic']['delta_d_over_l'] for p in good])} in the hybrid "
                 f"model; MuJoCo differs by median {100 * s['delta_d_rel_median']:.3f}%, at most "
-                f"{100 * s['delta_d_rel_max']:.3f}% (omega = {worst['omega']:g}: analytic "
+                f"{100 * s['delta_d_rel_max']:.3f}% (omega = {worst['omega']:g}: hybrid "
                 f"{worst['analytic']['delta_d_over_l']:.5f} l, MuJoCo {worst['mujoco']['delta_d_over_l']:.5f} l). "
                 f"|Delta theta| is at most {th:.1e} rad in either engine (zero by the gait's symmetry phi(t + T/2) "
                 f"= -phi(t) on a chain whose wheels lie on its axis). Slip time differs by at most "

@@ -54,11 +54,11 @@ def overlay_figure(cmp: dict, dense: list[dict], path: Path) -> Path:
             for i in range(3):
                 if dense:
                     ax.plot([r[param] for r in dense], [r["slip_percent"][i] for r in dense], "-",
-                            color=WHEEL_COLORS[i], label=f"analytic wheel {i}")
+                            color=WHEEL_COLORS[i], label=f"hybrid wheel {i}")
                 common = [p for p in pts if not p["analytic"]["error"] and p["analytic"].get("slip_percent_common")]
                 if common:  # like with like: the hybrid model at MuJoCo's floor (docs/design.md, "Slip %")
                     ax.plot([p[param] for p in common], [p["analytic"]["slip_percent_common"][i] for p in common],
-                            "x", ms=4, color=WHEEL_COLORS[i], label=f"analytic wheel {i}, |v| > 3e-3 l omega")
+                            "x", ms=4, color=WHEEL_COLORS[i], label=f"hybrid wheel {i}, |v| > 3e-3 l omega")
                 ax.plot([p[param] for p in pts if not p["mujoco"]["error"]],
                         [p["mujoco"]["slip_percent"][i] for p in pts if not p["mujoco"]["error"]], "o",
                         mfc="none", color=WHEEL_COLORS[i], label=f"MuJoCo wheel {i}")
@@ -72,7 +72,7 @@ def overlay_figure(cmp: dict, dense: list[dict], path: Path) -> Path:
             ax.set_yticks([])
         else:
             src = dense or [p["analytic"] for p in pts]
-            ax.plot([r[param] for r in src], [r[col] for r in src], "-", color="k", label="analytic (hybrid model)")
+            ax.plot([r[param] for r in src], [r[col] for r in src], "-", color="k", label="hybrid model")
             ax.plot([p[param] for p in pts if not p["mujoco"]["error"]],
                     [p["mujoco"][col] for p in pts if not p["mujoco"]["error"]], "o", mfc="none",
                     color="tab:orange", label="MuJoCo")
@@ -105,7 +105,7 @@ def difference_figure(cmps: dict[str, dict], path: Path) -> Path:
         ax.axhline(0, color="k", lw=0.5)
         for lim in (-1, 1):
             ax.axhline(lim, color="gray", ls=":", lw=0.8)
-        ax.set(xlabel=xl, ylabel="MuJoCo - analytic, Delta d [%]")
+        ax.set(xlabel=xl, ylabel="MuJoCo - hybrid model, Delta d [%]")
         ax.legend(fontsize=8)
     axs[1].set_xscale("log")
     return save(fig, path)
@@ -113,10 +113,10 @@ def difference_figure(cmps: dict[str, dict], path: Path) -> Path:
 
 def agreement_table(cmp: dict) -> tuple[list[str], list[list]]:
     param = cmp["param"]
-    head = [param + (" [rad]" if param == "beta" else " [rad/s]" if param == "omega" else ""), "Delta d/l analytic",
-            "Delta d/l MuJoCo", "rel. diff [%]", "Delta theta analytic [rad]", "Delta theta MuJoCo [rad]",
-            "d_p/l analytic", "d_p/l MuJoCo", "slip % analytic (per wheel)",
-            "slip % analytic, at the common floor", "slip % MuJoCo (per wheel)"]
+    head = [param + (" [rad]" if param == "beta" else " [rad/s]" if param == "omega" else ""), "Delta d/l hybrid",
+            "Delta d/l MuJoCo", "rel. diff [%]", "Delta theta hybrid [rad]", "Delta theta MuJoCo [rad]",
+            "d_p/l hybrid", "d_p/l MuJoCo", "slip % hybrid (per wheel)",
+            "slip % hybrid, at the common floor", "slip % MuJoCo (per wheel)"]
     rows = []
     for p in cmp["points"]:
         a, m, d = p["analytic"], p["mujoco"], p["difference"]
@@ -139,7 +139,7 @@ def frequency_table(cmp: dict) -> tuple[list[str], list[list]]:
         a, m = f["analytic"].get(k), f["mujoco"].get(k)
         rows.append([FREQUENCY_LABELS[k], a, m, (m - a) if a is not None and m is not None else None])
     xa, xm = (frequency_xtol(e) for e in cmp.get("engines", ("analytic", "mujoco")))
-    return ["frequency [rad/s]", f"analytic (lattice {xa:g})", f"MuJoCo (lattice {xm:g})", "MuJoCo - analytic"], rows
+    return ["frequency [rad/s]", f"hybrid model (lattice {xa:g})", f"MuJoCo (lattice {xm:g})", "MuJoCo - hybrid"], rows
 
 
 def _regime(a: dict) -> str:
@@ -194,7 +194,7 @@ def disagreement_section(doc: Document, cmps: dict[str, dict],
             slip = max(abs(s) for p in ps for s in p["difference"]["slip_percent"])
             notes.append(
                 f"**{gait}, {reg}** ({len(ps)} points): |Delta d| differs by median {statistics.median(rel):.2f}%, "
-                f"at most {max(rel):.2f}% (at {param} = {worst[param]:g}: analytic "
+                f"at most {max(rel):.2f}% (at {param} = {worst[param]:g}: hybrid "
                 f"{worst['analytic']['delta_d_over_l']:.4f} l, MuJoCo {worst['mujoco']['delta_d_over_l']:.4f} l); "
                 f"slip time (at the common floor) differs by at most {slip:.1f} points.")
         worst = max(good, key=lambda p: abs(p["difference"]["delta_d_rel"]))
@@ -203,7 +203,8 @@ def disagreement_section(doc: Document, cmps: dict[str, dict],
             notes.append(
                 f"**{gait}**: the largest relative gap ({100 * worst['difference']['delta_d_rel']:+.2f}% at "
                 f"{param} = {worst[param]:g}) is {worst['difference']['delta_d_over_l']:+.5f} l in absolute terms, "
-                f"where Delta d is {worst['analytic']['delta_d_over_l']:.3f} l; the analytic curve changes that much "
+                f"where Delta d is {worst['analytic']['delta_d_over_l']:.3f} l; the hybrid model's curve changes that "
+                "much "
                 f"over a {param} shift of {shift:+.4f}" + _shift_verdict(shift, cmp))
         failed = [p for p in cmp["points"] if "error" in p["difference"]]
         if failed:
@@ -212,7 +213,8 @@ def disagreement_section(doc: Document, cmps: dict[str, dict],
         if cmp.get("frequencies"):
             fd = cmp["summary"]["frequency_difference"]
             parts = [f"{k} {v:+.3f}" for k, v in fd.items() if v is not None]
-            notes.append(f"**{gait}** characteristic frequencies, MuJoCo minus analytic [rad/s]: " + ", ".join(parts))
+            notes.append(f"**{gait}** characteristic frequencies, MuJoCo minus hybrid model [rad/s]: "
+                         + ", ".join(parts))
     return notes
 
 
