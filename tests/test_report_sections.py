@@ -90,3 +90,16 @@ def test_a_quantity_zero_by_symmetry_is_stated_not_plotted(tmp_path):
     path = overlay_figure(cmp, sym and [dict(r, **{k: v for k, v in side.items() if k not in r}) for r in sym],
                           tmp_path / "ellipse.png")
     assert path.is_file() and path.stat().st_size > 1000
+
+
+def test_report_stage_lines_say_time_spent_and_left():
+    """Issue 20, item 7: after the first stage each of the report's stage lines says how long it has run and about
+    how long is left, from the stages done against their measured shares; the first line (nothing measured yet)
+    says neither."""
+    from snake_mj.report.build import STAGE_SHARE, stage_line
+
+    assert stage_line(1, "paper", {}) == "[1/6] paper"
+    assert abs(sum(STAGE_SHARE.values()) - 1.0) < 1e-9
+    line = stage_line(3, "chains", {"paper": 30.0, "compare": 90.0})  # 120 s for 31 % of the build
+    left = 120.0 * (1 - 0.31) / 0.31
+    assert line == f"[3/6] chains (2.0 min so far, about {left / 60:.1f} min left)"

@@ -96,6 +96,23 @@ def build_report(out: Path, *, full: bool = False, jobs: int = 2, videos: bool =
         return _build_report(out, full=full, jobs=jobs, videos=videos, robot=robot, grid=grid)
 
 
+#: Each stage's share of a cold default build (measured: 329 s on 2 cores, this machine, with other work beside it):
+#: the report's stage lines estimate the time left from them and the time spent so far.
+STAGE_SHARE = {"paper": 0.065, "compare": 0.245, "chains": 0.06, "map_optimum": 0.085, "real_physics": 0.425,
+               "figures_videos": 0.075, "write": 0.045}
+
+
+def stage_line(k: int, text: str, phase: dict[str, float]) -> str:
+    """"[k/6] text", with the time spent and, once a stage has finished, about how long the rest will take (the
+    stages done so far against their STAGE_SHARE; a rebuild that reuses its caches finishes sooner)."""
+    spent = sum(phase.values())
+    share = sum(STAGE_SHARE[name] for name in phase)
+    if not phase or spent < 1.0 or share <= 0.0:
+        return f"[{k}/6] {text}"
+    left = spent * (1.0 - share) / share
+    return f"[{k}/6] {text} ({spent / 60:.1f} min so far, about {max(left, 0.0) / 60:.1f} min left)"
+
+
 def _build_report(out: Path, *, full: bool, jobs: int, videos: bool, robot: RobotParams | None,
                   grid: str | None) -> dict:
     from snake_mj.paper.reproduce import reproduce
@@ -123,27 +140,26 @@ def _build_report(out: Path, *, full: bool, jobs: int, videos: bool, robot: Robo
     paper = reproduce(out / "paper", jobs=jobs, robot=robot, step=PAPER_STEP[grid])
     t = lap("paper", t0)
     cmps: dict[str, dict] = {}
-    print("[2/6] both engines on the same gaits", file=sys.stderr)
+    print(stage_line(2, "both engines on the same gaits", phase), file=sys.stderr)
     for gait in SWEEP_GAITS:
         cmps[gait] = compare(gait, out / gait, robot=robot, grid=grid, jobs=jobs)
     t = lap("compare", t)
-    print("[3/6] longer chains: both engines on a wave gait, N = " + ", ".join(map(str, CHAIN_PLANS)),
-          file=sys.stderr)
+    print(stage_line(3, "longer chains: both engines on a wave gait, N = " + ", ".join(map(str, CHAIN_PLANS)),
+                     phase), file=sys.stderr)
     chains = {n: compare_chain(plan, out / "chains" / plan.name, grid=grid, jobs=jobs)
               for n, plan in CHAIN_PLANS.items()}
     chain_notes = chain_evidence(out / "chains", chains, grid, jobs)
     t = lap("chains", t)
-    print("[4/6] parameter map and optimal gait (hybrid model)", file=sys.stderr)
+    print(stage_line(4, "parameter map and optimal gait (hybrid model)", phase), file=sys.stderr)
     studies = run_studies(out, robot, grid, jobs)
     t = lap("map_optimum", t)
-    print("[5/6] real physics: the assumption ladder (MuJoCo prototype), torque input; the circle gait; three "
-          "methods (the time stepper decides)",
-          file=sys.stderr)
+    print(stage_line(5, "real physics: the assumption ladder (MuJoCo prototype), torque input; the circle gait; "
+                        "three methods (the time stepper decides)", phase), file=sys.stderr)
     physics = {"ladder": run_ladder_stage(out, robot, grid, jobs), "torque": torque_study(out / "torque", robot),
                "smooth": smooth_study(out, robot, grid, jobs), "circle": run_circle_stage(out, robot, grid, jobs),
                "arbiter": run_arbiter_stage(out, robot, grid, jobs)}
     t = lap("real_physics", t)
-    print("[6/6] figures and videos", file=sys.stderr)
+    print(stage_line(6, "figures and videos", phase), file=sys.stderr)
     figs = comparison_figures(out, cmps)
     figs["chains"] = chain_figure(chains, out / "figures" / "chains_delta_d.png")
     vids, vid_problems = make_videos(out, robot, grid) if videos else ([], ["videos not requested (--no-videos)"])
