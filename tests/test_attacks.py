@@ -28,7 +28,29 @@ def gait_file(kind: str, tmp_path) -> str:
     return str(p)
 
 
-#: (id, argv, exit code, a word stderr must hold, seconds allowed). "GAIT:kind" is replaced by such a file.
+def out_path(kind: str, tmp_path) -> str:
+    """A hostile --out: an existing regular file, a directory named like a video, or a path below a regular file."""
+    if kind == "file":
+        (tmp_path / "taken").write_text("not a directory")
+        return str(tmp_path / "taken")
+    if kind == "directory.mp4":
+        (tmp_path / "v.mp4").mkdir()
+        return str(tmp_path / "v.mp4")
+    (tmp_path / "plain").write_text("a file, not a directory")
+    return str(tmp_path / "plain" / ("v.mp4" if kind == "below-a-file.mp4" else "out"))
+
+
+def placed(a: str, tmp_path) -> str:
+    """``a``, or for "GAIT:kind" / "OUT:kind" the hostile file it names, made in ``tmp_path``."""
+    if a.startswith("GAIT:"):
+        return gait_file(a.split(":", 1)[1], tmp_path)
+    if a.startswith("OUT:"):
+        return out_path(a.split(":", 1)[1], tmp_path)
+    return a
+
+
+#: (id, argv, exit code, a word stderr must hold, seconds allowed). "GAIT:kind" and "OUT:kind" are replaced by such a
+#: file (gait_file, out_path).
 ATTACKS = [
     ("map --omega 0 (was: computed at omega = 1)", MAP + ["--omega", "0"], 2, "--omega", 5),
     ("map --omega nan", MAP + ["--omega", "nan"], 2, "--omega", 5),
@@ -68,6 +90,67 @@ ATTACKS = [
     ("periodic --gait-file empty", ["periodic", "--gait-file", "GAIT:empty", "--omega", "2"], 2, "--gait-file", 5),
     ("periodic --gait-file a directory", ["periodic", "--gait-file", "GAIT:directory", "--omega", "2"], 2,
      "--gait-file", 5),
+    ("periodic --model prototype --servo-bandwidth 1e4 (was: 200 periods, 72 s, not converged)",
+     ["periodic", "--engine", "mujoco", "--model", "prototype", "--gait", "shifted-circle", "--omega", "3.6",
+      "--servo-bandwidth", "1e4"], 2, "--servo-bandwidth", 5),
+    ("periodic --servo-bandwidth just above its limit with a torque limit",
+     ["periodic", "--engine", "mujoco", "--servo-bandwidth", "4142.2", "--servo-torque-limit", "0.18",
+      "--omega", "3.6"], 2, "4142 rad/s", 5),
+] + [  # snake orbits
+    (f"orbits --omega {w} (was: 'omega must be ...', no flag named)", ["orbits", "--omega", w], 2, "--omega", 5)
+    for w in ("nan", "inf", "0", "-1")
+] + [
+    ("orbits --starts 1e9 (was: ran on, filling memory)", ["orbits", "--omega", "3", "--starts", "1000000000"], 2,
+     "--starts", 5),
+    ("orbits --starts 0", ["orbits", "--omega", "3", "--starts", "0"], 2, "--starts", 5),
+    ("orbits --starts -1", ["orbits", "--omega", "3", "--starts=-1"], 2, "--starts", 5),
+    ("orbits --seed -1 (was: numpy's 'expected non-negative integer')", ["orbits", "--omega", "3", "--seed=-1"], 2,
+     "--seed", 5),
+    ("orbits --engine mujoco --starts 4 (was: ignored)", ["orbits", "--engine", "mujoco", "--omega", "3", "--starts",
+                                                          "4"], 2, "--starts", 5),
+    ("orbits --engine timestep --seed 4 (was: ignored)", ["orbits", "--engine", "timestep", "--omega", "3", "--seed",
+                                                          "4"], 2, "--seed", 5),
+    ("orbits --engine mujoco --omega 1e5", ["orbits", "--engine", "mujoco", "--omega", "1e5"], 2, "1571 rad/s", 5),
+    ("orbits --mu nan", ["orbits", "--omega", "3", "--mu", "nan"], 2, "--mu", 5),
+] + [  # snake render: every number named by its flag (render_video's own checks named its parameters)
+    (f"render {flag} {v}", ["render", "--omega", "3", flag, v, "--out", "v.mp4"], 2, flag, 5)
+    for flag, values in (("--omega", ("nan", "0", "-3", "inf")), ("--periods", ("nan", "0", "-1", "inf", "1e9")),
+                         ("--fps", ("nan", "0", "-30", "inf", "1e9")), ("--width", ("0", "-640", "641", "100000")),
+                         ("--height", ("0", "15", "100000")))
+    for v in values
+] + [
+    ("render --omega 1e5 (MuJoCo's frequency limit)", ["render", "--omega", "1e5", "--out", "v.mp4"], 2, "1571", 5),
+] + [
+    (f"render --out {what}", ["render", "--omega", "3", "--out", out], 2, "--out", 5)
+    for what, out in (("''", ""), ("' '", " "), (".", "."), ("a.txt", "a.txt"), ("/dev/null", "/dev/null"),
+                      ("a directory v.mp4", "OUT:directory.mp4"), ("below a regular file", "OUT:below-a-file.mp4"))
+] + [  # snake ladder
+    ("ladder --out '' (was: wrote the whole ladder into the working directory)", ["ladder", "--out", ""], 2,
+     "--out", 5),
+    ("ladder --out ' '", ["ladder", "--out", " "], 2, "--out", 5),
+    ("ladder --out /dev/null", ["ladder", "--out", "/dev/null"], 2, "--out", 5),
+    ("ladder --out a regular file", ["ladder", "--out", "OUT:file"], 2, "--out", 5),
+    ("ladder --out below a regular file", ["ladder", "--out", "OUT:below-a-file"], 2, "--out", 5),
+    ("ladder --model ideal (was: ignored, the prototype's rungs ran)", ["ladder", "--out", "l", "--model", "ideal"], 2,
+     "--model", 5),
+    ("ladder --servo-bandwidth 1e4 (was: rungs d and e ran 60 periods a point)",
+     ["ladder", "--out", "l", "--servo-bandwidth", "1e4"], 2, "--servo-bandwidth", 5),
+    ("ladder --wheel-mass 1e6 (was: every point of rungs c and e failed, exit 3)",
+     ["ladder", "--out", "l", "--wheel-mass", "1e6"], 2, "--wheel-mass", 5),
+    ("ladder --wheel-pairs 1e6 (was: every point failed, exit 3)", ["ladder", "--out", "l", "--wheel-pairs", "1e6"], 2,
+     "--wheel-pairs", 5),
+    ("ladder --wheel-radius 1e6 (was: every point failed, exit 3)",
+     ["ladder", "--out", "l", "--wheel-radius", "1e6"], 2, "--wheel-radius", 5),
+    ("ladder --jobs 0", ["ladder", "--out", "l", "--jobs", "0"], 2, "--jobs", 5),
+    ("ladder --grid tiny --full", ["ladder", "--out", "l", "--grid", "tiny", "--full"], 2, "--full", 5),
+    ("ladder --scheduler garbage", ["ladder", "--out", "l", "--scheduler", "garbage"], 2, "--scheduler", 3),
+] + [
+    (f"ladder {flag} {v}", ["ladder", "--out", "l", flag, v], 2, flag, 5)
+    for flag, values in (("--com-height", ("nan", "inf", "-1")), ("--wheel-pairs", ("0", "nan", "inf")),
+                         ("--wheel-radius", ("0", "-1", "inf")), ("--wheel-mass", ("0", "nan")),
+                         ("--servo-torque-limit", ("0", "-1", "nan", "inf")),
+                         ("--servo-bandwidth", ("0", "nan", "inf", "-30")))
+    for v in values
 ]
 
 
@@ -85,7 +168,7 @@ def test_hostile_invocation(tmp_path, monkeypatch, capsys, name, argv, code, say
 
     warm_kernel()  # the compiled kernels loaded (compiled, on a cold cache) before the clock starts
     monkeypatch.chdir(tmp_path)
-    argv = [gait_file(a.split(":", 1)[1], tmp_path) if a.startswith("GAIT:") else a for a in argv]
+    argv = [placed(a, tmp_path) for a in argv]
     before = sorted(p.name for p in tmp_path.iterdir())
     t = time.perf_counter()
     rc = main(argv)

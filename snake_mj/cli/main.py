@@ -183,15 +183,45 @@ def cmd_map(a: argparse.Namespace) -> int:
     return 0 if not bad else EXIT_NOT_CONVERGED
 
 
+#: Most starts one `snake orbits` search may take: all_orbits draws every start first and each is a fixed point of up
+#: to a second or so (--starts 1e9 ran on without end, filling memory).
+MAX_STARTS = 1000
+#: --starts / --seed when not given (build_parser leaves them None, so a one-run engine can tell they were given).
+ORBIT_STARTS, ORBIT_SEED = 16, 0
+
+
+def _orbit_search_args(a: argparse.Namespace) -> None:
+    """Refuse what `snake orbits` would misuse or ignore, naming the flag (before any work); fill in --starts and
+    --seed."""
+    if not (a.omega > 0 and a.omega != float("inf")):  # also refuses nan
+        raise ValueError(f"--omega must be a finite frequency > 0 rad/s, got {a.omega!r}")
+    if a.engine in ONE_RUN_ENGINES:
+        given = [flag for flag, v in (("--starts", a.starts), ("--seed", a.seed)) if v is not None]
+        if given:
+            raise ValueError(f"{' and '.join(given)} would be ignored: --engine {a.engine} has one start, its own "
+                             "run from the paper's initial condition (the multi-start search is --engine analytic's)")
+    a.starts = ORBIT_STARTS if a.starts is None else a.starts
+    a.seed = ORBIT_SEED if a.seed is None else a.seed
+    if not 1 <= a.starts <= MAX_STARTS:
+        raise ValueError(f"--starts must be an integer 1 .. {MAX_STARTS:,}, got {a.starts}")
+    if a.seed < 0:  # numpy's generator takes none: its own error named no flag
+        raise ValueError(f"--seed must be an integer >= 0, got {a.seed}")
+
+
+#: The engines `snake orbits` runs once (their run from the paper's initial condition), not a multi-start search.
+ONE_RUN_ENGINES = ("mujoco", "smooth", "timestep")
+
+
 def cmd_orbits(a: argparse.Namespace) -> int:
     """`snake orbits`: every periodic orbit a multi-start search finds (analytic.poincare.all_orbits)."""
     from analytic.metrics import common_slip_percent, friction_usage
     from snake_mj.studies.engines import slip_floor
 
+    _orbit_search_args(a)
     robot = robot_from_args(a)
     gait = gait_from_args(a, a.omega)
     what = f"orbits {a.engine} {a.gait_file or a.gait} at omega = {a.omega:g} rad/s"
-    if a.engine in ("mujoco", "smooth", "timestep"):  # one start: the engine's run from the paper's initial condition
+    if a.engine in ONE_RUN_ENGINES:  # one start: the engine's run from the paper's initial condition
         with ticking(f"{what}: the one start"):
             res = run_periodic(a.engine, robot, gait)
         found = {"orbits": [(res, {"basin": 1.0})] if res.converged else [], "starts": 1,
@@ -227,7 +257,7 @@ def cmd_orbits(a: argparse.Namespace) -> int:
                   f"slip % = {[round(x, 3) for x in o['slip_percent']]}, basin = {o['basin']:.3g}, "
                   f"floquet = {o.get('floquet')}, stable = {o.get('stable')}")
         for why in found["unresolved"]:
-            print(f"  unresolved start: {why}", file=sys.stderr)
+            print(f"  unresolved start: {_one_line(why)}", file=sys.stderr)  # a reason may hold a state's repr
     return 0 if orbits else EXIT_NOT_CONVERGED
 
 
@@ -314,8 +344,11 @@ def build_parser() -> argparse.ArgumentParser:
                          "timestep: the engine's one run from the paper's initial condition")
     add_gait_args(ob)
     add_robot_args(ob)
-    ob.add_argument("--starts", type=int, default=16, help="section states to start from (the first: the paper's)")
-    ob.add_argument("--seed", type=int, default=0, help="seed of the random starts")
+    ob.add_argument("--starts", type=int, default=None,
+                    help=f"section states to start from (the first: the paper's; default {ORBIT_STARTS}, at most "
+                         f"{MAX_STARTS}); --engine analytic only")
+    ob.add_argument("--seed", type=int, default=None,
+                    help=f"seed of the random starts (default {ORBIT_SEED}); --engine analytic only")
     ob.add_argument("--json", action="store_true", help='print {"orbits": [...], ...}')
     ob.set_defaults(fn=cmd_orbits)
 
@@ -384,7 +417,8 @@ def _run(argv: list[str] | None) -> int:
 
 
 def _failure(exc: Exception) -> int:
-    """One stderr line and the exit code for a command that failed with ``exc`` (re-raised if unexpected)."""
+    """One stderr line and the exit code for a command that failed with ``exc`` (re-raised if unexpected). The line is
+    one whatever the exception says: a state's numpy repr in a reason spans lines (issue 19)."""
     import numpy as np
 
     from analytic.dynamics import DynamicsSingularError
@@ -393,26 +427,31 @@ def _failure(exc: Exception) -> int:
     from snake_mj.studies.executor import ClusterError
 
     if isinstance(exc, np.linalg.LinAlgError):  # a ValueError subclass, but a numerical failure, not bad input
-        print(f"snake: simulation failed: LinAlgError: {exc}", file=sys.stderr)
+        print(f"snake: simulation failed: LinAlgError: {_one_line(exc)}", file=sys.stderr)
         return EXIT_SIMULATION_FAILED
     if isinstance(exc, ValueError):
-        print(f"snake: error: {exc}", file=sys.stderr)
+        print(f"snake: error: {_one_line(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     if isinstance(exc, KinematicSingularityError):
         print(f"snake: error: the gait starts at a kinematic singularity, where the paper's initial "
-              f"condition (no-slip body velocity, Eq. 6) does not exist: {exc}", file=sys.stderr)
+              f"condition (no-slip body velocity, Eq. 6) does not exist: {_one_line(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     if isinstance(exc, OSError):  # a file that cannot be read or written: say which, no traceback
         where = f" {exc.filename}" if exc.filename else ""
-        print(f"snake: error:{where}: {exc.strerror or exc}", file=sys.stderr)
+        print(f"snake: error:{where}: {_one_line(exc.strerror or exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     if isinstance(exc, ClusterError):
-        print(f"snake: the dask cluster failed: {exc}", file=sys.stderr)
+        print(f"snake: the dask cluster failed: {_one_line(exc)}", file=sys.stderr)
         return EXIT_SIMULATION_FAILED
     if isinstance(exc, (HybridSimulationError, DynamicsSingularError, ArithmeticError, RuntimeError)):
-        print(f"snake: simulation failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+        print(f"snake: simulation failed: {type(exc).__name__}: {_one_line(exc)}", file=sys.stderr)
         return EXIT_SIMULATION_FAILED
     raise exc
+
+
+def _one_line(text) -> str:
+    """``text`` with every run of white space (line breaks included) made one space."""
+    return " ".join(str(text).split())
 
 
 if __name__ == "__main__":  # pragma: no cover

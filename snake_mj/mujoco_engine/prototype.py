@@ -44,6 +44,30 @@ from snake_mj.mujoco_engine.model import MODEL_PATH, ModelOptions, apply_robot, 
 
 #: Damping ratio of the finite-bandwidth servo: critically damped, the fastest tracker without overshoot.
 SERVO_DAMPING_RATIO = 1.0
+#: The longest MuJoCo step a run takes [s] (sim.SimOptions.dt_max's default, which every command uses; written out
+#: because sim imports this module): the step a torque-limited servo must be resolvable at.
+SERVO_STEP = 2e-4
+
+
+def max_servo_bandwidth(dt: float = SERVO_STEP, zeta: float = SERVO_DAMPING_RATIO) -> float:
+    """The bandwidth [rad/s] a torque-limited servo must stay below at MuJoCo step ``dt``:
+    2 / ((zeta + sqrt(zeta^2 + 1)) dt), 4142 rad/s for the critically damped servo at 2e-4 s.
+
+    Why (models/README.md, "The torque limit and the implicit servo"): under the discrete integrator MuJoCo takes the
+    servo's gains implicitly (M + h kv + h^2 kp), stable at any bandwidth - unless the joint's torque limit clamps.
+    The clamp is decided on the law at the start of the step and a clamped step applies +-T with no implicit terms,
+    so a servo working across its limit is stepped explicitly: v' = v + h (-kp x - kv v) / J, x' = x + h v' on the
+    error x, whose characteristic polynomial z^2 - (2 - (kv h + kp h^2) / J) z + (1 - kv h / J) has both roots in the
+    unit circle (Jury) iff kv h < 2 J and kp h^2 + 2 kv h < 4 J. With kp = J w^2, kv = 2 zeta J w the second binds:
+    (w h)^2 + 4 zeta (w h) < 4, i.e. w h < 2 / (zeta + sqrt(zeta^2 + 1)) = 0.828 (zeta = 1).
+    Measured (mujoco 4.0.1, the prototype's 0.18 N m limit, shifted circle at 3.6 rad/s, dt = 2.0e-4 s): w = 1e4
+    (w h = 2) ran its 200 periods without converging (72 s; Delta d / l 0.45 against 0.47); 3000 and 3200 rad/s
+    converge in 5 and 8 periods. Below the bound a stiff servo can still chatter where the limit binds (w h from 0.68
+    at 3.6 rad/s, from 0.1 at 10 rad/s did not converge in 30 periods): that is reported as not converged. Without a
+    limit w h = 20 converges in two periods (no clamp, the implicit servo), so no bound applies there.
+    """
+    require_positive("dt", dt)
+    return 2.0 / ((zeta + math.sqrt(zeta * zeta + 1.0)) * dt)
 #: Name of link 0's free joint (free_chain).
 ROOT_JOINT = "root"
 #: Attributes copied from a wheel's contact pair / force sensor onto its pair partner's.
@@ -94,6 +118,12 @@ class PrototypeOptions:
             raise ValueError("servo_torque_limit needs servo_bandwidth: MuJoCo clamps the servo law at the start of "
                              "a step and applies the implicit end-of-step law otherwise, so the stiff servo chatters "
                              "across the limit (measured: |tau| several times the limit)")
+        if self.servo_torque_limit is not None and self.servo_bandwidth >= max_servo_bandwidth():
+            raise ValueError(f"servo_bandwidth {self.servo_bandwidth:g} rad/s with a servo torque limit is more than "
+                             f"the MuJoCo step of {SERVO_STEP:g} s resolves: a clamped step takes the servo "
+                             f"explicitly, stable for bandwidth x step < 2 / (zeta + sqrt(zeta^2 + 1)) = "
+                             f"{max_servo_bandwidth() * SERVO_STEP:.3f}; the largest resolvable bandwidth is "
+                             f"{math.floor(max_servo_bandwidth()):d} rad/s (or drop the torque limit)")
         if dz > 0 and not self.free_chain:
             raise ValueError("com_height > 0 needs free_chain (and a track): on the vertical slides each link's "
                              "weight rests on its own wheel whatever the height, and on one wheel per link a "
@@ -405,4 +435,5 @@ def yaw_and_rate(quat: np.ndarray, omega_local: np.ndarray) -> tuple[np.ndarray,
 
 
 __all__ = ["PrototypeOptions", "ModelLayout", "build_prototype_model", "pair_wheel_names", "yaw_and_rate",
-           "xml_wheel_radius", "SERVO_DAMPING_RATIO", "ROOT_JOINT", "FREE_CHAIN_IMPEDANCE"]
+           "xml_wheel_radius", "SERVO_DAMPING_RATIO", "SERVO_STEP", "max_servo_bandwidth", "ROOT_JOINT",
+           "FREE_CHAIN_IMPEDANCE"]
