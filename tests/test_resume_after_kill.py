@@ -22,6 +22,7 @@ from pathlib import Path
 import pytest
 
 from snake_mj.cli.main import main
+from snake_mj.studies.compare import SLIP_COLUMNS
 from snake_mj.studies.store import load_csv_rows
 from snake_mj.studies.sweep import COLUMNS
 
@@ -80,9 +81,14 @@ def kill_all(p: subprocess.Popen, pids: set[int]) -> None:
     p.communicate()
 
 
+def columns_of(path: Path) -> tuple[str, ...]:
+    """A sweep file's columns: a sweep's, or a comparison's (snake_mj.studies.compare.SLIP_COLUMNS beside them)."""
+    return COLUMNS + SLIP_COLUMNS if path.parent.name == "cmp" else COLUMNS
+
+
 def n_rows(path: Path) -> int:
     try:
-        return len(load_csv_rows(path, COLUMNS, "omega").rows) if path.exists() else 0
+        return len(load_csv_rows(path, columns_of(path), "omega").rows) if path.exists() else 0
     except (OSError, ValueError):  # e.g. the file replaced between two reads; the next poll sees the new one
         return 0
 
@@ -93,15 +99,16 @@ def check_valid(path: Path) -> list[str]:
     text = path.read_text()
     assert text.endswith("\n"), "last row torn"
     rows = list(csv.reader(io.StringIO(text, newline="")))
-    assert tuple(rows[0]) == COLUMNS
+    columns = columns_of(path)
+    assert tuple(rows[0]) == columns
     for r in rows[1:]:
-        assert len(r) == len(COLUMNS), r
-        rec = dict(zip(COLUMNS, r))
+        assert len(r) == len(columns), r
+        rec = dict(zip(columns, r))
         assert rec["converged"] in ("True", "False"), rec
         for k in COLUMNS:
             if k not in ("converged", "method", "stable", "floquet", "error") and rec[k] != "":
                 float(rec[k])
-    loaded = load_csv_rows(path, COLUMNS, "omega")
+    loaded = load_csv_rows(path, columns, "omega")
     assert loaded.rejected == [] and loaded.duplicates == 0
     assert len(loaded.rows) == len(rows) - 1
     return text.splitlines()[1:]

@@ -30,13 +30,16 @@ def start(args: list[str], cwd: Path, env: dict | None = None) -> subprocess.Pop
 
 
 def children(pid: int) -> list[int]:
-    """Child processes of ``pid``, started by any of its threads (dask's event-loop thread starts the workers)."""
+    """Every process below ``pid``, started by any of its threads (dask's event-loop thread starts the workers,
+    forked from multiprocessing's fork server: grandchildren, beside the fork server and the resource tracker)."""
     out = []
     for task in Path(f"/proc/{pid}/task").iterdir():
         try:
-            out += [int(c) for c in (task / "children").read_text().split()]
+            kids = [int(c) for c in (task / "children").read_text().split()]
         except FileNotFoundError:
-            pass
+            continue
+        for c in kids:
+            out += [c, *children(c)] if Path(f"/proc/{c}").exists() else [c]
     return out
 
 
@@ -89,7 +92,7 @@ def running_sweep(tmp_path: Path) -> tuple[subprocess.Popen, list[int], int]:
     out = tmp_path / "k.csv"
     p = start(["sweep", *LONG, "--out", str(out)], tmp_path, PROCESSES)
     assert wait_for(out.exists, 60), "the sweep never wrote its file"
-    assert wait_for(lambda: len(children(p.pid)) >= 2, 10)
+    assert wait_for(lambda: len(children(p.pid)) >= 4, 10)  # 2 workers, the fork server, the resource tracker
     n = len(load_csv_rows(out, COLUMNS, "omega").rows)
     return p, children(p.pid), n
 
@@ -152,6 +155,36 @@ def test_ctrl_c_during_start_up_stops_a_threaded_map(tmp_path, delay):
         assert "Traceback" not in err and err.strip().splitlines()[-1].startswith("snake: stopped by SIGINT")
     finally:
         kill_all(p, [])
+
+
+@pytest.mark.parametrize("delay", [1.2, 1.6, 2.0])
+def test_ctrl_c_during_start_up_stops_a_process_sweep(tmp_path, delay):
+    """Ctrl-C while a sweep on worker processes imports, loads or starts its cluster (~1.3-2.3 s here) is not lost:
+    the parent keeps its SIGINT, only the fork server the workers come from ignores it (issue 19: the whole start
+    ignored it, and the sweep ran on to exit 0). Exit 130 within 3 s, one line, no traceback, and no warning from
+    multiprocessing's resource tracker about the semaphores of the cluster it stopped."""
+    p = start(["sweep", *LONG, "--out", str(tmp_path / "k.csv")], tmp_path, PROCESSES)
+    try:
+        time.sleep(delay)
+        err, latency = stop(p, "SIGINT")
+        assert p.returncode == 130 and latency < 3.0, (p.returncode, err[-2000:])
+        assert "Traceback" not in err and "resource_tracker" not in err, err[-2000:]
+        assert err.strip().splitlines()[-1].startswith("snake: stopped by SIGINT")
+    finally:
+        kill_all(p, [])
+
+
+def test_worker_processes_ignore_a_terminals_ctrl_c(tmp_path):
+    """A terminal's Ctrl-C reaches the whole process group; the workers ignore it (they are forked from a fork
+    server started with SIGINT ignored) and leave the stop to the parent, which kills them."""
+    p, workers, _ = running_sweep(tmp_path)
+    try:
+        for pid in workers:
+            ignored = int(next(line.split()[1] for line in Path(f"/proc/{pid}/status").read_text().splitlines()
+                               if line.startswith("SigIgn:")), 16)
+            assert ignored & (1 << (signal.SIGINT - 1)), f"worker {pid} does not ignore SIGINT"
+    finally:
+        kill_all(p, workers)
 
 
 def test_sigkill_of_the_main_process_leaves_no_worker(tmp_path):

@@ -300,6 +300,34 @@ def run_runs(fn: Callable, runs: list[tuple]) -> tuple[list[tuple], list[float]]
     return out, seconds
 
 
+def _start_forkserver() -> None:
+    """Start multiprocessing's fork server (once per process) with SIGINT ignored, a fraction of a second.
+
+    The embedded process cluster forks its workers from it (PROCESS_CLUSTER_CONFIG's multiprocessing-method), and
+    a forked worker takes the server's original SIGINT disposition: ignored, so a terminal's Ctrl-C to the process
+    group is the parent's to handle. The parent itself then keeps its own SIGINT while the cluster starts (~2 s),
+    where spawned workers needed it ignored the whole time and a Ctrl-C then was lost (issue 19)."""
+    from multiprocessing import forkserver, resource_tracker
+
+    # The resource tracker (started here too) warns at its exit of the semaphores a cluster stopped during its
+    # start-up leaves (the job then exits at once, on purpose): not the user's business, so not on their terminal.
+    old = os.environ.get("PYTHONWARNINGS")
+    os.environ["PYTHONWARNINGS"] = ",".join(filter(None, [old, TRACKER_WARNINGS]))
+    try:
+        with _sigint_ignored():
+            resource_tracker.ensure_running()
+            forkserver.ensure_running()
+    finally:
+        if old is None:
+            os.environ.pop("PYTHONWARNINGS", None)
+        else:
+            os.environ["PYTHONWARNINGS"] = old
+
+
+#: The warning filter the resource tracker starts with (:func:`_start_forkserver`).
+TRACKER_WARNINGS = "ignore::UserWarning:multiprocessing.resource_tracker"
+
+
 @contextmanager
 def _sigint_ignored() -> Iterator[None]:
     """SIGINT ignored while worker processes start (an ignored signal stays ignored in a child, even across
@@ -320,6 +348,8 @@ def _sigint_ignored() -> Iterator[None]:
 #: suspect too: three such deaths and dask gives up on an innocent point).
 EMBEDDED_CLUSTER_CONFIG = {"distributed.worker.profile.enabled": False,
                            "distributed.scheduler.worker-saturation": 1.0}
+#: The process cluster's workers are forked from multiprocessing's fork server (:func:`_start_forkserver`).
+PROCESS_CLUSTER_CONFIG = {**EMBEDDED_CLUSTER_CONFIG, "distributed.worker.multiprocessing-method": "forkserver"}
 
 
 #: Environment variable that picks the embedded cluster's workers: "processes", "threads", or unset (by the point
@@ -356,16 +386,17 @@ class _Cluster:
                 import logging
 
                 logging.getLogger("distributed").setLevel(logging.ERROR)
-                # Worker processes inherit SIG_IGN (a terminal's Ctrl-C is the parent's to handle) and, through
-                # their nannies, EMBEDDED_CLUSTER_CONFIG (the scheduler, made here, reads it too). Worker threads
-                # start no process: SIGINT stays the job's own, so a Ctrl-C during the start-up (~0.3 s) stops
-                # the job (a process cluster's start, ~3 s here, still ignores it: issue 19).
+                # Worker processes are forked from a fork server started with SIGINT ignored, and inherit that (a
+                # terminal's Ctrl-C is the parent's to handle) and, through their nannies, the cluster config (the
+                # scheduler, made here, reads it too). The parent keeps SIGINT throughout: a Ctrl-C while either
+                # kind of cluster starts stops the job (issue 19).
                 if threads:
                     with dask.config.set(EMBEDDED_CLUSTER_CONFIG):
                         cluster = LocalCluster(n_workers=1, threads_per_worker=workers, processes=False,
                                                dashboard_address="127.0.0.1:0", silence_logs=50, memory_limit=0)
                 else:
-                    with _sigint_ignored(), dask.config.set(EMBEDDED_CLUSTER_CONFIG):
+                    _start_forkserver()
+                    with dask.config.set(PROCESS_CLUSTER_CONFIG):
                         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                                dashboard_address="127.0.0.1:0", silence_logs=50, memory_limit=0)
                 cls.clusters[key] = (cluster, Client(cluster, set_as_default=False))
