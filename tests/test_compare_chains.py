@@ -9,6 +9,7 @@ import math
 import subprocess
 import sys
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import pytest
 
@@ -120,3 +121,29 @@ def test_cli_compare_wave(tmp_path):
     assert bad.returncode == 2 and "--gait wave" in bad.stderr
     bad = subprocess.run(run + ["--gait", "ellipse", "--beta", "0.3"], capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "--beta" in bad.stderr
+
+
+def test_relative_difference_is_undefined_where_the_hybrid_model_does_not_move():
+    """A uniform two-link chain does not move in the hybrid model (Delta d ~ 1e-12 l by symmetry): MuJoCo's relative
+    difference from it was 1.8e10. It is null there (below DELTA_D_REL_FLOOR), the summary then has no relative
+    figures but keeps the absolute one, and the chains prose says so instead of quoting a ratio."""
+    from snake_mj.report.chains_section import chain_section
+    from snake_mj.report.document import Document
+    from snake_mj.studies.compare import difference, summarize
+
+    side = {"delta_d_over_l": 1e-12, "delta_theta": 0.0, "d_p_over_l": 1e-12, "slip_percent": [1.0, 0.0],
+            "error": ""}
+    d = difference(side, dict(side, delta_d_over_l=2e-5, d_p_over_l=2e-5))
+    assert d["delta_d_rel"] is None and d["delta_d_over_l"] == pytest.approx(2e-5)
+    moving = difference(dict(side, delta_d_over_l=1.0), dict(side, delta_d_over_l=1.01))
+    assert moving["delta_d_rel"] == pytest.approx(0.01)
+    pts = [{"omega": 3.0, "analytic": side, "mujoco": side, "difference": d}]
+    s = summarize(pts, None)
+    assert "delta_d_rel_max" not in s and s["delta_d_abs_max"] == pytest.approx(2e-5)
+    chain = {"chain": "N2", "n_links": 2, "param": "omega", "gait": {"kind": "wave", "beta": 0.8, "lag": 1.57},
+             "analytic_method": "fp",
+             "points": pts, "summary": dict(s, n_links=2)}
+    doc = Document("t")
+    chain_section(doc, {2: chain}, {"stick": {}}, Path("f.png"), None)
+    text = " ".join(str(b) for b in doc.blocks)
+    assert "Delta d is zero in the hybrid model at every omega; MuJoCo's differs by at most 2.00e-05 l" in text

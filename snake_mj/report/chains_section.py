@@ -32,7 +32,9 @@ def chain_figure(chains: dict[int, dict], path: Path) -> Path:
         title = f"N = {n}: beta = {g['beta']:g}, lag = {g['lag']:.4g}" + (f" ({failed} failed)" if failed else "")
         top.set(xlabel="omega [rad/s]", ylabel="Delta d / l", title=title)
         top.legend(fontsize=7)
-        bot.plot([p["omega"] for p in ok], [100 * p["difference"]["delta_d_rel"] for p in ok], "o-", color="tab:blue")
+        rel = [p for p in ok if p["difference"]["delta_d_rel"] is not None]  # undefined where Delta d = 0
+        bot.plot([p["omega"] for p in rel], [100 * p["difference"]["delta_d_rel"] for p in rel], "o-",
+                 color="tab:blue")
         bot.axhline(0, color="k", lw=0.5)
         bot.set(xlabel="omega [rad/s]", ylabel="MuJoCo - hybrid model, Delta d [%]")
     fig.suptitle("Longer chains on the wave gait phi_j = beta sin(omega t - (j - 1) lag)")
@@ -124,8 +126,12 @@ def chain_section(doc: Document, chains: dict[int, dict], notes: dict, fig: Path
                 f"{_range([p['omega'] for p in c['points']], 'g')} rad/s)")
         if not good:
             bullets.append(what + ": no point could be compared.")
+        elif "delta_d_rel_max" not in s:  # the hybrid model does not move (Delta d below 1e-6 l at every point)
+            bullets.append(what + ": Delta d is zero in the hybrid model at every omega; MuJoCo's differs by at most "
+                           f"{s['delta_d_abs_max']:.2e} l.")
         else:
-            worst = max(good, key=lambda p: abs(p["difference"]["delta_d_rel"]))
+            worst = max((p for p in good if p["difference"]["delta_d_rel"] is not None),
+                        key=lambda p: abs(p["difference"]["delta_d_rel"]))
             slip_worst = max(good, key=lambda p: max(abs(x) for x in p["difference"]["slip_percent"]))
             sd = slip_worst["difference"]["slip_percent"]
             wheel = max(range(len(sd)), key=lambda i: abs(sd[i]))

@@ -97,7 +97,7 @@ def difference_figure(cmps: dict[str, dict], path: Path) -> Path:
     fig, axs = subplots(1, 2, figsize=(12, 4))
     for gait, cmp in cmps.items():
         param = cmp["param"]
-        pts = [p for p in cmp["points"] if "error" not in p["difference"]]
+        pts = [p for p in cmp["points"] if p["difference"].get("delta_d_rel") is not None]
         x = [p[param] for p in pts]
         axs[0 if param == "omega" else 1].plot(x, [100 * p["difference"]["delta_d_rel"] for p in pts], "o-",
                                                label=gait)
@@ -124,7 +124,8 @@ def agreement_table(cmp: dict) -> tuple[list[str], list[list]]:
             rows.append([p[param], a.get("delta_d_over_l"), m.get("delta_d_over_l"), "failed: " + d["error"][:60],
                          None, None, None, None, None, None, None])
             continue
-        rows.append([p[param], a["delta_d_over_l"], m["delta_d_over_l"], 100 * d["delta_d_rel"], a["delta_theta"],
+        rel = None if d["delta_d_rel"] is None else 100 * d["delta_d_rel"]
+        rows.append([p[param], a["delta_d_over_l"], m["delta_d_over_l"], rel, a["delta_theta"],
                      m["delta_theta"], a["d_p_over_l"], m["d_p_over_l"],
                      " / ".join(f"{s:.1f}" for s in a["slip_percent"]),
                      " / ".join(f"{s:.1f}" for s in a.get("slip_percent_common") or []) or None,
@@ -181,9 +182,9 @@ def disagreement_section(doc: Document, cmps: dict[str, dict],
     notes = []
     for gait, cmp in cmps.items():
         param = cmp["param"]
-        good = [p for p in cmp["points"] if "error" not in p["difference"]]
+        good = [p for p in cmp["points"] if p["difference"].get("delta_d_rel") is not None]
         if not good:
-            notes.append(f"**{gait}**: no point could be compared.")
+            notes.append(f"**{gait}**: no point could be compared (failed, or Delta d zero in the hybrid model).")
             continue
         by: dict[str, list] = {}
         for p in good:

@@ -43,6 +43,8 @@ ENGINE_PAIR = ("analytic", "mujoco")
 #: 10: 6 instead of 14, Delta d within 1e-6 relative; issues 10, 21). Written out, so it enters the cache identity.
 MUJOCO_START = (("start", "hybrid"), ("min_periods", 2))
 COMPARED = ("delta_d_over_l", "delta_theta", "d_p_over_l")
+#: |Delta d| / l of the hybrid model below which MuJoCo's relative difference from it is undefined (null).
+DELTA_D_REL_FLOOR = 1e-6
 #: The slip counts a comparison's sweeps keep beside slip_percent (docs/design.md, "Slip %: one meaning"): every
 #: engine's count at the common floor, and MuJoCo's friction-at-the-cone count (its onsets are read from it).
 SLIP_COLUMNS = ("slip_percent_common", "slip_percent_force")
@@ -161,7 +163,10 @@ def difference(a: dict, m: dict) -> dict:
         return {"error": a.get("error") or m.get("error") or "missing"}
     for k in COMPARED:
         d[k] = m[k] - a[k]
-    d["delta_d_rel"] = (m["delta_d_over_l"] - a["delta_d_over_l"]) / abs(a["delta_d_over_l"])
+    # relative to the hybrid model's Delta d: undefined (null) where that is zero (a uniform two-link chain does not
+    # move: the ratio was 1.8e10); the absolute difference is the measure there
+    ref = abs(a["delta_d_over_l"])
+    d["delta_d_rel"] = (m["delta_d_over_l"] - a["delta_d_over_l"]) / ref if ref >= DELTA_D_REL_FLOOR else None
     d["slip_percent"] = [ms - as_ for ms, as_ in zip(*(_compared_slip(r) for r in (m, a)))]
     return d
 
@@ -303,9 +308,10 @@ def summarize(points: Sequence[dict], frequencies: dict | None) -> dict:
     good = [p["difference"] for p in points if "error" not in p["difference"]]
     out: dict = {"points": len(points), "compared": len(good), "failed": len(points) - len(good)}
     if good:
-        rel = [abs(d["delta_d_rel"]) for d in good]
-        out["delta_d_rel_max"] = max(rel)
-        out["delta_d_rel_median"] = statistics.median(rel)
+        rel = [abs(d["delta_d_rel"]) for d in good if d["delta_d_rel"] is not None]
+        if rel:  # none where the hybrid model does not move at any point
+            out["delta_d_rel_max"] = max(rel)
+            out["delta_d_rel_median"] = statistics.median(rel)
         out["delta_d_abs_max"] = max(abs(d["delta_d_over_l"]) for d in good)
         out["delta_theta_abs_max"] = max(abs(d["delta_theta"]) for d in good)
         out["slip_percent_abs_max"] = max(abs(s) for d in good for s in d["slip_percent"])
