@@ -36,8 +36,11 @@ VIDEOS = (("shifted-circle", 2.0, 1), ("shifted-circle", 3.6, 2), ("shifted-circ
           ("circle", 6.0, 2))  # the circle just above its slip onset: its slowest orbit, MuJoCo's largest gap
 #: The tiny grid's one video: short and small (a test that videos are made and embedded, not a result).
 TINY_VIDEOS = (("shifted-circle", 10.0, 1),)
-#: Seconds a gait period lasts at least in the report's videos (slow motion below it: 10 rad/s is 0.63 s).
-VIDEO_PERIOD_S = 3.0
+#: Seconds a gait period lasts at least in the report's videos (slow motion below it: 10 rad/s is 0.63 s), and their
+#: frame rate: at 3 s and 30 fps the five videos took 2.3x the frames of real time and the report 5:10 instead of
+#: 4:40 (software GL, ~40 ms a frame here); 2.5 s at 24 fps is 1.5x.
+VIDEO_PERIOD_S = 2.5
+VIDEO_FPS = 24.0
 #: Step of the paper reproduction's omega sweeps per grid (the tiny grid: 2, 6, 10 rad/s).
 PAPER_STEP = {"tiny": 4.0, "default": 0.1, "full": 0.1}
 
@@ -72,7 +75,7 @@ def make_videos(out: Path, robot: RobotParams, grid: str = "default") -> tuple[l
             if not artefact_ok(path):  # a missing, empty or cut MP4 is rendered again, never inlined
                 path.parent.mkdir(parents=True, exist_ok=True)
                 render_video(robot, g, periods, path, mode="side-by-side", width=160 if tiny else 480,
-                             height=120 if tiny else 360, camera="follow", speed=speed)
+                             height=120 if tiny else 360, camera="follow", speed=speed, fps=VIDEO_FPS)
             slow = f", slowed {1 / speed:.1f}x" if speed < 1 else ""
             made.append((path, f"{gait}, omega = {w:g} rad/s, {periods} period(s){slow}: MuJoCo (left) and the "
                                "hybrid model played back kinematically (right), the camera following the robot; "
