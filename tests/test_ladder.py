@@ -84,7 +84,8 @@ def test_a_shift_below_the_grid_resolution_is_no_verdict():
     text = survival_bullets(_ladder(1.0))
     moved = next(t for t in text if "rung b0.4**" in t)
     assert "reversal" not in moved and "Delta d moves by up to +10.0 %" in moved
-    assert any(t.startswith("**Not resolved by the grid**") and "the reversal (+0.50 +- 1.00 rad/s)" in t
+    want = "shifted-circle, the reversal (+- 1.00 rad/s): rungs b0.4 (+0.50)"
+    assert any(t.startswith("**Not resolved by the grid**") and want in t
                for t in text)
 
 

@@ -143,7 +143,7 @@ def survival_bullets(ladder: dict) -> list[str]:
     is a verdict only above its resolution (the two grid estimates' half-steps added): below it the grid says
     nothing, and the bullet says so. Rungs where everything survives share one bullet."""
     out, survive = [], []
-    unresolved: list[str] = []
+    unresolved: dict[tuple[str, str, float], list[str]] = {}  # (gait, quantity, resolution) -> "rung (shift)"
     sc = ladder["gaits"].get("shifted-circle")
     for gname, g in ladder["gaits"].items():
         for name, e in g["rungs"].items():
@@ -167,7 +167,7 @@ def survival_bullets(ladder: dict) -> list[str]:
                     if s is not None and abs(s) > max(SURVIVES_FREQUENCY, res):
                         broke.append(f"{label} shifts by {s:+.2f} rad/s (resolution +- {res:.2f})")
                     elif s is not None and res > SURVIVES_FREQUENCY:
-                        unresolved.append(f"{gname} rung {name}: {label} ({s:+.2f} +- {res:.2f} rad/s)")
+                        unresolved.setdefault((gname, label, round(res, 2)), []).append(f"{name} ({s:+.2f})")
                     elif ref is not None and e["frequencies"].get(k) is None:
                         broke.append(f"{label} is no longer found in the range")
             fails = len(e["failed"])
@@ -185,7 +185,8 @@ def survival_bullets(ladder: dict) -> list[str]:
     if unresolved:
         out.append("**Not resolved by the grid** (a shift smaller than the estimate's resolution, which exceeds "
                    f"{SURVIVES_FREQUENCY} rad/s; `snake ladder --grid full` refines them on the engine): "
-                   + "; ".join(unresolved) + ".")
+                   + "; ".join(f"{g}, {label} (+- {res:.2f} rad/s): rungs {', '.join(r)}"
+                               for (g, label, res), r in unresolved.items()) + ".")
     return out
 
 
