@@ -79,3 +79,27 @@ def test_the_paper_table_and_the_comparison_quote_one_value_on_the_real_engine()
     paper, comparison = located(frange(2.0, 10.0, 0.1)), located(PLANS["shifted-circle"].grid("default"))
     assert paper == comparison
     assert paper["slip_onset"] == pytest.approx(2.689, abs=1e-3) and paper["reversal"] == pytest.approx(6.466, abs=1e-3)
+
+
+def test_onsets_read_the_force_count_where_an_engine_has_one():
+    """onset_slip: Coulomb's events (an onset, full slip) are the friction reaching its bound; MuJoCo's slow slip
+    starts under its motion floor, so its onsets read its force count; an engine without one (null or absent)
+    uses its slip %, and an empty force list is the engine's answer, not a reason to fall back."""
+    from snake_mj.studies.frequencies import onset_slip
+
+    assert onset_slip({"slip_percent": [0.0, 0.0], "slip_percent_force": [3.0, 0.0]}) == [3.0, 0.0]
+    assert onset_slip({"slip_percent": [1.0, 0.0], "slip_percent_force": None}) == [1.0, 0.0]
+    assert onset_slip({"slip_percent": [1.0, 0.0]}) == [1.0, 0.0]
+    assert onset_slip({"slip_percent": [1.0, 0.0], "slip_percent_force": []}) == []
+
+
+def test_lattice_refinements_at_their_edges():
+    """The lattice searches: a predicate switching at a lattice point gives that cell's middle; a root exactly on a
+    lattice point is returned exactly; a maximum at the bracket's end is returned at the lattice point (no parabola
+    through points that are not a maximum); an exact parabola's vertex is found off the lattice."""
+    from snake_mj.studies.frequencies import _bisect, _lattice_peak, _lattice_root
+
+    assert _bisect(lambda w: w >= 2.5, 2.0, 3.0, 0.1) == pytest.approx(2.45)
+    assert _lattice_root(lambda w: w - 2.5, 2.0, 3.0, 0.1) == pytest.approx(2.5)
+    assert _lattice_peak(lambda w: w, 2.0, 3.0, 0.1) == pytest.approx(3.0)
+    assert _lattice_peak(lambda w: -(w - 2.537) ** 2, 2.0, 3.0, 0.1) == pytest.approx(2.537, abs=1e-9)

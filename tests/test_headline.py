@@ -23,9 +23,9 @@ ARBITER = {"cases": [{"verdict": "the hybrid model is right: ..."}, {"verdict": 
 def test_rows_are_every_sweep_worst_first_with_the_circle_gait_and_the_chains():
     """The circle gait's -1.66 % (the report's worst case) heads the table; chains and paper gaits follow by their
     worst |Delta d| difference; the circle row counts its failed MuJoCo point."""
-    rows = headline_rows(CMPS, CHAINS, CIRCLE)
+    rows = headline_rows(dict(CMPS, still={"summary": {"points": 3, "failed": 3}}), CHAINS, CIRCLE)
     assert [r.sweep for r in rows] == ["circle gait (the circle study)", "shifted-circle", "ellipse",
-                                       "wave, N = 4 (longer chains)", "wave, N = 5 (longer chains)"]
+                                       "wave, N = 4 (longer chains)", "wave, N = 5 (longer chains)", "still"]
     circle = rows[0]
     assert circle.points == 3 and circle.failed == 1 and abs(circle.delta_d_rel_max - 0.0166) < 1e-12
     assert circle.slip_abs_max == 2.6 and rows[1].reversal_difference == -0.0004

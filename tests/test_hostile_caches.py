@@ -107,6 +107,9 @@ HOSTILE_RESULTS = [
     ("stable 'yes'", "stable", "yes"), ("floquet NaN", "floquet", [math.nan]),
     ("friction usage inf", "friction_usage", [math.inf, 0.4, 0.4]), ("gamma empty but Delta d not", "gamma", None),
     ("no d_p", "d_p_over_l", KeyError),
+    ("common slip over 100", "slip_percent_common", [150.0, 0.0, 0.0]),
+    ("common slip for two wheels", "slip_percent_common", [10.0, 0.0]),
+    ("force count empty", "slip_percent_force", []), ("force count 1e9", "slip_percent_force", [1e9, 0.0, 0.0]),
 ]
 
 

@@ -72,7 +72,7 @@ def test_verdicts_follow_the_shifts():
     text = survival_bullets(_ladder(0.1))
     moved = next(t for t in text if "rung b0.4**" in t)
     assert "Delta d moves by up to +10.0 %" in moved
-    assert "the reversal shifts by +0.50 rad/s (resolution +- 0.10)" in moved
+    assert "the reversal shifts by +0.50 rad/s (resolution +- 0.1)" in moved
     assert text[0].startswith("**Every prediction survives**") and text[0].endswith("on: shifted-circle rung c.")
     assert sum("survives" in t for t in text) == 1  # one bullet, not one per rung
 

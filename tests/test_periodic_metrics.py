@@ -163,3 +163,40 @@ def test_orbit_breaking_coulomb_law_is_not_converged(method, omega):
         assert "Coulomb" in res.info["reason"]
     good = run_periodic("analytic", RobotParams(), preset_gait("shifted-circle", 10.0), method=method)
     assert good.converged and good.info["coulomb_violation"] < 1e-12
+
+
+def _traj(t, v, at_bound=None):
+    from analytic.trajectory import Trajectory
+
+    t, v = np.asarray(t, float), np.asarray(v, float)
+    z = np.zeros((len(t), v.shape[1] + 2))
+    return Trajectory(t, z, z.copy(), np.zeros_like(v), v, np.abs(v) > 0, 1.0, friction_at_bound=at_bound)
+
+
+def test_slip_as_motion_places_each_crossing_of_the_floor_between_samples():
+    """moving_percent (slip % above a floor, docs/design.md "Slip %: one meaning"): a velocity ramp crossing the
+    floor between two samples counts from the crossing, not from a sample (the hybrid model's 256 samples a period
+    would be off by up to 0.4 % per crossing); a sign change between samples dips through the floor; an event
+    (a repeated sample time) has no length; floor 0 counts every instant of nonzero velocity."""
+    from analytic.metrics import moving_percent
+
+    t = np.linspace(0.0, 1.0, 11)
+    ramp = np.c_[t - 0.25, np.zeros(11), -t]
+    assert moving_percent(_traj(t, ramp), 0.5) == pytest.approx([25.0, 0.0, 50.0])
+    assert moving_percent(_traj(t, ramp), 0.0) == pytest.approx([100.0, 0.0, 100.0])
+    flip = _traj([0.0, 1.0], [[0.01, 0.0], [-0.01, 0.0]])  # |v| > 0.003 except for the middle 30 % of the step
+    assert moving_percent(flip, 0.003) == pytest.approx([70.0, 0.0])
+    event = _traj([0.0, 0.5, 0.5, 1.0], [[0.0, 0.0], [0.0, 0.0], [1.0, 0.0], [1.0, 0.0]])  # a switch at 0.5
+    assert moving_percent(event, 0.1) == pytest.approx([50.0, 0.0])
+
+
+def test_force_count_is_the_share_at_the_cone_and_absent_where_the_flags_are_it():
+    """force_percent: MuJoCo's friction-at-the-cone count (Trajectory.friction_at_bound, left-point rule); None for
+    an engine that has no separate force flags (the rigid engines: a wheel at the bound moves)."""
+    from analytic.metrics import force_percent
+
+    t = [0.0, 0.25, 0.5, 1.0]
+    v = [[0.0, 0.0]] * 4
+    assert force_percent(_traj(t, v)) is None
+    at = np.array([[True, False], [False, False], [True, True], [False, False]])
+    assert force_percent(_traj(t, v, at)) == pytest.approx([75.0, 50.0])

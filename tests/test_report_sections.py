@@ -87,9 +87,26 @@ def test_a_quantity_zero_by_symmetry_is_stated_not_plotted(tmp_path):
             "slip_percent": [60.0, 50.0, 50.0], "slip_percent_common": [58.0, 49.0, 49.0], "error": ""}
     cmp = {"param": "omega", "gait": "ellipse", "frequencies": None,
            "points": [{"omega": w, "analytic": side, "mujoco": dict(side, delta_theta=2e-6)} for w in (4.0, 4.8)]}
-    path = overlay_figure(cmp, sym and [dict(r, **{k: v for k, v in side.items() if k not in r}) for r in sym],
-                          tmp_path / "ellipse.png")
+    import snake_mj.report.comparison_section as cs
+
+    figs = []
+    real_save = cs.save
+
+    def keep(fig, p):  # the figure as drawn, before it is written and closed
+        figs.append([(len(ax.lines), [t.get_text() for t in ax.texts]) for ax in fig.axes])
+        return real_save(fig, p)
+
+    cs.save = keep
+    try:
+        path = overlay_figure(cmp, [dict(r, **{k: v for k, v in side.items() if k not in r}) for r in sym],
+                              tmp_path / "ellipse.png")
+    finally:
+        cs.save = real_save
     assert path.is_file() and path.stat().st_size > 1000
+    panels = figs[0]  # slip, Delta d, mean speed, kappa, d_p, Delta theta
+    for k in (3, 5):  # kappa and Delta theta: a statement, no curve
+        assert panels[k][0] == 0 and any("by the gait's symmetry" in t for t in panels[k][1]), panels[k]
+    assert panels[1][0] >= 2 and not panels[1][1]  # Delta d: the hybrid curve and MuJoCo's points
 
 
 def test_report_stage_lines_say_time_spent_and_left():

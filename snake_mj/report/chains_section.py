@@ -42,14 +42,16 @@ def chain_figure(chains: dict[int, dict], path: Path) -> Path:
 
 
 def _stick_fractions(robot, gait, more_than: int = 3) -> dict[str, float]:
-    """Percent of the measured period during which more than ``more_than`` wheels stick, per engine."""
+    """Percent of the measured period during which more than ``more_than`` wheels stick, per engine: sticking by
+    Coulomb's law, friction inside the cone (the force split is what is indeterminate), so MuJoCo's force flags."""
     from snake_mj.studies.engines import run_periodic
 
     out = {}
     for eng, method in (("analytic", "transient"), ("mujoco", "fixed-point")):
         tr = run_periodic(eng, robot, gait, method=method).trajectory
         dt = np.diff(tr.t)
-        sticking = (~tr.slipping[:-1]).sum(axis=1)
+        at_bound = tr.slipping if tr.friction_at_bound is None else tr.friction_at_bound
+        sticking = (~at_bound[:-1]).sum(axis=1)
         out[eng] = 100.0 * float(np.sum(dt[sticking > more_than]) / np.sum(dt))
     return out
 

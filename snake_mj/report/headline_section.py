@@ -61,7 +61,7 @@ def headline_rows(cmps: dict[str, dict], chains: dict[int, dict], circle: dict |
     cr = circle_row(circle) if circle else None
     if cr is not None:
         rows.append(cr)
-    return sorted(rows, key=lambda r: -math.inf if r.delta_d_rel_max is None else -r.delta_d_rel_max)
+    return sorted(rows, key=lambda r: math.inf if r.delta_d_rel_max is None else -r.delta_d_rel_max)
 
 
 def verdict_sentence(rows: list[HeadlineRow], arbiter: dict | None) -> str:

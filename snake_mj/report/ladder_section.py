@@ -125,7 +125,7 @@ def prediction_table(ladder: dict) -> tuple[list[str], list[list]]:
                 for k in ("slip_onset", "reversal", "max_delta_d"):
                     v, s = e["frequencies"].get(k), e["shift"]["frequencies"].get(k)
                     r = (e.get("frequency_resolution") or {}).get(k)
-                    row.append((f"{_val(v, '.2f')}" + (f" +- {r:.2f}" if r is not None else "") + f" ({_hz(s)})")
+                    row.append((f"{_val(v, '.2f')}" + (f" +- {r:.2g}" if r is not None else "") + f" ({_hz(s)})")
                                if v is not None else "none in range")
             rel = [p["delta_d_rel"] for p in e["shift"]["points"] if p["delta_d_rel"] is not None]
             row.append(f"{_pct(sum(rel) / len(rel))} (max {_pct(max(rel, key=abs))})" if rel else "-")
@@ -165,7 +165,7 @@ def survival_bullets(ladder: dict) -> list[str]:
                     ref = g["rungs"]["ideal"]["frequencies"].get(k)
                     res = (e["shift"].get("frequency_resolution") or {}).get(k) or 0.0
                     if s is not None and abs(s) > max(SURVIVES_FREQUENCY, res):
-                        broke.append(f"{label} shifts by {s:+.2f} rad/s (resolution +- {res:.2f})")
+                        broke.append(f"{label} shifts by {s:+.2f} rad/s (resolution +- {res:.2g})")
                     elif s is not None and res > SURVIVES_FREQUENCY:
                         unresolved.setdefault((gname, label, round(res, 2)), []).append(f"{name} ({s:+.2f})")
                     elif ref is not None and e["frequencies"].get(k) is None:

@@ -82,7 +82,7 @@ def studies_section(doc: Document, st: dict) -> None:
         b = o["best_preset"]
         rows.append([f"best paper preset in the box: {b['preset']}", f"omega = {b['omega']:.3f}", b["value"], ""])
     k = o["no_slip_optimum"]
-    unbounded = k.get("bounded") is False
+    unbounded = k.get("bounded") is False and k.get("value") is not None
     rows.append(["no-slip optimum (Eq. 6 alone)", f"alpha = ({k['alpha1']:.3f}, {k['alpha2']:.3f}), beta = "
                  f"({k['beta1']:.3f}, {k['beta2']:.3f})", None if unbounded else k.get("value"),
                  (f"UNBOUNDED: the shape passes within {100 * k['singular_margin']:.1g} % of a singular configuration "

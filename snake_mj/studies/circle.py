@@ -39,7 +39,7 @@ import numpy as np
 
 from analytic.gaits import preset_gait
 from analytic.robot import Robot, RobotParams, robot_identity
-from snake_mj.studies.compare import is_number, json_safe, number_list, row_to_result
+from snake_mj.studies.compare import compared_slip, is_number, json_safe, number_list, row_to_result
 from snake_mj.studies.engines import PeriodicPoint
 from snake_mj.studies.store import SLIP_RANGE, FileLock, atomic_write_text, check_output_dir
 from snake_mj.studies.sweep import columns_for, frange, run_sweep
@@ -424,8 +424,7 @@ def _match_mujoco(mj: Sequence[dict], hybrid: dict[float, dict], searches: list[
                        mujoco_delta_d_over_l=p["delta_d_over_l"],
                        delta_d_rel=(p["delta_d_over_l"] - best["delta_d_over_l"]) / abs(best["delta_d_over_l"]),
                        # like with like: MuJoCo's slip % against the hybrid orbit's at the same (common) floor
-                       slip_diff=[m - a for m, a in zip(p["slip_percent"], best.get("slip_percent_common")
-                                                        or best["slip_percent"])],
+                       slip_diff=[m - a for m, a in zip(p["slip_percent"], compared_slip(best))],
                        slip_force=p.get("slip_percent_force"))
         out.append(rec)
     return out

@@ -167,14 +167,15 @@ def difference(a: dict, m: dict) -> dict:
     # move: the ratio was 1.8e10); the absolute difference is the measure there
     ref = abs(a["delta_d_over_l"])
     d["delta_d_rel"] = (m["delta_d_over_l"] - a["delta_d_over_l"]) / ref if ref >= DELTA_D_REL_FLOOR else None
-    d["slip_percent"] = [ms - as_ for ms, as_ in zip(*(_compared_slip(r) for r in (m, a)))]
+    d["slip_percent"] = [ms - as_ for ms, as_ in zip(*(compared_slip(r) for r in (m, a)))]
     return d
 
 
-def _compared_slip(r: dict) -> list[float]:
+def compared_slip(r: dict) -> list[float]:
     """The slip % a comparison holds against the other engine's: the count at the common floor (slip_percent_common,
     like with like: MuJoCo cannot see slip slower than its contacts' creep), where the row has it."""
-    return r.get("slip_percent_common") or r["slip_percent"]
+    common = r.get("slip_percent_common")
+    return r["slip_percent"] if common is None else common
 
 
 def json_safe(o):

@@ -349,7 +349,8 @@ def _sigint_ignored() -> Iterator[None]:
 EMBEDDED_CLUSTER_CONFIG = {"distributed.worker.profile.enabled": False,
                            "distributed.scheduler.worker-saturation": 1.0}
 #: The process cluster's workers are forked from multiprocessing's fork server (:func:`_start_forkserver`).
-PROCESS_CLUSTER_CONFIG = {**EMBEDDED_CLUSTER_CONFIG, "distributed.worker.multiprocessing-method": "forkserver"}
+FORKSERVER_KEY = "distributed.worker.multiprocessing-method"
+PROCESS_CLUSTER_CONFIG = {**EMBEDDED_CLUSTER_CONFIG, FORKSERVER_KEY: "forkserver"}
 
 
 #: Environment variable that picks the embedded cluster's workers: "processes", "threads", or unset (by the point
@@ -396,6 +397,9 @@ class _Cluster:
                                                dashboard_address="127.0.0.1:0", silence_logs=50, memory_limit=0)
                 else:
                     _start_forkserver()
+                    # for the process's lifetime, not the constructor's: a nanny restarting a dead worker later
+                    # reads the method again (spawned, that worker would not ignore SIGINT)
+                    dask.config.set({FORKSERVER_KEY: "forkserver"})
                     with dask.config.set(PROCESS_CLUSTER_CONFIG):
                         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                                dashboard_address="127.0.0.1:0", silence_logs=50, memory_limit=0)

@@ -138,7 +138,8 @@ def onset_slip(r: dict) -> list[float]:
     reaching, or staying at, its bound. In the rigid engines that is the instant the wheel moves (slip_percent);
     MuJoCo's slowest slip hides under its contacts' creep, so its events are read from its friction-at-the-cone
     count (slip_percent_force) where the result has one (docs/design.md, "Slip %: one meaning")."""
-    return r.get("slip_percent_force") or r["slip_percent"]
+    force = r.get("slip_percent_force")
+    return r["slip_percent"] if force is None else force
 
 
 def characteristic_frequencies(evaluate: Evaluate, points: Sequence[dict], xtol: float = 1e-4,

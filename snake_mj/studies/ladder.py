@@ -40,6 +40,7 @@ from snake_mj.studies.compare import (
     MUJOCO_START,
     SLIP_COLUMNS,
     CachedEvaluate,
+    compared_slip,
     is_number,
     json_safe,
     number_list,
@@ -209,7 +210,7 @@ def _slip_pair(p: dict, r: dict) -> tuple[list, list]:
     """Two points' slip % as compared: at the common floor where one is MuJoCo's and the other a rigid engine's
     (like with like, docs/design.md "Slip %: one meaning"), else as each counts it."""
     if (p.get("slip_percent_force") is None) != (r.get("slip_percent_force") is None):
-        return p.get("slip_percent_common") or p["slip_percent"], r.get("slip_percent_common") or r["slip_percent"]
+        return compared_slip(p), compared_slip(r)
     return p["slip_percent"], r["slip_percent"]
 
 

@@ -48,6 +48,8 @@ TEXT_FIELDS = ("converged", "method", "stable", "floquet", "error")
 #: of numbers.
 PAIR_FIELDS = ("normal_force_ratio",)
 LIST_FIELDS = ("friction_usage", "slip_percent_common", "slip_percent_force")
+#: The LIST_FIELDS that hold one slip % per wheel (checked against the row's wheels and 0 .. 100).
+SLIP_LISTS = ("slip_percent_common", "slip_percent_force")
 
 
 class ResultsFileError(ValueError):
@@ -551,6 +553,11 @@ def check_row(row: dict, key) -> str:
         if k in PAIR_FIELDS or k in LIST_FIELDS:
             if v and not _json_list(v, pairs=k in PAIR_FIELDS):
                 return f"{k} is not a JSON list of " + ("[min, max] pairs" if k in PAIR_FIELDS else "numbers")
+            if v and k in SLIP_LISTS:  # a slip % per wheel, each a share of the period
+                wheels = sum(1 for c in row if c.startswith("slip_percent_") and c[len("slip_percent_"):].isdigit())
+                vals = json.loads(v)
+                if len(vals) != wheels or not all(SLIP_RANGE[0] <= x <= SLIP_RANGE[1] for x in vals):
+                    return f"{k} is not {wheels} slip percentages in 0 .. 100"
             continue
         if v == "":
             if failed or k in NULL_AT_ZERO_DISPLACEMENT:
