@@ -505,10 +505,11 @@ def paper_rows(robot, robot10, sc_freq, c_rows, e_rows, t_s, amp_c, amp_e) -> li
         Row("full slip: wheel 0 slips >= 99.5 % of the period above omega [rad/s]", "< 6.6",
             *fr("center_full_slip"), None, "paper: the reversal lies 'slightly beyond' this point"),
         Row("reversal of net motion, d_p = 0, omega [rad/s] (Fig. 9e)", "≈ 6.6", *fr("reversal"), AUTO,
-            "Brent root of d_p(omega). Ours comes *before* wheel 0 slips all period, not after; the paper's "
+            "root of d_p(omega) on the 1e-4 rad/s lattice (studies.frequencies). Ours comes *before* wheel 0 "
+            "slips all period, not after; the paper's "
             "'≈ 6.6' reads its plotted grid. snake compare locates it on the MuJoCo engine too"),
         Row("maximum curvature kappa at omega [rad/s] (Fig. 9d)", "6.28", *fr("max_kappa"), AUTO,
-            "bounded Brent maximisation of kappa(omega)"),
+            "golden-section search on the 1e-4 rad/s lattice, then the parabola's vertex"),
         Row("maximum Delta d at omega [rad/s] (Fig. 9b)", "(figure only)", *fr("max_delta_d"), None, ""),
         Row("amplitude crossover beta [rad], omega = 0.3 (Fig. 12b)", "~ 1.2", cross, None, AUTO,
             "Brent root of Delta d_ellipse - Delta d_circle; no slip in the circle gait, so g enters only "

@@ -364,7 +364,7 @@ def run_ladder(out: Path, *, robot: RobotParams | None = None, prototype: Protot
 
     grid: "tiny" (a test of the pipeline: one raised height, N_i(t) at one frequency) / "default"
     (frequencies read off the grid, +- half a step) / "full" (dense, with every frequency refined on the
-    engine to 0.02 rad/s). Resumable: rerun with the same arguments and every
+    engine, on its lattice: FREQUENCY_XTOL). Resumable: rerun with the same arguments and every
     finished point is reused (a rerun with other settings is refused by the sweep files' identity).
     """
     robot = robot or RobotParams()
