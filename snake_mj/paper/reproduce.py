@@ -29,7 +29,7 @@ from analytic.periodic import periodic_solution
 from analytic.torque_input import paper_appendix_c
 from snake_mj.report.plotting import WHEEL_COLORS, save, subplots
 from snake_mj.studies.engines import PeriodicPoint
-from snake_mj.studies.frequencies import characteristic_frequencies
+from snake_mj.studies.frequencies import characteristic_frequencies, frequency_xtol
 from snake_mj.studies.store import atomic_output
 from snake_mj.studies.sweep import atomic_write_text, frange, run_sweep
 
@@ -409,7 +409,8 @@ def reproduce(out: Path, jobs: int = 2, step: float = 0.1, robot: RobotParams | 
 
     sc = PeriodicPoint("analytic", robot, preset_gait("shifted-circle", 2.0))
     sc_rows = _sweep(out, "analytic_shifted-circle", sc, frange(2.0, 10.0, step, "--step"), jobs=jobs)
-    sc_freq = characteristic_frequencies(sc, sc_rows)
+    # the hybrid model's lattice, as every study of it (one value per frequency in the report: frequencies.py)
+    sc_freq = characteristic_frequencies(sc, sc_rows, xtol=frequency_xtol("analytic"))
     figs.append(fig9(out, sc_rows, sc_freq))
     el = PeriodicPoint("analytic", robot, preset_gait("ellipse", 3.0))
     el_rows = _sweep(out, "analytic_ellipse", el, frange(3.0, 5.2, step / 2, "--step"), jobs=jobs)

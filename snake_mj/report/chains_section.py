@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from analytic.metrics import COMMON_SLIP_FLOOR
 from analytic.robot import ChainParams
 from snake_mj.report.comparison_section import agreement_table
 from snake_mj.report.document import Document
@@ -185,7 +186,8 @@ def chain_section(doc: Document, chains: dict[int, dict], notes: dict, fig: Path
              "equations, MuJoCo whatever its soft contacts settle to): the motion is the same, but which wheel "
              "reaches its Coulomb bound first, and so the slip time per wheel, is not (models/README.md has a "
              "uniform 4-chain with lag 2 pi / 3 where Delta d agrees and slip % does not). (2) Slip % is motion: "
-             "MuJoCo sees a wheel move only above its contacts' creep (the common floor, 3e-3 l omega), and a "
+             "MuJoCo sees a wheel move only above its contacts' creep (the common floor, "
+             f"{COMMON_SLIP_FLOOR:g} l omega), and a "
              "chain's wheels often slide slower than that, so the tables hold MuJoCo's slip % against the hybrid "
              "model's at the same floor; slip slower than the floor is invisible to MuJoCo (the three-method section "
              "measures it). Delta d integrates the motion and has no floor. Measured here, more than three wheels "

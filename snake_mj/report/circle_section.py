@@ -8,6 +8,7 @@ import math
 import statistics
 from pathlib import Path
 
+from analytic.metrics import COMMON_SLIP_FLOOR
 from snake_mj.report.document import Document
 from snake_mj.report.plotting import WHEEL_COLORS, save, subplots
 from snake_mj.studies.circle import max_multiplier
@@ -45,6 +46,10 @@ def bifurcation_figure(study: dict, path: Path) -> Path:
     a0.plot(w, [p["delta_d_over_l"] for p in hyb], "k-", lw=1.6, label="hybrid: snake periodic (branch 'periodic')")
     for i in range(len(hyb[0]["slip_percent"]) if hyb else 0):
         a1.plot(w, [p["slip_percent"][i] for p in hyb], "-", color=WHEEL_COLORS[i], label=f"hybrid wheel {i}")
+        common = [p for p in hyb if p.get("slip_percent_common")]
+        if common:  # like with like: MuJoCo's slip % is motion above the common floor (docs/design.md, "Slip %")
+            a1.plot([p["omega"] for p in common], [p["slip_percent_common"][i] for p in common], ":",
+                    color=WHEEL_COLORS[i], label=f"hybrid wheel {i}, |v| > {COMMON_SLIP_FLOOR:g} l omega")
         a1.plot([p["omega"] for p in mj], [p["slip_percent"][i] for p in mj], "o", mfc="none", color=WHEEL_COLORS[i],
                 label=f"MuJoCo wheel {i}")
     fl = [(p["omega"], max_multiplier(p.get("floquet"))) for p in hyb]
@@ -252,7 +257,8 @@ def engine_bullets(study: dict) -> list[str]:
         if above:
             sw = max(above, key=lambda m: max(abs(x) for x in m["slip_diff"]))
             text += (f" Above the onset slip time (MuJoCo's, against the hybrid orbit's at the same floor, |v_i| > "
-                     f"3e-3 l omega) differs by at most {max(abs(x) for x in sw['slip_diff']):.1f} points (omega = "
+                     f"{COMMON_SLIP_FLOOR:g} l omega) differs by at most {max(abs(x) for x in sw['slip_diff']):.1f} "
+                     "points (omega = "
                      f"{sw['omega']:g}).")
         if below:
             sw = max(below, key=lambda m: max(abs(x) for x in m["slip_diff"]))

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from analytic.metrics import COMMON_SLIP_FLOOR
 from analytic.robot import RobotParams
 from snake_mj.report.document import Document
 from snake_mj.report.plotting import WHEEL_COLORS, save, subplots
@@ -58,7 +59,8 @@ def overlay_figure(cmp: dict, dense: list[dict], path: Path) -> Path:
                 common = [p for p in pts if not p["analytic"]["error"] and p["analytic"].get("slip_percent_common")]
                 if common:  # like with like: the hybrid model at MuJoCo's floor (docs/design.md, "Slip %")
                     ax.plot([p[param] for p in common], [p["analytic"]["slip_percent_common"][i] for p in common],
-                            "x", ms=4, color=WHEEL_COLORS[i], label=f"hybrid wheel {i}, |v| > 3e-3 l omega")
+                            "x", ms=4, color=WHEEL_COLORS[i],
+                            label=f"hybrid wheel {i}, |v| > {COMMON_SLIP_FLOOR:g} l omega")
                 ax.plot([p[param] for p in pts if not p["mujoco"]["error"]],
                         [p["mujoco"]["slip_percent"][i] for p in pts if not p["mujoco"]["error"]], "o",
                         mfc="none", color=WHEEL_COLORS[i], label=f"MuJoCo wheel {i}")
@@ -259,7 +261,7 @@ WHY_TEXT = (
     "wheel creeps laterally by the amounts above; the hybrid model holds v_i = 0 exactly. (2) The servos track "
     "the gait with a small error, so MuJoCo's shape is not exactly Eq. 9. (3) MuJoCo resolves friction once per "
     "time step, so a stick-slip switch is located to within one step dt = T / n; slip % is motion, and MuJoCo "
-    "sees a wheel move only above its creep (the common floor |v_i| > 3e-3 l omega), so a slip's slow start and "
+    "sees a wheel move only above its creep (the common floor |v_i| > {floor:g} l omega), so a slip's slow start and "
     "end are below it: the tables compare MuJoCo's slip % with the hybrid model's at the same floor (like with "
     "like), and MuJoCo's slip onsets and full slip are read from its friction force at the cone, Coulomb's own "
     "event (docs/design.md, \"Slip %: one meaning\"). (4) Wheels are "
@@ -300,4 +302,4 @@ def why_section(doc: Document, out: Path, cmps: dict[str, dict], creep: list[str
     doc.bullets(disagreement_section(doc, cmps, dense))
     doc.para("Evidence from the MuJoCo runs (soft contacts never hold a wheel exactly still):")
     doc.bullets(creep)
-    doc.para(WHY_TEXT.format(spin=_spin_inertia_ratio(robot)))
+    doc.para(WHY_TEXT.format(spin=_spin_inertia_ratio(robot), floor=COMMON_SLIP_FLOOR))

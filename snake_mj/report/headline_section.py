@@ -9,6 +9,7 @@ import statistics
 from dataclasses import dataclass
 from pathlib import Path
 
+from analytic.metrics import COMMON_SLIP_FLOOR
 from snake_mj.report.document import Document
 
 
@@ -90,7 +91,8 @@ def headline_section(doc: Document, rows: list[HeadlineRow], arbiter: dict | Non
     doc.para("**" + verdict_sentence(rows, arbiter) + "**")
     doc.table(HEADER, [r.cells() for r in rows])
     doc.para("Worst agreement first. Delta d differences are MuJoCo's relative to the hybrid model's; slip % is "
-             "compared at the common floor (|v_i| > 3e-3 l omega in both engines: MuJoCo cannot see slower slip); "
+             f"compared at the common floor (|v_i| > {COMMON_SLIP_FLOOR:g} l omega in both engines: MuJoCo cannot see "
+             "slower slip); "
              "the circle gait's points are held against the nearest hybrid orbit at their frequency.")
     doc.image(figure, "MuJoCo minus the hybrid model: relative Delta d difference in % against omega [rad/s] (left) "
                       "and against the amplitude beta [rad] at omega = 0.3 (right, log axis); inside the dotted "
