@@ -32,13 +32,17 @@ from snake_mj.studies.store import artefact_ok, keyed_result, set_aside_stale_re
 from snake_mj.studies.sweep import atomic_write_text
 
 SWEEP_GAITS = ("shifted-circle", "ellipse", "amplitude-shifted-circle", "amplitude-ellipse")
-VIDEOS = (("shifted-circle", 2.0, 1), ("shifted-circle", 3.6, 2), ("shifted-circle", 10.0, 3), ("ellipse", 4.8, 2),
-          ("circle", 6.0, 2))  # the circle just above its slip onset: its slowest orbit, MuJoCo's largest gap
+#: (gait, omega, periods): slowed, one period shows a stick-slip cycle (two at 10 rad/s, where wheel 0 slips all
+#: period and the side wheels' short slips repeat); the circle just above its slip onset is its slowest orbit and
+#: MuJoCo's largest gap.
+VIDEOS = (("shifted-circle", 2.0, 1), ("shifted-circle", 3.6, 1), ("shifted-circle", 10.0, 2), ("ellipse", 4.8, 1),
+          ("circle", 6.0, 1))
 #: The tiny grid's one video: short and small (a test that videos are made and embedded, not a result).
 TINY_VIDEOS = (("shifted-circle", 10.0, 1),)
 #: Seconds a gait period lasts at least in the report's videos (slow motion below it: 10 rad/s is 0.63 s), and their
-#: frame rate: at 3 s and 30 fps the five videos took 2.3x the frames of real time and the report 5:10 instead of
-#: 4:40 (software GL, ~40 ms a frame here); 2.5 s at 24 fps is 1.5x.
+#: frame rate: at 3 s and 30 fps the five videos (then 1, 2, 3, 2, 2 periods) took 2.3x the frames of real time and
+#: the report 5:07 (software GL, ~40 ms a frame here); 2.5 s at 24 fps was 1.5x and 5:01; with one period where
+#: slowed they are fewer frames than the real-time videos were (375 against 398).
 VIDEO_PERIOD_S = 2.5
 VIDEO_FPS = 24.0
 #: Step of the paper reproduction's omega sweeps per grid (the tiny grid: 2, 6, 10 rad/s).
@@ -70,7 +74,8 @@ def make_videos(out: Path, robot: RobotParams, grid: str = "default") -> tuple[l
     for gait, w, periods in TINY_VIDEOS if tiny else VIDEOS:
         g = preset_gait(gait, w)
         speed = min(1.0, g.period / VIDEO_PERIOD_S)  # a period lasts at least VIDEO_PERIOD_S on screen
-        path = out / "videos" / f"{gait}_w{w:g}{'_tiny' if tiny else ''}_x{speed:.3g}.mp4"
+        # what the video shows is in its name, so a cached one made with other settings is not reused
+        path = out / "videos" / f"{gait}_w{w:g}_p{periods:g}{'_tiny' if tiny else ''}_x{speed:.3g}_f{VIDEO_FPS:g}.mp4"
         try:
             if not artefact_ok(path):  # a missing, empty or cut MP4 is rendered again, never inlined
                 path.parent.mkdir(parents=True, exist_ok=True)
