@@ -116,7 +116,7 @@ ATTACKS = [
     (f"render {flag} {v}", ["render", "--omega", "3", flag, v, "--out", "v.mp4"], 2, flag, 5)
     for flag, values in (("--omega", ("nan", "0", "-3", "inf")), ("--periods", ("nan", "0", "-1", "inf", "1e9")),
                          ("--fps", ("nan", "0", "-30", "inf", "1e9")), ("--width", ("0", "-640", "641", "100000")),
-                         ("--height", ("0", "15", "100000")))
+                         ("--height", ("0", "15", "100000")), ("--speed", ("nan", "0", "-1", "inf", "1e9")))
     for v in values
 ] + [
     ("render --omega 1e5 (MuJoCo's frequency limit)", ["render", "--omega", "1e5", "--out", "v.mp4"], 2, "1571", 5),

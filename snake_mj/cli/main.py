@@ -214,8 +214,7 @@ ONE_RUN_ENGINES = ("mujoco", "smooth", "timestep")
 
 def cmd_orbits(a: argparse.Namespace) -> int:
     """`snake orbits`: every periodic orbit a multi-start search finds (analytic.poincare.all_orbits)."""
-    from analytic.metrics import common_slip_percent, friction_usage
-    from snake_mj.studies.engines import slip_floor
+    from snake_mj.studies.engines import add_orbit_keys
 
     _orbit_search_args(a)
     robot = robot_from_args(a)
@@ -234,10 +233,7 @@ def cmd_orbits(a: argparse.Namespace) -> int:
             found = all_orbits(robot, gait, n_starts=a.starts, seed=a.seed)
     orbits = []
     for k, (res, extra) in enumerate(found["orbits"]):
-        # the keys periodic --json has (engines.run_periodic adds them; all_orbits does not)
-        res.info.setdefault("friction_usage", friction_usage(res.trajectory, robot))
-        res.info.setdefault("slip_floor", slip_floor(a.engine))
-        res.info.setdefault("slip_percent_common", common_slip_percent(res, robot.length_scale))
+        add_orbit_keys(res, a.engine, robot)  # the keys periodic --json has (all_orbits does not add them)
         o = res.as_json()
         o.update({"basin": extra["basin"], "branch": "periodic" if k == found["periodic_branch"] else f"start-{k}",
                   "section_state": res.info.get("section_state"), "section_mode": res.info.get("section_mode"),

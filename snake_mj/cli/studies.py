@@ -204,9 +204,12 @@ def check_render_args(a: argparse.Namespace) -> None:
     """Refuse a bad number of ``snake render`` before any work, naming its flag (render_video's own checks name its
     parameters: "omega must be finite", "width must be ...")."""
     from analytic.validation import require_positive
+    from snake_mj.render.video import MAX_SPEED
 
-    for flag, v in (("--omega", a.omega), ("--periods", a.periods), ("--fps", a.fps)):
+    for flag, v in (("--omega", a.omega), ("--periods", a.periods), ("--fps", a.fps), ("--speed", a.speed)):
         require_positive(flag, v)  # finite and > 0: nan, inf, 0 and negatives refused
+    if a.speed > MAX_SPEED:
+        raise ValueError(f"--speed must be at most {MAX_SPEED:g} (times real time), got {a.speed:g}")
     for flag, v in (("--width", a.width), ("--height", a.height)):
         if v < 16 or v % 2:
             raise ValueError(f"{flag} must be an even number of pixels >= 16, got {v}")

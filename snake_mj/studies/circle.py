@@ -39,9 +39,17 @@ import numpy as np
 
 from analytic.gaits import preset_gait
 from analytic.robot import Robot, RobotParams, robot_identity
-from snake_mj.studies.compare import compared_slip, is_number, json_safe, number_list, row_to_result
+from snake_mj.studies.compare import compared_slip, json_safe, row_to_result
 from snake_mj.studies.engines import PeriodicPoint
-from snake_mj.studies.store import SLIP_RANGE, FileLock, atomic_write_text, check_output_dir
+from snake_mj.studies.store import (
+    SLIP_RANGE,
+    FileLock,
+    atomic_write_text,
+    check_output_dir,
+    floquet_list_ok,
+    is_number,
+    number_list,
+)
 from snake_mj.studies.sweep import columns_for, frange, run_sweep
 
 GRIDS = ("tiny", "default", "full")
@@ -188,12 +196,6 @@ def continue_orbit(robot: Robot, omegas: Sequence[float], from_omega: float, sta
 _SLIP = (0.0, SLIP_RANGE[1])
 
 
-def _floquet_ok(v) -> bool:
-    """Whether ``v`` is null or a list of Floquet multipliers: finite reals or [re, im] pairs of them."""
-    return v is None or (isinstance(v, list) and all(is_number(m) or (isinstance(m, list) and len(m) == 2
-                                                                      and all(map(is_number, m))) for m in v))
-
-
 def _first_bad(rec: dict, checks: Sequence[tuple[str, bool]]) -> str:
     """ "KEY is VALUE" for the first failed (key, ok) check, or ""."""
     bad = next((k for k, ok in checks if not ok), None)
@@ -216,7 +218,7 @@ def orbit_problem(o, n_links: int) -> str:
                                                                                       n_links, *_SLIP)),
         ("slip_percent_common", o.get("slip_percent_common") is None
          or number_list(o["slip_percent_common"], n_links, *_SLIP)),
-        ("floquet", _floquet_ok(o.get("floquet"))),
+        ("floquet", o.get("floquet") is None or floquet_list_ok(o["floquet"])),
         ("stable", o.get("stable") is None or isinstance(o["stable"], bool)),
         ("section_mode", isinstance(mode, list) and all(type(m) is int and m in (-1, 0, 1) for m in mode)),
         ("section_state", o.get("section_state") is None or number_list(o["section_state"])),

@@ -33,6 +33,7 @@ from snake_mj.studies.store import (
     check_identity,
     check_output_dir,
     check_row,
+    is_number,
     report_rejected,
 )
 from snake_mj.studies.sweep import columns_for, frange, identity_of, result_row, run_sweep, slip_columns
@@ -188,16 +189,6 @@ def json_safe(o):
     if isinstance(o, (list, tuple)):
         return [json_safe(v) for v in o]
     return o
-
-
-def is_number(x, lo: float = -math.inf, hi: float = math.inf) -> bool:
-    """Whether ``x`` is a finite JSON number (not a bool) in [lo, hi]: a cache record's check of one value."""
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and lo <= x <= hi
-
-
-def number_list(v, n: int | None = None, lo: float = -math.inf, hi: float = math.inf) -> bool:
-    """Whether ``v`` is a list of finite numbers in [lo, hi], of length ``n`` where given."""
-    return isinstance(v, list) and (n is None or len(v) == n) and all(is_number(x, lo, hi) for x in v)
 
 
 def check_result(x: float, res: dict, n_links: int | None = None) -> str:

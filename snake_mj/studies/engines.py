@@ -44,12 +44,19 @@ def run_periodic(engine: str, robot: Robot, gait: AnyGait, method: str = "fixed-
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
     res = _run(engine, robot, gait, method, kw)
-    from analytic.metrics import common_slip_percent, friction_usage, normal_force_ratio
+    from analytic.metrics import normal_force_ratio
 
     res.info.setdefault("normal_force_ratio", normal_force_ratio(res.trajectory, robot))
+    return add_orbit_keys(res, engine, robot, kw)
+
+
+def add_orbit_keys(res: PeriodicResult, engine: str, robot: Robot, kw: dict | None = None) -> PeriodicResult:
+    """``res`` with the keys every engine's orbit carries beyond its own (where it lacks them): the friction usage,
+    its slip floor and its slip % at the common floor (docs/design.md, "Slip %: one meaning": slip % is motion in
+    every engine, each at its own floor; slip_percent_common is what MuJoCo's slip % is compared with)."""
+    from analytic.metrics import common_slip_percent, friction_usage
+
     res.info.setdefault("friction_usage", friction_usage(res.trajectory, robot))
-    # Slip % is motion in every engine, each at its own floor; slip_percent_common is the count at the floor
-    # every engine resolves, what MuJoCo's slip % is compared with (docs/design.md, "Slip %: one meaning")
     res.info.setdefault("slip_floor", slip_floor(engine, kw))
     res.info.setdefault("slip_percent_common", common_slip_percent(res, robot.length_scale))
     return res

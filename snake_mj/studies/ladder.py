@@ -41,14 +41,12 @@ from snake_mj.studies.compare import (
     SLIP_COLUMNS,
     CachedEvaluate,
     compared_slip,
-    is_number,
     json_safe,
-    number_list,
     row_to_result,
 )
 from snake_mj.studies.engines import PeriodicPoint, engine_identity
 from snake_mj.studies.frequencies import characteristic_frequencies, frequency_xtol, onset_slip
-from snake_mj.studies.store import atomic_write_text, check_output_dir
+from snake_mj.studies.store import atomic_write_text, check_output_dir, is_number, number_list
 from snake_mj.studies.sweep import columns_for, frange, read_rows, run_sweep, slip_columns
 
 if TYPE_CHECKING:  # MuJoCo is imported only when a ladder runs (the CLI's parser stays light)

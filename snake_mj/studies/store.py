@@ -474,21 +474,30 @@ def _float(v: str) -> float | None:
         return None
 
 
+def is_number(x, lo: float = -math.inf, hi: float = math.inf) -> bool:
+    """Whether ``x`` is a finite JSON number (not a bool) in [lo, hi]: the check of one parsed value."""
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and lo <= x <= hi
+
+
+def number_list(v, n: int | None = None, lo: float = -math.inf, hi: float = math.inf) -> bool:
+    """Whether ``v`` is a list of finite numbers in [lo, hi], of length ``n`` where given."""
+    return isinstance(v, list) and (n is None or len(v) == n) and all(is_number(x, lo, hi) for x in v)
+
+
+def floquet_list_ok(v) -> bool:
+    """Whether ``v`` (parsed) is a list of Floquet multipliers: finite reals or [re, im] pairs of them."""
+    return isinstance(v, list) and all(is_number(m) or number_list(m, 2) for m in v)
+
+
 def _json_list(text: str, pairs: bool) -> bool:
     """Whether ``text`` is a JSON list of finite numbers, or of [min, max] pairs of them."""
     try:
         v = json.loads(text)
     except ValueError:
         return False
-
-    def num(x) -> bool:
-        return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
-
-    if not isinstance(v, list):
-        return False
     if pairs:
-        return all(isinstance(p, list) and len(p) == 2 and all(num(x) for x in p) for p in v)
-    return all(num(x) for x in v)
+        return isinstance(v, list) and all(number_list(p, 2) for p in v)
+    return number_list(v)
 
 
 #: Inclusive ranges of numeric columns of a sweep row; every other numeric column need only be finite.
@@ -501,18 +510,13 @@ NULL_AT_ZERO_DISPLACEMENT = ("gamma", "kappa")
 _PERIODS = re.compile(r"[1-9][0-9]*")
 
 
-def _finite(x) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
-
-
 def _floquet_ok(text: str) -> bool:
     """Whether ``text`` is a JSON list of multipliers: finite reals or [re, im] pairs of them."""
     try:
         v = json.loads(text)
     except ValueError:
         return False
-    return isinstance(v, list) and all(_finite(m) or (isinstance(m, list) and len(m) == 2 and all(map(_finite, m)))
-                                       for m in v)
+    return floquet_list_ok(v)
 
 
 def _check_number(k: str, v: str) -> str:
