@@ -174,6 +174,34 @@ def test_ctrl_c_during_start_up_stops_a_process_sweep(tmp_path, delay):
         kill_all(p, [])
 
 
+_CHILD_MASKS = """
+import signal, subprocess
+masks = []
+real_init = subprocess.Popen.__init__
+def spy(self, *args, **kwargs):
+    masks.append(signal.SIGINT in signal.pthread_sigmask(signal.SIG_BLOCK, []))
+    real_init(self, *args, **kwargs)
+subprocess.Popen.__init__ = spy
+import snake_mj.mujoco_engine.model
+print(masks, signal.SIGINT in signal.pthread_sigmask(signal.SIG_BLOCK, []))
+"""
+
+
+def test_the_child_python_of_mujocos_import_cannot_be_killed_by_ctrl_c():
+    """Importing mujoco starts a child Python (glfw's import reads its library's version in one). A Ctrl-C to the
+    process group while that child started killed it with a 'Fatal Python error' traceback on the user's terminal
+    (CI, the start-up test above at 1.2 s). The project imports mujoco with SIGINT blocked, which the child
+    inherits: every child started during the import has SIGINT blocked, and the parent has it unblocked after."""
+    env = {k: v for k, v in ENV.items() if k != "MUJOCO_GL"}  # unset: mujoco's default GL context, glfw
+    out = subprocess.run([sys.executable, "-c", _CHILD_MASKS], env=env, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr[-2000:]
+    masks, parent_blocked = out.stdout.strip().rsplit(" ", 1)
+    masks = eval(masks)  # a printed list of booleans
+    assert masks, "mujoco's import started no child process: this test no longer checks anything"
+    assert all(masks), masks
+    assert parent_blocked == "False"
+
+
 def test_worker_processes_ignore_a_terminals_ctrl_c(tmp_path):
     """A terminal's Ctrl-C reaches the whole process group; the workers ignore it (they are forked from a fork
     server started with SIGINT ignored) and leave the stop to the parent, which kills them."""

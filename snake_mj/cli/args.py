@@ -213,7 +213,7 @@ def prototype_from_args(a: argparse.Namespace):
     """The PrototypeOptions of --model and its knobs (each overriding the preset); ValueError names a bad option."""
     from dataclasses import replace
 
-    from snake_mj.mujoco_engine.prototype import PrototypeOptions
+    from snake_mj.prototype_options import PrototypeOptions
 
     model = getattr(a, "model", "ideal")
     if model not in ("ideal", "prototype"):

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 from snake_mj.cli.args import EXIT_NOT_CONVERGED, MODEL_KNOBS, add_model_args, prototype_from_args
 
 if TYPE_CHECKING:  # MuJoCo is imported only when a ladder runs
-    from snake_mj.mujoco_engine.prototype import PrototypeOptions
+    from snake_mj.prototype_options import PrototypeOptions
 
 
 def add_parser(sub) -> None:

@@ -299,9 +299,8 @@ def render_frames(robot: Robot, panes: Sequence[tuple[str, Trajectory]], *, fps:
     backend: a MUJOCO_GL value (default: :func:`choose_gl_backend`). shadows: draw shadow maps (slow without a GPU).
     A generator: the GL context lives while it is iterated and is freed when it finishes or is closed.
     """
+    from snake_mj.mujoco_engine.model import build_model  # noqa: I001 (first: it imports mujoco with SIGINT blocked)
     import mujoco
-
-    from snake_mj.mujoco_engine.model import build_model
 
     if not panes:
         raise ValueError("render_frames needs at least one (label, Trajectory) pane")

@@ -287,11 +287,9 @@ def engine_identity(engine: str) -> dict:
     """What an engine's results depend on beyond the parameters: MuJoCo's version and the model file's hash."""
     if engine != "mujoco":
         return {}
+    from snake_mj.mujoco_engine.model import MODEL_PATH  # noqa: I001 (first: it imports mujoco with SIGINT blocked)
     import hashlib
-
     import mujoco
-
-    from snake_mj.mujoco_engine.model import MODEL_PATH
     from snake_mj.mujoco_engine.sim import START_VERSION
 
     return {"mujoco": mujoco.__version__, "model_sha256": hashlib.sha256(MODEL_PATH.read_bytes()).hexdigest()[:16],

@@ -50,7 +50,7 @@ from snake_mj.studies.store import atomic_write_text, check_output_dir, is_numbe
 from snake_mj.studies.sweep import columns_for, frange, read_rows, run_sweep, slip_columns
 
 if TYPE_CHECKING:  # MuJoCo is imported only when a ladder runs (the CLI's parser stays light)
-    from snake_mj.mujoco_engine.prototype import PrototypeOptions
+    from snake_mj.prototype_options import PrototypeOptions
 
 #: Centre-of-mass heights of rung b, as Delta z / l.
 DZ_OVER_L = (0.05, 0.1, 0.2, 0.4)
@@ -103,7 +103,7 @@ LADDER_GAITS = (
 def ladder_rungs(prototype: PrototypeOptions | None = None, dz_over_l: Sequence[float] = DZ_OVER_L,
                  l: float = 0.1) -> list[Rung]:  # noqa: E741 - the paper's symbol
     """The rungs of the module docstring, with the prototype's values (default: PrototypeOptions.prototype())."""
-    from snake_mj.mujoco_engine.prototype import PrototypeOptions
+    from snake_mj.prototype_options import PrototypeOptions
 
     p = prototype or PrototypeOptions.prototype()
     if p.track is None:
