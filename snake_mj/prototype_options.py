@@ -7,6 +7,7 @@ pair, Section 6's coupled normal forces) without importing mujoco: 0.2 s of ever
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -131,9 +132,7 @@ class PrototypeOptions:
         """The wheel radius [m]: the given one, else the XML's (``path``, default models/snake.xml)."""
         if self.wheel_radius is not None:
             return self.wheel_radius
-        from snake_mj.mujoco_engine.prototype import MODEL_PATH, xml_wheel_radius
-
-        return xml_wheel_radius(str(path or MODEL_PATH))
+        return xml_wheel_radius(None if path is None else str(path))
 
     def load_geometry(self, path: str | Path | None = None) -> LoadGeometry | None:
         """analytic.robot.LoadGeometry of this build (centre-of-mass height above the ground = wheel radius +
@@ -145,3 +144,12 @@ class PrototypeOptions:
 
 #: solimp dmin = dmax of a free chain's wheel contacts (MuJoCo's default, kept by the XML: 0.9 .. 0.95).
 FREE_CHAIN_IMPEDANCE = 0.5
+
+
+@functools.cache
+def xml_wheel_radius(path: str | None = None) -> float:
+    """The wheel radius written in the XML [m] (``path``; default models/snake.xml), read through MuJoCo's spec (so
+    defaults and classes apply): mujoco is imported only here, when a wheel pair asks for it."""
+    from snake_mj.mujoco_engine.model import MODEL_PATH, load_spec
+
+    return float(load_spec(str(path or MODEL_PATH)).geom("wheel0").size[0])

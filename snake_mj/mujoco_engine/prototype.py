@@ -24,7 +24,6 @@ itself. :class:`ModelLayout` gives the addresses the runner needs for either kin
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,6 +45,7 @@ from snake_mj.prototype_options import (  # noqa: F401 (re-exported: the options
     SERVO_STEP,
     PrototypeOptions,
     max_servo_bandwidth,
+    xml_wheel_radius,
 )
 
 #: Name of link 0's free joint (free_chain).
@@ -53,12 +53,6 @@ ROOT_JOINT = "root"
 #: Attributes copied from a wheel's contact pair / force sensor onto its pair partner's.
 _PAIR_COPY = ("condim", "friction", "solref", "solreffriction", "solimp", "margin", "gap")
 _SENSOR_COPY = ("type", "objtype", "reftype", "intprm", "datatype", "needstage", "dim", "cutoff", "noise")
-
-
-@functools.cache
-def xml_wheel_radius(path: str = str(MODEL_PATH)) -> float:
-    """The wheel radius written in the XML [m]."""
-    return float(load_spec(path).geom("wheel0").size[0])
 
 
 def pair_wheel_names(n_links: int, paired: bool) -> list[list[str]]:
