@@ -95,9 +95,7 @@ def test_cli_mujoco_start_flag(capsys):
     assert main(base) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["start"] == "hybrid" and out["periods"] == 2
-    with pytest.raises(SystemExit) as exc:
-        main(base + ["--mujoco-start", "warm"])
-    assert exc.value.code == 2
+    assert main(base + ["--mujoco-start", "warm"]) == 2
     assert "--mujoco-start" in capsys.readouterr().err
     code = main(["periodic", "--gait", "shifted-circle", "--omega", "6", "--mujoco-start", "paper"])
     assert code == 2

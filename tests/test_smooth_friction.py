@@ -204,9 +204,7 @@ def test_cli_bad_smooth_values_exit_2(cmd, flags, names, tmp_path, capsys):
 
 
 def test_cli_unknown_friction_law_exits_2(capsys):
-    with pytest.raises(SystemExit) as exc:
-        main(["periodic", "--engine", "smooth", "--omega", "3.6", "--friction-law", "viscous"])
-    assert exc.value.code == 2
+    assert main(["periodic", "--engine", "smooth", "--omega", "3.6", "--friction-law", "viscous"]) == 2
     assert "--friction-law" in capsys.readouterr().err
 
 
@@ -255,8 +253,7 @@ def test_compare_against_the_smooth_engine(tmp_path):
     assert res["summary"]["compared"] == 2 and res["summary"]["delta_d_rel_max"] < 0.01
     ident = json.loads((out / "smooth.csv.meta.json").read_text())
     assert ["law", "coulomb"] in ident["options"] and any(o[0] == "slip_velocity" for o in ident["options"])
-    with pytest.raises(SystemExit):
-        main(["compare", "--gait", "ellipse", "--against", "nothing", "--out", str(out)])
+    assert main(["compare", "--gait", "ellipse", "--against", "nothing", "--out", str(out)]) == 2
 
 
 @pytest.mark.slow

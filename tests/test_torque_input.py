@@ -214,11 +214,7 @@ def test_torque_input_validation():
 ])
 def test_cli_bad_input_exits_2(argv, name, capsys):
     """`snake torque` with bad input exits 2 and names the parameter (README's exit codes)."""
-    try:
-        code = main(["torque", "--engine", "analytic", *argv])
-    except SystemExit as exc:  # argparse's own errors
-        code = exc.code
-    assert code == 2
+    assert main(["torque", "--engine", "analytic", *argv]) == 2
     assert name in capsys.readouterr().err
 
 

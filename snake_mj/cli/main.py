@@ -263,8 +263,18 @@ def add_cold_starts_arg(p: argparse.ArgumentParser) -> None:
                         "points are solved in runs of neighbours, each started from its neighbours' orbits)")
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """argparse with its errors on one line, like every other refusal of the command (issue 19: argparse printed
+    the whole usage, several lines, before its error): "snake periodic: error: ... (see snake periodic --help)",
+    exit 2. The subcommands' parsers are of this class too (add_subparsers takes the parent's class)."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        text = " ".join(message.split())
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {text} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="snake", description="Wheeled three-link snake with Coulomb stick-slip "
+    p = OneLineParser(prog="snake", description="Wheeled three-link snake with Coulomb stick-slip "
                                 "(Yona & Or): the paper's hybrid model and a MuJoCo physics model.")
     sub = p.add_subparsers(dest="cmd", required=True)
 
@@ -395,7 +405,10 @@ def _interruption(exc: BaseException | None):
 
 
 def _run(argv: list[str] | None) -> int:
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exc:  # a refused argument (one line, OneLineParser) or --help: its exit code, returned
+        return exc.code if isinstance(exc.code, int) else EXIT_BAD_INPUT
     jobs = getattr(args, "jobs", 1)
     if jobs is not None and jobs < 1:
         print(f"snake: error: --jobs must be >= 1, got {args.jobs}", file=sys.stderr)
