@@ -136,8 +136,9 @@ class PeriodicResult:
                   # slip % as motion at the engine's own floor (slip_floor, l omega) and at the common floor
                   # every engine resolves; MuJoCo's friction-at-the-cone count (docs/design.md, "Slip %")
                   "slip_floor", "slip_percent_common", "slip_percent_force",
-                  # MuJoCo: where its run started (snake_mj.mujoco_engine.sim.start_state)
-                  "start"):
+                  # MuJoCo: where its run started (snake_mj.mujoco_engine.sim.start_state), how far its servos
+                  # missed the gait in the measured period [rad] (sim.shape_error)
+                  "start", "shape_error"):
             if k in self.info:
                 out[k] = self.info[k]
         if self.engine == "analytic" and "branch" not in out and self.info.get("method") == "transient":

@@ -52,6 +52,12 @@ def placed(a: str, tmp_path) -> str:
 #: (id, argv, exit code, a word stderr must hold, seconds allowed). "GAIT:kind" and "OUT:kind" are replaced by such a
 #: file (gait_file, out_path).
 ATTACKS = [
+    # argparse's own refusals, on one line like every other (issue 19: the usage first, several lines)
+    ("periodic --engine bogus (argparse)", ["periodic", "--engine", "bogus"], 2, "--engine", 5),
+    ("periodic --omega abc (argparse)", ["periodic", "--omega", "abc"], 2, "--omega", 5),
+    ("sweep without --out (argparse)", ["sweep", "--omega-min", "2"], 2, "--out", 5),
+    ("an unknown subcommand (argparse)", ["frobnicate"], 2, "frobnicate", 5),
+    ("an unknown flag (argparse)", ["periodic", "--omega", "3", "--omgea", "3"], 2, "--omgea", 5),
     ("map --omega 0 (was: computed at omega = 1)", MAP + ["--omega", "0"], 2, "--omega", 5),
     ("map --omega nan", MAP + ["--omega", "nan"], 2, "--omega", 5),
     ("map --omega -3", MAP + ["--omega=-3"], 2, "--omega", 5),
@@ -96,6 +102,10 @@ ATTACKS = [
     ("periodic --servo-bandwidth just above its limit with a torque limit",
      ["periodic", "--engine", "mujoco", "--servo-bandwidth", "4142.2", "--servo-torque-limit", "0.18",
       "--omega", "3.6"], 2, "4142 rad/s", 5),
+    # the servos then cannot move the joints: the run is not of the gait (sim.SHAPE_ERROR_LIMIT), a failed simulation
+    ("periodic --servo-torque-limit 1e-12 (was: 200 periods, 25 s, a motion reported)",
+     ["periodic", "--engine", "mujoco", "--servo-bandwidth", "30", "--servo-torque-limit", "1e-12", "--omega", "3.6"],
+     4, "the servos do not follow the gait", 10),
 ] + [  # snake orbits
     (f"orbits --omega {w} (was: 'omega must be ...', no flag named)", ["orbits", "--omega", w], 2, "--omega", 5)
     for w in ("nan", "inf", "0", "-1")

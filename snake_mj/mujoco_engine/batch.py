@@ -121,7 +121,7 @@ def periodic_batch(cases: Sequence[Case], *, nthread: int = 1, tol: float = 1e-6
             continue
         groups.setdefault(_layout(runner), []).append(
             _Point(i, runner, started, state, warm, time.perf_counter() - t0,
-                   PeriodLoop(tol, min_periods, robot.length_scale)))
+                   PeriodLoop(tol, min_periods, robot.length_scale, gait=runner.gait)))
     for points in groups.values():
         n = points[0].runner.n
         per_point = n * 8 * (points[0].runner.nstate + points[0].runner.model.nsensordata)

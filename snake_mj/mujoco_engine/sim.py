@@ -66,6 +66,28 @@ class MujocoInstabilityError(RuntimeError):
     warnings): no result can be read off it."""
 
 
+class GaitNotFollowedError(RuntimeError):
+    """The servos did not follow the gait (a joint missed it by its whole swing, :data:`SHAPE_ERROR_LIMIT`): the run
+    is not of the gait asked for, so no result of that gait can be read off it."""
+
+
+#: A run whose joints miss the gait by this fraction of its largest half-swing (max over joints of (max - min) / 2)
+#: has servos that do not follow it, e.g. a torque limit far below the gait's torques (issue 19: --servo-torque-limit
+#: 1e-12 ran its 200 periods and reported a motion; it now misses by 5.1 swings in its first period). A finite servo
+#: lags by design, a result the assumption ladder measures: the whole prototype (30 rad/s, 0.18 N m) misses by 0.02 rad
+#: at omega = 10 (0.06 of the shifted circle's 0.31 rad half-swing), the ideal model's stiff servo by 1.4e-6 rad.
+SHAPE_ERROR_LIMIT = 1.0
+
+
+def shape_error(traj: Trajectory, gait: AnyGait) -> tuple[float, float]:
+    """(max_j max_t |phi_j(t) - phi_j,gait(t)| [rad] over ``traj``, that over the gait's largest half-swing; nan for
+    a gait that does not move)."""
+    err = float(np.max(np.abs(traj.q[:, 3:] - np.asarray(gait.shape(traj.t)[0]).T)))
+    phi = np.asarray(gait.shape(np.linspace(0.0, gait.period, 257))[0])
+    swing = float(np.max(phi.max(axis=1) - phi.min(axis=1))) / 2.0
+    return err, (err / swing if swing > 0.0 else math.nan)
+
+
 @contextmanager
 def mujoco_messages(sink: list[str]) -> Iterator[None]:
     """MuJoCo's warning texts (mju_warning: "Inertia matrix is too close to singular", ...) collected into ``sink``
@@ -627,7 +649,7 @@ def periodic(robot: Robot, gait: AnyGait, *, tol: float = 1e-6, max_periods: int
     t_start = time.perf_counter()
     runner = Runner(robot, gait, resolve_options(options, prototype))
     state, ws, started = start_state(runner, start)
-    loop = PeriodLoop(tol, min_periods, robot.length_scale)
+    loop = PeriodLoop(tol, min_periods, robot.length_scale, gait=runner.gait)
     while loop.periods < max_periods:
         raw, state, ws = runner.run(state, ws, loop.periods * runner.n, runner.n)
         if loop.add(runner.trajectory(raw)):
@@ -645,6 +667,7 @@ class PeriodLoop:
     tol: float
     min_periods: int
     length_scale: float
+    gait: AnyGait | None = None  # given: each period's shape checked against it (GaitNotFollowedError)
     periods: int = 0
     prev: CycleMetrics | None = None
     cur: CycleMetrics | None = None
@@ -652,11 +675,19 @@ class PeriodLoop:
     history: list[dict] = field(default_factory=list)
     residual: float = math.inf
     converged: bool = False
+    shape_error: float | None = None  # of the last period [rad], where the gait is given
 
     def add(self, traj: Trajectory) -> bool:
         """Take the next period's trajectory; True once converged."""
         self.traj, self.cur = traj, cycle_metrics(traj, traj.t[0], self.length_scale)
         self.periods += 1
+        if self.gait is not None:
+            self.shape_error, rel = shape_error(traj, self.gait)
+            if rel >= SHAPE_ERROR_LIMIT:
+                raise GaitNotFollowedError(
+                    f"the servos do not follow the gait: in period {self.periods} a joint misses it by "
+                    f"{self.shape_error:.3g} rad, {rel:.2g} of its largest half-swing (limit {SHAPE_ERROR_LIMIT:g}); "
+                    f"a servo torque limit or bandwidth too low for the gait")
         self.history.append({"delta_d_over_l": self.cur.delta_d_over_l, "delta_theta": self.cur.delta_theta,
                              "slip_percent": list(self.cur.slip_percent)})
         if self.prev is not None:
@@ -701,7 +732,7 @@ def periodic_result(runner: Runner, loop: PeriodLoop, started: str, wall_s: floa
               "history": loop.history, "warnings": runner.warnings(), "start": started,
               "normal_force_ratio": normal_force_ratio(traj, robot),
               "slip_floor": MOVING_FLOOR, "slip_percent_common": list(loop.cur.slip_percent),
-              "slip_percent_force": force_percent(traj),
+              "slip_percent_force": force_percent(traj), "shape_error": loop.shape_error,
               "prototype": runner.options.prototype.identity()},
     )
 
