@@ -202,6 +202,41 @@ def test_the_child_python_of_mujocos_import_cannot_be_killed_by_ctrl_c():
     assert parent_blocked == "False"
 
 
+_FORKSERVER_OFF_MAIN = """
+import multiprocessing, signal, threading
+from snake_mj.studies import executor
+
+def masks(q):
+    status = dict(line.split(":", 1) for line in open("/proc/self/status").read().splitlines() if ":" in line)
+    bit = 1 << (signal.SIGINT - 1)
+    q.put((bool(int(status["SigBlk"], 16) & bit), bool(int(status["SigIgn"], 16) & bit)))
+
+if __name__ == "__main__":
+    t = threading.Thread(target=executor._start_forkserver)
+    t.start(); t.join()
+    ctx = multiprocessing.get_context("forkserver")
+    q = ctx.Queue()
+    p = ctx.Process(target=masks, args=(q,))
+    p.start(); print(*q.get()); p.join()
+    print(signal.SIGINT in signal.pthread_sigmask(signal.SIG_BLOCK, []))
+"""
+
+
+def test_a_fork_server_started_off_the_main_thread_keeps_ctrl_c_from_its_workers(tmp_path):
+    """A cluster started from a thread other than the main one (an in-process caller's) cannot set SIGINT ignored
+    for its fork server (only the main thread may), and its workers then took a terminal's Ctrl-C (issue 19): SIGINT
+    is blocked in the starting thread instead, which the fork server and every worker forked from it inherit.
+    The caller's thread has it unblocked again afterwards."""
+    script = tmp_path / "fs.py"
+    script.write_text(_FORKSERVER_OFF_MAIN)
+    out = subprocess.run([sys.executable, str(script)], env=ENV, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr[-2000:]
+    worker, caller = out.stdout.strip().splitlines()
+    blocked, ignored = worker.split()
+    assert "True" in (blocked, ignored), worker
+    assert caller == "False"
+
+
 def test_worker_processes_ignore_a_terminals_ctrl_c(tmp_path):
     """A terminal's Ctrl-C reaches the whole process group; the workers ignore it (they are forked from a fork
     server started with SIGINT ignored) and leave the stop to the parent, which kills them."""

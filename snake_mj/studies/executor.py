@@ -316,6 +316,7 @@ def _start_forkserver() -> None:
     try:
         with _sigint_ignored():
             resource_tracker.ensure_running()
+        with _sigint_ignored():  # again: the tracker's start unblocks SIGINT in this thread on its way out
             forkserver.ensure_running()
     finally:
         if old is None:
@@ -330,16 +331,23 @@ TRACKER_WARNINGS = "ignore::UserWarning:multiprocessing.resource_tracker"
 
 @contextmanager
 def _sigint_ignored() -> Iterator[None]:
-    """SIGINT ignored while worker processes start (an ignored signal stays ignored in a child, even across
-    exec, and Python keeps it so); only from the main thread, where signal dispositions can be changed."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    """SIGINT ignored while the fork server starts (an ignored signal stays ignored in a child, even across exec,
+    and Python keeps it so), and blocked in this thread: a blocked signal stays blocked in a child too, across exec
+    and fork, and the fork server's workers never see it. Only the main thread can change a disposition; from
+    another thread the block alone keeps a terminal's Ctrl-C from the workers (issue 19: there they took it), and
+    this process gets a Ctrl-C that came meanwhile when the block ends."""
+    old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
-        yield
+        if threading.current_thread() is not threading.main_thread():
+            yield
+            return
+        old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        try:
+            yield
+        finally:
+            signal.signal(signal.SIGINT, old)
     finally:
-        signal.signal(signal.SIGINT, old)
+        signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
 
 
 #: dask settings of the embedded cluster (a cluster given by --scheduler keeps its own): no statistical profiler
