@@ -83,3 +83,17 @@ def test_a_run_just_below_the_bound_stays_physical():
     p = replace(PrototypeOptions.prototype(), servo_bandwidth=LIMIT * 0.999)
     tr = simulate(RobotParams(), preset_gait("shifted-circle", 3.6), 0.2, prototype=p)
     assert np.isfinite(tr.q).all() and np.isfinite(tr.tau).all()
+
+
+def test_a_runner_with_a_longer_step_bounds_the_servo_at_its_own_step():
+    """PrototypeOptions bounds a torque-limited servo at the commands' step (2e-4 s); a runner given a longer
+    dt_max resolves less, and the bound follows its step (issue 19: it assumed 2e-4 s whatever the runner's):
+    3000 rad/s builds at 2e-4 s (3000 < 4142) and is refused at 4e-4 s (bound 2071 rad/s), naming the shorter
+    step that would resolve it; without a torque limit any step takes it."""
+    from snake_mj.mujoco_engine.sim import SimOptions
+
+    p = PrototypeOptions(servo_bandwidth=3000.0, servo_torque_limit=0.18)
+    SimOptions(prototype=p)
+    with pytest.raises(ValueError, match=r"dt_max = 0.0004 s .* the largest is 2071 rad/s .* below 0.000276 s"):
+        SimOptions(dt_max=4e-4, prototype=p)
+    SimOptions(dt_max=4e-4, prototype=PrototypeOptions(servo_bandwidth=3000.0))

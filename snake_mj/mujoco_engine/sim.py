@@ -44,7 +44,13 @@ from analytic.robot import Robot, as_chain
 from analytic.trajectory import CycleMetrics, PeriodicResult, Trajectory
 from analytic.validation import require_positive
 from snake_mj.mujoco_engine.model import ModelOptions, steps_per_period
-from snake_mj.mujoco_engine.prototype import ModelLayout, PrototypeOptions, build_prototype_model, yaw_and_rate
+from snake_mj.mujoco_engine.prototype import (
+    ModelLayout,
+    PrototypeOptions,
+    build_prototype_model,
+    max_servo_bandwidth,
+    yaw_and_rate,
+)
 
 #: The MuJoCo state a runner records and restarts from (time, qpos, qvel, act, ...: full physics).
 RECORDED_STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
@@ -153,6 +159,14 @@ class SimOptions:
         check_recording(self.slip_eps, self.settle_steps)
         if not isinstance(self.prototype, PrototypeOptions):
             raise ValueError(f"prototype must be a PrototypeOptions, got {type(self.prototype).__name__}")
+        p = self.prototype
+        # PrototypeOptions checks its torque-limited servo against the command's step, SERVO_STEP; a longer dt_max
+        # given here resolves less (issue 19: the bound assumed 2e-4 s whatever the runner's step)
+        if p.servo_torque_limit is not None and p.servo_bandwidth >= max_servo_bandwidth(self.dt_max):
+            raise ValueError(f"servo_bandwidth {p.servo_bandwidth:g} rad/s with a servo torque limit is more than "
+                             f"dt_max = {self.dt_max:g} s resolves (a clamped step takes the servo explicitly): the "
+                             f"largest is {math.floor(max_servo_bandwidth(self.dt_max)):d} rad/s at this step, or "
+                             f"shorten dt_max below {max_servo_bandwidth(1.0) / p.servo_bandwidth:.3g} s")  # the bound is c / dt
 
 
 def check_recording(slip_eps: float, settle_steps: int) -> None:
