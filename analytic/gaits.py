@@ -240,6 +240,9 @@ def gait_from_file(path: str | Path, omega: float | None = None) -> FourierGait:
             data = json.loads(text)
     except ImportError:
         raise ValueError(f"--gait-file {path}: TOML needs Python >= 3.11; use JSON") from None
+    except RecursionError:  # the parsers recurse per level (issue 19: "simulation failed: RecursionError", exit 4)
+        raise ValueError(f"--gait-file {path}: nested too deeply to be a gait file (a gait file is two levels "
+                         f"deep: joints, then each joint's offset and harmonics)") from None
     except ValueError as exc:
         raise ValueError(f"--gait-file {path}: not valid {path.suffix.lstrip('.') or 'JSON'}: {exc}") from None
     if not isinstance(data, dict) or not isinstance(data.get("joints"), list) or not data["joints"]:

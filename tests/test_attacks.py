@@ -19,12 +19,13 @@ OPT = ["optimize", "--omega-min", "2", "--omega-max", "3"]
 
 
 def gait_file(kind: str, tmp_path) -> str:
-    """A hostile --gait-file: non-UTF-8 bytes, an empty file, or a directory."""
+    """A hostile --gait-file: non-UTF-8 bytes, an empty file, a directory, or JSON nested 20,000 deep."""
     p = tmp_path / "g.json"
     if kind == "directory":
         p.mkdir()
     else:
-        p.write_bytes({"non-utf8": b'{"joints": [\xff\xfe\x81]}', "empty": b""}[kind])
+        p.write_bytes({"non-utf8": b'{"joints": [\xff\xfe\x81]}', "empty": b"",
+                       "nested": b'{"joints": [' + b"[" * 20000 + b"]" * 20000 + b"]}"}[kind])
     return str(p)
 
 
@@ -104,6 +105,10 @@ ATTACKS = [
     ("periodic --gait-file non-UTF-8", ["periodic", "--gait-file", "GAIT:non-utf8", "--omega", "2"], 2,
      "--gait-file", 5),
     ("periodic --gait-file empty", ["periodic", "--gait-file", "GAIT:empty", "--omega", "2"], 2, "--gait-file", 5),
+    ("periodic --gait-file nested 20,000 deep (was: 'simulation failed: RecursionError', exit 4)",
+     ["periodic", "--gait-file", "GAIT:nested", "--omega", "2"], 2, "nested too deeply", 5),
+    ("map --x alpha0 on the three-link robot (was: a TypeError traceback)",
+     ["map", "--x", "alpha0=0:1:1", "--y", "mu=0.2:0.2:0.1", "--omega", "3", "--out", "m"], 2, "--x alpha0", 5),
     ("periodic --gait-file a directory", ["periodic", "--gait-file", "GAIT:directory", "--omega", "2"], 2,
      "--gait-file", 5),
     ("periodic --model prototype --servo-bandwidth 1e4 (was: 200 periods, 72 s, not converged)",

@@ -107,7 +107,10 @@ def run_map(point: MapPoint, x: Axis, y: Axis, out_dir: Path, *, jobs: int = 1, 
             progress: bool = True) -> SweepOutcome:
     """Every grid point into OUT/map.csv (OUT/map.meta.json beside it); resumes, reusing finished points."""
     grid = map_grid(x, y)
-    point.setting(grid[0])  # a bad combination fails here, once, not at every point
+    try:
+        point.setting(grid[0])  # a bad combination fails here, once, not at every point
+    except ValueError as exc:  # named by the axes that set it (a gait flag's name alone misleads for a map axis)
+        raise ValueError(f"--x {x.name} / --y {y.name}: {exc}") from None
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     return sweep(point, grid, out_dir / "map.csv", key=(x.name, y.name), jobs=jobs, scheduler=scheduler,

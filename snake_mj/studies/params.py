@@ -77,9 +77,9 @@ class GaitSpec:
                              f"{self.n_links} use --gait wave or --gait-file")
         if self.lag is not None:
             raise ValueError(f"--lag applies to --gait wave, not to --gait {self.kind}")
-        bad = sorted(j for j in alphas if j > 2)
+        bad = sorted(j for j in alphas if not 1 <= j <= 2)  # alpha0 too (issue 19: a TypeError from Gait)
         if bad:
-            raise ValueError(f"--alpha{bad[0]}: the three-link robot has joints 1 and 2")
+            raise ValueError(f"--alpha{bad[0]}: the three-link robot has joints 1 and 2 (alpha1, alpha2)")
         base = preset_gait(self.kind, omega, beta=self.beta)
         over = {f"alpha{j}": v for j, v in alphas.items()}
         over.update({k: getattr(self, k) for k in ("beta1", "beta2") if getattr(self, k) is not None})
