@@ -244,3 +244,21 @@ def test_a_scheduler_with_no_workers_is_reported_and_the_job_stops(tmp_path, mon
             sweep(fn, [3.0, 3.5], tmp_path / "s.csv", scheduler=cluster.scheduler_address)
         assert time.perf_counter() - t < 10
     assert "0 workers; waiting up to 1 s" in capsys.readouterr().err
+
+
+def test_a_figure_that_cannot_be_drawn_is_not_called_bad_input(tmp_path, monkeypatch, capsys):
+    """Drawing a command's figures fails after its results are written (here matplotlib's ValueError, from the
+    map's figure function): one line saying that drawing failed and where the results are, exit 4, map.csv kept
+    (issue 19: it came out as 'snake: error: ...', exit 2, as if the arguments were wrong)."""
+    import snake_mj.report.maps as maps_figures
+
+    def broken(*args, **kwargs):
+        raise ValueError("Image size of 1x100000000 pixels is too large")
+
+    monkeypatch.setattr(maps_figures, "map_figures", broken)
+    out = tmp_path / "m"
+    rc = main(["map", "--x", "omega=2:3:1", "--y", "mu=0.2:0.2:0.1", "--jobs", "1", "--out", str(out)])
+    lines = [x for x in capsys.readouterr().err.splitlines() if x.strip()]
+    assert rc == 4, lines
+    assert len(lines) == 1 and "drawing the map's figures failed (ValueError: Image size" in lines[0], lines
+    assert str(out / "map.csv") in lines[0] and (out / "map.csv").is_file()

@@ -25,6 +25,7 @@ import json
 import math
 
 from snake_mj.cli.args import add_gait_args, add_robot_args, gait_from_args, robot_from_args
+from snake_mj.cli.figures import drawing
 
 FRAMES = ("body", "minimum-perturbation")
 
@@ -107,7 +108,10 @@ def cmd_geometry(a: argparse.Namespace) -> int:
     out = geometry_result(robot, gait, a.frame)
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
-        figs = geometry_figures(out_dir, robot)
+        # the results first, so that figures that cannot be drawn leave them written
+        atomic_write_text(out_dir / "geometry.json", json.dumps(out, allow_nan=False, indent=1))
+        with drawing("the geometry figures", str(out_dir / "geometry.json")):
+            figs = geometry_figures(out_dir, robot)
         out["figures"] = {k: str(v) for k, v in figs.items()}
         atomic_write_text(out_dir / "geometry.json", json.dumps(out, allow_nan=False, indent=1))
     if a.json:
@@ -159,7 +163,9 @@ def _cmd_optimal(a: argparse.Namespace, robot) -> int:
     out, opt = optimal_result(robot, a.phi_max, a.clearance)
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
-        out["figure"] = str(design_figure(out_dir / "geometry_design.png", robot, opt)[0])
+        atomic_write_text(out_dir / "optimal.json", json.dumps(out, allow_nan=False, indent=1))  # results first
+        with drawing("the design figure", str(out_dir / "optimal.json")):
+            out["figure"] = str(design_figure(out_dir / "geometry_design.png", robot, opt)[0])
         atomic_write_text(out_dir / "optimal.json", json.dumps(out, allow_nan=False, indent=1))
     if a.json:
         print(json.dumps(out, allow_nan=False))

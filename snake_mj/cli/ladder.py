@@ -7,6 +7,7 @@ import json
 from typing import TYPE_CHECKING
 
 from snake_mj.cli.args import EXIT_NOT_CONVERGED, MODEL_KNOBS, add_model_args, prototype_from_args
+from snake_mj.cli.figures import drawing
 
 if TYPE_CHECKING:  # MuJoCo is imported only when a ladder runs
     from snake_mj.prototype_options import PrototypeOptions
@@ -75,9 +76,10 @@ def cmd_ladder(a: argparse.Namespace) -> int:
     res = run_ladder(a.out, prototype=prototype, grid=grid, gaits=None if a.gait == "all" else [a.gait],
                      jobs=jobs, scheduler=a.scheduler, traces=not a.no_traces)
     figs = a.out / "figures"
-    for g in res["gaits"]:
-        ladder_figure(res, g, figs / f"ladder_{g}.png")
-    normal_force_figure(res, figs / "normal_forces.png")
+    with drawing("the ladder's figures", str(a.out / "ladder.json")):
+        for g in res["gaits"]:
+            ladder_figure(res, g, figs / f"ladder_{g}.png")
+        normal_force_figure(res, figs / "normal_forces.png")
     header, rows = prediction_table(res)
     if a.json:
         print(json.dumps({"table": [dict(zip(header, r)) for r in rows], "failed_points": res["failed_points"],

@@ -28,6 +28,7 @@ from snake_mj.cli.args import (
     model_from_args,
     robot_from_args,
 )
+from snake_mj.cli.figures import FigureError, drawing
 from snake_mj.cli.progress import engine_text, orbit_starts_bar, ticking
 from snake_mj.studies.engines import PeriodicPoint, run_periodic
 
@@ -173,8 +174,9 @@ def cmd_map(a: argparse.Namespace) -> int:
     jobs = a.jobs if a.jobs is not None else available_cores()
     res = run_map(point, x, y, out, jobs=jobs, scheduler=a.scheduler)
     bad = [r for r in res.rows if str(r["converged"]) != "True" or r["error"]]
-    figs = map_figures(res.rows, x.name, y.name, out, title=f"{engine_text(a.engine)}, {a.gait_file or a.gait}, "
-                                                              f"{robot_from_args(a).n_links} links")
+    with drawing("the map's figures", str(res.path)):
+        figs = map_figures(res.rows, x.name, y.name, out, title=f"{engine_text(a.engine)}, "
+                           f"{a.gait_file or a.gait}, {robot_from_args(a).n_links} links")
     print(f"wrote {res.path}: {len(res.rows)} points asked, {res.computed} computed by this run, {res.reused} "
           f"reused; the file holds {res.held} points; {len(bad)} failed or not converged; figures: "
           f"{', '.join(p.name for p in figs)}", file=sys.stderr)
@@ -449,6 +451,9 @@ def _failure(exc: Exception) -> int:
         where = f" {exc.filename}" if exc.filename else ""
         print(f"snake: error:{where}: {_one_line(exc.strerror or exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    if isinstance(exc, FigureError):  # the results are written; their figures could not be drawn
+        print(f"snake: {_one_line(exc)}", file=sys.stderr)
+        return EXIT_SIMULATION_FAILED
     if isinstance(exc, ClusterError):
         print(f"snake: the dask cluster failed: {_one_line(exc)}", file=sys.stderr)
         return EXIT_SIMULATION_FAILED

@@ -18,6 +18,7 @@ import math
 
 from analytic.torque_hybrid import APPENDIX_C_TAU, TorqueInput
 from snake_mj.cli.args import add_robot_args, robot_from_args
+from snake_mj.cli.figures import drawing
 from snake_mj.cli.progress import ticking
 from snake_mj.studies.torque import TORQUE_ENGINES, run_torque
 
@@ -99,7 +100,10 @@ def cmd_torque(a: argparse.Namespace) -> int:
         out, trajs = run_torque(a.engine, robot, torques, t_end, a.dt)
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
-        out["figure"] = str(torque_figure(trajs, out_dir))
+        # the results first, so that a figure that cannot be drawn leaves them written
+        atomic_write_text(out_dir / "torque.json", json.dumps(out, allow_nan=False, indent=1))
+        with drawing("the torque figure", str(out_dir / "torque.json")):
+            out["figure"] = str(torque_figure(trajs, out_dir))
         atomic_write_text(out_dir / "torque.json", json.dumps(out, allow_nan=False, indent=1))
     if a.json:
         print(json.dumps(out, allow_nan=False))

@@ -166,7 +166,7 @@ class SimOptions:
             raise ValueError(f"servo_bandwidth {p.servo_bandwidth:g} rad/s with a servo torque limit is more than "
                              f"dt_max = {self.dt_max:g} s resolves (a clamped step takes the servo explicitly): the "
                              f"largest is {math.floor(max_servo_bandwidth(self.dt_max)):d} rad/s at this step, or "
-                             f"shorten dt_max below {max_servo_bandwidth(1.0) / p.servo_bandwidth:.3g} s")  # the bound is c / dt
+                             f"shorten dt_max below {max_servo_bandwidth(1.0) / p.servo_bandwidth:.3g} s")
 
 
 def check_recording(slip_eps: float, settle_steps: int) -> None:
