@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import pytest
 
@@ -254,3 +255,42 @@ def test_coupling_bullets_compare_the_engines_shifts_on_rung_b_only():
     assert len(text) == 1 and "rung b0.4" in text[0]
     assert "MuJoCo's largest Delta d shift +10.0 %" in text[0] and "the coupled hybrid model's there +5.0 %" in text[0]
     assert "differ by at most 5.0 percentage points" in text[0]
+
+
+def test_ladder_figure_holds_slip_like_with_like(monkeypatch, tmp_path):
+    """The ladder's slip panels count slip alike in every curve (docs/design.md, "Slip %: one meaning"): MuJoCo's
+    rungs as motion above the common floor, so the hybrid model's curve is its count at that floor
+    (slip_percent_common, through compare.compared_slip), not its exact slip_percent; a MuJoCo row keeps its own
+    count. The panels and the caption say so."""
+    import snake_mj.report.ladder_section as ls
+    from analytic.metrics import COMMON_SLIP_FLOOR
+    from snake_mj.report.document import Document
+
+    lad = _ladder(1.0)
+    g = lad["gaits"]["shifted-circle"]
+    hyb_pts = [dict(p, slip_percent=[s + 7.0 for s in p["slip_percent"]], slip_percent_common=list(p["slip_percent"]))
+               for p in g["hybrid"]["paper"]["points"]]
+    g["hybrid"] = {"paper": {"points": hyb_pts, "failed": []}}
+    for e in g["rungs"].values():  # MuJoCo rows: their own count is at the common floor
+        e["points"] = [dict(p, slip_percent_force=list(p["slip_percent"]), slip_percent_common=list(p["slip_percent"]))
+                       for p in e["points"]]
+    figs = []
+    monkeypatch.setattr(ls, "save", lambda fig, path: figs.append(fig) or Path(path))
+    path = ls.ladder_figure(lad, "shifted-circle", tmp_path / "ladder.png")
+    (fig,) = figs
+    slip0, side = fig.axes[2], fig.axes[3]
+    for ax, want in ((slip0, [p["slip_percent_common"][0] for p in hyb_pts]),
+                     (side, [max(p["slip_percent_common"][1:]) for p in hyb_pts])):
+        (hyb,) = [ln for ln in ax.get_lines() if ln.get_label() == "hybrid model"]
+        assert list(hyb.get_ydata()) == want  # the old figure drew slip_percent: 7 points higher
+        assert f"{COMMON_SLIP_FLOOR:g} l omega" in ax.get_ylabel()
+    (ideal,) = [ln for ln in slip0.get_lines() if ln.get_label() == "MuJoCo ideal"]
+    assert list(ideal.get_ydata()) == [p["slip_percent"][0] for p in g["rungs"]["ideal"]["points"]]
+    assert f"slip as motion above the common floor {COMMON_SLIP_FLOOR:g} l omega" in fig._suptitle.get_text()
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    doc = Document("t")
+    ls.ladder_section(doc, lad, {"ladder_shifted-circle": path})
+    cap = next(b[2] for b in doc.blocks if b[0] == "img")
+    assert f"in every curve as motion above the common floor {COMMON_SLIP_FLOOR:g} l omega" in cap

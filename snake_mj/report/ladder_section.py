@@ -5,8 +5,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from analytic.metrics import COMMON_SLIP_FLOOR
 from snake_mj.report.document import Document
 from snake_mj.report.plotting import save, subplots
+from snake_mj.studies.compare import compared_slip
 
 #: A prediction "survives" a rung when its shift from the ideal rung is within these bounds.
 SURVIVES_DELTA_D_REL = 0.05      # Delta d within 5 %
@@ -19,21 +21,30 @@ def _ok(p: dict) -> bool:
 
 
 def _curve(entry: dict, key: str):
+    """One panel's curve of a sweep: its converged points' omegas and values. Slip is the count a comparison holds
+    against MuJoCo's (compare.compared_slip: motion above the common floor, the hybrid model's slip_percent_common;
+    a MuJoCo row's own count), so that every curve of a slip panel counts slip alike (docs/design.md, "Slip %: one
+    meaning")."""
     pts = [p for p in entry["points"] if _ok(p)]
     xs = [p["omega"] for p in pts]
     if key == "slip0":
-        return xs, [p["slip_percent"][0] for p in pts]
+        return xs, [compared_slip(p)[0] for p in pts]
     if key == "slip_side":
-        return xs, [max(p["slip_percent"][1:]) for p in pts]
+        return xs, [max(compared_slip(p)[1:]) for p in pts]
     return xs, [p[key] for p in pts]
+
+
+#: How the ladder's slip panels count slip (every curve alike: the common floor).
+SLIP_AS_MOTION = f"as motion above the common floor {COMMON_SLIP_FLOOR:g} l omega"
 
 
 def ladder_figure(ladder: dict, gait: str, path: Path) -> Path:
     """Fig. 9's panels (Delta d / l, d_p / l, slip % of wheel 0 and of the side wheels) with one curve per rung,
-    the hybrid model (paper's N_i = m_i g) in black."""
+    the hybrid model (paper's N_i = m_i g) in black; slip in every curve as motion above the common floor."""
     per = ladder["gaits"][gait]
-    panels = (("delta_d_over_l", "Delta d / l"), ("d_p_over_l", "d_p / l"), ("slip0", "slip % wheel 0"),
-              ("slip_side", "slip % side wheels (max)"))
+    panels = (("delta_d_over_l", "Delta d / l"), ("d_p_over_l", "d_p / l"),
+              ("slip0", f"slip % wheel 0\n(motion > {COMMON_SLIP_FLOOR:g} l omega)"),
+              ("slip_side", f"slip % side wheels (max)\n(motion > {COMMON_SLIP_FLOOR:g} l omega)"))
     fig, axs = subplots(2, 2, figsize=(11, 7.5))
     cmap = __import__("matplotlib").colormaps["viridis"]
     names = list(per["rungs"])
@@ -47,7 +58,7 @@ def ladder_figure(ladder: dict, gait: str, path: Path) -> Path:
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
     axs[0, 0].legend(fontsize=7, ncol=2)
-    fig.suptitle(f"The assumption ladder, {gait}: one curve per rung")
+    fig.suptitle(f"The assumption ladder, {gait}: one curve per rung; slip {SLIP_AS_MOTION}", fontsize=10)
     return save(fig, path)
 
 
@@ -226,8 +237,10 @@ def ladder_section(doc: Document, ladder: dict, figs: dict[str, Path]) -> None:
     for g, p in figs.items():
         if g.startswith("ladder_"):
             doc.image(p, f"The assumption ladder, {g.removeprefix('ladder_')}: Delta d / l, d_p / l and the slip "
-                         "time of wheel 0 and of the side wheels against omega [rad/s], one MuJoCo curve per rung, "
-                         "the hybrid model in black; a rung's shift from rung a is what its one relaxation changes")
+                         f"time of wheel 0 and of the side wheels [% of the period; in every curve {SLIP_AS_MOTION}, "
+                         "the hybrid model's slip counted there too: like with like] against omega [rad/s], one "
+                         "MuJoCo curve per rung, the hybrid model in black; a rung's shift from rung a is what its "
+                         "one relaxation changes")
     doc.bullets(survival_bullets(ladder))
     if figs.get("normal_forces"):
         doc.image(figs["normal_forces"], "N_i(t) / (m_i g) over one period of the shifted circle: MuJoCo solid, the "
