@@ -102,7 +102,7 @@ def test_section_prose_is_the_studys_numbers(tmp_path):
     assert "6 frequencies 1 .. 9 rad/s): 5 converged; 1 did not: omega = 9: boom 9" in md
     assert "the largest |mu| is 0.7312 (omega = 6)" in md and "complex pairs at omega = 7" in md
     assert "1 orbit(s) besides the periodic branch" in md
-    assert "omega = 7: 2 orbit(s) from 6 starts" in md and "start-1: Delta d / l = 3.600000, basin 0.17" in md
+    assert "omega = 7: 2 orbit(s) from 6 starts" in md and "start-1: Delta d / l = 3.600000, basin 17 %" in md
     assert "not S-symmetric" in md and "1 start(s) unresolved" in md
     assert ("orbit start-1 of omega = 7 (Delta d / l = 3.600000) followed up: joins the periodic branch at "
             "omega = 8") in md

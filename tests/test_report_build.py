@@ -54,6 +54,27 @@ def test_tiny_report_has_every_section(tiny_report):
 
 
 @pytest.mark.slow
+def test_report_says_its_units_once_and_prints_no_fraction_where_it_prints_percent(tiny_report):
+    """Issue 20, item 6: the built report states its convention (slip in % of the period, the JSON's fractions
+    printed in %) once, at its top (the headline section, before the first table); and the quantities it used to
+    print as fractions beside the same kind in % (a search's basin "0.17", Appendix C's friction usage "3.61" where
+    the circle section said "89.4 %", MuJoCo's creep "|lambda_i| / mu_i N_i is 0.5532", the torque table's relative
+    difference "1.182e-05", the arbiter's "1e-5 relative") are printed in % (or not at all on the tiny grid)."""
+    import re
+
+    from snake_mj.report.headline_section import UNITS_SENTENCE
+
+    out, _, _ = tiny_report
+    md = (out / "report.md").read_text()
+    assert md.count(UNITS_SENTENCE) == 1
+    assert md.index(UNITS_SENTENCE) < md.index("## The paper's numbers") and md.index(UNITS_SENTENCE) < md.index("|")
+    assert re.findall(r"basin \d+\.\d", md) == [] and "1e-5 relative" not in md
+    assert re.findall(r"\(mu_i N_i\) is \d+\.\d+ %", md) and not re.findall(r"\(mu_i N_i\) is \d+\.\d+\.", md)
+    assert re.findall(r"\(mu_i N_i\) = [\d., /]+ %", md) and not re.findall(r"\(mu_i N_i\) = [\d., ]+ along", md)
+    assert "| t_singular rel. difference [%] |" in md
+
+
+@pytest.mark.slow
 def test_longer_chains_prose_is_the_runs_numbers(tiny_report):
     """Every agreement number the 'Longer chains' prose states per N (median and max Delta d difference,
     the worst point's Delta d of both engines) is the run's agreement.json value as formatted; a failed

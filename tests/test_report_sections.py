@@ -27,7 +27,47 @@ def test_torque_prose_follows_each_engines_run():
     text = " ".join(str(b) for b in doc.blocks)
     assert "MuJoCo (motors instead of servos) does not reach phi1 = phi2 within 0.8 s" in text
     assert "the torque-input hybrid model reaches phi1 = phi2 at 0.3 s with bounded" in text
-    assert "3.61, 2.30, 2.30" in text and "mu >= 0.722" in text
+    assert "max |lambda_i| / (mu_i N_i) = 361, 230, 230 % along" in text and "mu >= 0.722" in text
+
+
+def test_the_report_says_its_units_once_and_prints_fractions_in_percent(tmp_path):
+    """Issue 20, item 6 ("fractions in JSON but percentages in the report"): the headline section states the
+    convention in one sentence, and the sections that printed a JSON fraction as it stands now print it in %:
+    the torque table's t_singular relative difference (1.182e-05 before, beside %-columns), Appendix C's friction
+    usage (3.61 before, where the circle section printed the same max |lambda_i| / (mu_i N_i) as 89.4 %), the
+    arbiter's verdict floor (from its constant, not '1e-5 relative'), a wheel's spin inertia as a share of a link's
+    mass (2.4e-05 before)."""
+    from analytic.robot import RobotParams
+    from snake_mj.report.arbiter_section import arbiter_section
+    from snake_mj.report.comparison_section import _spin_inertia_ratio
+    from snake_mj.report.headline_section import UNITS_SENTENCE, headline_section
+    from snake_mj.studies.arbiter import AGREE_REL_FLOOR
+
+    doc = Document("t")
+    headline_section(doc, [], None, tmp_path / "d.png")
+    md = doc.markdown(tmp_path)
+    assert md.count(UNITS_SENTENCE) == 1
+    assert "fractions in the JSON and printed in % in this report" in UNITS_SENTENCE
+    st = {"mu_no_slip": 10.0, "runs": {
+        "paper mu": {"t_singular": {"analytic": 0.4925, "mujoco": 0.4922}, "mu": [0.2] * 3,
+                    "agreement": 5.811e-4, "t_end": 0.8, "figure": "x.png",
+                    "engines": {"analytic": _engine(0.4925), "mujoco": _engine(0.4922)},
+                    "no_slip": {"coulomb_ratio": [0.8945, 0.9712, 0.9712], "mu_needed": [8.9, 9.7, 9.7],
+                                "holds": True, "first_violation_t": None}}}}
+    doc = Document("t")
+    torque_section(doc, st)
+    header, rows = next(b[1:] for b in doc.blocks if b[0] == "table")
+    k = header.index("t_singular rel. difference [%]")
+    assert rows[0][k] == 100 * 5.811e-4
+    st["runs"]["paper mu"]["no_slip"].update(holds=False, first_violation_t=0.1)
+    doc = Document("t")
+    torque_section(doc, st)
+    assert "max |lambda_i| / (mu_i N_i) = 89, 97, 97 % along its own run" in " ".join(map(str, doc.blocks))
+    doc = Document("t")
+    arbiter_section(doc, {"cases": [], "questions": {}, "wall_s": 0.0}, tmp_path / "a.png")
+    text = doc.markdown(tmp_path)
+    assert f"(at least {100 * AGREE_REL_FLOOR:g} % of it)" in text and "1e-5 relative" not in text
+    assert _spin_inertia_ratio(RobotParams()).endswith(" %")
 
 
 def test_smooth_paragraph_without_a_rate():

@@ -13,6 +13,7 @@ from pathlib import Path
 
 from snake_mj.report.document import Document
 from snake_mj.report.plotting import save, subplots
+from snake_mj.studies.arbiter import AGREE_REL_FLOOR, AGREE_SIGMAS, AGREE_SLIP
 
 
 def run_arbiter_stage(out: Path, robot, grid: str, jobs: int) -> tuple[dict, Path]:
@@ -24,13 +25,14 @@ def run_arbiter_stage(out: Path, robot, grid: str, jobs: int) -> tuple[dict, Pat
 
 
 def convergence_figure(study: dict, path: Path) -> Path:
-    """|Delta d(n) / hybrid - 1| against steps per period n, one line per case, with a slope -1 guide."""
+    """|Delta d(n) / hybrid - 1| in % (a relative difference, in % like every one of the report) against steps per
+    period n, one line per case, with a slope -1 guide."""
     fig, ax = subplots(figsize=(7.0, 4.6))
     ns_all = []
     for c in study["cases"]:
         ref = c["hybrid"]["compiled"]["delta_d_over_l"]
         lv = c["timestep"].get("levels") or []
-        pts = [(v["steps_per_period"], abs(v["delta_d_over_l"] / ref - 1)) for v in lv if ref]
+        pts = [(v["steps_per_period"], 100 * abs(v["delta_d_over_l"] / ref - 1)) for v in lv if ref]
         pts = [(n, e) for n, e in pts if e > 0]
         if not pts:
             continue
@@ -38,8 +40,8 @@ def convergence_figure(study: dict, path: Path) -> Path:
         ax.loglog([n for n, _ in pts], [e for _, e in pts], "o-", ms=3, label=c["case"])
     if ns_all:
         n0, n1 = min(ns_all), max(ns_all)
-        ax.loglog([n0, n1], [1e-1 * 1024 / n0, 1e-1 * 1024 / n1], "k:", lw=1, label="slope -1 (first order)")
-    ax.set(xlabel="steps per period n (h = T / n)", ylabel="|Delta d(h) / Delta d_hybrid - 1|",
+        ax.loglog([n0, n1], [10 * 1024 / n0, 10 * 1024 / n1], "k:", lw=1, label="slope -1 (first order)")
+    ax.set(xlabel="steps per period n (h = T / n)", ylabel="|Delta d(h) / Delta d_hybrid - 1| [%]",
            title="Time stepper against the hybrid model as the step shrinks")
     ax.legend(fontsize=7, ncol=2)
     return save(fig, path)
@@ -59,10 +61,11 @@ def arbiter_section(doc: Document, study: dict, figure: Path) -> None:
              "order in h to the rigid solution. With `--converge` it refines n, ~2n, ~4n, ... steps per period "
              "(a jittered ladder) and extrapolates Delta d (Richardson, first order); its error bar is the larger "
              "of the last two changes of the extrapolation. A case's verdict: the rigid methods agree when Delta "
-             "d differs by less than 3 error bars (at least 1e-5 relative) and slip % by less than 0.5 points; "
-             "MuJoCo's difference from them is then what its compliance and step add.")
-    doc.image(figure, "Time stepper's Delta d error against the hybrid model as the step shrinks, per case "
-                      "(log-log; dotted: first order). Where a line stops falling or scatters, events sit at a "
+             f"d differs by less than {AGREE_SIGMAS:g} error bars (at least {100 * AGREE_REL_FLOOR:g} % of it) and "
+             f"slip % by less than {AGREE_SLIP:g} points; MuJoCo's difference from them is then what its compliance "
+             "and step add.")
+    doc.image(figure, "Time stepper's relative Delta d error [%] against the hybrid model as the step shrinks, per "
+                      "case (log-log; dotted: first order). Where a line stops falling or scatters, events sit at a "
                       "grid phase that changes with n (slip reversals, onsets): the error is O(h) with a "
                       "phase-dependent constant.")
     rows = []

@@ -236,7 +236,8 @@ def _write_doc(doc, out, paper, cmps, figs, vids, vid_problems, creep, grid, rob
     doc.heading("Smooth friction: the hybrid model as the limit", 3)
     doc.para(smooth_paragraph(physics["smooth"]))
     doc.image(physics["smooth"]["figure"], "The smooth-friction engine against the hybrid model as v_s falls: "
-                                           "|Delta d error| (left) and slip % error (right), the 1 % line dashed")
+                                           "relative |Delta d error| [%] (left) and slip % error [points] "
+                                           "(right), the 1 % line dashed")
     circle_section(doc, *physics["circle"])
     arbiter_section(doc, *physics["arbiter"])
     geometry_section(out, robot, doc=doc, hybrid=grid != "tiny", design=grid != "tiny",  # tiny: no orbits, no design

@@ -174,7 +174,7 @@ def search_bullets(study: dict) -> list[str]:
     for s in study["searches"]:
         others = [o for o in s["orbits"] if o["branch"] != "periodic"]
         n_other += len(others)
-        per_o = "; ".join(f"{o['branch']}: Delta d / l = {o['delta_d_over_l']:.6f}, basin {o['basin']:.2f}, "
+        per_o = "; ".join(f"{o['branch']}: Delta d / l = {o['delta_d_over_l']:.6f}, basin {100 * o['basin']:.0f} %, "
                           f"{'S-symmetric' if o.get('symmetric') else 'not S-symmetric'}, "
                           f"{'stable' if o.get('stable') else 'not stable'}" for o in s["orbits"])
         per.append(f"omega = {s['omega']:g}: {len(s['orbits'])} orbit(s) from {s['starts']} starts ({per_o})"
@@ -303,11 +303,11 @@ def other_gait_bullets(study: dict) -> list[str]:
         txt = f"**{s['gait']}, omega = {s['omega']:g}** ({s['starts']} starts): "
         txt += ("a single orbit (confirmed)" if n == 1 else f"{n} orbits" if n else "no orbit")
         if p is not None:
-            txt += (f"; the periodic branch has Delta d / l = {p['delta_d_over_l']:.6f}, basin {p['basin']:.2f}, "
-                    f"slip {_slips(p['slip_percent'])} %")
+            txt += (f"; the periodic branch has Delta d / l = {p['delta_d_over_l']:.6f}, "
+                    f"basin {100 * p['basin']:.0f} %, slip {_slips(p['slip_percent'])} %")
         for o in s["orbits"]:
             if o["branch"] != "periodic":
-                txt += f"; {o['branch']}: Delta d / l = {o['delta_d_over_l']:.6f}, basin {o['basin']:.2f}"
+                txt += f"; {o['branch']}: Delta d / l = {o['delta_d_over_l']:.6f}, basin {100 * o['basin']:.0f} %"
         if s["unresolved"]:
             txt += f"; {len(s['unresolved'])} start(s) unresolved ({s['unresolved'][0][:80]})"
         out.append(txt + ".")
@@ -325,7 +325,9 @@ def circle_section(doc: Document, study: dict, fig: Path | None = None) -> None:
     if fig is not None:
         doc.image(fig, "The circle gait's bifurcation diagram: Delta d / l (left), slip % per wheel (middle) and the "
                        "largest |Floquet multiplier| (right) against omega; line: the hybrid model's periodic branch; "
-                       "squares: orbits of the multi-start search sized by basin; circles: MuJoCo; dashed: slip onset")
+                       "squares: orbits of the multi-start search sized by basin; circles: MuJoCo; dashed: slip onset; "
+                       f"dotted: the hybrid model's slip % above the common floor {COMMON_SLIP_FLOOR:g} l omega (what "
+                       "MuJoCo's circles are held against, middle) and |mu| = 1 (right)")
     doc.bullets(branch_bullets(study))
     doc.bullets(search_bullets(study))
     doc.bullets(engine_bullets(study))

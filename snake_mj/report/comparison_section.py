@@ -85,10 +85,10 @@ def overlay_figure(cmp: dict, dense: list[dict], path: Path) -> Path:
             if col == "delta_d_over_l":
                 ax.set_yscale("log")
     if cmp.get("frequencies"):
-        for eng, ls in (("analytic", "--"), ("mujoco", ":")):
+        for eng, ls, name in (("analytic", "--", "hybrid model"), ("mujoco", ":", "MuJoCo")):
             rev = cmp["frequencies"][eng].get("reversal")
             if rev:
-                axs[4].axvline(rev, ls=ls, color="gray", label=f"reversal ({eng}) {rev:.3f}")
+                axs[4].axvline(rev, ls=ls, color="gray", label=f"reversal ({name}) {rev:.3f} rad/s")
         axs[4].axhline(0, color="k", lw=0.5)
         axs[4].legend(fontsize=7)
     fig.suptitle(f"{cmp['gait']}: hybrid model (lines; crosses: its slip % at MuJoCo's floor) vs MuJoCo (circles)")
@@ -238,12 +238,13 @@ def creep_evidence(robot: RobotParams) -> list[str]:
         over = np.max(np.abs(tr.lam) / robot.friction_bounds)
         out.append(f"{gait} at omega = {w:g}: lateral creep of the wheels while sticking adds up to "
                    + ", ".join(f"{c:.1e} l" for c in creep_l) + f" per period (max {vmax:.1e} m/s = "
-                   f"{vmax / (robot.l * w):.1e} l omega); the largest |lambda_i| / mu_i N_i is {over:.4f}.")
+                   f"{vmax / (robot.l * w):.1e} l omega); the largest |lambda_i| / (mu_i N_i) is {100 * over:.2f} %.")
     return out
 
 
 def _spin_inertia_ratio(robot: RobotParams) -> str:
-    """A MuJoCo wheel's spin inertia as effective mass along its link, I_spin / r^2, over the link's mass."""
+    """A MuJoCo wheel's spin inertia as effective mass along its link, I_spin / r^2, over the link's mass, in %
+    (a share, printed in % like every share of this report)."""
     try:
         from snake_mj.mujoco_engine.model import SnakeIndex, build_model
 
@@ -251,7 +252,7 @@ def _spin_inertia_ratio(robot: RobotParams) -> str:
         ix = SnakeIndex.of(model)
         ratio = max(float(model.body_inertia[b].max()) / r**2 / m
                     for b, r, m in zip(ix.wheel_body, ix.wheel_radius, robot.masses))
-        return f"{ratio:.1e}"
+        return f"{100 * ratio:.2g} %"
     except Exception as exc:  # the text says what is missing rather than printing a stale number
         return f"(not measured: {type(exc).__name__})"
 

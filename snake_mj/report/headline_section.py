@@ -34,6 +34,15 @@ class HeadlineRow:
                 self.slip_abs_max, self.reversal_difference]
 
 
+#: How the report prints shares and ratios, said once at its top (docs/schema.md, "Conventions, said once", says the
+#: same of the JSON): the JSON holds fractions, the report's text, tables and figures print them in %.
+UNITS_SENTENCE = ("Units: slip is in % of the period everywhere (in the JSON too), slip differences in percentage "
+                  "points; relative differences (of Delta d, of t_singular), friction usage max |lambda_i| / (mu_i "
+                  "N_i) and shares (of a search's starts, of a link's mass) are fractions in the JSON and printed in % "
+                  "in this report; quantities scaled by a reference (Delta d / l, N_i / (m_i g), |mu|) are plain "
+                  "numbers.")
+
+
 HEADER = ["sweep", "points", "failed", "max |Delta d| diff [%]", "median |Delta d| diff [%]",
           "max slip % diff at the common floor [points]", "reversal freq. diff [rad/s]"]
 
@@ -89,6 +98,7 @@ def verdict_sentence(rows: list[HeadlineRow], arbiter: dict | None) -> str:
 def headline_section(doc: Document, rows: list[HeadlineRow], arbiter: dict | None, figure: Path) -> None:
     doc.heading("Headline agreement")
     doc.para("**" + verdict_sentence(rows, arbiter) + "**")
+    doc.para(UNITS_SENTENCE)
     doc.table(HEADER, [r.cells() for r in rows])
     doc.para("Worst agreement first. Delta d differences are MuJoCo's relative to the hybrid model's; slip % is "
              f"compared at the common floor (|v_i| > {COMMON_SLIP_FLOOR:g} l omega in both engines: MuJoCo cannot see "

@@ -27,19 +27,20 @@ def _label(c: dict) -> str:
 
 
 def convergence_figure(study, path: Path) -> Path:
-    """Two log-log panels against v_s: |relative Delta d / l error| and the slip % error (percentage points)."""
+    """Two log-log panels against v_s: |relative Delta d / l error| in % (like every relative difference of the
+    report) and the slip % error (percentage points)."""
     st = _as_dict(study)
     fig, (a0, a1) = subplots(1, 2, figsize=(10, 4))
     for c in st["cases"]:
         pts = c["points"]
         vs = [p["slip_velocity"] for p in pts]
         lab = f"{_label(c)} (slope {c['rate']:.2f})" if c["rate"] is not None else _label(c)
-        a0.loglog(vs, [max(abs(p["rel_error"]), 1e-16) for p in pts], "o-", label=lab)
+        a0.loglog(vs, [max(100 * abs(p["rel_error"]), 1e-14) for p in pts], "o-", label=lab)
         lab = f"{_label(c)} (slope {c['slip_rate']:.2f})" if c["slip_rate"] is not None else _label(c)
         a1.loglog(vs, [max(p["slip_error"], 1e-6) for p in pts], "s-", label=lab)
-    a0.axhline(0.01, color="0.5", ls="--", lw=1, label="1 %")
+    a0.axhline(1.0, color="0.5", ls="--", lw=1, label="1 %")
     a0.set_xlabel("slip velocity v_s [m/s]")
-    a0.set_ylabel("|Delta d / l smooth - hybrid| / hybrid")
+    a0.set_ylabel("|Delta d / l smooth - hybrid| / hybrid [%]")
     a0.set_title("Delta d against the hybrid model")
     a1.set_xlabel("slip velocity v_s [m/s]")
     a1.set_ylabel("max over wheels |slip % smooth - hybrid| [points]")

@@ -73,13 +73,15 @@ def torque_section(doc, st: dict) -> None:
     for label, r in st["runs"].items():
         ts = r["t_singular"]
         e = r["engines"]
+        agree = r.get("agreement")  # a fraction in the JSON, in % here like every relative difference
         rows.append([label, ", ".join(f"{m:g}" for m in sorted(set(r["mu"]))), ts.get("analytic"), ts.get("mujoco"),
-                     r.get("agreement"), " / ".join(f"{x:.1f}" for x in e["analytic"]["slip_percent"]),
+                     None if agree is None else 100 * agree,
+                     " / ".join(f"{x:.1f}" for x in e["analytic"]["slip_percent"]),
                      " / ".join(f"{x:.1f}" for x in e["mujoco"]["slip_percent"]),
                      "; ".join(f"{eng}: " + ("yes" if x.get("physical", True) else
                                              f"NO (max |phi| {max(x['max_abs_phi']):.2f} rad > pi)")
                                for eng, x in e.items())])
-    doc.table(["run", "mu", "t_singular hybrid [s]", "t_singular MuJoCo [s]", "t_singular rel. difference",
+    doc.table(["run", "mu", "t_singular hybrid [s]", "t_singular MuJoCo [s]", "t_singular rel. difference [%]",
                "slip % hybrid", "MuJoCo friction at the cone [% of the run]", "links apart (|phi_j| < pi)"], rows)
     flagged = [f"{label}, {'the hybrid model' if eng == 'analytic' else 'MuJoCo'}: {x['validity']}"
                for label, r in st["runs"].items() for eng, x in r["engines"].items() if not x.get("physical", True)]
@@ -90,10 +92,10 @@ def torque_section(doc, st: dict) -> None:
              "friction-at-the-cone count (friction within 0.1 % of the Coulomb bound), not slip as motion.")
     ns = st["runs"]["paper mu"].get("no_slip") or {}
     if ns:
-        ratio = ", ".join(f"{x:.2f}" for x in ns["coulomb_ratio"])
+        ratio = ", ".join(f"{100 * x:.0f}" for x in ns["coulomb_ratio"])  # friction usage, in % as everywhere
         need = ", ".join(f"{x:.3f}" for x in ns["mu_needed"])
         verdict = ("holds" if ns["holds"] else
-                   f"does not hold: max |lambda_i| / (mu_i N_i) = {ratio} along its own run (from t = "
+                   f"does not hold: max |lambda_i| / (mu_i N_i) = {ratio} % along its own run (from t = "
                    f"{ns['first_violation_t']:.3g} s), sticking would need mu >= {need}")
         doc.para(f"Appendix C drives the robot with constant torques tau1 = tau2 = 0.05 N m from phi1 = -phi2 = pi/4 "
                  f"at rest and assumes no slip; at the paper's friction that assumption {verdict}.")
