@@ -66,15 +66,26 @@ def test_slip_angle_law_slope_and_saturation():
 
 
 @pytest.mark.parametrize("law", LAWS)
-def test_friction_dissipates_at_every_state(law):
-    """lambda_i v_i <= 0 for every wheel at any state and time (friction only removes energy)."""
-    rng = np.random.default_rng(3)
-    dyn = SmoothDynamics(RobotParams(), preset_gait("ellipse", 4.8), SmoothOptions(law=law, slip_velocity=1e-3))
-    for _ in range(200):
-        y = np.r_[rng.normal(size=3), rng.normal(scale=0.5, size=3)]
-        e = dyn.evaluate(rng.uniform(0, 2), y)
-        assert np.all(e["lam"] * e["v"] <= 0.0)
-        assert np.all(np.abs(e["lam"]) < dyn.robot.friction_bounds)
+def test_power_balance_on_the_periodic_orbit(law):
+    """dT/dt = tau . phidot + Lambda . v along the smooth engine's periodic orbit (ellipse, 4.8 rad/s), integrated
+    by trapezoids over its 269 samples: T from analytic.dynamics.kinetic_energy (the kinetic energy, not the
+    engine's M), tau and Lambda as the engine records them. So the recorded friction force is the one that did the
+    work, and the joints put in what friction takes out (a positive dissipation). It replaces a check that each law
+    dissipates at random states, which held by the laws' form (issue 19 item 8); this one fails for a force
+    recorded otherwise than applied: with Lambda doubled the balance misses by 26 % of the work (measured), the
+    tolerance is 0.1 %, the trapezoids' own error 0.02 %."""
+    from analytic.dynamics import kinetic_energy
+
+    robot = RobotParams()
+    tr = smooth_periodic(robot, preset_gait("ellipse", 4.8), SmoothOptions(law=law, slip_velocity=1e-3)).trajectory
+    ke = np.array([kinetic_energy(q, qd, robot) for q, qd in zip(tr.q, tr.qd)])
+    friction = np.einsum("ij,ij->i", tr.lam, tr.slip_velocity)
+    power = np.einsum("ij,ij->i", tr.tau, tr.qd[:, 3:]) + friction
+    dt = np.diff(tr.t)
+    work = np.concatenate([[0.0], np.cumsum(0.5 * (power[1:] + power[:-1]) * dt)])
+    scale = np.sum(np.abs(power[1:]) * dt)
+    assert np.max(np.abs((ke - ke[0]) - work)) < 1e-3 * scale
+    assert np.all(friction <= 0.0) and -np.sum(0.5 * (friction[1:] + friction[:-1]) * dt) > 1e-3 * scale
 
 
 @pytest.mark.parametrize("robot, gait", [

@@ -259,3 +259,15 @@ def test_four_link_chain_in_both_engines():
     assert hyb.slipping.any() and not hyb.slipping.all()
     np.testing.assert_allclose(mj.q[-1, 2:], hyb.q[-1, 2:], atol=0.01)
     np.testing.assert_allclose(mj.slip_percent(), hyb.slip_percent(), atol=1.0)
+
+
+def test_a_start_no_mode_can_follow_stops_with_its_violation():
+    """The torque-input hybrid model stops where no stick-slip mode is Coulomb-consistent, naming the time, the
+    least violation and its mode (issue 19 item 8: a failure path no test reached). From a body spinning at 1e6 rad/s
+    every candidate breaks Coulomb's law within its look-ahead (measured: the least violation 0.33 at t = 1.7e-6 s,
+    against consistency_tol 1e-6); the Appendix C start at 1e3 rad/s still runs."""
+    robot = RobotParams()
+    with pytest.raises(RuntimeError, match=r"no Coulomb-consistent stick-slip mode at t = .* the least violation is "
+                                           r"[0-9.]+ \(mode \(.*\); consistency_tol 1e-06\)"):
+        simulate_torque_hybrid(robot, TAU, np.zeros(5), np.array([0.0, 0.0, 1e6, 0.0, 0.0]), 0.01, n_samples=11)
+    simulate_torque_hybrid(robot, TAU, np.zeros(5), np.array([0.0, 0.0, 1e3, 0.0, 0.0]), 0.01, n_samples=11)
