@@ -1,0 +1,34 @@
+"""Compile the numba kernels into their on-disk cache, module by module: ``python3 -m analytic.warm MODULE ...``.
+
+MODULE is one of :data:`KERNELS` (default: all). Each module's ``warm()`` compiles its kernels on a cold cache and
+loads them on a warm one (~1 s). Why a command: a fresh clone has no cache, and every process that needs a kernel
+compiles it itself, so CI's pytest-xdist workers each compiled every kernel (~100 s of compile per worker on this
+2-core machine, measured: fast_kernel 69 s, timestep 24 s, smooth 9 s). Two of these commands side by side fill both
+cores once (.ci/run), and the tests then load what they wrote.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+import time
+
+#: The modules with compiled kernels and a ``warm()``.
+KERNELS = ("fast_kernel", "timestep", "smooth")
+
+
+def main(argv: list[str] | None = None) -> int:
+    names = list(sys.argv[1:] if argv is None else argv) or list(KERNELS)
+    bad = [n for n in names if n not in KERNELS]
+    if bad:
+        print(f"analytic.warm: unknown module {bad[0]!r}; choose from {', '.join(KERNELS)}", file=sys.stderr)
+        return 2
+    for name in names:
+        t = time.perf_counter()
+        importlib.import_module(f"analytic.{name}").warm()
+        print(f"analytic.warm: {name} ready in {time.perf_counter() - t:.1f} s", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,14 @@
+"""`python3 -m analytic.warm` (what .ci/run runs before the tests): each named kernel module compiled or loaded, an
+unknown one refused. Not physics: the cache the compiled drivers load from."""
+
+from analytic import warm
+
+
+def test_warm_loads_the_named_modules_and_refuses_an_unknown_one(capsys):
+    """A known module is warmed and said so on stderr (exit 0); an unknown name exits 2 naming the choices, before
+    any module is warmed."""
+    assert warm.main(["smooth"]) == 0
+    assert "analytic.warm: smooth ready in" in capsys.readouterr().err
+    assert warm.main(["timestep", "bogus"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown module 'bogus'" in err and "fast_kernel, timestep, smooth" in err and "ready" not in err
