@@ -81,7 +81,8 @@ def constraint_matrix(q: np.ndarray, robot: Robot) -> np.ndarray:
     """W(q) of Eq. 4 (N x (N + 2)): row i gives the lateral slip velocity v_i = w_i . qdot (Eq. 3)."""
     q = np.asarray(q, dtype=float)
     n = len(q)
-    return np.stack([lateral_velocities(q, e, robot) for e in np.eye(n)], axis=-1)
+    # column j = W e_j: the n unit velocities at once (one call, not n: the paper's Fig. 3 builds W 4000 times)
+    return lateral_velocities(np.broadcast_to(q, (n, n)), np.eye(n), robot).T
 
 
 def body_constraint_singular_values(q: np.ndarray, robot: Robot, wheels=None) -> np.ndarray:

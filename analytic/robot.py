@@ -13,6 +13,7 @@ Eq. 1: link 1 heads at theta - phi1, link 2 at theta + phi2.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -272,8 +273,12 @@ def robot_identity(robot: Robot) -> dict:
     return out
 
 
+@functools.lru_cache(maxsize=64)
 def link_geometry(robot: Robot) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(P, Pw, H): the chain's shape as constant coefficients (link numbering of the module docstring).
+
+    Read-only arrays, computed once per robot (robots are frozen, so hashable): every kinematic quantity of every
+    sample asks for them (the report's cached rebuild called this 38,694 times, 2.6 s).
 
     Link centre  r_i = r_0 + sum_k P[i, k] e(psi_k)  and wheel  w_i = r_0 + sum_k Pw[i, k] e(psi_k),
     with e(psi) = (cos psi, sin psi) and the link headings psi_i = theta + sum_j H[i, j] phi_j.
@@ -303,6 +308,8 @@ def link_geometry(robot: Robot) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             H[i, b:s] = 1.0   # psi_s = theta + phi_{b+1} + ... + phi_s
     Pw = P.copy()
     Pw[np.arange(n), np.arange(n)] += ch.axles
+    for a in (P, Pw, H):
+        a.setflags(write=False)
     return P, Pw, H
 
 
