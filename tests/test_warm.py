@@ -12,3 +12,16 @@ def test_warm_loads_the_named_modules_and_refuses_an_unknown_one(capsys):
     assert warm.main(["timestep", "bogus"]) == 2
     err = capsys.readouterr().err
     assert "unknown module 'bogus'" in err and "fast_kernel, timestep, smooth" in err and "ready" not in err
+
+
+def test_the_report_compiles_the_kernel_groups_side_by_side():
+    """snake_mj.studies.engines.compile_kernels (the report's first-run step): one `python3 -m analytic.warm`
+    process per group; True when every group is ready (here loaded from the warm cache), False when one fails (an
+    unknown module), and no process left behind either way."""
+    import psutil  # noqa: F401 - dask's dependency, here to list children
+
+    from snake_mj.studies.engines import compile_kernels
+
+    assert compile_kernels((("smooth",), ("timestep",))) is True
+    assert compile_kernels((("smooth",), ("bogus",))) is False
+    assert psutil.Process().children(recursive=True) == []

@@ -28,6 +28,7 @@ from snake_mj.report.smooth_section import smooth_paragraph
 from snake_mj.report.studies_section import run_studies, studies_section
 from snake_mj.report.torque_section import torque_section, torque_study
 from snake_mj.studies.compare import CHAIN_PLANS, GRIDS, compare, compare_chain
+from snake_mj.studies.engines import compile_kernels
 from snake_mj.studies.store import artefact_ok, keyed_result, set_aside_stale_results
 from snake_mj.studies.sweep import atomic_write_text
 
@@ -142,8 +143,9 @@ def _build_report(out: Path, *, full: bool, jobs: int, videos: bool, robot: Robo
     from analytic.jit import kernels_cached
 
     if not (kernels_cached("fast_kernel") and kernels_cached("timestep_kernel")):
-        print("[0/6] compiling the compiled kernels (hybrid model, time stepper): once, about a minute on 2 cores; "
-              "cached for every later run", file=sys.stderr)
+        print("[0/6] compiling the compiled kernels (hybrid model, time stepper, smooth friction) side by side: once, "
+              "about 75 s on 2 cores; cached for every later run", file=sys.stderr)
+        compile_kernels()
     print("[1/6] paper reproduction (hybrid model)", file=sys.stderr)
     paper = reproduce(out / "paper", jobs=jobs, robot=robot, step=PAPER_STEP[grid])
     t = lap("paper", t0)

@@ -303,3 +303,28 @@ def warm_kernel() -> None:
     except ImportError:
         return
     warm()
+
+
+#: The kernel modules (analytic.warm.KERNELS) compiled side by side on a cold cache: the longest alone, the rest
+#: together (measured cold: fast_kernel 69-73 s; timestep 23 s and smooth 9 s).
+KERNEL_GROUPS = (("fast_kernel",), ("timestep", "smooth"))
+
+
+def compile_kernels(groups: tuple[tuple[str, ...], ...] = KERNEL_GROUPS) -> bool:
+    """Compile the numba kernels into their on-disk cache in one process per group (``python3 -m analytic.warm``),
+    side by side: on 2 cores a cold start takes the longest group's time (~70 s) instead of the sum (~100 s). True
+    when every group compiled; otherwise (a failure is not fatal) the kernels compile in this process on first use,
+    as they always could. The processes run in their own session, so a terminal's Ctrl-C reaches only this one,
+    which kills them on its way out."""
+    import subprocess
+    import sys
+
+    procs = [subprocess.Popen([sys.executable, "-m", "analytic.warm", *g], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL, start_new_session=True) for g in groups]
+    try:
+        return all(p.wait() == 0 for p in procs)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
