@@ -109,7 +109,7 @@ def test_a_torque_run_whose_links_pass_through_each_other_is_flagged():
     doc = Document("t")
     torque_section(doc, st)
     text = " ".join(str(b) for b in doc.blocks)
-    assert "analytic: NO (max |phi| 5.20 rad > pi); mujoco: yes" in text
+    assert "hybrid model: NO (max |phi| 5.20 rad > pi); MuJoCo: yes" in text
     assert "**Outside the model's physical range**" in text and "|phi_1| reaches 5.20 rad" in text
 
 

@@ -15,9 +15,10 @@ import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 
+from snake_mj.studies.engines import ENGINE_PROSE
+
 #: The engines in human-readable text: the command-line name in brackets where the prose name differs from it.
-ENGINE_TEXT = {"analytic": "hybrid model (analytic)", "mujoco": "MuJoCo", "smooth": "smooth-friction engine (smooth)",
-               "timestep": "time stepper (timestep)"}
+ENGINE_TEXT = {e: ENGINE_PROSE[e] + ("" if ENGINE_PROSE[e] == "MuJoCo" else f" ({e})") for e in ENGINE_PROSE}
 #: Seconds of silence before a ticking line appears (shorter work says nothing; SNAKE_TICK_DELAY overrides it) and
 #: between its refreshes.
 TICK_DELAY_S, TICK_EVERY_S = 2.0, 1.0

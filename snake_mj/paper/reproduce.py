@@ -447,8 +447,8 @@ def _m(robot, gait, omega, beta=None):
 
 
 def _off(value: float, printed: float) -> str:
-    """'+5%' style: how far ``value`` lies from the paper's printed number, relative."""
-    return f"{100 * (value / printed - 1):+.0f}%"
+    """'+5 %' style: how far ``value`` lies from the paper's printed number, relative."""
+    return f"{100 * (value / printed - 1):+.0f} %"
 
 
 def paper_rows(robot, robot10, sc_freq, c_rows, e_rows, t_s, amp_c, amp_e) -> list[Row]:
@@ -486,7 +486,7 @@ def paper_rows(robot, robot10, sc_freq, c_rows, e_rows, t_s, amp_c, amp_e) -> li
     return [
         Row("Delta d / l, shifted circle, omega = 2 (no slip; Sec. 3)", "0.52", m2.delta_d_over_l,
             None, AUTO, f"exact kinematic value (Eq. 6, independent of omega and g) is {kin:.4f}: the printed 0.52 "
-            f"is {100 * (0.52 / kin - 1):.1f}% high (rounded up?); snake compare checks it on the MuJoCo engine"),
+            f"is {100 * (0.52 / kin - 1):.1f} % high (rounded up?); snake compare checks it on the MuJoCo engine"),
         Row("Delta d / l, shifted circle, omega = 3.6", "0.54", m36.delta_d_over_l, m36g.delta_d_over_l, AUTO, ""),
         Row("Delta theta [rad], omega = 3.6", "0.0273", m36.delta_theta, m36g.delta_theta, AUTO,
             f"{_off(m36.delta_theta, 0.0273)} off with g = 9.81; {g10} it matches to the printed digit, as at "

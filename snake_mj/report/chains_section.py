@@ -141,8 +141,8 @@ def chain_section(doc: Document, chains: dict[int, dict], notes: dict, fig: Path
             th = max(max(abs(p["analytic"]["delta_theta"]), abs(p["mujoco"]["delta_theta"])) for p in good)
             bullets.append(
                 what + f": Delta d / l is {_range([p['analytic']['delta_d_over_l'] for p in good])} in the hybrid "
-                f"model; MuJoCo differs by median {100 * s['delta_d_rel_median']:.3f}%, at most "
-                f"{100 * s['delta_d_rel_max']:.3f}% (omega = {worst['omega']:g}: hybrid "
+                f"model; MuJoCo differs by median {100 * s['delta_d_rel_median']:.3f} %, at most "
+                f"{100 * s['delta_d_rel_max']:.3f} % (omega = {worst['omega']:g}: hybrid "
                 f"{worst['analytic']['delta_d_over_l']:.5f} l, MuJoCo {worst['mujoco']['delta_d_over_l']:.5f} l). "
                 f"|Delta theta| is at most {th:.1e} rad in either engine (zero by the gait's symmetry phi(t + T/2) "
                 f"= -phi(t) on a chain whose wheels lie on its axis). Slip time differs by at most "
@@ -175,8 +175,8 @@ def chain_section(doc: Document, chains: dict[int, dict], notes: dict, fig: Path
         if ok:
             fa, fm = max(ok, key=lambda v: v["analytic"]), max(ok, key=lambda v: v["mujoco"])
             worst_frac = max(worst_frac, fa["analytic"], fm["mujoco"])
-            parts.append(f"N = {n}, omega = {_range([v['omega'] for v in ok], 'g')}: at most {fa['analytic']:.1f}% "
-                         f"of the period in the hybrid model (omega = {fa['omega']:g}), {fm['mujoco']:.1f}% in "
+            parts.append(f"N = {n}, omega = {_range([v['omega'] for v in ok], 'g')}: at most {fa['analytic']:.1f} % "
+                         f"of the period in the hybrid model (omega = {fa['omega']:g}), {fm['mujoco']:.1f} % in "
                          f"MuJoCo (omega = {fm['omega']:g})")
         parts += [f"N = {n}, omega = {v['omega']:g}: not measured ({v['error'][:80]})" for v in bad]
     measured = "; ".join(parts) if parts else "(not measured in this run)"

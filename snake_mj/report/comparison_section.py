@@ -196,15 +196,15 @@ def disagreement_section(doc: Document, cmps: dict[str, dict],
             rel = [abs(p["difference"]["delta_d_rel"]) * 100 for p in ps]
             slip = max(abs(s) for p in ps for s in p["difference"]["slip_percent"])
             notes.append(
-                f"**{gait}, {reg}** ({len(ps)} points): |Delta d| differs by median {statistics.median(rel):.2f}%, "
-                f"at most {max(rel):.2f}% (at {param} = {worst[param]:g}: hybrid "
+                f"**{gait}, {reg}** ({len(ps)} points): |Delta d| differs by median {statistics.median(rel):.2f} %, "
+                f"at most {max(rel):.2f} % (at {param} = {worst[param]:g}: hybrid "
                 f"{worst['analytic']['delta_d_over_l']:.4f} l, MuJoCo {worst['mujoco']['delta_d_over_l']:.4f} l); "
                 f"slip time (at the common floor) differs by at most {slip:.1f} points.")
         worst = max(good, key=lambda p: abs(p["difference"]["delta_d_rel"]))
         shift = _equivalent_shift(worst, dense_by_gait.get(gait, []), param)
         if shift is not None:
             notes.append(
-                f"**{gait}**: the largest relative gap ({100 * worst['difference']['delta_d_rel']:+.2f}% at "
+                f"**{gait}**: the largest relative gap ({100 * worst['difference']['delta_d_rel']:+.2f} % at "
                 f"{param} = {worst[param]:g}) is {worst['difference']['delta_d_over_l']:+.5f} l in absolute terms, "
                 f"where Delta d is {worst['analytic']['delta_d_over_l']:.3f} l; the hybrid model's curve changes that "
                 "much "

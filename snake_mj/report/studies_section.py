@@ -15,6 +15,7 @@ from analytic.gaits import preset_gait
 from analytic.robot import Robot, robot_identity
 from snake_mj.report.document import Document
 from snake_mj.report.maps import map_fields, map_figures
+from snake_mj.studies.engines import ENGINE_PROSE
 from snake_mj.studies.gait_optimize import DEFAULT_BOUNDS, OVER, optimal_gait
 from snake_mj.studies.maps import Axis, MapPoint, run_map
 from snake_mj.studies.params import GaitSpec
@@ -72,12 +73,12 @@ def studies_section(doc: Document, st: dict) -> None:
     rel = (None if other.get("value") is None or not o.get("value") else
            100 * (other["value"] - o["value"]) / o["value"])
     edge = o.get("on_box_edge") or []
-    rows = [["optimal gait (analytic)", f"alpha = ({o['alpha1']:.3f}, {o['alpha2']:.3f}), beta = ({o['beta1']:.3f}, "
-             f"{o['beta2']:.3f}), omega = {o['omega']:.3f}", o.get("value"),
+    rows = [["optimal gait (hybrid model)", f"alpha = ({o['alpha1']:.3f}, {o['alpha2']:.3f}), beta = "
+             f"({o['beta1']:.3f}, {o['beta2']:.3f}), omega = {o['omega']:.3f}", o.get("value"),
              ", ".join(f"{s:.1f}" for s in o.get("slip_percent") or [])
              + (f"; ON THE BOX EDGE: {'; '.join(edge)}" if edge else "")],
-            [f"the same gait, {other['engine']}", "", other.get("value"),
-             "" if rel is None else f"{rel:+.2f}% vs analytic"]]
+            [f"the same gait, {ENGINE_PROSE.get(other['engine'], other['engine'])}", "", other.get("value"),
+             "" if rel is None else f"{rel:+.2f} % vs the hybrid model"]]
     if o.get("best_preset"):
         b = o["best_preset"]
         rows.append([f"best paper preset in the box: {b['preset']}", f"omega = {b['omega']:.3f}", b["value"], ""])

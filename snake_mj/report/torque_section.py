@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from analytic.torque_hybrid import TorqueTrajectory
+from snake_mj.studies.engines import ENGINE_PROSE
 
 
 def torque_figure(trajs: dict[str, TorqueTrajectory], out: Path) -> Path:
@@ -78,7 +79,7 @@ def torque_section(doc, st: dict) -> None:
                      None if agree is None else 100 * agree,
                      " / ".join(f"{x:.1f}" for x in e["analytic"]["slip_percent"]),
                      " / ".join(f"{x:.1f}" for x in e["mujoco"]["slip_percent"]),
-                     "; ".join(f"{eng}: " + ("yes" if x.get("physical", True) else
+                     "; ".join(f"{ENGINE_PROSE.get(eng, eng)}: " + ("yes" if x.get("physical", True) else
                                              f"NO (max |phi| {max(x['max_abs_phi']):.2f} rad > pi)")
                                for eng, x in e.items())])
     doc.table(["run", "mu", "t_singular hybrid [s]", "t_singular MuJoCo [s]", "t_singular rel. difference [%]",

@@ -15,6 +15,9 @@ from analytic.robot import Robot, robot_identity
 from analytic.trajectory import PeriodicResult
 
 ENGINES = ("analytic", "mujoco", "smooth", "timestep")
+#: Each engine as prose names it (the report, the command's messages): one name per engine (issue 20).
+ENGINE_PROSE = {"analytic": "hybrid model", "mujoco": "MuJoCo", "smooth": "smooth-friction engine",
+                "timestep": "time stepper"}
 
 
 METHODS = ("fixed-point", "transient")
