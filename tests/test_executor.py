@@ -213,3 +213,27 @@ def test_a_stopped_job_ends_its_thread_tasks_before_their_next_point():
         executor._STOP.set()
         pool.__enter__()  # what every new pool does first
         assert [p for p, _, _ in pool.results([1.0, 2.0])] == [1.0, 2.0]
+
+
+def test_calls_from_several_threads_run_on_the_cluster_as_single_tasks():
+    """PointPool.call (frequency searches side by side): four threads each call the pool at once; every call comes
+    back with its own point's result, a point that raises comes back failed with its reason (as in a sweep), and
+    with one job the call runs in the calling thread. Not physics: the executor's bookkeeping."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from snake_mj.studies.executor import PointPool, shutdown
+
+    def point(p: float) -> dict:
+        if p == 3.0:
+            raise ValueError("no orbit here")
+        return {"omega": p, "square": p * p}
+
+    try:
+        with PointPool(point, 2, quiet=True) as pool, ThreadPoolExecutor(4) as threads:
+            got = list(threads.map(pool.call, [1.0, 2.0, 3.0, 4.0]))
+    finally:
+        shutdown()
+    assert [(p, r and r["square"]) for p, r, _ in got] == [(1.0, 1.0), (2.0, 4.0), (3.0, None), (4.0, 16.0)]
+    assert got[2][2] == "ValueError: no orbit here"
+    with PointPool(point, 1, quiet=True) as pool:
+        assert pool.client is None and pool.call(2.0) == (2.0, {"omega": 2.0, "square": 4.0}, "")

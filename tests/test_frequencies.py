@@ -103,3 +103,47 @@ def test_lattice_refinements_at_their_edges():
     assert _lattice_root(lambda w: w - 2.5, 2.0, 3.0, 0.1) == pytest.approx(2.5)
     assert _lattice_peak(lambda w: w, 2.0, 3.0, 0.1) == pytest.approx(3.0)
     assert _lattice_peak(lambda w: -(w - 2.537) ** 2, 2.0, 3.0, 0.1) == pytest.approx(2.537, abs=1e-9)
+
+
+def test_searches_side_by_side_give_the_same_frequencies_and_failures():
+    """parallel = 3: the independent searches run in threads at once (the evaluations overlap, measured by a slow
+    stand-in engine: more than one in flight), and every frequency and failure is bit for bit the serial one's, the
+    failures in FREQUENCY_KEYS order whatever finished first. Not physics: the refinement's bookkeeping."""
+    import threading
+    import time
+
+    from snake_mj.studies.frequencies import FREQUENCY_KEYS
+
+    lock, state = threading.Lock(), {"now": 0, "most": 0}
+
+    def slow(w: float) -> dict:
+        with lock:
+            state["now"] += 1
+            state["most"] = max(state["most"], state["now"])
+        time.sleep(0.002)
+        with lock:
+            state["now"] -= 1
+        return fake(w, (6.0, 7.0))
+
+    pts = [fake(w) for w in GRID]
+    serial_fail: dict = {}
+    serial = characteristic_frequencies(lambda w: fake(w, (6.0, 7.0)), pts, xtol=1e-4, failures=serial_fail)
+    side_fail: dict = {}
+    side = characteristic_frequencies(slow, pts, xtol=1e-4, failures=side_fail, parallel=3)
+    assert side == serial and side_fail == serial_fail and serial_fail
+    assert list(side_fail) == [k for k in FREQUENCY_KEYS if k in side_fail]
+    assert state["most"] > 1
+
+
+def test_the_cluster_failing_during_a_search_stops_it():
+    """A ClusterError from the evaluation (the cluster failed, not the point) is raised, not recorded as that
+    frequency's failure: the job stops, as a sweep's does."""
+    from snake_mj.studies.executor import ClusterError
+
+    def dead(w: float) -> dict:
+        raise ClusterError("the dask scheduler went away")
+
+    with pytest.raises(ClusterError, match="went away"):
+        characteristic_frequencies(dead, [fake(w) for w in GRID], parallel=2)
+    with pytest.raises(ClusterError, match="went away"):
+        characteristic_frequencies(dead, [fake(w) for w in GRID])

@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import math
 import statistics
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +24,7 @@ from pathlib import Path
 from analytic.gaits import FourierGait, preset_gait, wave_gait
 from analytic.robot import ChainParams, LinkParams, RobotParams, robot_identity
 from snake_mj.studies.engines import PeriodicPoint
+from snake_mj.studies.executor import PointPool
 from snake_mj.studies.frequencies import FREQUENCY_KEYS, characteristic_frequencies, frequency_xtol
 from snake_mj.studies.store import (
     LIST_FIELDS,
@@ -266,8 +268,11 @@ class CachedEvaluate:
     the file rewritten atomically, so concurrent runs lose nothing.
     """
 
-    def __init__(self, fn: PeriodicPoint, path: Path) -> None:
-        self.fn, self.path = fn, path
+    def __init__(self, fn: PeriodicPoint, path: Path, pool=None) -> None:
+        """``pool``: an entered executor.PointPool of ``fn`` to evaluate on (its cluster's workers; several threads
+        may call at once, e.g. characteristic_frequencies' searches side by side); None: in this thread."""
+        self.fn, self.path, self.pool = fn, path, pool
+        self._lock = threading.Lock()  # one thread updates the memo and the file at a time
         self.n_links = getattr(getattr(fn, "robot", None), "n_links", None)
         with FileLock(path):
             ident = identity_of(fn)
@@ -284,8 +289,13 @@ class CachedEvaluate:
     def __call__(self, x: float) -> dict:
         k = round(x, 12)
         if k not in self.cache:
-            res = self.fn(x)
-            with FileLock(self.path, quiet=True):
+            if self.pool is None:
+                res = self.fn(x)
+            else:
+                _, res, err = self.pool.call(x)
+                if res is None:  # a failed point: its reason, not memoised (as an exception from fn is not)
+                    return {"converged": False, "error": err}
+            with self._lock, FileLock(self.path, quiet=True):
                 self.cache = {**load_records(self.path, self.n_links)[0], **self.cache, k: res}
                 self._write()
         return self.cache[k]
@@ -386,12 +396,15 @@ def compare(gait: str, out: Path, *, robot: RobotParams | None = None, values: S
     if plan.param == "omega":
         frequencies = {}
         for label, fn in fns.items():
-            ev = CachedEvaluate(fn, out / f"{fn.engine}_refine.jsonl")
             pts = [dict(r, omega=r["omega"]) for r in rows[label]]
-            # each engine on its own lattice (frequencies.FREQUENCY_XTOL), the one every study of it uses
+            # each engine on its own lattice (frequencies.FREQUENCY_XTOL), the one every study of it uses; the
+            # independent searches side by side on the sweep's workers
             frequency_failures[label] = {}
-            frequencies[label] = characteristic_frequencies(ev, pts, xtol=xtol or frequency_xtol(fn.engine),
-                                                            failures=frequency_failures[label])
+            with PointPool(fn, jobs, scheduler, quiet=not progress) as pool:
+                ev = CachedEvaluate(fn, out / f"{fn.engine}_refine.jsonl", pool=pool)
+                frequencies[label] = characteristic_frequencies(ev, pts, xtol=xtol or frequency_xtol(fn.engine),
+                                                                failures=frequency_failures[label],
+                                                                parallel=pool.workers())
     result = {"gait": gait, "param": plan.param, "omega": plan.omega, "robot": robot_identity(robot),
               "engines": list(engines), "points": points, "frequencies": frequencies,
               "frequency_failures": frequency_failures,

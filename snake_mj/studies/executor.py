@@ -597,6 +597,8 @@ class PointPool:
         self._shared = False  # the client of an enclosing on_scheduler block: used, never closed here
         self._threads = False  # the embedded cluster's workers are threads of this process
         self._futs: list = []
+        self._call_lock = threading.Lock()  # call() from several threads: one submits at a time
+        self._warmed = False
 
     def __enter__(self) -> PointPool:
         _STOP.clear()  # a new job: tasks run again (a stopped one set it)
@@ -705,6 +707,32 @@ class PointPool:
                 queue.update(submit([rest[:b]]))
                 rest = rest[b:]
             yield from out
+
+    def call(self, p) -> tuple:
+        """``safe_call(fn, p)`` as one task on this pool's cluster (in this thread without one): ``(p, result or
+        None, error)``. Safe to call from several threads at once, each waiting for its own task, so that
+        sequential searches (a root's bisection, say) run side by side on the workers. A task that fails as a whole
+        raises ClusterError, as in :meth:`results`."""
+        if self.client is None:
+            return safe_call(self.fn, p)
+        with self._call_lock:
+            if not self._warmed:  # worker processes load what the points need, once (as results() does)
+                warm = getattr(self.fn, "warm", None)
+                if warm is not None and not self._threads:
+                    try:
+                        self.client.run(warm)
+                    except Exception as exc:  # noqa: BLE001 - e.g. a worker with another version of this package
+                        raise ClusterError(f"the dask workers could not load the engine: {_causes(exc)}") from exc
+                self._warmed = True
+            fut = self.client.submit(run_batch, self.fn, [p], pure=False)
+            self._futs.append(fut)
+        try:
+            out, _ = fut.result()
+        except Exception as exc:  # noqa: BLE001 - the task failed as a whole (a point's own error is caught)
+            raise ClusterError(f"dask could not run the task of point {p!r}: {_causes(exc)}") from exc
+        if not out:  # the job stopped (run_batch saw _STOP) before the point ran
+            return p, None, "stopped"
+        return out[0]
 
     def __exit__(self, exc_type, exc, tb) -> None:
         if self.client is None:

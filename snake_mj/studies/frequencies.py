@@ -16,6 +16,8 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 
+from snake_mj.studies.executor import ClusterError
+
 Evaluate = Callable[[float], dict]  # omega -> a `periodic --json` dict
 
 FREQUENCY_KEYS = ("slip_onset", "all_slip_onset", "center_full_slip", "reversal", "max_delta_d", "max_kappa")
@@ -145,7 +147,7 @@ def onset_slip(r: dict) -> list[float]:
 def characteristic_frequencies(evaluate: Evaluate, points: Sequence[dict], xtol: float = 1e-4,
                                slip_eps: float = 1e-6, flat_tol: float = 1e-6,
                                full_slip_percent: float = FULL_SLIP_PERCENT,
-                               failures: dict[str, str] | None = None) -> dict[str, float | None]:
+                               failures: dict[str, str] | None = None, parallel: int = 1) -> dict[str, float | None]:
     """Frequencies of a sweep (each point a dict with "omega" and the periodic --json keys).
 
     slip_onset: lowest omega where some wheel slips (slip % > slip_eps, read by :func:`onset_slip`).
@@ -157,6 +159,10 @@ def characteristic_frequencies(evaluate: Evaluate, points: Sequence[dict], xtol:
     None where the sweep range holds no such frequency (or the curve is flat to within flat_tol),
     or where a refinement evaluation failed or did not converge: then ``failures[key]`` says why.
     Refinement never uses a non-converged result.
+    parallel: how many of these searches run at once, each in its own thread (``evaluate`` must then be safe to
+        call from several threads: compare.CachedEvaluate on a PointPool is). The searches are independent, so the
+        result is the same for any value: each is a deterministic sequence of evaluations. On an engine whose points
+        take a second (MuJoCo) one search after another left a core idle: 23 s on one core for the shifted circle.
     """
     failures = {} if failures is None else failures
     pts = sorted((p for p in points if _ok(p)), key=lambda p: p["omega"])
@@ -170,6 +176,8 @@ def characteristic_frequencies(evaluate: Evaluate, points: Sequence[dict], xtol:
         if w not in cache:
             try:
                 cache[w] = evaluate(w)
+            except ClusterError:  # the cluster failed, not the point: the job stops (as a sweep's does)
+                raise
             except Exception as exc:
                 cache[w] = {"converged": False, "error": f"{type(exc).__name__}: {exc}"}
         r = cache[w]
@@ -177,12 +185,18 @@ def characteristic_frequencies(evaluate: Evaluate, points: Sequence[dict], xtol:
             raise RefinementError(f"omega = {w:.6g}: {r.get('error') or 'not converged'}")
         return r
 
+    searches: list[tuple[str, Callable[[], float]]] = []  # run below, side by side where parallel > 1
+    found: dict[str, str] = {}
+
     def guarded(key: str, fn: Callable[[], float]) -> None:
+        searches.append((key, fn))
+
+    def run(key: str, fn: Callable[[], float]) -> None:
         try:
             out[key] = fn()
         except RefinementError as exc:
             out[key] = None
-            failures[key] = str(exc)
+            found[key] = str(exc)
 
     def slip(r: dict) -> list[float]:
         return [float(s) for s in onset_slip(r)]
@@ -217,4 +231,17 @@ def characteristic_frequencies(evaluate: Evaluate, points: Sequence[dict], xtol:
                 return _lattice_peak(lambda w: sign(ev(w)[col]), om[i - 1], om[i + 1], xtol)
 
             guarded(key, peak)
+    if parallel > 1 and len(searches) > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        pool = ThreadPoolExecutor(max_workers=min(parallel, len(searches)), thread_name_prefix="frequency-search")
+        try:
+            for f in [pool.submit(run, key, fn) for key, fn in searches]:
+                f.result()
+        finally:  # a stop (a signal raised here, in the caller's thread) does not wait for the searches in flight
+            pool.shutdown(wait=False, cancel_futures=True)
+    else:
+        for key, fn in searches:
+            run(key, fn)
+    failures.update((k, found[k]) for k in FREQUENCY_KEYS if k in found)  # in one order, whatever finished first
     return out

@@ -188,9 +188,12 @@ def _sweep(fn: PeriodicPoint, grid: list[float], path: Path, label: str, jobs: i
     failures: dict[str, str] = {}
     resolution: dict[str, float | None] = {}
     if refine:
-        ev = CachedEvaluate(fn, path.with_name(path.stem + "_refine.jsonl"))
+        from snake_mj.studies.executor import PointPool
+
         xtol = frequency_xtol(fn.engine)
-        freq = characteristic_frequencies(ev, pts, xtol=xtol, failures=failures)
+        with PointPool(fn, jobs, scheduler, quiet=not progress) as pool:  # the searches side by side on the workers
+            ev = CachedEvaluate(fn, path.with_name(path.stem + "_refine.jsonl"), pool=pool)
+            freq = characteristic_frequencies(ev, pts, xtol=xtol, failures=failures, parallel=pool.workers())
         freq = {k: freq[k] for k in LADDER_FREQUENCIES}
         resolution = {k: None if v is None else 0.5 * xtol for k, v in freq.items()}
     else:
