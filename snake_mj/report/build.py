@@ -105,10 +105,10 @@ def build_report(out: Path, *, full: bool = False, jobs: int = 2, videos: bool =
         return _build_report(out, full=full, jobs=jobs, videos=videos, robot=robot, grid=grid)
 
 
-#: Each stage's share of a cold default build (measured: 329 s on 2 cores, this machine, with other work beside it):
+#: Each stage's share of a cold default build (measured: 247 s on 2 cores, this machine, kernels compiled):
 #: the report's stage lines estimate the time left from them and the time spent so far.
-STAGE_SHARE = {"paper": 0.065, "compare": 0.245, "chains": 0.06, "map_optimum": 0.085, "real_physics": 0.425,
-               "figures_videos": 0.075, "write": 0.045}
+STAGE_SHARE = {"paper": 0.055, "compare": 0.2, "chains": 0.065, "map_optimum": 0.09, "real_physics": 0.435,
+               "figures_videos": 0.115, "write": 0.04}
 
 
 def stage_line(k: int, text: str, phase: dict[str, float]) -> str:
