@@ -157,6 +157,7 @@ def test_report_stage_lines_say_time_spent_and_left():
 
     assert stage_line(1, "paper", {}) == "[1/6] paper"
     assert abs(sum(STAGE_SHARE.values()) - 1.0) < 1e-9
-    line = stage_line(3, "chains", {"paper": 30.0, "compare": 90.0})  # 120 s for 31 % of the build
-    left = 120.0 * (1 - 0.31) / 0.31
+    line = stage_line(3, "chains", {"paper": 30.0, "compare": 90.0})  # 120 s for these two stages' share
+    share = STAGE_SHARE["paper"] + STAGE_SHARE["compare"]
+    left = 120.0 * (1 - share) / share
     assert line == f"[3/6] chains (2.0 min so far, about {left / 60:.1f} min left)"
