@@ -92,7 +92,7 @@ def test_longer_chains_prose_is_the_runs_numbers(tiny_report):
         if not s["compared"]:
             assert f"**N = {n}** (" in section and "no point could be compared" in section
             continue
-        assert f"median {100 * s['delta_d_rel_median']:.3f}%, at most {100 * s['delta_d_rel_max']:.3f}%" in section
+        assert f"median {100 * s['delta_d_rel_median']:.3f} %, at most {100 * s['delta_d_rel_max']:.3f} %" in section
         worst = max((p for p in c["points"] if "error" not in p["difference"]),
                     key=lambda p: abs(p["difference"]["delta_d_rel"]))
         assert (f"hybrid {worst['analytic']['delta_d_over_l']:.5f} l, MuJoCo "

@@ -160,7 +160,7 @@ def test_ctrl_c_during_start_up_stops_a_threaded_map(tmp_path, delay):
 @pytest.mark.parametrize("delay", [1.2, 1.6, 2.0])
 def test_ctrl_c_during_start_up_stops_a_process_sweep(tmp_path, delay):
     """Ctrl-C while a sweep on worker processes imports, loads or starts its cluster (~1.3-2.3 s here) is not lost:
-    the parent keeps its SIGINT, only the fork server the workers come from ignores it (issue 19: the whole start
+    the parent keeps its SIGINT, only the fork server the workers come from blocks it (issue 19: the whole start
     ignored it, and the sweep ran on to exit 0). Exit 130 within 3 s, one line, no traceback, and no warning from
     multiprocessing's resource tracker about the semaphores of the cluster it stopped."""
     p = start(["sweep", *LONG, "--out", str(tmp_path / "k.csv")], tmp_path, PROCESSES)
@@ -211,14 +211,19 @@ def masks(q):
     bit = 1 << (signal.SIGINT - 1)
     q.put((bool(int(status["SigBlk"], 16) & bit), bool(int(status["SigIgn"], 16) & bit)))
 
+def start(after):
+    executor._start_forkserver()
+    after.append(signal.SIGINT in signal.pthread_sigmask(signal.SIG_BLOCK, []))  # the starting thread's own mask
+
 if __name__ == "__main__":
-    t = threading.Thread(target=executor._start_forkserver)
+    after = []
+    t = threading.Thread(target=start, args=(after,))
     t.start(); t.join()
     ctx = multiprocessing.get_context("forkserver")
     q = ctx.Queue()
     p = ctx.Process(target=masks, args=(q,))
     p.start(); print(*q.get()); p.join()
-    print(signal.SIGINT in signal.pthread_sigmask(signal.SIG_BLOCK, []))
+    print(after[0])
 """
 
 
@@ -226,7 +231,7 @@ def test_a_fork_server_started_off_the_main_thread_keeps_ctrl_c_from_its_workers
     """A cluster started from a thread other than the main one (an in-process caller's) cannot set SIGINT ignored
     for its fork server (only the main thread may), and its workers then took a terminal's Ctrl-C (issue 19): SIGINT
     is blocked in the starting thread instead, which the fork server and every worker forked from it inherit.
-    The caller's thread has it unblocked again afterwards."""
+    The starting thread has it unblocked again afterwards."""
     script = tmp_path / "fs.py"
     script.write_text(_FORKSERVER_OFF_MAIN)
     out = subprocess.run([sys.executable, str(script)], env=ENV, capture_output=True, text=True, timeout=60)
@@ -237,15 +242,16 @@ def test_a_fork_server_started_off_the_main_thread_keeps_ctrl_c_from_its_workers
     assert caller == "False"
 
 
-def test_worker_processes_ignore_a_terminals_ctrl_c(tmp_path):
-    """A terminal's Ctrl-C reaches the whole process group; the workers ignore it (they are forked from a fork
-    server started with SIGINT ignored) and leave the stop to the parent, which kills them."""
+def test_worker_processes_keep_a_terminals_ctrl_c_from_them(tmp_path):
+    """A terminal's Ctrl-C reaches the whole process group; the workers do not take it (they are forked from a fork
+    server started with SIGINT blocked, a mask they inherit) and leave the stop to the parent, which kills them."""
     p, workers, _ = running_sweep(tmp_path)
     try:
         for pid in workers:
-            ignored = int(next(line.split()[1] for line in Path(f"/proc/{pid}/status").read_text().splitlines()
-                               if line.startswith("SigIgn:")), 16)
-            assert ignored & (1 << (signal.SIGINT - 1)), f"worker {pid} does not ignore SIGINT"
+            status = dict(line.split(":", 1) for line in Path(f"/proc/{pid}/status").read_text().splitlines()
+                          if ":" in line)
+            bit = 1 << (signal.SIGINT - 1)
+            assert (int(status["SigBlk"], 16) | int(status["SigIgn"], 16)) & bit, f"worker {pid} takes SIGINT"
     finally:
         kill_all(p, workers)
 

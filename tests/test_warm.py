@@ -22,6 +22,7 @@ def test_the_report_compiles_the_kernel_groups_side_by_side():
 
     from snake_mj.studies.engines import compile_kernels
 
+    before = {p.pid for p in psutil.Process().children(recursive=True)}  # other tests' (a cluster's, say)
     assert compile_kernels((("smooth",), ("timestep",))) is True
     assert compile_kernels((("smooth",), ("bogus",))) is False
-    assert psutil.Process().children(recursive=True) == []
+    assert {p.pid for p in psutil.Process().children(recursive=True)} <= before

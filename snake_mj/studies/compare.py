@@ -24,7 +24,7 @@ from pathlib import Path
 from analytic.gaits import FourierGait, preset_gait, wave_gait
 from analytic.robot import ChainParams, LinkParams, RobotParams, robot_identity
 from snake_mj.studies.engines import PeriodicPoint
-from snake_mj.studies.executor import PointPool
+from snake_mj.studies.executor import PointPool, cap_jobs
 from snake_mj.studies.frequencies import FREQUENCY_KEYS, characteristic_frequencies, frequency_xtol
 from snake_mj.studies.store import (
     LIST_FIELDS,
@@ -400,7 +400,9 @@ def compare(gait: str, out: Path, *, robot: RobotParams | None = None, values: S
             # each engine on its own lattice (frequencies.FREQUENCY_XTOL), the one every study of it uses; the
             # independent searches side by side on the sweep's workers
             frequency_failures[label] = {}
-            with PointPool(fn, jobs, scheduler, quiet=not progress) as pool:
+            # at most one worker per search, on the sweep's own cluster (the embedded one is kept per worker count)
+            workers = jobs if scheduler else cap_jobs(jobs, len(FREQUENCY_KEYS), quiet=True)
+            with PointPool(fn, workers, scheduler, quiet=not progress) as pool:
                 ev = CachedEvaluate(fn, out / f"{fn.engine}_refine.jsonl", pool=pool)
                 frequencies[label] = characteristic_frequencies(ev, pts, xtol=xtol or frequency_xtol(fn.engine),
                                                                 failures=frequency_failures[label],

@@ -325,7 +325,8 @@ def compile_kernels(groups: tuple[tuple[str, ...], ...] = KERNEL_GROUPS) -> bool
     procs = [subprocess.Popen([sys.executable, "-m", "analytic.warm", *g], stdout=subprocess.DEVNULL,
                               stderr=subprocess.DEVNULL, start_new_session=True) for g in groups]
     try:
-        return all(p.wait() == 0 for p in procs)
+        codes = [p.wait() for p in procs]  # every group to its end: one failing leaves the others compiling
+        return all(c == 0 for c in codes)
     finally:
         for p in procs:
             if p.poll() is None:

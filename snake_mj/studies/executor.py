@@ -301,12 +301,12 @@ def run_runs(fn: Callable, runs: list[tuple]) -> tuple[list[tuple], list[float]]
 
 
 def _start_forkserver() -> None:
-    """Start multiprocessing's fork server (once per process) with SIGINT ignored, a fraction of a second.
+    """Start multiprocessing's fork server (once per process) with SIGINT blocked, a fraction of a second.
 
     The embedded process cluster forks its workers from it (PROCESS_CLUSTER_CONFIG's multiprocessing-method), and
-    a forked worker takes the server's original SIGINT disposition: ignored, so a terminal's Ctrl-C to the process
-    group is the parent's to handle. The parent itself then keeps its own SIGINT while the cluster starts (~2 s),
-    where spawned workers needed it ignored the whole time and a Ctrl-C then was lost (issue 19)."""
+    a forked worker keeps the server's signal mask: SIGINT blocked, so a terminal's Ctrl-C to the process group is
+    the parent's to handle (it kills the workers). The parent itself keeps its own SIGINT while the cluster starts
+    (~2 s), where spawned workers needed it ignored the whole time and a Ctrl-C then was lost (issue 19)."""
     from multiprocessing import forkserver, resource_tracker
 
     # The resource tracker (started here too) warns at its exit of the semaphores a cluster stopped during its
@@ -314,9 +314,8 @@ def _start_forkserver() -> None:
     old = os.environ.get("PYTHONWARNINGS")
     os.environ["PYTHONWARNINGS"] = ",".join(filter(None, [old, TRACKER_WARNINGS]))
     try:
-        with _sigint_ignored():
-            resource_tracker.ensure_running()
-        with _sigint_ignored():  # again: the tracker's start unblocks SIGINT in this thread on its way out
+        resource_tracker.ensure_running()  # it keeps SIGINT from its own child (blocked for the spawn, ignored there)
+        with _sigint_blocked():
             forkserver.ensure_running()
     finally:
         if old is None:
@@ -330,22 +329,16 @@ TRACKER_WARNINGS = "ignore::UserWarning:multiprocessing.resource_tracker"
 
 
 @contextmanager
-def _sigint_ignored() -> Iterator[None]:
-    """SIGINT ignored while the fork server starts (an ignored signal stays ignored in a child, even across exec,
-    and Python keeps it so), and blocked in this thread: a blocked signal stays blocked in a child too, across exec
-    and fork, and the fork server's workers never see it. Only the main thread can change a disposition; from
-    another thread the block alone keeps a terminal's Ctrl-C from the workers (issue 19: there they took it), and
-    this process gets a Ctrl-C that came meanwhile when the block ends."""
+def _sigint_blocked() -> Iterator[None]:
+    """SIGINT blocked in this thread while the fork server starts. A blocked signal stays blocked in a child, across
+    exec and fork, so the server and every worker forked from it never see a terminal's Ctrl-C. Blocked, not
+    ignored: a disposition is process-wide, and an ignored window lost a Ctrl-C that came meanwhile (taken by
+    another thread with SIGINT unblocked, or delivered while still ignored when the resource tracker's start
+    unblocked it); blocked, this process gets it when the block ends, and from any thread (only the main thread may
+    change a disposition: from another one the workers took the Ctrl-C, issue 19)."""
     old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
-        if threading.current_thread() is not threading.main_thread():
-            yield
-            return
-        old = signal.signal(signal.SIGINT, signal.SIG_IGN)
-        try:
-            yield
-        finally:
-            signal.signal(signal.SIGINT, old)
+        yield
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
 
@@ -395,7 +388,7 @@ class _Cluster:
                 import logging
 
                 logging.getLogger("distributed").setLevel(logging.ERROR)
-                # Worker processes are forked from a fork server started with SIGINT ignored, and inherit that (a
+                # Worker processes are forked from a fork server started with SIGINT blocked, and inherit that (a
                 # terminal's Ctrl-C is the parent's to handle) and, through their nannies, the cluster config (the
                 # scheduler, made here, reads it too). The parent keeps SIGINT throughout: a Ctrl-C while either
                 # kind of cluster starts stops the job (issue 19).
@@ -406,7 +399,7 @@ class _Cluster:
                 else:
                     _start_forkserver()
                     # for the process's lifetime, not the constructor's: a nanny restarting a dead worker later
-                    # reads the method again (spawned, that worker would not ignore SIGINT)
+                    # reads the method again (spawned, that worker would take SIGINT)
                     dask.config.set({FORKSERVER_KEY: "forkserver"})
                     with dask.config.set(PROCESS_CLUSTER_CONFIG):
                         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
@@ -599,6 +592,7 @@ class PointPool:
         self._futs: list = []
         self._call_lock = threading.Lock()  # call() from several threads: one submits at a time
         self._warmed = False
+        self._closed = False  # set on leaving: call() then refuses (see call)
 
     def __enter__(self) -> PointPool:
         _STOP.clear()  # a new job: tasks run again (a stopped one set it)
@@ -713,6 +707,8 @@ class PointPool:
         None, error)``. Safe to call from several threads at once, each waiting for its own task, so that
         sequential searches (a root's bisection, say) run side by side on the workers. A task that fails as a whole
         raises ClusterError, as in :meth:`results`."""
+        if self._closed:  # a search thread still running after its job stopped: it must not compute here instead
+            raise ClusterError("the point pool is closed: its job has stopped")
         if self.client is None:
             return safe_call(self.fn, p)
         with self._call_lock:
@@ -729,12 +725,16 @@ class PointPool:
         try:
             out, _ = fut.result()
         except Exception as exc:  # noqa: BLE001 - the task failed as a whole (a point's own error is caught)
+            if _killed_worker(exc):  # the point kills its workers: a failed point, as in results()
+                why = str(exc).replace("\n", " ")[:300]
+                return p, None, f"KilledWorker: the dask workers running this point kept dying: {why}"
             raise ClusterError(f"dask could not run the task of point {p!r}: {_causes(exc)}") from exc
         if not out:  # the job stopped (run_batch saw _STOP) before the point ran
             return p, None, "stopped"
         return out[0]
 
     def __exit__(self, exc_type, exc, tb) -> None:
+        self._closed = True
         if self.client is None:
             return
         if self._shared:
@@ -749,6 +749,7 @@ class PointPool:
 
     def kill(self) -> None:
         """Cancel what has not run; stop the embedded cluster's workers now (a remote cluster is left running)."""
+        self._closed = True
         if self._own_client:
             self._cancel()
             self.client.close(timeout=2)

@@ -14,6 +14,7 @@ different grids of the same engine quote one value (issue 20, "one value per qua
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Callable, Sequence
 
 from snake_mj.studies.executor import ClusterError
@@ -131,6 +132,10 @@ def _first_switch(omegas: Sequence[float], flags: Sequence[bool]) -> tuple[float
     return None
 
 
+class _Stopped(Exception):
+    """Raised in a search thread whose caller has left (characteristic_frequencies' ``parallel``)."""
+
+
 class RefinementError(RuntimeError):
     """A refinement evaluation failed or did not converge: the frequency is not located."""
 
@@ -171,8 +176,11 @@ def characteristic_frequencies(evaluate: Evaluate, points: Sequence[dict], xtol:
     if len(pts) < 3:
         return out
     cache: dict[float, dict] = {}
+    stopped = threading.Event()  # set when the caller leaves: a search still running ends at its next evaluation
 
     def ev(w: float) -> dict:
+        if stopped.is_set():
+            raise _Stopped
         if w not in cache:
             try:
                 cache[w] = evaluate(w)
@@ -197,6 +205,8 @@ def characteristic_frequencies(evaluate: Evaluate, points: Sequence[dict], xtol:
         except RefinementError as exc:
             out[key] = None
             found[key] = str(exc)
+        except _Stopped:
+            pass
 
     def slip(r: dict) -> list[float]:
         return [float(s) for s in onset_slip(r)]
@@ -238,7 +248,8 @@ def characteristic_frequencies(evaluate: Evaluate, points: Sequence[dict], xtol:
         try:
             for f in [pool.submit(run, key, fn) for key, fn in searches]:
                 f.result()
-        finally:  # a stop (a signal raised here, in the caller's thread) does not wait for the searches in flight
+        finally:  # a stop (a signal raised here, in the caller's thread) does not wait for the searches in flight,
+            stopped.set()  # which end at their next evaluation (the one under way is the evaluator's to stop)
             pool.shutdown(wait=False, cancel_futures=True)
     else:
         for key, fn in searches:

@@ -188,10 +188,12 @@ def _sweep(fn: PeriodicPoint, grid: list[float], path: Path, label: str, jobs: i
     failures: dict[str, str] = {}
     resolution: dict[str, float | None] = {}
     if refine:
-        from snake_mj.studies.executor import PointPool
+        from snake_mj.studies.executor import PointPool, cap_jobs
+        from snake_mj.studies.frequencies import FREQUENCY_KEYS
 
         xtol = frequency_xtol(fn.engine)
-        with PointPool(fn, jobs, scheduler, quiet=not progress) as pool:  # the searches side by side on the workers
+        workers = jobs if scheduler else cap_jobs(jobs, len(FREQUENCY_KEYS), quiet=True)  # as the sweep's cluster
+        with PointPool(fn, workers, scheduler, quiet=not progress) as pool:  # the searches side by side
             ev = CachedEvaluate(fn, path.with_name(path.stem + "_refine.jsonl"), pool=pool)
             freq = characteristic_frequencies(ev, pts, xtol=xtol, failures=failures, parallel=pool.workers())
         freq = {k: freq[k] for k in LADDER_FREQUENCIES}
