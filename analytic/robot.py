@@ -273,18 +273,26 @@ def robot_identity(robot: Robot) -> dict:
     return out
 
 
-@functools.lru_cache(maxsize=64)
 def link_geometry(robot: Robot) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(P, Pw, H): the chain's shape as constant coefficients (link numbering of the module docstring).
 
-    Read-only arrays, computed once per robot (robots are frozen, so hashable): every kinematic quantity of every
-    sample asks for them (the report's cached rebuild called this 38,694 times, 2.6 s).
+    Read-only arrays, computed once per robot (robots are frozen, so hashable; an unhashable robot-like object is
+    computed afresh): every kinematic quantity of every sample asks for them (the report's cached rebuild called
+    this 38,694 times, 2.6 s).
 
     Link centre  r_i = r_0 + sum_k P[i, k] e(psi_k)  and wheel  w_i = r_0 + sum_k Pw[i, k] e(psi_k),
     with e(psi) = (cos psi, sin psi) and the link headings psi_i = theta + sum_j H[i, j] phi_j.
     For N = 3 this is Eq. 1: r_1 = r_0 + h e_0 + l e_1, r_2 = r_0 - h e_0 - l e_2,
     psi_1 = theta - phi_1, psi_2 = theta + phi_2.
     """
+    try:
+        return _link_geometry(robot)
+    except TypeError:  # unhashable
+        return _link_geometry.__wrapped__(robot)
+
+
+@functools.lru_cache(maxsize=64)
+def _link_geometry(robot: Robot) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     ch = as_chain(robot)
     n = ch.n_links
     order = spatial_order(n)  # link number at each spatial position, head first
