@@ -58,6 +58,7 @@ ATTACKS = [
     ("periodic --omega abc (argparse)", ["periodic", "--omega", "abc"], 2, "--omega", 5),
     ("sweep without --out (argparse)", ["sweep", "--omega-min", "2"], 2, "--out", 5),
     ("an unknown subcommand (argparse)", ["frobnicate"], 2, "frobnicate", 5),
+    ("no subcommand (was: 'the following arguments are required: cmd')", [], 2, "give a command: periodic, sweep", 5),
     # the commands without a compute-heavy attack below: refused before any work, nothing written
     ("report --out ''", ["report", "--out", ""], 2, "--out", 5),
     ("report --grid bogus", ["report", "--out", "r", "--grid", "bogus"], 2, "--grid", 5),

@@ -272,6 +272,9 @@ class OneLineParser(argparse.ArgumentParser):
 
     def error(self, message: str) -> None:  # type: ignore[override]
         text = " ".join(message.split())
+        commands = [a for a in self._actions if isinstance(a, argparse._SubParsersAction)]
+        if commands and text.endswith(f"required: {commands[0].dest}"):  # `snake` alone: say what it takes
+            text = "give a command: " + ", ".join(commands[0].choices)
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {text} (see {self.prog} --help)\n")
 
 
