@@ -206,6 +206,19 @@ def wave_gait(n_joints: int, beta: float, lag: float, omega: float, alphas=None,
 GAIT_FILE_MAX_BYTES = 1 << 20
 
 
+def _is_number(v) -> bool:
+    """A JSON/TOML number (true and false are not, though float() takes them)."""
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _numbers(v, name: str) -> list[float]:
+    """A gait file's list of coefficients as floats; ValueError for anything else (a string "05" was read one
+    character at a time, as [0.0, 5.0])."""
+    if not isinstance(v, list) or not all(_is_number(x) for x in v):
+        raise ValueError(f"{name} must be a list of numbers, got {v!r}")
+    return [float(x) for x in v]
+
+
 def gait_from_file(path: str | Path, omega: float | None = None) -> FourierGait:
     """A Fourier gait from a JSON (or TOML, Python >= 3.11) file:
 
@@ -247,9 +260,14 @@ def gait_from_file(path: str | Path, omega: float | None = None) -> FourierGait:
         raise ValueError(f"--gait-file {path}: not valid {path.suffix.lstrip('.') or 'JSON'}: {exc}") from None
     if not isinstance(data, dict) or not isinstance(data.get("joints"), list) or not data["joints"]:
         raise ValueError(f"--gait-file {path}: needs a non-empty list 'joints'")
+    unknown = set(data) - {"omega", "joints"}
+    if unknown:  # a misspelled "omgea" was ignored, and the gait ran at the command's omega
+        raise ValueError(f"--gait-file {path}: unknown field(s) {sorted(unknown)} (a gait file has omega and joints)")
     w = omega if omega is not None else data.get("omega")
     if w is None:
         raise ValueError(f"--gait-file {path}: no 'omega' in the file and none given")
+    if not _is_number(w):  # a list or true went through float() (or raised a bare TypeError)
+        raise ValueError(f"--gait-file {path}: omega must be a number, got {w!r}")
     offs, sins, coss = [], [], []
     for j, jt in enumerate(data["joints"]):
         where = f"--gait-file {path}: joints[{j}]"
@@ -268,7 +286,9 @@ def gait_from_file(path: str | Path, omega: float | None = None) -> FourierGait:
                     raise ValueError("amplitude and phase must be lists of the same length")
                 s_, c_ = list(A * np.cos(P)), list(A * np.sin(P))
             else:
-                s_, c_ = [float(x) for x in jt.get("sin", [])], [float(x) for x in jt.get("cos", [])]
+                s_, c_ = _numbers(jt.get("sin", []), "sin"), _numbers(jt.get("cos", []), "cos")
+            if not _is_number(jt.get("offset", 0.0)):
+                raise ValueError(f"offset must be a number, got {jt['offset']!r}")
             offs.append(float(jt.get("offset", 0.0)))
         except (TypeError, ValueError) as exc:
             raise ValueError(f"{where}: {exc}") from None

@@ -160,9 +160,12 @@ FIELD_CASES = [
     ("amplitude/phase lengths differ", {"joints": [{"amplitude": [0.3, 0.1], "phase": [0.0]}, GOOD_JOINT]},
      2.0, ["joints[0]", "amplitude and phase must be lists of the same length"]),
     ("non-numeric sin", {"omega": 2.0, "joints": [{"sin": ["wide"]}, GOOD_JOINT]},
-     None, ["joints[0]", "could not convert string to float"]),
+     None, ["joints[0]", "sin must be a list of numbers, got ['wide']"]),
+    # a string was read one character at a time: "05" as [0.0, 5.0]
+    ("sin a string", {"omega": 2.0, "joints": [{"sin": "05"}, GOOD_JOINT]},
+     None, ["joints[0]", "sin must be a list of numbers, got '05'"]),
     ("non-numeric offset", {"omega": 2.0, "joints": [{"offset": [1.0], "sin": [0.3]}, GOOD_JOINT]},
-     None, ["joints[0]", "float()"]),
+     None, ["joints[0]", "offset must be a number, got [1.0]"]),
     ("non-numeric amplitude", {"omega": 2.0, "joints": [GOOD_JOINT, {"amplitude": ["big"]}]},
      None, ["joints[1]", "could not convert string to float"]),
     ("joint not an object", {"omega": 2.0, "joints": [GOOD_JOINT, [0.3]]},
@@ -170,7 +173,15 @@ FIELD_CASES = [
     ("missing omega", {"joints": [{"sin": [0.3]}, GOOD_JOINT]},
      None, ["no 'omega' in the file and none given"]),
     ("non-numeric omega string", {"omega": "fast", "joints": [{"sin": [0.3]}, GOOD_JOINT]},
-     None, ["could not convert string to float: 'fast'"]),
+     None, ["omega must be a number, got 'fast'"]),
+    # a list escaped as a bare TypeError with no --gait-file; true loaded as omega = 1
+    ("omega a list", {"omega": [2.0], "joints": [{"sin": [0.3]}, GOOD_JOINT]},
+     None, ["omega must be a number, got [2.0]"]),
+    ("omega true", {"omega": True, "joints": [{"sin": [0.3]}, GOOD_JOINT]},
+     None, ["omega must be a number, got True"]),
+    # a misspelled key was ignored, and the gait ran at the command's omega
+    ("unknown top-level key", {"omgea": 2.0, "joints": [{"sin": [0.3]}, GOOD_JOINT]},
+     2.0, ["unknown field(s) ['omgea']"]),
     ("non-finite coefficient", {"omega": 2.0, "joints": [{"sin": [1e400]}, GOOD_JOINT]},
      None, ["sin coefficient (joint 1, k = 1)"]),
 ]
