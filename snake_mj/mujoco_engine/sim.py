@@ -85,12 +85,17 @@ class GaitNotFollowedError(RuntimeError):
 SHAPE_ERROR_LIMIT = 1.0
 
 
-def shape_error(traj: Trajectory, gait: AnyGait) -> tuple[float, float]:
-    """(max_j max_t |phi_j(t) - phi_j,gait(t)| [rad] over ``traj``, that over the gait's largest half-swing; nan for
-    a gait that does not move)."""
-    err = float(np.max(np.abs(traj.q[:, 3:] - np.asarray(gait.shape(traj.t)[0]).T)))
+def half_swing(gait: AnyGait) -> float:
+    """The gait's largest half-swing [rad]: max over joints of (max - min) / 2 over a period."""
     phi = np.asarray(gait.shape(np.linspace(0.0, gait.period, 257))[0])
-    swing = float(np.max(phi.max(axis=1) - phi.min(axis=1))) / 2.0
+    return float(np.max(phi.max(axis=1) - phi.min(axis=1))) / 2.0
+
+
+def shape_error(traj: Trajectory, gait: AnyGait, swing: float | None = None) -> tuple[float, float]:
+    """(max_j max_t |phi_j(t) - phi_j,gait(t)| [rad] over ``traj``, that over the gait's largest half-swing
+    (``swing``, default :func:`half_swing`); nan for a gait that does not move)."""
+    err = float(np.max(np.abs(traj.q[:, 3:] - np.asarray(gait.shape(traj.t)[0]).T)))
+    swing = half_swing(gait) if swing is None else swing
     return err, (err / swing if swing > 0.0 else math.nan)
 
 
@@ -690,13 +695,16 @@ class PeriodLoop:
     residual: float = math.inf
     converged: bool = False
     shape_error: float | None = None  # of the last period [rad], where the gait is given
+    _swing: float | None = field(default=None, repr=False)
 
     def add(self, traj: Trajectory) -> bool:
         """Take the next period's trajectory; True once converged."""
         self.traj, self.cur = traj, cycle_metrics(traj, traj.t[0], self.length_scale)
         self.periods += 1
         if self.gait is not None:
-            self.shape_error, rel = shape_error(traj, self.gait)
+            if self._swing is None:  # the gait's, once: every period is held against the same swing
+                self._swing = half_swing(self.gait)
+            self.shape_error, rel = shape_error(traj, self.gait, self._swing)
             if rel >= SHAPE_ERROR_LIMIT:
                 raise GaitNotFollowedError(
                     f"the servos do not follow the gait: in period {self.periods} a joint misses it by "

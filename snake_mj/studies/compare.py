@@ -301,6 +301,17 @@ class CachedEvaluate:
         return self.cache[k]
 
 
+def refined_frequencies(fn: PeriodicPoint, points: Sequence[dict], cache: Path, jobs: int, scheduler: str | None,
+                        xtol: float, failures: dict[str, str], progress: bool = True) -> dict[str, float | None]:
+    """characteristic_frequencies of a sweep's ``points``, refined on ``fn``'s engine with its evaluations memoised
+    in ``cache`` (CachedEvaluate), the independent searches side by side on the sweep's workers: at most one per
+    search, so on the sweep's own embedded cluster (kept per worker count) or on ``scheduler``."""
+    workers = jobs if scheduler else cap_jobs(jobs, len(FREQUENCY_KEYS), quiet=True)
+    with PointPool(fn, workers, scheduler, quiet=not progress) as pool:
+        ev = CachedEvaluate(fn, cache, pool=pool)
+        return characteristic_frequencies(ev, points, xtol=xtol, failures=failures, parallel=pool.workers())
+
+
 def _atomic_json(path: Path, obj: dict) -> None:
     atomic_write_text(path, json.dumps(obj, indent=1, allow_nan=False))
 
@@ -400,13 +411,9 @@ def compare(gait: str, out: Path, *, robot: RobotParams | None = None, values: S
             # each engine on its own lattice (frequencies.FREQUENCY_XTOL), the one every study of it uses; the
             # independent searches side by side on the sweep's workers
             frequency_failures[label] = {}
-            # at most one worker per search, on the sweep's own cluster (the embedded one is kept per worker count)
-            workers = jobs if scheduler else cap_jobs(jobs, len(FREQUENCY_KEYS), quiet=True)
-            with PointPool(fn, workers, scheduler, quiet=not progress) as pool:
-                ev = CachedEvaluate(fn, out / f"{fn.engine}_refine.jsonl", pool=pool)
-                frequencies[label] = characteristic_frequencies(ev, pts, xtol=xtol or frequency_xtol(fn.engine),
-                                                                failures=frequency_failures[label],
-                                                                parallel=pool.workers())
+            frequencies[label] = refined_frequencies(fn, pts, out / f"{fn.engine}_refine.jsonl", jobs, scheduler,
+                                                     xtol or frequency_xtol(fn.engine), frequency_failures[label],
+                                                     progress)
     result = {"gait": gait, "param": plan.param, "omega": plan.omega, "robot": robot_identity(robot),
               "engines": list(engines), "points": points, "frequencies": frequencies,
               "frequency_failures": frequency_failures,

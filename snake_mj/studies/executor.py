@@ -568,6 +568,13 @@ def _causes(exc: BaseException) -> str:
     return "; caused by ".join(parts)
 
 
+def _killed_reason(exc: BaseException) -> str:
+    """A failed point's reason where dask gave up on its task because its workers kept dying."""
+    why = str(exc).replace("\n", " ")[:300]
+    return (f"KilledWorker: the dask workers running this point kept dying (an engine crash or out of memory, in this "
+            f"point or one queued beside it on the same worker): {why}")
+
+
 def _killed_worker(exc: BaseException) -> bool:
     from distributed.scheduler import KilledWorker
 
@@ -653,13 +660,7 @@ class PointPool:
         from dask.distributed import as_completed
 
         nw = self.workers()
-        warm = getattr(self.fn, "warm", None)
-        if warm is not None and not self._threads:  # every worker process loads what the points need first, so
-            # batch sizing measures compute (worker threads share this process, warmed in __enter__)
-            try:
-                self.client.run(warm)
-            except Exception as exc:  # noqa: BLE001 - e.g. a worker with another version of this package
-                raise ClusterError(f"the dask workers could not load the engine: {_causes(exc)}") from exc
+        self._warm_workers()  # first, so that batch sizing measures compute
         # A sweep point's cost follows its parameter smoothly (e.g. the fixed point of a gait that slips costs 10x
         # one that sticks), so batches of neighbours differ in cost and the first points misjudge it: the last
         # task of a frequency sweep took half the run while the other worker waited. The points go out in a
@@ -687,11 +688,8 @@ class PointPool:
                 if len(batch) > 1:
                     queue.update(submit([[p] for p in batch]))
                 else:
-                    why = str(exc).replace("\n", " ")[:300]
                     lost = batch[0] if continuing else (batch[0],)
-                    out = [(p, None, f"KilledWorker: the dask workers running this point kept dying (an engine "
-                                     f"crash or out of memory, in this point or one queued beside it on the same "
-                                     f"worker): {why}") for p in lost]
+                    out = [(p, None, _killed_reason(exc)) for p in lost]
             else:
                 plan.record(took)
             # Two tasks per worker submitted (one running, one waiting at the scheduler), each sized from every
@@ -701,6 +699,16 @@ class PointPool:
                 queue.update(submit([rest[:b]]))
                 rest = rest[b:]
             yield from out
+
+    def _warm_workers(self) -> None:
+        """Every worker process loads what the points need (``fn.warm``; worker threads share this process, warmed
+        in __enter__); ClusterError where they cannot."""
+        warm = getattr(self.fn, "warm", None)
+        if warm is not None and not self._threads:
+            try:
+                self.client.run(warm)
+            except Exception as exc:  # noqa: BLE001 - e.g. a worker with another version of this package
+                raise ClusterError(f"the dask workers could not load the engine: {_causes(exc)}") from exc
 
     def call(self, p) -> tuple:
         """``safe_call(fn, p)`` as one task on this pool's cluster (in this thread without one): ``(p, result or
@@ -712,13 +720,8 @@ class PointPool:
         if self.client is None:
             return safe_call(self.fn, p)
         with self._call_lock:
-            if not self._warmed:  # worker processes load what the points need, once (as results() does)
-                warm = getattr(self.fn, "warm", None)
-                if warm is not None and not self._threads:
-                    try:
-                        self.client.run(warm)
-                    except Exception as exc:  # noqa: BLE001 - e.g. a worker with another version of this package
-                        raise ClusterError(f"the dask workers could not load the engine: {_causes(exc)}") from exc
+            if not self._warmed:
+                self._warm_workers()
                 self._warmed = True
             fut = self.client.submit(run_batch, self.fn, [p], pure=False)
             self._futs.append(fut)
@@ -726,8 +729,7 @@ class PointPool:
             out, _ = fut.result()
         except Exception as exc:  # noqa: BLE001 - the task failed as a whole (a point's own error is caught)
             if _killed_worker(exc):  # the point kills its workers: a failed point, as in results()
-                why = str(exc).replace("\n", " ")[:300]
-                return p, None, f"KilledWorker: the dask workers running this point kept dying: {why}"
+                return p, None, _killed_reason(exc)
             raise ClusterError(f"dask could not run the task of point {p!r}: {_causes(exc)}") from exc
         if not out:  # the job stopped (run_batch saw _STOP) before the point ran
             return p, None, "stopped"

@@ -193,11 +193,8 @@ def characteristic_frequencies(evaluate: Evaluate, points: Sequence[dict], xtol:
             raise RefinementError(f"omega = {w:.6g}: {r.get('error') or 'not converged'}")
         return r
 
-    searches: list[tuple[str, Callable[[], float]]] = []  # run below, side by side where parallel > 1
+    searches: list[tuple[str, Callable[[], float]]] = []  # (key, search), run below: side by side where parallel > 1
     found: dict[str, str] = {}
-
-    def guarded(key: str, fn: Callable[[], float]) -> None:
-        searches.append((key, fn))
 
     def run(key: str, fn: Callable[[], float]) -> None:
         try:
@@ -219,14 +216,14 @@ def characteristic_frequencies(evaluate: Evaluate, points: Sequence[dict], xtol:
     for key, pred in preds.items():
         br = _first_switch(om, [pred(p) for p in pts])
         if br:
-            guarded(key, lambda pred=pred, br=br: _bisect(lambda w: pred(ev(w)), br[0], br[1], xtol))
+            searches.append((key, lambda pred=pred, br=br: _bisect(lambda w: pred(ev(w)), br[0], br[1], xtol)))
     dp = [float(p["d_p_over_l"]) for p in pts]
     for a, b, fa, fb in zip(om, om[1:], dp, dp[1:]):
         if fa == 0.0:
             out["reversal"] = a
             break
         if fa * fb < 0:
-            guarded("reversal", lambda a=a, b=b: _lattice_root(lambda w: ev(w)["d_p_over_l"], a, b, xtol))
+            searches.append(("reversal", lambda a=a, b=b: _lattice_root(lambda w: ev(w)["d_p_over_l"], a, b, xtol)))
             break
     # |kappa|: a gait turning clockwise has negative kappa; its curvature is largest where |kappa| is.
     for key, col in (("max_delta_d", "delta_d_over_l"), ("max_kappa", "kappa")):
@@ -240,7 +237,7 @@ def characteristic_frequencies(evaluate: Evaluate, points: Sequence[dict], xtol:
             def peak(col=col, sign=sign, i=i) -> float:
                 return _lattice_peak(lambda w: sign(ev(w)[col]), om[i - 1], om[i + 1], xtol)
 
-            guarded(key, peak)
+            searches.append((key, peak))
     if parallel > 1 and len(searches) > 1:
         from concurrent.futures import ThreadPoolExecutor
 

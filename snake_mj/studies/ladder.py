@@ -39,13 +39,13 @@ from analytic.robot import Robot, RobotParams, robot_identity
 from snake_mj.studies.compare import (
     MUJOCO_START,
     SLIP_COLUMNS,
-    CachedEvaluate,
     compared_slip,
     json_safe,
+    refined_frequencies,
     row_to_result,
 )
 from snake_mj.studies.engines import PeriodicPoint, engine_identity
-from snake_mj.studies.frequencies import characteristic_frequencies, frequency_xtol, onset_slip
+from snake_mj.studies.frequencies import frequency_xtol, onset_slip
 from snake_mj.studies.store import atomic_write_text, check_output_dir, is_number, number_list
 from snake_mj.studies.sweep import columns_for, frange, read_rows, run_sweep, slip_columns
 
@@ -188,14 +188,9 @@ def _sweep(fn: PeriodicPoint, grid: list[float], path: Path, label: str, jobs: i
     failures: dict[str, str] = {}
     resolution: dict[str, float | None] = {}
     if refine:
-        from snake_mj.studies.executor import PointPool, cap_jobs
-        from snake_mj.studies.frequencies import FREQUENCY_KEYS
-
         xtol = frequency_xtol(fn.engine)
-        workers = jobs if scheduler else cap_jobs(jobs, len(FREQUENCY_KEYS), quiet=True)  # as the sweep's cluster
-        with PointPool(fn, workers, scheduler, quiet=not progress) as pool:  # the searches side by side
-            ev = CachedEvaluate(fn, path.with_name(path.stem + "_refine.jsonl"), pool=pool)
-            freq = characteristic_frequencies(ev, pts, xtol=xtol, failures=failures, parallel=pool.workers())
+        freq = refined_frequencies(fn, pts, path.with_name(path.stem + "_refine.jsonl"), jobs, scheduler, xtol,
+                                   failures, progress)
         freq = {k: freq[k] for k in LADDER_FREQUENCIES}
         resolution = {k: None if v is None else 0.5 * xtol for k, v in freq.items()}
     else:
