@@ -31,4 +31,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        sys.exit(main())
+    except KeyboardInterrupt:  # Ctrl-C: one line, the shell's code; what compiled so far is in the cache
+        print("analytic.warm: stopped by SIGINT", file=sys.stderr)
+        sys.exit(130)

@@ -26,3 +26,21 @@ def test_the_report_compiles_the_kernel_groups_side_by_side():
     assert compile_kernels((("smooth",), ("timestep",))) is True
     assert compile_kernels((("smooth",), ("bogus",))) is False
     assert {p.pid for p in psutil.Process().children(recursive=True)} <= before
+
+
+def test_ctrl_c_stops_the_warm_command_with_one_line(tmp_path):
+    """`python3 -m analytic.warm` stopped by SIGINT in its first second (while it imports numba): exit 130, one
+    line, no traceback, as the snake commands stop."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    p = subprocess.Popen([sys.executable, "-m", "analytic.warm", "smooth"], stderr=subprocess.PIPE, text=True,
+                         env=dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path)))  # a cold cache: it is still working
+    time.sleep(0.8)
+    p.send_signal(signal.SIGINT)
+    err = p.communicate(timeout=60)[1]
+    lines = [x for x in err.splitlines() if x.strip()]
+    assert p.returncode == 130 and lines == ["analytic.warm: stopped by SIGINT"], err[-2000:]
