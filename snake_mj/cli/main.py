@@ -379,7 +379,10 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         with stop_on_signals():
-            return _run(argv)
+            code = _run(argv)
+        if argv is None:  # run as the `snake` program
+            _exit_now(code)
+        return code
     except BaseException as exc:
         stop = _interruption(exc)
         if stop is None:
@@ -393,6 +396,28 @@ def main(argv: list[str] | None = None) -> int:
             sys.stderr.flush()
             os._exit(stop.exit_code)
         return stop.exit_code
+
+
+def _exit_now(code: int) -> None:
+    """End the `snake` program with ``code`` once its work is done, without the interpreter's teardown.
+
+    Why: freeing every module of numpy, numba (LLVM), scipy and dask at exit took 0.3-0.4 s of a 3 s sweep
+    (scripts/bench_sweep.py). What a normal exit does that matters is done here, in its order: other
+    non-daemon threads are waited for, the exit hooks run (the embedded cluster closes), and stdout and
+    stderr are flushed. Every result file was written and closed before ``_run`` returned."""
+    import atexit
+    import threading
+
+    for t in threading.enumerate():
+        if t is not threading.current_thread() and not t.daemon:
+            t.join()
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a reader that went away (`snake ... | head`), or a closed stream
+            pass
+    os._exit(code)
 
 
 def _interruption(exc: BaseException | None):
