@@ -8,7 +8,10 @@ milliseconds through solve_ivp.
 Differences from the reference driver, numerical only:
   * DOP853 (the tableau of analytic.dop853_tableau) with scipy's error norm and step control; events
     are located by re-taking the step with a shorter length (the step is a smooth function of its
-    length) instead of a dense-output interpolant, and recorded samples are hit by clipping steps.
+    length) instead of a dense-output interpolant. Recorded samples are read off the step's 7th-order
+    dense output, as the reference driver reads them off solve_ivp's: recording costs three more
+    derivative evaluations a step and leaves the steps as they are, so a recorded period ends in the
+    same state as an unrecorded one, bit for bit.
   * interior_checks > 0 checks the event functions at the step's stage points (free) rather than at
     evenly spaced dense-output points.
   * A singular mode system gives NaN, which ends the run with a status code, not an exception.
@@ -61,6 +64,10 @@ _B = np.ascontiguousarray(_dop.B)
 _C = np.ascontiguousarray(_dop.C)
 _E3 = np.ascontiguousarray(_dop.E3)
 _E5 = np.ascontiguousarray(_dop.E5)
+_A_EXTRA = np.ascontiguousarray(_dop.A_EXTRA)
+_C_EXTRA = np.ascontiguousarray(_dop.C_EXTRA)
+_D = np.ascontiguousarray(_dop.D)
+_NK = _NS + 1 + len(_dop.C_EXTRA)  # rows of K with the dense output's stages
 # Stage points of a step in time order, then its end (index _NS: the FSAL evaluation at t + h).
 _SCAN = np.append(np.argsort(_C[1:], kind="stable") + 1, _NS)
 
@@ -123,6 +130,41 @@ def _error_norm(Ks, h, y, ynew, rtol, atol):
     if e5 == 0.0 and e3 == 0.0:
         return 0.0
     return abs(h) * e5 / math.sqrt((e5 + 0.01 * e3) * 6.0)
+
+
+@njit(refcount=False)
+def _dense_coefficients(geo, gp, opt, mode, t, y, ynew, h, Ks, F, tmp, out, wk):
+    """The dense output of the accepted step [t, t + h] (scipy's DOP853 interpolant): its three extra
+    stages into Ks[13:16], and the polynomial's coefficients into F (7 rows)."""
+    for e in range(len(_C_EXTRA)):
+        s = _NS + 1 + e
+        for c in range(6):
+            acc = 0.0
+            for j in range(s):
+                acc += _A_EXTRA[e, j] * Ks[j, c]
+            tmp[c] = y[c] + h * acc
+        rhs_mode(geo, gp, opt, t + _C_EXTRA[e] * h, tmp, mode, Ks[s], out, wk)
+    for c in range(6):
+        dy = ynew[c] - y[c]
+        F[0, c] = dy
+        F[1, c] = h * Ks[0, c] - dy
+        F[2, c] = 2.0 * dy - h * (Ks[_NS, c] + Ks[0, c])
+        for r in range(_D.shape[0]):
+            acc = 0.0
+            for j in range(_NK):
+                acc += _D[r, j] * Ks[j, c]
+            F[3 + r, c] = h * acc
+
+
+@njit(refcount=False)
+def _dense_at(F, y, x, yout):
+    """The dense output at fraction x of its step from y (scipy's Dop853DenseOutput, the same sums)."""
+    for c in range(6):
+        acc = 0.0
+        for i in range(F.shape[0]):
+            acc += F[F.shape[0] - 1 - i, c]
+            acc *= x if i % 2 == 0 else 1.0 - x
+        yout[c] = acc + y[c]
 
 
 @njit(refcount=False)
@@ -243,8 +285,10 @@ def simulate_kernel(geo, gp, opt, t0, t1, y0, mode0, grid, rec_t, rec_y, rec_m, 
     out = output_buffer_nb(N)
     Gs = np.zeros((_NS + 1, NE))
     Gr = np.zeros((_NS + 1, NE))
-    Ks = np.empty((_NS + 1, 6))
+    Ks = np.empty((_NK, 6))  # the step's stages, its FSAL derivative and the dense output's stages
     Kr = np.empty((_NS + 1, 6))
+    F = np.empty((_dop.INTERPOLATOR_POWER, 6))
+    ys = np.empty(6)
     f = np.empty(6)
     ynew = np.empty(6)
     yk = np.empty(6)
@@ -291,10 +335,6 @@ def simulate_kernel(geo, gp, opt, t0, t1, y0, mode0, grid, rec_t, rec_y, rec_m, 
         while True:
             min_step = 10.0 * abs(np.nextafter(t, math.inf) - t)
             target = t1
-            clipped_to_grid = False
-            if record and gi < len(grid) - 1 and grid[gi] < t1:
-                target = grid[gi]
-                clipped_to_grid = True
             accepted, rejected = False, False
             while not accepted:
                 if h_abs < min_step:
@@ -312,7 +352,7 @@ def simulate_kernel(geo, gp, opt, t0, t1, y0, mode0, grid, rec_t, rec_y, rec_m, 
                     fac = 10.0 if err == 0.0 else min(10.0, 0.9 * err ** (-1.0 / 8.0))
                     if rejected:
                         fac = min(1.0, fac)
-                    # A step clipped short (to the grid or t1) keeps the unclipped proposal.
+                    # A step clipped short (to t1) keeps the unclipped proposal.
                     h_abs = min(max(h_abs, h * fac) if clipped else h * fac, h_max)
                     accepted = True
                 else:
@@ -324,6 +364,18 @@ def simulate_kernel(geo, gp, opt, t0, t1, y0, mode0, grid, rec_t, rec_y, rec_m, 
             for i in range(NE):
                 s_hit = min(s_hit, _crossing(geo, gp, opt, mode, t, y, f, h, i, g_old[i], Gs, Kr, yk, tmp, out, wk,
                                              Gr, interior, ev_tol[i]))
+            t_new = target if clipped else t + h  # land exactly on t1
+            if record:  # the grid points inside the step, up to the event if one comes first
+                upto = t + s_hit if s_hit < math.inf else t_new
+                if gi < len(grid) and grid[gi] < upto:
+                    _dense_coefficients(geo, gp, opt, mode, t, y, ynew, h, Ks, F, tmp, out, wk)
+                    while gi < len(grid) and grid[gi] < upto:
+                        _dense_at(F, y, (grid[gi] - t) / h, ys)
+                        k = _push(rec_t, rec_y, rec_m, n_rec, grid[gi], ys, mode)
+                        if k < 0:
+                            return CAPACITY, t, y, mode, n_rec, n_ev, slip, h_abs
+                        n_rec = k
+                        gi += 1
             if s_hit < math.inf:
                 if s_hit == 0.0:
                     for c in range(6):
@@ -334,7 +386,6 @@ def simulate_kernel(geo, gp, opt, t0, t1, y0, mode0, grid, rec_t, rec_y, rec_m, 
                 ye = yk.copy()
                 hit = True
                 break
-            t_new = target if clipped else t + h  # land exactly on grid points and t1
             for c in range(6):
                 y[c] = ynew[c]
                 f[c] = Ks[_NS, c]
@@ -343,12 +394,6 @@ def simulate_kernel(geo, gp, opt, t0, t1, y0, mode0, grid, rec_t, rec_y, rec_m, 
             t = t_new
             if not (math.isfinite(y[0] + y[1] + y[2]) and math.isfinite(y[3] + y[4] + y[5])):
                 return NON_FINITE, t, y, mode, n_rec, n_ev, slip, h_abs
-            if record and clipped_to_grid and clipped and t < t1:
-                k = _push(rec_t, rec_y, rec_m, n_rec, t, y, mode)
-                if k < 0:
-                    return CAPACITY, t, y, mode, n_rec, n_ev, slip, h_abs
-                n_rec = k
-                gi += 1
             if t >= t1:
                 te = t1
                 ye = y.copy()

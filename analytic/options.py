@@ -58,7 +58,9 @@ class HybridOptions(CoulombTolerances):
         excursion past a Coulomb bound can hide between event checks.
     interior_checks: 0 checks event functions at step ends only; n > 0 also inside every step - the
         reference driver at n evenly spaced points of its dense output, the compiled driver at its
-        DOP853 stage points (free: they are evaluated anyway).
+        DOP853 stage points (free: they are evaluated anyway). Either sees every excursion past a bound
+        longer than its largest gap between checked points: h / (n + 1) for the reference, 0.27 h for the
+        stage points (at the default max_step, 0.0042 T).
     lookahead_gate: a candidate mode whose violation at the event is below this gets the look-ahead.
     progress_tol, max_stalls: a segment shorter than progress_tol * T makes no progress; after
         max_stalls such segments in a row the run fails as chattering.

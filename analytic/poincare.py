@@ -336,14 +336,10 @@ def _fixed_point(robot: Robot, gait, tol: float = 1e-8,
             method, fixed, run, residual = exact, xi_k, f.run, res_k
         else:
             xi, mode = f.xi, f.mode
-    # The solvers iterate unrecorded maps (steps up to max_step; recording clips them to the sample grid and
-    # doubles a map's cost) and the period from their fixed point, recorded, decides. Where that check fails,
-    # the longer steps saw another event sequence than the recorded map (a short slip interval stepped over),
-    # and where Newton fails on them they may have made P rough: either way Newton starts again from the same
-    # point on recorded maps, as the metrics are measured, and every later map is recorded too.
-    recorded = False
+    # The solvers iterate unrecorded maps, and the period from their fixed point, recorded, gives the metrics.
+    # Recording interpolates inside the steps and leaves them as they are (both drivers), so the recorded
+    # period is the solvers' last map, bit for bit, with its samples.
     if fixed is None:
-        start_xi, start_mode = xi, mode
         out = _newton(P, xi, mode, tol, max_newton, fd_step)
         newton_iterations, plain_steps = out["iterations"], out["plain_steps"]
         xi, mode = out["xi"], out["mode"]
@@ -351,22 +347,15 @@ def _fixed_point(robot: Robot, gait, tol: float = 1e-8,
         if f is not None:
             method, fixed, run, residual = "fixed-point-newton", xi, f.run, float(np.max(np.abs(f.xi - xi)))
             at_fixed = f
-        else:
-            recorded = True
-            out = _newton(P, start_xi, start_mode, tol, max_newton, fd_step, record=True)
-            newton_iterations, plain_steps = newton_iterations + out["iterations"], plain_steps + out["plain_steps"]
-            xi, mode = out["xi"], out["mode"]
-            if out["converged"]:
-                method, fixed, run, residual = "fixed-point-newton", xi, out["run"], out["res"]
     converged = fixed is not None
     if not converged:
         method = "fixed-point-iteration"
         last = (xi, mode)
         for _ in range(max_periods):
-            f = P(xi, mode, record=recorded)
+            f = P(xi, mode)
             residual = float(np.max(np.abs(f.xi - xi)))
             if residual < tol and f.mode == mode:
-                g = f if recorded else _recorded_check(P, xi, mode, tol)
+                g = _recorded_check(P, xi, mode, tol)
                 if g is not None:
                     fixed, run, converged, residual = xi, g.run, True, float(np.max(np.abs(g.xi - xi)))
                     at_fixed = g
@@ -402,15 +391,14 @@ def _fixed_point(robot: Robot, gait, tol: float = 1e-8,
 def _recorded_check(P: _Counter, xi: np.ndarray, mode: Mode, tol: float) -> MapValue | None:
     """P(xi, mode) recorded (its samples for the metrics), if xi is a fixed point of it to tol in ``mode``.
 
-    The solvers iterate unrecorded maps: recording clips the steps to the sample grid, so a recorded
-    period costs about twice as much and its end state differs from the unrecorded one by the
-    integration error (~1e-11 here), far below tol; the residual reported is this recorded period's."""
+    The solvers iterate unrecorded maps. A recorded period takes the same steps and ends in the same state
+    (tests/test_drivers.py), so this holds wherever the solver's last map met tol; the samples cost ~25 %
+    more derivative evaluations and the Trajectory's outputs."""
     f = P(xi, mode, record=True)
     return f if f.mode == mode and float(np.max(np.abs(f.xi - xi))) < tol else None
 
 
-def _newton(P: _Counter, xi: np.ndarray, mode: Mode, tol: float, max_iter: int, step: float,
-            record: bool = False) -> dict:
+def _newton(P: _Counter, xi: np.ndarray, mode: Mode, tol: float, max_iter: int, step: float) -> dict:
     """Safeguarded Newton on z (xi = xi_p + N z) for N^T (P(xi) - xi) = 0 in the section mode.
 
     Iterates to max(tol / 1000, 1e-12); converged if the best residual reached is below tol.
@@ -420,7 +408,6 @@ def _newton(P: _Counter, xi: np.ndarray, mode: Mode, tol: float, max_iter: int, 
     the Coulomb bound) makes dP one-sided and the difference quotient may straddle the kink.
     A change of the section mode under an iterate is taken as a plain step and the coordinates
     rebuilt (at most 4 times). Returns the best point, whether it converged, and the counts.
-    record: iterate recorded maps (the steps clipped to the sample grid, as the metrics are measured).
     """
     # Newton is quadratic: going 1000x below tol costs about one more step and makes the section
     # state (and the metrics) accurate to ~tol/1000 instead of tol/(1 - rho).
@@ -434,7 +421,7 @@ def _newton(P: _Counter, xi: np.ndarray, mode: Mode, tol: float, max_iter: int, 
         xi_p, N = P.section(mode)
         xi = xi_p + N @ (N.T @ (xi - xi_p))
         if f is None:
-            f = P(xi, mode, record=record)
+            f = P(xi, mode)
         if f.mode != mode:
             switches += 1
             if switches > 4:
@@ -466,7 +453,7 @@ def _newton(P: _Counter, xi: np.ndarray, mode: Mode, tol: float, max_iter: int, 
         for kind, cand in cands:
             if not _section_ok(P, cand, mode):
                 continue
-            fc = P(cand, mode, record=record)
+            fc = P(cand, mode)
             if kind == "plain":
                 plain_eval = fc
             if fc.mode == mode and np.max(np.abs(fc.xi - cand)) < res:

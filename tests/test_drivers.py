@@ -177,18 +177,23 @@ def test_a_stage_value_past_zero_that_the_retaken_step_denies_does_not_hide_the_
 
 
 def test_interior_checks_catch_a_short_force_excursion_in_both_drivers():
-    """Shifted circle just above 2.69 rad/s: wheel 0 gets a second, short slip interval each period, its
-    force touching the Coulomb bound only briefly. With steps up to T/8 and no interior checks the
-    reference steps over some of these excursions (fewer events; its recorded trajectory breaks Coulomb
-    by >1e-4) at one frequency of the grid at least; with interior checks (reference: dense-output points,
-    compiled: stage points) both drivers see every one, the same events, and obey Coulomb to 1e-9."""
+    """Shifted circle just above 2.69 rad/s: wheel 0 gets a second, short slip interval each period (0.011 T
+    at 2.69), its force touching the Coulomb bound only briefly. With steps up to T/32 and no interior checks
+    the reference steps over some of these excursions (fewer events; its recorded trajectory breaks Coulomb
+    by >1e-4) at one frequency of the grid at least; with interior checks (reference: 3 dense-output points,
+    compiled: stage points) both drivers see every one, the same events, and obey Coulomb to 1e-9.
+
+    Why T/32: the checks see every excursion longer than their largest gap, h/4 for the reference's points and
+    0.27 h for the stage points (between c = 1/3 and 0.6), so 0.0084 T here. At T/8 neither is sure to (the
+    compiled driver missed the first excursion there; until issue 21 its recorded runs clipped their steps to
+    T/256 and hid that)."""
     robot = PAPER
     missed = []
     for omega in (2.69, 2.70, 2.71):
         gait = preset_gait("shifted-circle", omega)
         T, y0 = gait.period, initial_state(robot, gait)
-        checked = HybridOptions(interior_checks=3, max_step=1 / 8)
-        blind = simulate(robot, gait, 0, 2 * T, y0, options=HybridOptions(interior_checks=0, max_step=1 / 8))
+        checked = HybridOptions(interior_checks=3, max_step=1 / 32)
+        blind = simulate(robot, gait, 0, 2 * T, y0, options=HybridOptions(interior_checks=0, max_step=1 / 32))
         ref = simulate(robot, gait, 0, 2 * T, y0, options=checked)
         fast = simulate_fast(robot, gait, 0, 2 * T, y0, options=checked)
         assert len(ref.events) == 8 and _modes(fast) == _modes(ref)
@@ -446,3 +451,54 @@ def test_the_cache_check_sees_compiled_kernels():
     warm()
     assert kernels_cached("fast_kernel") == HAVE_NUMBA
     assert not kernels_cached("no_such_module") or not HAVE_NUMBA
+
+
+@pytest.mark.parametrize("name", ["sc-2.7", "sc-10", "el-4.41", "N4-wave-5"])
+def test_recording_leaves_the_steps_as_they_are(name):
+    """Recording a run reads its samples off the steps' dense output and changes nothing else, in both
+    drivers: the same end state bit for bit and the same events as the unrecorded run. The fixed-point
+    solver relies on it (its recorded period is its last unrecorded map). Fails on a driver that clips its
+    steps to the sample grid (the compiled one did until issue 21: end states differed by ~1e-12)."""
+    robot, gait = CASES[name]
+    T, y0 = gait.period, initial_state(robot, gait)
+    for sim in (simulate_fast, simulate):
+        rec = sim(robot, gait, 0.0, T, y0, record=True)
+        bare = sim(robot, gait, 0.0, T, y0, record=False)
+        assert np.array_equal(rec.y_end, bare.y_end), sim.__name__
+        assert rec.mode_end == bare.mode_end and rec.events == bare.events
+        np.testing.assert_array_equal(rec.slip_time, bare.slip_time)
+
+
+@pytest.mark.parametrize("name", ["sc-3.6", "el-4.8", "N4-wave-5"])
+def test_recorded_samples_agree_between_the_drivers(name):
+    """The compiled driver's recorded samples (the 7th-order DOP853 interpolant inside its steps) against the
+    reference driver's (solve_ivp's DOP853 dense output): the same sample times and body states to 1e-10 (l and
+    l omega units), and the same lateral forces to 1e-9 of mu m g - the samples the metrics are taken from."""
+    robot, gait = CASES[name]
+    T, l, w = gait.period, robot.length_scale, gait.omega
+    y0 = initial_state(robot, gait)
+    fast = simulate_fast(robot, gait, 0.0, T, y0).trajectory
+    ref = simulate(robot, gait, 0.0, T, y0).trajectory
+    assert len(fast.t) == len(ref.t)
+    np.testing.assert_allclose(fast.t, ref.t, rtol=0, atol=1e-9 * T)
+    scale = np.r_[l, l, 1.0, np.ones(fast.q.shape[1] - 3)]
+    np.testing.assert_allclose(fast.q / scale, ref.q / scale, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(fast.qd / (scale * w), ref.qd / (scale * w), rtol=0, atol=1e-10)
+    bound = 9.81 * max(lk.mu * lk.mass for lk in robot.links)
+    np.testing.assert_allclose(fast.lam, ref.lam, rtol=0, atol=1e-9 * bound)
+
+
+def test_dense_output_tableau_is_scipys():
+    """The compiled driver's dense-output coefficients (three extra stages and the interpolant's D) are scipy's
+    DOP853 ones, digit for digit, as are the step's: the two drivers interpolate with the same polynomial."""
+    coeffs = pytest.importorskip("scipy.integrate._ivp.dop853_coefficients")
+    from analytic import dop853_tableau as tab
+
+    n = tab.N_STAGES
+    np.testing.assert_array_equal(tab.A, coeffs.A[:n, :n])
+    np.testing.assert_array_equal(tab.B, coeffs.B)
+    np.testing.assert_array_equal(tab.C, coeffs.C[:n])
+    np.testing.assert_array_equal(tab.A_EXTRA, coeffs.A[n + 1:])
+    np.testing.assert_array_equal(tab.C_EXTRA, coeffs.C[n + 1:])
+    np.testing.assert_array_equal(tab.D, coeffs.D)
+    assert tab.INTERPOLATOR_POWER == coeffs.INTERPOLATOR_POWER
