@@ -141,6 +141,14 @@ class _ChainProperties:
         return self.links[1].half_length
 
 
+@functools.lru_cache(maxsize=1024)
+def _paper_links(h: float, l: float, m0: float, m1: float, m2: float, mu0: float, mu1: float,  # noqa: E741
+                 mu2: float) -> tuple[LinkParams, ...]:
+    """RobotParams.links, built (and checked) once per robot: a sweep asked for them ~30 times a point
+    (10,000 LinkParams a 321-point sweep). Frozen, so one tuple serves every caller."""
+    return LinkParams(h, m0, mu0), LinkParams(l, m1, mu1), LinkParams(l, m2, mu2)
+
+
 @dataclass(frozen=True)
 class RobotParams(_ChainProperties):
     """Physical parameters of the paper's three-link snake.
@@ -176,8 +184,7 @@ class RobotParams(_ChainProperties):
 
     @property
     def links(self) -> tuple[LinkParams, ...]:
-        return (LinkParams(self.h, self.m0, self.mu0), LinkParams(self.l, self.m1, self.mu1),
-                LinkParams(self.l, self.m2, self.mu2))
+        return _paper_links(self.h, self.l, self.m0, self.m1, self.m2, self.mu0, self.mu1, self.mu2)
 
     @property
     def eta(self) -> float:

@@ -471,3 +471,22 @@ def test_gait_file_matches_the_equivalent_preset(workdir, capsys, omega):
     assert a["converged"] == b["converged"] and a["method"] == b["method"]
     assert abs(a["delta_d_over_l"] - b["delta_d_over_l"]) <= 1e-12
     assert a["slip_percent"] == pytest.approx(b["slip_percent"], abs=1e-9)
+
+
+def test_the_program_exits_fast_with_its_code_its_output_and_its_exit_hooks(workdir):
+    """`snake` run as a program ends with os._exit once its work is done (the interpreter's teardown of numpy,
+    numba, scipy and dask cost 0.3-0.4 s a command). What a normal exit gives must survive it: the command's
+    code (3: not converged, the engine stopped short), all of stdout through a pipe (buffered, flushed before
+    the exit), and the exit hooks (the embedded dask cluster is closed by one), which run before it."""
+    program = (STALL_PATCH + "import atexit, sys\n"
+               "atexit.register(lambda: print('exit hook ran', file=sys.stderr))\n"
+               "from snake_mj.cli.main import main\n"
+               "sys.argv = ['snake', 'periodic', '--omega', '5', '--json']\n"
+               "main()\n"
+               "print('main returned', file=sys.stderr)\n")
+    p = subprocess.run([sys.executable, "-c", program], cwd=workdir, env=ENV, text=True, capture_output=True,
+                       timeout=60)
+    assert p.returncode == 3, p.stderr
+    assert json.loads(p.stdout)["converged"] is False  # the whole JSON document arrived
+    assert "exit hook ran" in p.stderr, p.stderr
+    assert "main returned" not in p.stderr  # main() itself ended the process: the fast exit was taken
