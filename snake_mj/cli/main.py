@@ -380,8 +380,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with stop_on_signals():
             code = _run(argv)
-        if argv is None:  # run as the `snake` program
-            _exit_now(code)
+        if argv is None and sys.getprofile() is None and sys.gettrace() is None:
+            _exit_now(code)  # run as the `snake` program, and no profiler or coverage tool waits for the end
         return code
     except BaseException as exc:
         stop = _interruption(exc)
@@ -404,7 +404,8 @@ def _exit_now(code: int) -> None:
     Why: freeing every module of numpy, numba (LLVM), scipy and dask at exit took 0.3-0.4 s of a 3 s sweep
     (scripts/bench_sweep.py). What a normal exit does that matters is done here, in its order: other
     non-daemon threads are waited for, the exit hooks run (the embedded cluster closes), and stdout and
-    stderr are flushed. Every result file was written and closed before ``_run`` returned."""
+    stderr are flushed. Every result file was written and closed before ``_run`` returned. Not under a profiler
+    or tracer (``python -m cProfile``, coverage): they write their results at the normal exit."""
     import atexit
     import threading
 

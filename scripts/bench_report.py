@@ -1,0 +1,117 @@
+"""Benchmark (issue 21): `snake report` as a user runs it, whole process, with where its time and cores go.
+
+Runs `snake report --out DIR [--grid G]` as a subprocess into a fresh directory (every result computed afresh;
+the kernels are compiled first, untimed, if the cache is cold) and prints:
+
+1. the wall time, from exec to exit;
+2. each stage's time (summary.json's phase_s) with the machine's mean CPU use over it, sampled from /proc/stat
+   once a second (all cores: 100 % = every core busy; other processes on the machine count too), and the seconds
+   under 60 %: where cores stood idle, e.g. one point left running at a sweep's end;
+3. the engines' compute, from the result files' per-point wall_s: core-seconds and points per study and engine
+   (MuJoCo: the physics-bound part).
+
+    python scripts/bench_report.py [--grid default|tiny|full] [--keep DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+
+
+def cpu_sampler(samples: list[tuple[float, float]], stop: threading.Event) -> None:
+    """(time, busy fraction of all cores) once a second until ``stop``, from /proc/stat's first line."""
+
+    def read() -> tuple[int, int]:
+        with open("/proc/stat") as f:
+            vals = [int(v) for v in f.readline().split()[1:9]]
+        return sum(vals), vals[3] + vals[4]  # total, idle + iowait
+
+    prev = read()
+    while not stop.wait(1.0):
+        cur = read()
+        total, idle = cur[0] - prev[0], cur[1] - prev[1]
+        samples.append((time.perf_counter(), 1.0 - idle / total if total > 0 else 0.0))
+        prev = cur
+
+
+def engine_seconds(out: Path) -> Counter:
+    """{(study, engine): [core-seconds, points]} from every result CSV's wall_s column under ``out``."""
+    acc: Counter = Counter()
+    for f in sorted(out.rglob("*.csv")):
+        with f.open(newline="") as fh:
+            rows = list(csv.DictReader(fh))
+        if not rows or "wall_s" not in rows[0]:
+            continue
+        rel = f.relative_to(out)
+        study = rel.parts[0]
+        hybrid = f.stem.startswith(("analytic", "hybrid")) or f.stem == "map"
+        engine = "hybrid model" if hybrid else f.stem
+        if study == "ladder" and not hybrid:
+            engine = "mujoco (ladder rungs)"
+        acc[(study, engine, "s")] += sum(float(r["wall_s"] or 0.0) for r in rows)
+        acc[(study, engine, "n")] += len(rows)
+    return acc
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--grid", default="default", choices=("tiny", "default", "full"))
+    ap.add_argument("--keep", default=None, help="write the report here (default: a temporary directory)")
+    a = ap.parse_args(argv)
+    from analytic.jit import kernels_cached
+
+    if not (kernels_cached("fast_kernel") and kernels_cached("timestep_kernel")):
+        print("compiling the kernels first (untimed) ...", file=sys.stderr)
+        subprocess.run([sys.executable, "-m", "analytic.warm"], check=True)
+    print(f"machine: {os.cpu_count()} cores; load average {os.getloadavg()[0]:.2f} before the run")
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(a.keep) if a.keep else Path(tmp) / "report"
+        if out.exists() and any(out.iterdir()):
+            raise SystemExit(f"{out} is not empty: the benchmark computes every result afresh")
+        samples: list[tuple[float, float]] = []
+        stop = threading.Event()
+        sampler = threading.Thread(target=cpu_sampler, args=(samples, stop), daemon=True)
+        cmd = [sys.executable, "-m", "snake_mj.cli.main", "report", "--out", str(out), "--grid", a.grid]
+        t0 = time.perf_counter()
+        sampler.start()
+        done = subprocess.run(cmd, capture_output=True, text=True)
+        wall = time.perf_counter() - t0
+        stop.set()
+        sampler.join()
+        if done.returncode not in (0, 3):
+            raise SystemExit(f"snake report: exit {done.returncode}\n{done.stderr[-2000:]}")
+        summary = json.loads((out / "summary.json").read_text())
+        print(f"1. snake report --grid {a.grid}: {wall:.1f} s whole process (exit {done.returncode})")
+        print("2. stages (summary.json), with the machine's CPU use over each:")
+        start = t0 + (wall - summary["wall_s"])  # the stages begin after the imports
+        for name, secs in summary["phase_s"].items():
+            seg = [c for t, c in samples if start < t <= start + secs]
+            mean = f"{100 * sum(seg) / len(seg):5.1f} %" if seg else "    - "
+            idle = sum(1 for c in seg if c < 0.6)
+            print(f"  {name:<16} {secs:7.1f} s   CPU {mean}   {idle:4d} s under 60 %")
+            start += secs
+        busy = [c for _, c in samples]
+        if busy:
+            print(f"  {'all':<16} {summary['wall_s']:7.1f} s   CPU {100 * sum(busy) / len(busy):5.1f} %")
+        print("3. engine compute (per-point wall_s of the result files):")
+        acc = engine_seconds(out)
+        keys = sorted({k[:2] for k in acc}, key=lambda k: -acc[k + ("s",)])
+        for study, engine in keys:
+            s, n = acc[(study, engine, "s")], acc[(study, engine, "n")]
+            print(f"  {study:<26} {engine:<22} {s:7.1f} core-s  {int(n):4d} points  {s / max(n, 1):6.2f} s a point")
+        print(f"  {'all':<49} {sum(v for k, v in acc.items() if k[2] == 's'):7.1f} core-s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
