@@ -198,3 +198,26 @@ def test_render_video_rejects_bad_arguments(tmp_path):
         video.render_video(RobotParams(), gait, 1, tmp_path / "x.mp4", mode="physics")
     with pytest.raises(ValueError, match="width"):
         video.render_video(RobotParams(), gait, 1, tmp_path / "x.mp4", width=161)
+
+
+def test_a_polyline_is_one_line_geom_per_segment_at_its_height_and_stops_when_the_scene_is_full(gl_backend):
+    """add_polyline lifts the points to height z once and adds one line connector per segment, from point k to
+    k + 1 (mjv_connector puts a line's pos at its start and its length in size[2]), in the given colour; a full
+    scene drops the rest of the line rather than fail the video."""
+    from snake_mj.mujoco_engine.model import build_model
+
+    model = build_model(RobotParams())
+    xy = np.array([[0.0, 0.0], [0.1, 0.0], [0.1, 0.2], [-0.05, 0.2]])
+    with scene.OffscreenScene(model, 64, 48, 1, gl_backend) as sc:
+        sc.scene.ngeom = 0
+        sc.add_polyline(xy, (0.1, 0.2, 0.3, 1.0), 2.0, z=0.004)
+        assert sc.scene.ngeom == 3
+        for k in range(3):
+            g = sc.scene.geoms[k]
+            assert g.type == sc.mj.mjtGeom.mjGEOM_LINE
+            np.testing.assert_allclose(g.pos, [*xy[k], 0.004], atol=1e-12)
+            np.testing.assert_allclose(g.size[2], np.linalg.norm(xy[k + 1] - xy[k]), atol=1e-6)
+            np.testing.assert_allclose(g.rgba, [0.1, 0.2, 0.3, 1.0], atol=1e-7)
+        sc.scene.ngeom = sc.scene.maxgeom - 1
+        sc.add_polyline(xy, (0.1, 0.2, 0.3, 1.0), 2.0)  # room for one segment of three
+        assert sc.scene.ngeom == sc.scene.maxgeom

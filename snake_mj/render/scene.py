@@ -180,6 +180,11 @@ def _trace_points(traj: Trajectory, t0: float, t1: float, n_frames: int) -> tupl
 # -- the GL side ------------------------------------------------------------------------------------
 
 
+#: The arguments mjv_initGeom gets for every decoration (mjv_connector then sets size, position and frame).
+_ZERO3 = np.zeros(3)
+_EYE9 = np.eye(3).ravel()
+
+
 class OffscreenScene:
     """One GL context, MjrContext and MjvScene over a row of ``panes`` viewports of width x height."""
 
@@ -234,25 +239,34 @@ class OffscreenScene:
 
     # Scene building.
 
-    def _add(self, kind, rgba, width: float, a: np.ndarray, b: np.ndarray) -> None:
+    def _add(self, kind, rgba: np.ndarray, width: float, a: np.ndarray, b: np.ndarray) -> bool:
+        """One connector geom from a to b (float64 (3,) arrays; rgba float32 (4,)); False when the scene is full."""
         scn = self.scene
         if scn.ngeom >= scn.maxgeom:
-            return  # full: drop decorations rather than fail a video
+            return False  # full: drop decorations rather than fail a video
         g = scn.geoms[scn.ngeom]
-        self.mj.mjv_initGeom(g, kind, np.zeros(3), np.zeros(3), np.eye(3).ravel(),
-                             np.asarray(rgba, dtype=np.float32))
-        self.mj.mjv_connector(g, kind, width, np.asarray(a, float), np.asarray(b, float))
+        self.mj.mjv_initGeom(g, kind, _ZERO3, _ZERO3, _EYE9, rgba)
+        self.mj.mjv_connector(g, kind, width, a, b)
         scn.ngeom += 1
+        return True
 
     def add_polyline(self, xy: np.ndarray, rgba, px: float, z: float = _TRACE_Z) -> None:
-        """A line through the points xy (N, 2) at height z; px is its width in pixels."""
-        line = self.mj.mjtGeom.mjGEOM_LINE
-        for a, b in zip(xy[:-1], xy[1:]):
-            self._add(line, rgba, px, np.r_[a, z], np.r_[b, z])
+        """A line through the points xy (N, 2) at height z; px is its width in pixels.
+
+        The points are lifted to 3D once, not per segment: a video's traces and floor grid are ~600 segments a
+        frame, and building each segment's arrays took 40 % of a video's time (cProfile)."""
+        line, colour = self.mj.mjtGeom.mjGEOM_LINE, np.asarray(rgba, dtype=np.float32)
+        xy = np.asarray(xy, dtype=float)
+        pts = np.empty((len(xy), 3))
+        pts[:, :2], pts[:, 2] = xy, z
+        for k in range(len(pts) - 1):
+            if not self._add(line, colour, px, pts[k], pts[k + 1]):
+                return
 
     def add_arrow(self, start: np.ndarray, direction: np.ndarray, length: float, rgba) -> None:
-        a = np.r_[start, _ARROW_Z]
-        self._add(self.mj.mjtGeom.mjGEOM_ARROW, rgba, 0.008, a, a + np.r_[direction, 0.0] * length)
+        a = np.r_[np.asarray(start, float), _ARROW_Z]
+        self._add(self.mj.mjtGeom.mjGEOM_ARROW, np.asarray(rgba, dtype=np.float32), 0.008, a,
+                  a + np.r_[np.asarray(direction, float), 0.0] * length)
 
     def render_pane(self, index: int, data, pose: CameraPose, decorate, text: tuple[str, str],
                     legend: str = "") -> None:
