@@ -88,6 +88,17 @@ def output_buffer_nb(N):
     return np.zeros((7, max(N, 3)))
 
 
+@njit(inline=True)
+def _stage(geo, gp, opt, mode, ts, y, h, a_row, s, Ks, tmp, out, wk):
+    """Stage s of a step: Ks[s] = f(ts, y + h sum_{j<s} a_row[j] Ks[j]) (the state in tmp)."""
+    for c in range(6):
+        acc = 0.0
+        for j in range(s):
+            acc += a_row[j] * Ks[j, c]
+        tmp[c] = y[c] + h * acc
+    rhs_mode(geo, gp, opt, ts, tmp, mode, Ks[s], out, wk)
+
+
 @njit(refcount=False)
 def _rk_step(geo, gp, opt, mode, t, y, f, h, Ks, ynew, tmp, out, wk, gst):
     """One DOP853 step of length h from (t, y) with y'(t) = f; stages in Ks, FSAL in Ks[12].
@@ -99,12 +110,7 @@ def _rk_step(geo, gp, opt, mode, t, y, f, h, Ks, ynew, tmp, out, wk, gst):
     for c in range(6):
         Ks[0, c] = f[c]
     for s in range(1, _NS):
-        for c in range(6):
-            acc = 0.0
-            for j in range(s):
-                acc += _A[s, j] * Ks[j, c]
-            tmp[c] = y[c] + h * acc
-        rhs_mode(geo, gp, opt, t + _C[s] * h, tmp, mode, Ks[s], out, wk)
+        _stage(geo, gp, opt, mode, t + _C[s] * h, y, h, _A[s], s, Ks, tmp, out, wk)
         event_values(geo, mode, out, gst[s])
     for c in range(6):
         acc = 0.0
@@ -137,13 +143,7 @@ def _dense_coefficients(geo, gp, opt, mode, t, y, ynew, h, Ks, F, tmp, out, wk):
     """The dense output of the accepted step [t, t + h] (scipy's DOP853 interpolant): its three extra
     stages into Ks[13:16], and the polynomial's coefficients into F (7 rows)."""
     for e in range(len(_C_EXTRA)):
-        s = _NS + 1 + e
-        for c in range(6):
-            acc = 0.0
-            for j in range(s):
-                acc += _A_EXTRA[e, j] * Ks[j, c]
-            tmp[c] = y[c] + h * acc
-        rhs_mode(geo, gp, opt, t + _C_EXTRA[e] * h, tmp, mode, Ks[s], out, wk)
+        _stage(geo, gp, opt, mode, t + _C_EXTRA[e] * h, y, h, _A_EXTRA[e], _NS + 1 + e, Ks, tmp, out, wk)
     for c in range(6):
         dy = ynew[c] - y[c]
         F[0, c] = dy
