@@ -27,25 +27,13 @@ from snake_mj.report.ladder_section import ladder_section, run_ladder_stage
 from snake_mj.report.smooth_section import smooth_paragraph
 from snake_mj.report.studies_section import run_studies, studies_section
 from snake_mj.report.torque_section import torque_section, torque_study
+from snake_mj.report.videos import ReportVideos
 from snake_mj.studies.compare import CHAIN_PLANS, GRIDS, compare, compare_chain
 from snake_mj.studies.engines import compile_kernels
-from snake_mj.studies.store import artefact_ok, keyed_result, set_aside_stale_results
+from snake_mj.studies.store import keyed_result, set_aside_stale_results
 from snake_mj.studies.sweep import atomic_write_text
 
 SWEEP_GAITS = ("shifted-circle", "ellipse", "amplitude-shifted-circle", "amplitude-ellipse")
-#: (gait, omega, periods): slowed, one period shows a stick-slip cycle (two at 10 rad/s, where wheel 0 slips all
-#: period and the side wheels' short slips repeat); the circle just above its slip onset is its slowest orbit and
-#: MuJoCo's largest gap.
-VIDEOS = (("shifted-circle", 2.0, 1), ("shifted-circle", 3.6, 1), ("shifted-circle", 10.0, 2), ("ellipse", 4.8, 1),
-          ("circle", 6.0, 1))
-#: The tiny grid's one video: short and small (a test that videos are made and embedded, not a result).
-TINY_VIDEOS = (("shifted-circle", 10.0, 1),)
-#: Seconds a gait period lasts at least in the report's videos (slow motion below it: 10 rad/s is 0.63 s), and their
-#: frame rate: at 3 s and 30 fps the five videos (then 1, 2, 3, 2, 2 periods) took 2.3x the frames of real time and
-#: the report 5:07 (software GL, ~40 ms a frame here); 2.5 s at 24 fps was 1.5x and 5:01; with one period where
-#: slowed they are fewer frames than the real-time videos were (375 against 398).
-VIDEO_PERIOD_S = 2.5
-VIDEO_FPS = 24.0
 #: Step of the paper reproduction's omega sweeps per grid (the tiny grid: 2, 6, 10 rad/s).
 PAPER_STEP = {"tiny": 4.0, "default": 0.1, "full": 0.1}
 
@@ -60,35 +48,6 @@ PAPER_FIGURES = (
      "per wheel, (b) Delta d / l, (c) mean speed"),
     ("fig12_amplitude.png", "Fig. 12 redrawn (hybrid model), against the amplitude beta [rad] on log axes: (a) "
      "the ellipse's slip time per wheel at omega = 0.3, (b) Delta d / l of the shifted circle and the ellipse"))
-
-
-def make_videos(out: Path, robot: RobotParams, grid: str = "default") -> tuple[list[tuple[Path, str]], list[str]]:
-    """Side-by-side videos (MuJoCo left, the hybrid model's playback right); failures are reported, not hidden."""
-    made, problems = [], []
-    try:
-        from snake_mj.render.video import render_video
-    except Exception as exc:  # rendering needs GL: say why it is missing
-        return [], [f"videos skipped: {type(exc).__name__}: {exc}"]
-    from analytic.gaits import preset_gait
-
-    tiny = grid == "tiny"
-    for gait, w, periods in TINY_VIDEOS if tiny else VIDEOS:
-        g = preset_gait(gait, w)
-        speed = min(1.0, g.period / VIDEO_PERIOD_S)  # a period lasts at least VIDEO_PERIOD_S on screen
-        # what the video shows is in its name, so a cached one made with other settings is not reused
-        path = out / "videos" / f"{gait}_w{w:g}_p{periods:g}{'_tiny' if tiny else ''}_x{speed:.3g}_f{VIDEO_FPS:g}.mp4"
-        try:
-            if not artefact_ok(path):  # a missing, empty or cut MP4 is rendered again, never inlined
-                path.parent.mkdir(parents=True, exist_ok=True)
-                render_video(robot, g, periods, path, mode="side-by-side", width=160 if tiny else 480,
-                             height=120 if tiny else 360, camera="follow", speed=speed, fps=VIDEO_FPS)
-            slow = f", slowed {1 / speed:.1f}x" if speed < 1 else ""
-            made.append((path, f"{gait}, omega = {w:g} rad/s, {periods} period(s){slow}: MuJoCo (left) and the "
-                               "hybrid model played back kinematically (right), the camera following the robot; "
-                               "arrows mark slipping wheels"))
-        except Exception as exc:
-            problems.append(f"video {path.name} failed: {type(exc).__name__}: {exc}")
-    return made, problems
 
 
 def build_report(out: Path, *, full: bool = False, jobs: int = 2, videos: bool = True,
@@ -170,9 +129,10 @@ def _build_report(out: Path, *, full: bool, jobs: int, videos: bool, robot: Robo
                "arbiter": run_arbiter_stage(out, robot, grid, jobs)}
     t = lap("real_physics", t)
     print(stage_line(6, "figures and videos", phase), file=sys.stderr)
-    figs = comparison_figures(out, cmps)
-    figs["chains"] = chain_figure(chains, out / "figures" / "chains_delta_d.png")
-    vids, vid_problems = make_videos(out, robot, grid) if videos else ([], ["videos not requested (--no-videos)"])
+    with ReportVideos(out, robot, grid, jobs, wanted=videos) as rendering:  # on the workers while figures are drawn
+        figs = comparison_figures(out, cmps)
+        figs["chains"] = chain_figure(chains, out / "figures" / "chains_delta_d.png")
+        vids, vid_problems = rendering.result()
     t = lap("figures_videos", t)
     print("writing the report", file=sys.stderr)
     creep = creep_evidence(robot)

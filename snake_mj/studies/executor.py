@@ -537,6 +537,12 @@ def connect(address: str, quiet: bool = False):
 _SCHEDULER: ContextVar[tuple[str, object] | None] = ContextVar("snake_scheduler", default=None)
 
 
+def shared_scheduler() -> str | None:
+    """The address of the scheduler an enclosing :func:`on_scheduler` block runs every job on, or None."""
+    shared = _SCHEDULER.get()
+    return None if shared is None else shared[0]
+
+
 @contextmanager
 def on_scheduler(address: str | None, quiet: bool = False) -> Iterator[None]:
     """Every :class:`PointPool` opened in the block without an address of its own runs on the dask scheduler at
