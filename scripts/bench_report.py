@@ -84,16 +84,19 @@ def main(argv: list[str] | None = None) -> int:
         cmd = [sys.executable, "-m", "snake_mj.cli.main", "report", "--out", str(out), "--grid", a.grid]
         t0 = time.perf_counter()
         sampler.start()
-        done = subprocess.run(cmd, capture_output=True, text=True)
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        lines = [(time.perf_counter(), line) for line in proc.stderr]  # each stderr line with when it arrived
+        code = proc.wait()
         wall = time.perf_counter() - t0
         stop.set()
         sampler.join()
-        if done.returncode not in (0, 3):
-            raise SystemExit(f"snake report: exit {done.returncode}\n{done.stderr[-2000:]}")
+        if code not in (0, 3):
+            raise SystemExit(f"snake report: exit {code}\n{''.join(x for _, x in lines)[-2000:]}")
         summary = json.loads((out / "summary.json").read_text())
-        print(f"1. snake report --grid {a.grid}: {wall:.1f} s whole process (exit {done.returncode})")
+        print(f"1. snake report --grid {a.grid}: {wall:.1f} s whole process (exit {code})")
         print("2. stages (summary.json), with the machine's CPU use over each:")
-        start = t0 + (wall - summary["wall_s"])  # the stages begin after the imports
+        # the stages begin where the report says its first stage ("[0/6]" compiling or "[1/6]"): after the imports
+        start = next((t for t, x in lines if x.startswith(("[0/6]", "[1/6]"))), t0)
         for name, secs in summary["phase_s"].items():
             seg = [c for t, c in samples if start < t <= start + secs]
             mean = f"{100 * sum(seg) / len(seg):5.1f} %" if seg else "    - "

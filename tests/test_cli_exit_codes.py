@@ -477,16 +477,43 @@ def test_the_program_exits_fast_with_its_code_its_output_and_its_exit_hooks(work
     """`snake` run as a program ends with os._exit once its work is done (the interpreter's teardown of numpy,
     numba, scipy and dask cost 0.3-0.4 s a command). What a normal exit gives must survive it: the command's
     code (3: not converged, the engine stopped short), all of stdout through a pipe (buffered, flushed before
-    the exit), and the exit hooks (the embedded dask cluster is closed by one), which run before it."""
-    program = (STALL_PATCH + "import atexit, sys\n"
+    the exit), and the exit hooks (the embedded dask cluster is closed by one), which run before it; an executor
+    left open does not make it wait forever."""
+    program = (STALL_PATCH + "import atexit, concurrent.futures, sys\n"
                "atexit.register(lambda: print('exit hook ran', file=sys.stderr))\n"
+               # an executor left open with an idle worker: the interpreter wakes it at exit (threading's exit
+               # callbacks) before it waits for the thread; waiting first would hang
+               "pool = concurrent.futures.ThreadPoolExecutor(1); pool.submit(int).result()\n"
                "from snake_mj.cli.main import main\n"
                "sys.argv = ['snake', 'periodic', '--omega', '5', '--json']\n"
                "main()\n"
                "print('main returned', file=sys.stderr)\n")
-    p = subprocess.run([sys.executable, "-c", program], cwd=workdir, env=ENV, text=True, capture_output=True,
-                       timeout=60)
+    p = subprocess.run([sys.executable, "-c", program], cwd=workdir, env=BUFFERED_ENV, text=True,
+                       capture_output=True, timeout=60)
     assert p.returncode == 3, p.stderr
     assert json.loads(p.stdout)["converged"] is False  # the whole JSON document arrived
     assert "exit hook ran" in p.stderr, p.stderr
     assert "main returned" not in p.stderr  # main() itself ended the process: the fast exit was taken
+
+
+#: The environment of the fast-exit tests: stdout block-buffered, as a user's pipe is (with PYTHONUNBUFFERED set every
+#: print is written at once and a missing final flush would lose nothing), and no coverage tracer in the child (a
+#: traced process exits normally).
+BUFFERED_ENV = {k: v for k, v in ENV.items() if k != "PYTHONUNBUFFERED" and not k.startswith("COV")}
+
+
+def test_the_fast_exit_reports_a_lost_stdout_as_the_interpreter_does(workdir):
+    """Where stdout's final flush fails (its reader went away before the buffered JSON was written) the program exits
+    120, as the interpreter does, not 0: a script must not read success when output was lost. With stdout closed
+    from the start (print writes nothing) it exits 0 without a traceback (the flush of a missing stream was an
+    AttributeError)."""
+    argv = [sys.executable, "-m", "snake_mj.cli.main", "periodic", "--omega", "5", "--json"]
+    p = subprocess.Popen(argv, cwd=workdir, env=BUFFERED_ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True)
+    p.stdout.close()  # the reader goes away before the command has written anything
+    err = p.stderr.read()
+    assert p.wait(timeout=60) == 120 and "Traceback" not in err, err
+    closed = subprocess.run(argv, cwd=workdir, env=BUFFERED_ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            text=True, timeout=60, pass_fds=(), close_fds=True,
+                            preexec_fn=lambda: os.close(1))
+    assert closed.returncode == 0 and "Traceback" not in closed.stderr, closed.stderr

@@ -380,7 +380,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with stop_on_signals():
             code = _run(argv)
-        if argv is None and sys.getprofile() is None and sys.gettrace() is None:
+        if argv is None and not _observed():
             _exit_now(code)  # run as the `snake` program, and no profiler or coverage tool waits for the end
         return code
     except BaseException as exc:
@@ -398,26 +398,47 @@ def main(argv: list[str] | None = None) -> int:
         return stop.exit_code
 
 
+def _observed() -> bool:
+    """Whether a profiler or tracer watches this process (``python -m cProfile``, coverage): it writes its results at
+    the interpreter's normal exit, which the fast exit would skip. From Python 3.12 cProfile and coverage may hook in
+    through sys.monitoring instead of sys.setprofile / sys.settrace."""
+    if sys.getprofile() is not None or sys.gettrace() is not None:
+        return True
+    monitoring = getattr(sys, "monitoring", None)
+    return monitoring is not None and any(monitoring.get_tool(i) is not None for i in range(6))
+
+
+#: The exit status of an interpreter whose final flush of stdout or stderr failed (Py_FinalizeEx < 0).
+FLUSH_FAILED = 120
+
+
 def _exit_now(code: int) -> None:
     """End the `snake` program with ``code`` once its work is done, without the interpreter's teardown.
 
     Why: freeing every module of numpy, numba (LLVM), scipy and dask at exit took 0.3-0.4 s of a 3 s sweep
-    (scripts/bench_sweep.py). What a normal exit does that matters is done here, in its order: other
-    non-daemon threads are waited for, the exit hooks run (the embedded cluster closes), and stdout and
-    stderr are flushed. Every result file was written and closed before ``_run`` returned. Not under a profiler
-    or tracer (``python -m cProfile``, coverage): they write their results at the normal exit."""
+    (scripts/bench_sweep.py). What a normal exit does that matters is done here, in its order: threading's exit
+    callbacks run and the other non-daemon threads are waited for (threading._shutdown, as the interpreter does:
+    idle executors are woken first), the exit hooks run (the embedded cluster closes), and stdout and stderr are
+    flushed; where that flush fails (a reader that went away), the status is 120, as the interpreter's. Every
+    result file was written and closed before ``_run`` returned. Not under a profiler or tracer (``_observed``)."""
     import atexit
     import threading
 
-    for t in threading.enumerate():
-        if t is not threading.current_thread() and not t.daemon:
-            t.join()
+    shutdown = getattr(threading, "_shutdown", None)
+    if shutdown is not None:
+        shutdown()
+    else:  # pragma: no cover - an interpreter without it: wait for the threads ourselves
+        for t in threading.enumerate():
+            if t is not threading.current_thread() and not t.daemon:
+                t.join()
     atexit._run_exitfuncs()
     for stream in (sys.stdout, sys.stderr):
+        if stream is None:  # started with that descriptor closed: print() wrote nothing, nothing to flush
+            continue
         try:
             stream.flush()
         except (OSError, ValueError):  # a reader that went away (`snake ... | head`), or a closed stream
-            pass
+            code = FLUSH_FAILED
     os._exit(code)
 
 
