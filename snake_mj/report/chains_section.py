@@ -3,6 +3,7 @@ figure, table, the stick-set evidence and the prose on why slip % is secondary f
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +14,7 @@ from snake_mj.report.comparison_section import agreement_table
 from snake_mj.report.document import Document
 from snake_mj.report.plotting import save, subplots
 from snake_mj.studies.compare import CHAIN_PLANS, row_to_result
+from snake_mj.studies.store import keyed_result
 from snake_mj.studies.sweep import run_sweep
 
 
@@ -74,19 +76,49 @@ def chain_evidence(out: Path, chains: dict[int, dict], grid: str, jobs: int) -> 
         notes["uniform2"] = {"omegas": [r["omega"] for r in rows], "failed": [r for r in rows if r["error"]],
                              "delta_d_abs_max": max((abs(r["delta_d_over_l"]) for r in good), default=None),
                              "delta_theta_abs_max": max((abs(r["delta_theta"]) for r in good), default=None)}
+    points = [(n, w) for n in chains if n >= 4
+              for w in CHAIN_PLANS[n].grid("tiny" if grid == "tiny" else "default")[::2]]  # ends and middle
+    key = {"what": "stick fractions", "version": 1, "more_than": StickFractions.more_than,
+           "points": [[n, w, *StickFractions.identities(n, w)] for n, w in points]}
+    found = keyed_result(out / "stick_fractions.json", key, lambda: _stick_fractions_of(points, jobs))
     notes["stick"] = {}
-    for n in chains:
-        plan = CHAIN_PLANS[n]
-        if n < 4:
-            continue
-        per = []
-        for w in plan.grid("tiny" if grid == "tiny" else "default")[::2]:  # ends and middle: time budget
-            try:
-                per.append({"omega": w, **_stick_fractions(plan.robot, plan.gait(w))})
-            except Exception as exc:  # evidence only: say why it is missing
-                per.append({"omega": w, "error": f"{type(exc).__name__}: {exc}"})
-        notes["stick"][n] = per
+    for rec in found:
+        notes["stick"].setdefault(rec.pop("n"), []).append(rec)
     return notes
+
+
+@dataclass(frozen=True)
+class StickFractions:
+    """A point function (picklable) of the stick-set evidence: ``p`` = (N, omega) of CHAIN_PLANS[N] ->
+    ``_stick_fractions`` there, both engines (a MuJoCo run and a hybrid transient: ~1 s)."""
+
+    more_than = 3
+
+    def __call__(self, p: tuple) -> dict:
+        n, w = p
+        plan = CHAIN_PLANS[n]
+        return _stick_fractions(plan.robot, plan.gait(w), self.more_than)
+
+    @staticmethod
+    def identities(n: int, w: float) -> list[dict]:
+        """What the point's result depends on: both engines' run identities (robot, gait, method, engine)."""
+        from snake_mj.studies.engines import PeriodicPoint
+
+        plan = CHAIN_PLANS[n]
+        return [PeriodicPoint(eng, plan.robot, plan.gait(w), method=method).identity()
+                for eng, method in (("analytic", "transient"), ("mujoco", "fixed-point"))]
+
+
+def _stick_fractions_of(points: list[tuple], jobs: int) -> list[dict]:
+    """{"n", "omega", "analytic", "mujoco"} (or "error": evidence only, so say why it is missing) at every point,
+    in their order; the points run as a job of the report's cluster, as its sweeps do."""
+    from snake_mj.studies.executor import PointPool
+
+    got = {}
+    with PointPool(StickFractions(), min(jobs, len(points)) if points else 1, quiet=True) as pool:
+        for p, res, err in pool.results(points):
+            got[p] = res if res is not None else {"error": err}
+    return [{"n": n, "omega": w, **got[(n, w)]} for n, w in points]
 
 
 def _range(vals: list[float], fmt: str = ".4f") -> str:
