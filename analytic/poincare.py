@@ -412,8 +412,7 @@ def _newton(P: _Counter, xi: np.ndarray, mode: Mode, tol: float, max_iter: int, 
     # Newton is quadratic: going 1000x below tol costs about one more step and makes the section
     # state (and the metrics) accurate to ~tol/1000 instead of tol/(1 - rho).
     target = max(tol * 1e-3, 1e-12)
-    best = {"xi": xi, "mode": mode, "res": math.inf, "converged": False, "iterations": 0, "run": None,
-            "plain_steps": 0}
+    best = {"xi": xi, "mode": mode, "res": math.inf, "converged": False, "iterations": 0, "plain_steps": 0}
     switches = plain = it = 0
     prev_res = math.inf
     f = None
@@ -431,7 +430,7 @@ def _newton(P: _Counter, xi: np.ndarray, mode: Mode, tol: float, max_iter: int, 
         r = f.xi - xi
         res = float(np.max(np.abs(r)))
         if res < best["res"]:
-            best.update(xi=xi, mode=mode, res=res, run=f.run)
+            best.update(xi=xi, mode=mode, res=res)
         if res < target or N.shape[1] == 0:  # k = 3: a forced state, nothing to solve for
             break
         if res < tol and res > 0.5 * prev_res:

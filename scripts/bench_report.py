@@ -68,20 +68,31 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--grid", default="default", choices=("tiny", "default", "full"))
     ap.add_argument("--keep", default=None, help="write the report here (default: a temporary directory)")
     a = ap.parse_args(argv)
+    if a.keep is not None and (not a.keep.strip() or Path(a.keep).exists() and not Path(a.keep).is_dir()):
+        ap.error(f"--keep must name a directory (new or empty), got {a.keep!r}")
+    try:
+        return _bench(a.grid, a.keep)
+    except KeyboardInterrupt:  # the report (same process group) got the Ctrl-C too and stops with its results kept
+        print("bench_report: stopped by SIGINT", file=sys.stderr)
+        return 130
+
+
+def _bench(grid: str, keep: str | None) -> int:
     from analytic.jit import kernels_cached
 
     if not (kernels_cached("fast_kernel") and kernels_cached("timestep_kernel")):
         print("compiling the kernels first (untimed) ...", file=sys.stderr)
-        subprocess.run([sys.executable, "-m", "analytic.warm"], check=True)
+        if subprocess.run([sys.executable, "-m", "analytic.warm"]).returncode != 0:
+            raise SystemExit("bench_report: compiling the kernels failed (python -m analytic.warm says why)")
     print(f"machine: {os.cpu_count()} cores; load average {os.getloadavg()[0]:.2f} before the run")
     with tempfile.TemporaryDirectory() as tmp:
-        out = Path(a.keep) if a.keep else Path(tmp) / "report"
+        out = Path(keep) if keep else Path(tmp) / "report"
         if out.exists() and any(out.iterdir()):
-            raise SystemExit(f"{out} is not empty: the benchmark computes every result afresh")
+            raise SystemExit(f"bench_report: {out} is not empty: the benchmark computes every result afresh")
         samples: list[tuple[float, float]] = []
         stop = threading.Event()
         sampler = threading.Thread(target=cpu_sampler, args=(samples, stop), daemon=True)
-        cmd = [sys.executable, "-m", "snake_mj.cli.main", "report", "--out", str(out), "--grid", a.grid]
+        cmd = [sys.executable, "-m", "snake_mj.cli.main", "report", "--out", str(out), "--grid", grid]
         t0 = time.perf_counter()
         sampler.start()
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -91,9 +102,9 @@ def main(argv: list[str] | None = None) -> int:
         stop.set()
         sampler.join()
         if code not in (0, 3):
-            raise SystemExit(f"snake report: exit {code}\n{''.join(x for _, x in lines)[-2000:]}")
+            raise SystemExit(f"bench_report: snake report exited {code}\n{''.join(x for _, x in lines)[-2000:]}")
         summary = json.loads((out / "summary.json").read_text())
-        print(f"1. snake report --grid {a.grid}: {wall:.1f} s whole process (exit {code})")
+        print(f"1. snake report --grid {grid}: {wall:.1f} s whole process (exit {code})")
         print("2. stages (summary.json), with the machine's CPU use over each:")
         # the stages begin where the report says its first stage ("[0/6]" compiling or "[1/6]"): after the imports
         start = next((t for t, x in lines if x.startswith(("[0/6]", "[1/6]"))), t0)
