@@ -95,7 +95,35 @@ def njit(fn=None, *, inline: bool = False, refcount: bool = True):
     opts = {} if refcount else NO_REFCOUNT_OPTION
     # nogil: a compiled call releases the GIL, so that study points run in parallel on threads of one process
     # (snake_mj.studies.executor) instead of worker processes that each import and load everything again.
-    return _numba_njit(cache=True, nogil=True, inline="always" if inline else "never", **opts)(fn)
+    dispatcher = _numba_njit(cache=True, nogil=True, inline="always" if inline else "never", **opts)(fn)
+    _load_without_refresh(dispatcher)
+    return dispatcher
+
+
+def _load_without_refresh(dispatcher) -> None:
+    """Make ``dispatcher`` load its cached machine code without refreshing numba's target context first.
+
+    numba's cache load refreshes the whole CPU target context before it reads a cached function: it imports
+    numba.np, numba.typed, numba.cpython & co. (~60 modules) and installs their lowering registries, 0.5-0.65 s
+    of every process that loads a kernel, most of a small sweep's start (issue 21). Machine code read from the
+    cache needs none of it: only numba's runtime (NRT, initialised here as the refresh would) and the C helpers
+    and math symbols that the context's construction installs. A compile refreshes the context itself (numba's
+    CompilerBase), so a cache miss, or any other function compiled later, gets the registries as before. Where
+    this numba's cache lacks the private methods used, its own load is left as it is.
+    """
+    cache = getattr(dispatcher, "_cache", None)
+    load, guard = getattr(cache, "_load_overload", None), getattr(cache, "_guard_against_spurious_io_errors", None)
+    if load is None or guard is None:  # pragma: no cover - another numba
+        return
+    from numba.core.runtime import rtsys
+
+    def load_overload(sig, target_context):
+        rtsys.initialize(target_context)
+        with guard():
+            return load(sig, target_context)
+        return None  # numba's guard swallowed an I/O error: a cache miss, as in numba's own load_overload
+
+    cache.load_overload = load_overload
 
 
 def kernels_cached(module: str = "fast_kernel") -> bool:

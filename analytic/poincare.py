@@ -336,14 +336,18 @@ def _fixed_point(robot: Robot, gait, tol: float = 1e-8,
             method, fixed, run, residual = exact, xi_k, f.run, res_k
         else:
             xi, mode = f.xi, f.mode
-    # The solvers iterate unrecorded maps, and the period from their fixed point, recorded, gives the metrics.
-    # Recording interpolates inside the steps and leaves them as they are (both drivers), so the recorded
-    # period is the solvers' last map, bit for bit, with its samples.
+    # The period from the solvers' fixed point, recorded, gives the metrics. Recording interpolates inside the
+    # steps and leaves them as they are (both drivers), so a recorded map is the unrecorded one, bit for bit,
+    # with its samples: Newton records its full steps (the last is nearly always its fixed point's period) and
+    # the recorded check runs again only where the best point's map went unrecorded.
     if fixed is None:
         out = _newton(P, xi, mode, tol, max_newton, fd_step)
         newton_iterations, plain_steps = out["iterations"], out["plain_steps"]
         xi, mode = out["xi"], out["mode"]
-        f = _recorded_check(P, xi, mode, tol) if out["converged"] else None
+        f = None
+        if out["converged"]:
+            best = out["f"]
+            f = best if best.run.trajectory is not None else _recorded_check(P, xi, mode, tol)
         if f is not None:
             method, fixed, run, residual = "fixed-point-newton", xi, f.run, float(np.max(np.abs(f.xi - xi)))
             at_fixed = f
@@ -407,12 +411,14 @@ def _newton(P: _Counter, xi: np.ndarray, mode: Mode, tol: float, max_iter: int, 
     the iterates where P is not smooth: a grazing contact at the fixed point (a force touching
     the Coulomb bound) makes dP one-sided and the difference quotient may straddle the kink.
     A change of the section mode under an iterate is taken as a plain step and the coordinates
-    rebuilt (at most 4 times). Returns the best point, whether it converged, and the counts.
+    rebuilt (at most 4 times). Returns the best point, its map ("f"; recorded where it was a full Newton step),
+    whether it converged, and the counts.
     """
     # Newton is quadratic: going 1000x below tol costs about one more step and makes the section
     # state (and the metrics) accurate to ~tol/1000 instead of tol/(1 - rho).
     target = max(tol * 1e-3, 1e-12)
-    best = {"xi": xi, "mode": mode, "res": math.inf, "converged": False, "iterations": 0, "plain_steps": 0}
+    best = {"xi": xi, "mode": mode, "res": math.inf, "converged": False, "iterations": 0, "plain_steps": 0,
+            "f": None}
     switches = plain = it = 0
     prev_res = math.inf
     f = None
@@ -430,7 +436,7 @@ def _newton(P: _Counter, xi: np.ndarray, mode: Mode, tol: float, max_iter: int, 
         r = f.xi - xi
         res = float(np.max(np.abs(r)))
         if res < best["res"]:
-            best.update(xi=xi, mode=mode, res=res)
+            best.update(xi=xi, mode=mode, res=res, f=f)
         if res < target or N.shape[1] == 0:  # k = 3: a forced state, nothing to solve for
             break
         if res < tol and res > 0.5 * prev_res:
@@ -447,12 +453,12 @@ def _newton(P: _Counter, xi: np.ndarray, mode: Mode, tol: float, max_iter: int, 
                 dz = None
         cands.append(("plain", xi_p + N @ (N.T @ (f.xi - xi_p))))
         if J is not None and dz is not None:
-            cands += [("newton", xi + N @ (dz / 2)), ("newton", xi + N @ (dz / 4))]
+            cands += [("halved", xi + N @ (dz / 2)), ("halved", xi + N @ (dz / 4))]
         plain_eval = None
         for kind, cand in cands:
             if not _section_ok(P, cand, mode):
                 continue
-            fc = P(cand, mode)
+            fc = P(cand, mode, record=kind == "newton")  # a full step is nearly always the last (see _fixed_point)
             if kind == "plain":
                 plain_eval = fc
             if fc.mode == mode and np.max(np.abs(fc.xi - cand)) < res:

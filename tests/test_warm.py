@@ -44,3 +44,56 @@ def test_ctrl_c_stops_the_warm_command_with_one_line(tmp_path):
     err = p.communicate(timeout=60)[1]
     lines = [x for x in err.splitlines() if x.strip()]
     assert p.returncode == 130 and lines == ["analytic.warm: stopped by SIGINT"], err[-2000:]
+
+
+_LOAD_SCRIPT = """
+import json, sys
+import numpy as np
+from analytic import RobotParams, preset_gait
+from analytic.fast_kernel import simulate_fast
+from analytic.hybrid import initial_state
+from numba import njit  # not analytic.jit's: nothing to cache from a -c script
+robot, gait = RobotParams(), preset_gait("shifted-circle", 3.6)
+run = simulate_fast(robot, gait, 0.0, gait.period, initial_state(robot, gait), record=False)
+skipped = "numba.np.arraymath" not in sys.modules  # the lowering registries numba's refresh imports
+
+
+@njit
+def fresh_sum(a):  # compiled here and now: np.sum's lowering lives in numba.np.arraymath
+    return np.sum(a * a)
+
+
+print(json.dumps({"skipped": skipped, "y": [float(v) for v in run.y_end], "fresh": fresh_sum(np.arange(4.0))}))
+"""
+
+
+def test_kernels_load_from_the_cache_without_numbas_registries_and_compiling_still_works():
+    """analytic.jit's cache load (issue 21: numba refreshes its whole target context, ~0.5 s, before it reads a
+    cached function): in a fresh process the compiled driver loads from the warm cache without importing numba's
+    lowering registries, runs one period to the state this process computes, bit for bit, and a function compiled
+    after it (np.sum, from those registries) still compiles and gives 14. Fails if the load refreshes the context
+    again (the registries are imported) or if skipping it left the compiler unable to lower np.sum."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    import numpy as np
+
+    from analytic import RobotParams, preset_gait
+    from analytic.fast_kernel import simulate_fast, warm
+    from analytic.hybrid import initial_state
+    from analytic.jit import HAVE_NUMBA
+
+    if not HAVE_NUMBA:  # pragma: no cover - numba is a dependency
+        return
+    warm()  # the cache is warm (.ci/run warms it; here too, in case this test runs alone on a fresh clone)
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    proc = subprocess.run([sys.executable, "-c", _LOAD_SCRIPT], capture_output=True, text=True, timeout=120, cwd=root)
+    assert proc.returncode == 0, proc.stderr
+    got = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert got["skipped"], "loading the cached kernel imported numba's lowering registries (a context refresh)"
+    robot, gait = RobotParams(), preset_gait("shifted-circle", 3.6)
+    here = simulate_fast(robot, gait, 0.0, gait.period, initial_state(robot, gait), record=False)
+    assert np.array_equal(np.array(got["y"]), here.y_end)
+    assert got["fresh"] == 14.0
