@@ -17,6 +17,10 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
+import signal
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 #: The modules whose functions are compiled, or that they read constants from.
@@ -110,6 +114,11 @@ def _load_without_refresh(dispatcher) -> None:
     and math symbols that the context's construction installs. A compile refreshes the context itself (numba's
     CompilerBase), so a cache miss, or any other function compiled later, gets the registries as before. Where
     this numba's cache lacks the private methods used, its own load is left as it is.
+
+    The load runs with SIGINT and SIGTERM held back (:func:`signals_held`): LLVM calls back into Python while it
+    reads the machine code, and an exception raised by a signal handler inside such a callback is ignored by ctypes
+    (the Ctrl-C was lost and the job ran on) or left LLVM a half-made buffer (a segfault; measured: 2 of 30 Ctrl-Cs
+    during `snake map`'s start on a busy machine lost).
     """
     cache = getattr(dispatcher, "_cache", None)
     load, guard = getattr(cache, "_load_overload", None), getattr(cache, "_guard_against_spurious_io_errors", None)
@@ -118,12 +127,37 @@ def _load_without_refresh(dispatcher) -> None:
     from numba.core.runtime import rtsys
 
     def load_overload(sig, target_context):
-        rtsys.initialize(target_context)
-        with guard():
-            return load(sig, target_context)
+        with signals_held():
+            rtsys.initialize(target_context)
+            with guard():
+                return load(sig, target_context)
         return None  # numba's guard swallowed an I/O error: a cache miss, as in numba's own load_overload
 
     cache.load_overload = load_overload
+
+
+@contextmanager
+def signals_held() -> Iterator[None]:
+    """SIGINT and SIGTERM held back while the block runs (in the main thread, where Python runs signal handlers):
+    each one that arrives is recorded and raised again, to the handler of before, once the block is done. Elsewhere
+    (another thread), or for a handler not set from Python, nothing changes: a handler runs in the main thread only,
+    so never inside this thread's block."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    got: list[int] = []
+    before = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        handler = signal.getsignal(sig)
+        if handler is not None:
+            before[sig] = signal.signal(sig, lambda signum, frame: got.append(signum))
+    try:
+        yield
+    finally:
+        for sig, handler in before.items():
+            signal.signal(sig, handler)
+        for sig in dict.fromkeys(got):
+            signal.raise_signal(sig)
 
 
 def kernels_cached(module: str = "fast_kernel") -> bool:

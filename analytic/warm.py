@@ -10,6 +10,7 @@ cores once (.ci/run), and the tests then load what they wrote.
 from __future__ import annotations
 
 import importlib
+import os
 import sys
 import time
 
@@ -30,9 +31,25 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _interrupted(exc: BaseException | None) -> bool:
+    """Whether ``exc`` is, or was caused by, a KeyboardInterrupt: Python 3.11 wraps one raised inside a class body's
+    __set_name__ (functools' cached_property, imported by numba) in a RuntimeError."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
 if __name__ == "__main__":
     try:
-        sys.exit(main())
-    except KeyboardInterrupt:  # Ctrl-C: one line, the shell's code; what compiled so far is in the cache
-        print("analytic.warm: stopped by SIGINT", file=sys.stderr)
-        sys.exit(130)
+        code = main()
+    except BaseException as exc:  # Ctrl-C: one line, the shell's code; what compiled so far is in the cache
+        if not _interrupted(exc):
+            raise
+        print("analytic.warm: stopped by SIGINT", file=sys.stderr, flush=True)
+        # os._exit: the interpreter, having seen a KeyboardInterrupt, may kill itself with SIGINT at its exit.
+        os._exit(130)
+    sys.exit(code)

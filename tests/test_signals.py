@@ -313,3 +313,49 @@ def test_interrupted_render_leaves_no_broken_mp4(tmp_path):
         assert list(tmp_path.iterdir()) == []
     finally:
         kill_all(p, [])
+
+
+def _handle_sigint_where_python_ignores_exceptions() -> list:
+    """Run this process's SIGINT handler inside a weakref callback, where Python prints an exception and goes on (as
+    it does in a ctypes callback: numba's LLVM calls back into Python while it loads a kernel). The swallowed
+    exceptions, as sys.unraisablehook saw them."""
+    import weakref
+
+    seen, hook = [], sys.unraisablehook
+    sys.unraisablehook = lambda u: seen.append(u.exc_type)
+
+    class Thing:
+        pass
+
+    try:
+        thing = Thing()
+        ref = weakref.ref(thing, lambda r: signal.getsignal(signal.SIGINT)(signal.SIGINT, None))  # noqa: F841
+        del thing  # the callback runs now, and the handler's exception goes to the hook
+    finally:
+        sys.unraisablehook = hook
+    return seen
+
+
+def test_a_ctrl_c_whose_exception_python_swallowed_still_stops_the_job():
+    """A signal handler's exception raised where Python ignores it (a weakref or ctypes callback) still stops the job
+    (executor.check_interrupted): a pool's next result raises Interrupted, so do its start and the end of the
+    command's block. Before, the job ran on to exit 0 and a second Ctrl-C was ignored as "already stopping"
+    (measured: 1 of 40 Ctrl-Cs in `snake map`'s first seconds on a busy machine). Not physics: stopping."""
+    from snake_mj.studies.executor import Interrupted, PointPool, stop_on_signals
+
+    with pytest.raises(Interrupted) as stop:
+        with stop_on_signals():
+            seen = _handle_sigint_where_python_ignores_exceptions()
+            finished = True  # nothing was raised here: the exception went to the hook
+    assert finished and seen == [Interrupted] and stop.value.exit_code == 130
+
+    got = []
+    with pytest.raises(Interrupted):
+        with stop_on_signals(), PointPool(lambda p: {"p": p}, 1) as pool:
+            for p, _res, _err in pool.results([1.0, 2.0, 3.0]):
+                got.append(p)
+                _handle_sigint_where_python_ignores_exceptions()
+    assert got == [1.0]  # the pool stopped at its next result
+
+    with stop_on_signals():  # a new job starts clean
+        assert [r[1] for r in PointPool(lambda p: {"p": p}, 1).__enter__().results([4.0])] == [{"p": 4.0}]

@@ -97,3 +97,27 @@ def test_kernels_load_from_the_cache_without_numbas_registries_and_compiling_sti
     here = simulate_fast(robot, gait, 0.0, gait.period, initial_state(robot, gait), record=False)
     assert np.array_equal(np.array(got["y"]), here.y_end)
     assert got["fresh"] == 14.0
+
+
+def test_signals_are_held_back_while_a_kernel_loads_and_delivered_after():
+    """analytic.jit.signals_held (around each cached kernel's load: a handler's exception raised inside LLVM's
+    callback into Python is lost, or leaves LLVM a half-made buffer and segfaults): a SIGINT and a SIGTERM raised
+    inside the block reach their handlers once each, after it, and the handlers of before are back. Not physics."""
+    import signal
+
+    from analytic.jit import signals_held
+
+    got = []
+    old = {s: signal.signal(s, lambda signum, frame: got.append(signum)) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        with signals_held():
+            signal.raise_signal(signal.SIGINT)
+            signal.raise_signal(signal.SIGTERM)
+            signal.raise_signal(signal.SIGINT)
+            inside = list(got)
+        assert inside == [] and sorted(got) == sorted([signal.SIGINT, signal.SIGTERM])
+        signal.raise_signal(signal.SIGINT)
+        assert got[-1] == signal.SIGINT and len(got) == 3
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)

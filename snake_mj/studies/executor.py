@@ -53,14 +53,29 @@ class Interrupted(BaseException):
 
 
 _stopping = False
+#: The signal that raised :class:`Interrupted` in this job (None before one). Python runs a signal handler between
+#: any two bytecodes of the main thread, also inside a weakref callback, a __del__ or a ctypes callback (numba's
+#: LLVM), where the exception it raises is printed and ignored: the job then ran on to exit 0 and every later Ctrl-C
+#: was ignored as "already stopping" (measured: 1 of 40 Ctrl-Cs during `snake map`'s start on a busy machine).
+#: :func:`check_interrupted` raises it again at the job's safe points.
+_pending: int | None = None
 
 
 def _raise_interrupted(signum: int, frame) -> None:
-    global _stopping
+    global _stopping, _pending
     if _stopping:  # already stopping: a second Ctrl-C must not cut the final write short
         return
-    _stopping = True
+    _stopping, _pending = True, signum
     raise Interrupted(signum)
+
+
+def check_interrupted() -> None:
+    """Raise :class:`Interrupted` where a signal arrived in this job and its handler's exception was swallowed (see
+    ``_pending``). Called where a job goes on to its next piece of work: each result of a PointPool, its start, and
+    the end of :func:`stop_on_signals`' block. Where the first exception did propagate, the job is unwinding and
+    reaches none of these again."""
+    if _pending is not None:
+        raise Interrupted(_pending)
 
 
 @contextmanager
@@ -72,15 +87,16 @@ def stop_on_signals() -> Iterator[None]:
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    global _stopping
-    _stopping = False
+    global _stopping, _pending
+    _stopping, _pending = False, None
     old = {s: signal.signal(s, _raise_interrupted) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         yield
+        check_interrupted()  # the job's work finished, but a signal's exception was swallowed on the way: stop
     finally:
         for s, h in old.items():
             signal.signal(s, h)
-        _stopping = False
+        _stopping, _pending = False, None
 
 
 def available_cores() -> int:
@@ -622,6 +638,7 @@ class PointPool:
             if warm is not None:  # compile here once, so that each worker process loads the on-disk cache (~1 s)
                 warm()
             self.client = _Cluster.client(self.jobs, self.quiet, self._threads)
+        check_interrupted()  # a Ctrl-C during the start whose exception was swallowed (see _pending)
         return self
 
     def workers(self) -> int:
@@ -656,9 +673,12 @@ class PointPool:
         if self.client is None:
             if continuing:
                 for run in runs_of(points):
-                    yield from (o for o, _ in continued_calls(self.fn, run))
+                    for o, _ in continued_calls(self.fn, run):
+                        check_interrupted()
+                        yield o
                 return
             for p in points:
+                check_interrupted()
                 yield safe_call(self.fn, p)
             return
         # A task's items: points, or runs of neighbours for a function that continues (each run one item).
@@ -704,7 +724,9 @@ class PointPool:
                 b = plan.size(len(rest))
                 queue.update(submit([rest[:b]]))
                 rest = rest[b:]
-            yield from out
+            for o in out:
+                check_interrupted()
+                yield o
 
     def _warm_workers(self) -> None:
         """Every worker process loads what the points need (``fn.warm``; worker threads share this process, warmed
