@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import importlib
 import os
+import signal
 import sys
 import time
 
@@ -27,8 +28,22 @@ def main(argv: list[str] | None = None) -> int:
     for name in names:
         t = time.perf_counter()
         importlib.import_module(f"analytic.{name}").warm()
+        if _signalled:  # a Ctrl-C whose KeyboardInterrupt numba or LLVM swallowed (see _stop)
+            raise KeyboardInterrupt
         print(f"analytic.warm: {name} ready in {time.perf_counter() - t:.1f} s", file=sys.stderr)
     return 0
+
+
+#: SIGINTs received by the command (:func:`_stop`).
+_signalled: list[int] = []
+
+
+def _stop(signum: int, frame) -> None:
+    """The command's SIGINT handler: KeyboardInterrupt, as Python's own, and a record of it. Raised inside numba's
+    compiler or LLVM's callbacks into Python, the exception can be swallowed there (measured in the full suite: the
+    command compiled on and exited 0); main() then stops after the module it is compiling."""
+    _signalled.append(signum)
+    raise KeyboardInterrupt
 
 
 def _interrupted(exc: BaseException | None) -> bool:
@@ -44,6 +59,7 @@ def _interrupted(exc: BaseException | None) -> bool:
 
 
 if __name__ == "__main__":
+    signal.signal(signal.SIGINT, _stop)
     try:
         code = main()
     except BaseException as exc:  # Ctrl-C: one line, the shell's code; what compiled so far is in the cache
