@@ -7,7 +7,8 @@ conversion to a Trajectory (lambda_i, v_i, slip flags). Prints the ratio (target
 Then seconds per periodic point (mean, max) and periods to settle over the report's omega grids of the paper's
 three gaits (shifted circle, ellipse, circle; snake_mj.studies.compare.PLANS), one process, from the paper's
 initial condition, from the hybrid orbit's body velocity only (issue 10) and from the default start (the hybrid
-orbit as a whole state, issue 21), with the largest relative Delta d difference from the paper-start runs.
+orbit as a whole state, issue 21), with the largest relative Delta d difference from the paper-start runs, and the
+default start's floor: its mean if every point settled in the fewest periods the convergence test allows.
 
 Then the same 8 periodic points (amplitude-ellipse, mu 0.2, 0.3 x beta 0.4, 0.6, at omega 4 and at omega 8)
 one at a time (sim.periodic), and in one batch (snake_mj.mujoco_engine.batch.periodic_batch: one batched
@@ -68,7 +69,7 @@ def starts() -> None:
     """Seconds per point and periods to settle of the paper's three gaits over the report's omega grids, from (a) the
     paper's start, (b) the hybrid orbit's body velocity only (the hybrid start before issue 21), (c) the default
     (the hybrid orbit as a whole state after a lead-in), one process; the largest relative Delta d difference."""
-    from snake_mj.mujoco_engine.sim import periodic
+    from snake_mj.mujoco_engine.sim import MIN_PERIODS, periodic
     from snake_mj.studies.compare import PLANS
 
     robot = RobotParams()
@@ -90,6 +91,12 @@ def starts() -> None:
             bad = sum(not runs[start][i].converged for i in idx)
             print(f"  {start:>15}: {sum(s) / len(s):.3f} s/point mean, {max(s):.3f} max; {sum(per)} periods "
                   f"({' '.join(map(str, per))}){f'; {bad} not converged' if bad else ''}")
+    # The floor of the default start: every point settled in its first MIN_PERIODS periods, each point's whole wall
+    # time (model build, hybrid orbit, lead-in and all) scaled down with its periods - a lower bound of the mean.
+    low = MIN_PERIODS["hybrid"]
+    floor = [w * low / max(r.periods, low) for w, r in zip(walls["hybrid"], runs["hybrid"])]
+    print(f"floor of the default start (every point in {low} periods, at this run's step rate): "
+          f"{sum(floor) / len(floor):.3f} s/point mean (a lower bound)")
     ref = runs["paper"]
     for start in ("hybrid-velocity", "hybrid"):
         rel = max(abs(h.metrics.delta_d_over_l / p.metrics.delta_d_over_l - 1) for p, h in zip(ref, runs[start]))
