@@ -8,7 +8,9 @@ the kernels are compiled first, untimed, if the cache is cold) and prints:
    once a second (all cores: 100 % = every core busy; other processes on the machine count too), and the seconds
    under 60 %: where cores stood idle, e.g. one point left running at a sweep's end;
 3. the engines' compute, from the result files' per-point wall_s: core-seconds and points per study and engine
-   (MuJoCo: the physics-bound part).
+   (MuJoCo: the physics-bound part);
+4. the CPU the run took: the machine's busy core-seconds, the report's own process's, and the engines' (3.), with the
+   wall time that CPU needs at least on this machine's cores.
 
     python scripts/bench_report.py [--grid default|tiny|full] [--keep DIR]
 """
@@ -42,6 +44,32 @@ def cpu_sampler(samples: list[tuple[float, float]], stop: threading.Event) -> No
         total, idle = cur[0] - prev[0], cur[1] - prev[1]
         samples.append((time.perf_counter(), 1.0 - idle / total if total > 0 else 0.0))
         prev = cur
+
+
+def machine_busy_s() -> float:
+    """Core-seconds every core of the machine has been busy since boot (/proc/stat's first line)."""
+    with open("/proc/stat") as f:
+        vals = [int(v) for v in f.readline().split()[1:9]]
+    return (sum(vals) - vals[3] - vals[4]) / os.sysconf("SC_CLK_TCK")
+
+
+def process_cpu_s(pid: int) -> float | None:
+    """User + system CPU seconds of process ``pid`` so far (/proc/PID/stat), or None once it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def follow_cpu(pid: int, last: list[float], stop: threading.Event) -> None:
+    """Keep ``last[0]`` at process ``pid``'s CPU seconds, read 10 times a second until ``stop`` or its exit."""
+    while not stop.wait(0.1):
+        got = process_cpu_s(pid)
+        if got is None:
+            return
+        last[0] = got
 
 
 def engine_seconds(out: Path) -> Counter:
@@ -93,14 +121,18 @@ def _bench(grid: str, keep: str | None) -> int:
         stop = threading.Event()
         sampler = threading.Thread(target=cpu_sampler, args=(samples, stop), daemon=True)
         cmd = [sys.executable, "-m", "snake_mj.cli.main", "report", "--out", str(out), "--grid", grid]
-        t0 = time.perf_counter()
+        t0, busy0 = time.perf_counter(), machine_busy_s()
         sampler.start()
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        own = [0.0]  # the report's own process: its CPU seconds, last read before it exited
+        follower = threading.Thread(target=follow_cpu, args=(proc.pid, own, stop), daemon=True)
+        follower.start()
         lines = [(time.perf_counter(), line) for line in proc.stderr]  # each stderr line with when it arrived
         code = proc.wait()
-        wall = time.perf_counter() - t0
+        wall, machine = time.perf_counter() - t0, machine_busy_s() - busy0
         stop.set()
         sampler.join()
+        follower.join()
         if code not in (0, 3):
             raise SystemExit(f"bench_report: snake report exited {code}\n{''.join(x for _, x in lines)[-2000:]}")
         summary = json.loads((out / "summary.json").read_text())
@@ -123,7 +155,15 @@ def _bench(grid: str, keep: str | None) -> int:
         for study, engine in keys:
             s, n = acc[(study, engine, "s")], acc[(study, engine, "n")]
             print(f"  {study:<26} {engine:<22} {s:7.1f} core-s  {int(n):4d} points  {s / max(n, 1):6.2f} s a point")
-        print(f"  {'all':<49} {sum(v for k, v in acc.items() if k[2] == 's'):7.1f} core-s")
+        engines = sum(v for k, v in acc.items() if k[2] == "s")
+        print(f"  {'all':<49} {engines:7.1f} core-s")
+        print("4. CPU over the run:")
+        print(f"  the machine, all cores busy         {machine:7.1f} core-s (other processes too)")
+        print(f"  the report's own process            {own[0]:7.1f} core-s (figures, videos' share, the paper's "
+              f"reference runs, writing, dask's scheduler and client)")
+        print(f"  engine compute (3.)                 {engines:7.1f} core-s (mostly on the workers)")
+        cores = os.cpu_count() or 1
+        print(f"  a floor: that CPU on {cores} cores       {machine / cores:7.1f} s of wall time")
     return 0
 
 
