@@ -225,8 +225,9 @@ def _central_jacobian(P: _Counter, xi: np.ndarray, mode: Mode, N: np.ndarray, st
 
 
 def _floquet(P: _Counter, xi: np.ndarray, mode: Mode, step: float,
-             hint: MapValue | None = None) -> tuple[np.ndarray | None, bool]:
-    """(multipliers, one_sided): one_sided where the orbit grazes (P has a kink at the point).
+             hint: MapValue | None = None) -> tuple[np.ndarray | None, bool, np.ndarray | None]:
+    """(multipliers, one_sided, J): one_sided where the orbit grazes (P has a kink at the point); J = N^T dP N on
+    the mode's admissible directions (None where there is none).
 
     hint: the period from the fixed point already integrated (the solver's recorded one). Where it ends in
     ``mode`` and every perturbed period keeps its transition sequence, P is smooth on both sides and the
@@ -235,19 +236,19 @@ def _floquet(P: _Counter, xi: np.ndarray, mode: Mode, step: float,
     xi_p, N = P.section(mode)
     k = 3 - N.shape[1]
     if N.shape[1] == 0:
-        return np.zeros(3, dtype=complex), False
+        return np.zeros(3, dtype=complex), False, None
     xi = xi_p + N @ (N.T @ (np.asarray(xi) - xi_p))
     if hint is not None and hint.mode == mode:
         J = _central_jacobian(P, xi, mode, N, step, _signature(hint.run))
         if J is not None:
-            return np.concatenate([np.linalg.eigvals(J).astype(complex), np.zeros(k, dtype=complex)]), False
+            return np.concatenate([np.linalg.eigvals(J).astype(complex), np.zeros(k, dtype=complex)]), False, J
     base = P(xi, mode)
     if base.mode != mode:
-        return None, True
+        return None, True, None
     J, one_sided = _jacobian(P, base, xi, mode, N, step, central=True)
     if J is None:
-        return None, True
-    return np.concatenate([np.linalg.eigvals(J).astype(complex), np.zeros(k, dtype=complex)]), one_sided
+        return None, True, None
+    return np.concatenate([np.linalg.eigvals(J).astype(complex), np.zeros(k, dtype=complex)]), one_sided, J
 
 
 def _forced(P: _Counter, mode: Mode | None) -> bool:
@@ -285,11 +286,14 @@ def _fixed_point(robot: Robot, gait, tol: float = 1e-8,
                          options: HybridOptions | None = None, *, kernel: Kernel = "auto",
                          xi0: np.ndarray | None = None, mode0: Mode | None = None,
                          transient_periods: int = 2, max_newton: int = 12, max_periods: int = 200,
-                         fd_step: float = 1e-6, floquet: bool = True) -> PeriodicResult:
+                         fd_step: float = 1e-6, floquet: bool = True,
+                         jac0: np.ndarray | None = None) -> PeriodicResult:
     """The periodic orbit as a fixed point of P, its measured period, and its Floquet multipliers.
 
     Start: a short transient (``transient_periods`` periods, at least one) from the paper's initial condition,
-    or from (xi0, mode0) (0 periods: Newton starts at xi0, e.g. a neighbour's fixed point). Then:
+    or from (xi0, mode0) (0 periods: Newton starts at xi0, e.g. a neighbour's fixed point; ``jac0``, the
+    neighbour's dP in xi's coordinates, info["section_jacobian"], serves Newton as its Jacobian while the
+    steps it gives converge fast: a chord method, see ``_newton``). Then:
       * all wheels stick at the section: the state there is forced by the shape (Eq. 6), so the
         fixed point is exact if one period from it ends all-sticking ("exact-all-stick"; in a longer
         chain three sticking wheels with independent rows pin it the same way: "exact-forced");
@@ -341,7 +345,7 @@ def _fixed_point(robot: Robot, gait, tol: float = 1e-8,
     # with its samples: Newton records its full steps (the last is nearly always its fixed point's period) and
     # the recorded check runs again only where the best point's map went unrecorded.
     if fixed is None:
-        out = _newton(P, xi, mode, tol, max_newton, fd_step)
+        out = _newton(P, xi, mode, tol, max_newton, fd_step, jac0=jac0 if xi0 is not None else None)
         newton_iterations, plain_steps = out["iterations"], out["plain_steps"]
         xi, mode = out["xi"], out["mode"]
         f = None
@@ -382,8 +386,11 @@ def _fixed_point(robot: Robot, gait, tol: float = 1e-8,
     if floquet:
         Pt = _Counter(robot, gait, _tight(opts), kernel)
         Pt._sections = P._sections  # the admissible sections depend on (robot, gait) only, not on the tolerances
-        mu, one_sided = _floquet(Pt, fixed, mode, 1e-5, hint=at_fixed) if converged else (None, False)
+        mu, one_sided, J = _floquet(Pt, fixed, mode, 1e-5, hint=at_fixed) if converged else (None, False, None)
         P.calls += Pt.calls
+        if J is not None and not one_sided:  # dP in xi's coordinates, for a neighbour's Newton (jac0)
+            N = P.section(mode)[1]
+            info["section_jacobian"] = (N @ J @ N.T).tolist()
         info["floquet"] = None if mu is None else _multipliers_json(mu)
         info["floquet_one_sided"] = one_sided
         info["stable"] = bool(mu is not None and np.max(np.abs(mu)) < 1.0)
@@ -402,7 +409,13 @@ def _recorded_check(P: _Counter, xi: np.ndarray, mode: Mode, tol: float) -> MapV
     return f if f.mode == mode and float(np.max(np.abs(f.xi - xi))) < tol else None
 
 
-def _newton(P: _Counter, xi: np.ndarray, mode: Mode, tol: float, max_iter: int, step: float) -> dict:
+#: A chord step (Newton with a neighbour's Jacobian, ``_newton``'s jac0) must shrink the residual this much, or the
+#: next step takes a Jacobian of its own.
+CHORD_RATIO = 0.1
+
+
+def _newton(P: _Counter, xi: np.ndarray, mode: Mode, tol: float, max_iter: int, step: float,
+            jac0: np.ndarray | None = None) -> dict:
     """Safeguarded Newton on z (xi = xi_p + N z) for N^T (P(xi) - xi) = 0 in the section mode.
 
     Iterates to max(tol / 1000, 1e-12); converged if the best residual reached is below tol.
@@ -413,6 +426,12 @@ def _newton(P: _Counter, xi: np.ndarray, mode: Mode, tol: float, max_iter: int, 
     A change of the section mode under an iterate is taken as a plain step and the coordinates
     rebuilt (at most 4 times). Returns the best point, its map ("f"; recorded where it was a full Newton step),
     whether it converged, and the counts.
+
+    jac0 (3 x 3, xi's coordinates): a neighbour's dP (a continued sweep's previous fixed point), used instead of
+    the forward differences (1-3 maps) while its steps shrink the residual by CHORD_RATIO each; the first that
+    does not, or finds no better point, and any change of the section mode, go back to differences. Where P
+    changes little between neighbours the chord step lands as close as Newton's: the same fixed point to the
+    solver's target.
     """
     # Newton is quadratic: going 1000x below tol costs about one more step and makes the section
     # state (and the metrics) accurate to ~tol/1000 instead of tol/(1 - rho).
@@ -422,6 +441,7 @@ def _newton(P: _Counter, xi: np.ndarray, mode: Mode, tol: float, max_iter: int, 
     switches = plain = it = 0
     prev_res = math.inf
     f = None
+    chord, chord_step = (None if jac0 is None else np.asarray(jac0, dtype=float)), False
     while it < max_iter:
         xi_p, N = P.section(mode)
         xi = xi_p + N @ (N.T @ (xi - xi_p))
@@ -431,10 +451,12 @@ def _newton(P: _Counter, xi: np.ndarray, mode: Mode, tol: float, max_iter: int, 
             switches += 1
             if switches > 4:
                 break
-            xi, mode, f = f.xi, f.mode, None
+            xi, mode, f, chord = f.xi, f.mode, None, None  # the neighbour's dP is of the other mode
             continue
         r = f.xi - xi
         res = float(np.max(np.abs(r)))
+        if chord_step and res > CHORD_RATIO * prev_res:
+            chord = None  # too slow a contraction: the next step takes its own Jacobian
         if res < best["res"]:
             best.update(xi=xi, mode=mode, res=res, f=f)
         if res < target or N.shape[1] == 0:  # k = 3: a forced state, nothing to solve for
@@ -443,7 +465,8 @@ def _newton(P: _Counter, xi: np.ndarray, mode: Mode, tol: float, max_iter: int, 
             break  # converged to tol and no longer gaining (noise floor, or a kink of P)
         prev_res = res
         it += 1
-        J, _ = _jacobian(P, f, xi, mode, N, step, central=False)
+        chord_step = chord is not None
+        J = N.T @ chord @ N if chord_step else _jacobian(P, f, xi, mode, N, step, central=False)[0]
         cands: list[tuple[str, np.ndarray]] = []
         if J is not None:
             try:
@@ -466,6 +489,9 @@ def _newton(P: _Counter, xi: np.ndarray, mode: Mode, tol: float, max_iter: int, 
                 plain += kind == "plain"
                 break
         else:
+            if chord_step:  # the neighbour's Jacobian led nowhere better: take one of this point's own
+                chord, chord_step, prev_res = None, False, math.inf
+                continue
             if plain_eval is None or plain_eval.mode == mode or switches >= 4:
                 break
             # Two plain steps lead to another section mode: follow them (the transient was short).

@@ -65,9 +65,9 @@ def test_the_predictor_extrapolates_a_quadratic_branch_exactly():
     quadratic branch xi(omega)); two give the secant, one the point itself, a mode change the last point."""
     f = lambda w: np.array([1.0 + w * w, -w, 0.5 * w])  # noqa: E731
     hist = tuple((w, f(w), (0, 1, 0)) for w in (1.0, 1.5, 2.25))
-    xi, mode = predict(hist, 3.0)
+    xi, mode, _ = predict(hist, 3.0)
     assert mode == (0, 1, 0) and np.allclose(xi, f(3.0), atol=1e-12)
-    xi, _ = predict(hist[-2:], 3.0)
+    xi, _, _ = predict(hist[-2:], 3.0)
     assert np.allclose(xi, f(2.25) + (0.75 / 0.75) * (f(2.25) - f(1.5)))
     assert predict(((2.0, f(2.0), (0, 0, 0)), (2.5, f(2.5), (1, 0, 0))), 3.0)[1] == (1, 0, 0)
     assert np.allclose(predict(((2.0, f(2.0), (0, 0, 0)), (2.5, f(2.5), (1, 0, 0))), 3.0)[0], f(2.5))
@@ -140,3 +140,29 @@ def test_a_threaded_sweep_writes_what_one_job_writes(tmp_path, monkeypatch):
         with (tmp_path / name).open() as f:
             rows.append([{k: v for k, v in r.items() if k != "wall_s"} for r in csv.DictReader(f)])
     assert len(rows[0]) == len(ws) and rows[0] == rows[1]
+
+
+def test_newton_takes_its_neighbours_jacobian_and_reaches_the_same_fixed_points(monkeypatch):
+    """A continued point's Newton starts with its neighbours' dP (info["section_jacobian"], extrapolated along the
+    branch: a chord step, analytic.poincare._newton's jac0) instead of forward differences: on a run of slipping
+    shifted-circle points (one admissible direction or more, Newton at every point) the fixed points are those
+    found with fresh Jacobians - Delta d / l, Delta theta to 1e-10, Floquet multipliers to 1e-7, the same modes -
+    and the run integrates fewer periods. Fails if the Jacobian is not handed on (equal counts) or a chord step
+    stops Newton short of its target (the differences)."""
+    import snake_mj.studies.engines as engines
+
+    robot, omegas = RobotParams(), tuple(frange(9.0, 9.3, 0.025))
+    fn = PeriodicPoint("analytic", robot, preset_gait("shifted-circle", omegas[0]))
+    chord = [o[1] for o, _ in continued_calls(fn, omegas)]
+    real_predict = engines.predict
+    monkeypatch.setattr(engines, "predict", lambda h, v: (lambda s: None if s is None else s[:2])(real_predict(h, v)))
+    fresh = [o[1] for o, _ in continued_calls(fn, omegas)]
+    assert all(r is not None and r["method"] == "fixed-point-newton" for r in chord + fresh)
+    for a, b in zip(chord, fresh):
+        assert a["section_mode"] == b["section_mode"]
+        assert abs(a["delta_d_over_l"] - b["delta_d_over_l"]) < 1e-10
+        assert abs(a["delta_theta"] - b["delta_theta"]) < 1e-10
+        mu_a = sorted(abs(complex(*m)) if isinstance(m, list) else abs(m) for m in a["floquet"])
+        mu_b = sorted(abs(complex(*m)) if isinstance(m, list) else abs(m) for m in b["floquet"])
+        assert np.allclose(mu_a, mu_b, rtol=0, atol=1e-7)
+    assert sum(r["periods"] for r in chord) < sum(r["periods"] for r in fresh)

@@ -201,9 +201,10 @@ def _json_of(res: PeriodicResult) -> dict:
     return out
 
 
-#: A fixed point's (section state xi, section mode) (analytic.poincare): where a neighbour's Newton starts.
-Start = tuple[np.ndarray, tuple[int, ...]]
-#: A continued run so far: (parameter value, xi, mode) of its last (up to) three fixed points.
+#: A fixed point's (section state xi, section mode, dP there in xi's coordinates or None) (analytic.poincare): where
+#: a neighbour's Newton starts, and the Jacobian its first steps may use (a chord: _newton's jac0).
+Start = tuple
+#: A continued run so far: (parameter value, xi, mode, dP or None) of its last (up to) three fixed points.
 History = tuple[tuple, ...]
 
 
@@ -229,8 +230,14 @@ def predict(history: History, value) -> Start | None:
     fixed point (O(step)), else None (a cold start)."""
     if not history:
         return None
-    _, xi1, m1 = history[-1]
+    _, xi1, m1 = history[-1][:3]
+    jac = history[-1][3] if len(history[-1]) > 3 else None  # its dP: Newton's Jacobian at the guess (a chord)
     same = [h for h in history[-3:] if h[2] == m1]
+    two = [h for h in same[-2:] if len(h) > 3 and h[3] is not None]
+    if len(two) == 2 and jac is not None:  # dP along the branch, extrapolated as the state is (to first order)
+        pos = _along([h[0] for h in two] + [value])
+        if pos is not None and pos[1] != pos[0]:
+            jac = two[1][3] + (two[1][3] - two[0][3]) * ((pos[2] - pos[1]) / (pos[1] - pos[0]))
     while len(same) >= 2:
         pos = _along([h[0] for h in same] + [value])
         if pos is not None and len(set(pos[:-1])) == len(pos) - 1:
@@ -241,9 +248,9 @@ def predict(history: History, value) -> Start | None:
                     if k != j:
                         w *= (pos[-1] - pos[k]) / (pos[j] - pos[k])
                 guess = guess + w * h[1]
-            return guess, m1
+            return guess, m1, jac
         same = same[1:]
-    return xi1, m1
+    return xi1, m1, jac
 
 
 def continue_point(engine: str, robot: Robot, gait: AnyGait, method: str, options: tuple, value,
@@ -271,7 +278,9 @@ def continued_json(engine: str, robot: Robot, gait: AnyGait, method: str, option
     res = None
     if start is not None and continues(engine, method):
         try:
-            res = run_periodic(engine, robot, gait, method, xi0=start[0], mode0=start[1], transient_periods=0, **kw)
+            jac0 = start[2] if len(start) > 2 else None
+            res = run_periodic(engine, robot, gait, method, xi0=start[0], mode0=start[1], transient_periods=0,
+                               jac0=jac0, **kw)
         except (ArithmeticError, RuntimeError):  # HybridSimulationError (a RuntimeError): the cold start decides
             res = None
         if res is not None and res.converged:
@@ -282,7 +291,9 @@ def continued_json(engine: str, robot: Robot, gait: AnyGait, method: str, option
         res = run_periodic(engine, robot, gait, method, **kw)
     nxt = None
     if res.converged and continues(engine, method) and "section_state" in res.info:
-        nxt = (np.array(res.info["section_state"], dtype=float), tuple(int(c) for c in res.info["section_mode"]))
+        jac = res.info.get("section_jacobian")
+        nxt = (np.array(res.info["section_state"], dtype=float), tuple(int(c) for c in res.info["section_mode"]),
+               None if jac is None else np.array(jac, dtype=float))
     return _json_of(res), nxt
 
 
