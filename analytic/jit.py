@@ -110,10 +110,11 @@ def _load_without_refresh(dispatcher) -> None:
     numba's cache load refreshes the whole CPU target context before it reads a cached function: it imports
     numba.np, numba.typed, numba.cpython & co. (~60 modules) and installs their lowering registries, 0.5-0.65 s
     of every process that loads a kernel, most of a small sweep's start (issue 21). Machine code read from the
-    cache needs none of it: only numba's runtime (NRT, initialised here as the refresh would) and the C helpers
-    and math symbols that the context's construction installs. A compile refreshes the context itself (numba's
-    CompilerBase), so a cache miss, or any other function compiled later, gets the registries as before. Where
-    this numba's cache lacks the private methods used, its own load is left as it is.
+    cache needs none of it: only numba's runtime (NRT, initialised here as the refresh would), the C helpers
+    and math symbols that the context's construction installs, and the hash secret's symbols that
+    numba.cpython.hashing adds when imported (imported here: no kernel of ours hashes today). A compile refreshes
+    the context itself (numba's CompilerBase), so a cache miss, or any other function compiled later, gets the
+    registries as before. Where this numba's cache lacks the private methods used, its own load is left as it is.
 
     The load runs with SIGINT and SIGTERM held back (:func:`signals_held`): LLVM calls back into Python while it
     reads the machine code, and an exception raised by a signal handler inside such a callback is ignored by ctypes
@@ -129,6 +130,9 @@ def _load_without_refresh(dispatcher) -> None:
     def load_overload(sig, target_context):
         with signals_held():
             rtsys.initialize(target_context)
+            # The one registry module that puts symbols into LLVM's table when imported (CPython's hash secret),
+            # which a cached function that hashes would need at link time: 30 ms, against the refresh's 0.5 s.
+            import numba.cpython.hashing  # noqa: F401
             with guard():
                 return load(sig, target_context)
         return None  # numba's guard swallowed an I/O error: a cache miss, as in numba's own load_overload
@@ -147,11 +151,11 @@ def signals_held() -> Iterator[None]:
         return
     got: list[int] = []
     before = {}
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        handler = signal.getsignal(sig)
-        if handler is not None:
-            before[sig] = signal.signal(sig, lambda signum, frame: got.append(signum))
-    try:
+    try:  # the swap inside: a signal between the two swaps still finds the first handler restored
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            handler = signal.getsignal(sig)
+            if handler is not None:
+                before[sig] = signal.signal(sig, lambda signum, frame: got.append(signum))
         yield
     finally:
         for sig, handler in before.items():

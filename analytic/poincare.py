@@ -343,7 +343,9 @@ def _fixed_point(robot: Robot, gait, tol: float = 1e-8,
     # The period from the solvers' fixed point, recorded, gives the metrics. Recording interpolates inside the
     # steps and leaves them as they are (both drivers), so a recorded map is the unrecorded one, bit for bit,
     # with its samples: Newton records its full steps (the last is nearly always its fixed point's period) and
-    # the recorded check runs again only where the best point's map went unrecorded.
+    # the recorded check runs again only where the best point's map went unrecorded. (The solver re-projects its
+    # point on the section, so the section state reported and the recorded period's start may differ in the last
+    # bits, as they did when the check integrated the period again.)
     if fixed is None:
         out = _newton(P, xi, mode, tol, max_newton, fd_step, jac0=jac0 if xi0 is not None else None)
         newton_iterations, plain_steps = out["iterations"], out["plain_steps"]
@@ -456,7 +458,9 @@ def _newton(P: _Counter, xi: np.ndarray, mode: Mode, tol: float, max_iter: int, 
         r = f.xi - xi
         res = float(np.max(np.abs(r)))
         if chord_step and res > CHORD_RATIO * prev_res:
-            chord = None  # too slow a contraction: the next step takes its own Jacobian
+            # Too slow a contraction: the next step takes its own Jacobian, and the stop rule below (a Newton step
+            # that no longer gains is at the noise floor) must not read the chord's slowness as that floor.
+            chord, chord_step, prev_res = None, False, math.inf
         if res < best["res"]:
             best.update(xi=xi, mode=mode, res=res, f=f)
         if res < target or N.shape[1] == 0:  # k = 3: a forced state, nothing to solve for

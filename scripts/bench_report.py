@@ -50,7 +50,7 @@ def machine_busy_s() -> float:
     """Core-seconds every core of the machine has been busy since boot (/proc/stat's first line)."""
     with open("/proc/stat") as f:
         vals = [int(v) for v in f.readline().split()[1:9]]
-    return (sum(vals) - vals[3] - vals[4]) / os.sysconf("SC_CLK_TCK")
+    return (sum(vals) - vals[3] - vals[4] - vals[7]) / os.sysconf("SC_CLK_TCK")  # not idle, iowait or steal
 
 
 def process_cpu_s(pid: int) -> float | None:

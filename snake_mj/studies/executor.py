@@ -637,8 +637,13 @@ class PointPool:
             warm = getattr(self.fn, "warm", None)
             if warm is not None:  # compile here once, so that each worker process loads the on-disk cache (~1 s)
                 warm()
+            check_interrupted()  # a Ctrl-C whose exception was swallowed while the kernels loaded (see _pending)
             self.client = _Cluster.client(self.jobs, self.quiet, self._threads)
-        check_interrupted()  # a Ctrl-C during the start whose exception was swallowed (see _pending)
+        try:
+            check_interrupted()  # ... or while the cluster started
+        except BaseException:  # __exit__ does not run when __enter__ raises: stop what was started here
+            self.__exit__(*sys.exc_info())
+            raise
         return self
 
     def workers(self) -> int:
@@ -674,12 +679,12 @@ class PointPool:
             if continuing:
                 for run in runs_of(points):
                     for o, _ in continued_calls(self.fn, run):
-                        check_interrupted()
                         yield o
+                        check_interrupted()
                 return
             for p in points:
-                check_interrupted()
                 yield safe_call(self.fn, p)
+                check_interrupted()  # after the yield: the caller has kept the point before the job stops
             return
         # A task's items: points, or runs of neighbours for a function that continues (each run one item).
         items, task = (runs_of(points), run_runs) if continuing else (points, run_batch)
@@ -725,8 +730,8 @@ class PointPool:
                 queue.update(submit([rest[:b]]))
                 rest = rest[b:]
             for o in out:
-                check_interrupted()
                 yield o
+                check_interrupted()
 
     def _warm_workers(self) -> None:
         """Every worker process loads what the points need (``fn.warm``; worker threads share this process, warmed
