@@ -46,24 +46,16 @@ def _stop(signum: int, frame) -> None:
     raise KeyboardInterrupt
 
 
-def _interrupted(exc: BaseException | None) -> bool:
-    """Whether ``exc`` is, or was caused by, a KeyboardInterrupt: Python 3.11 wraps one raised inside a class body's
-    __set_name__ (functools' cached_property, imported by numba) in a RuntimeError."""
-    seen = set()
-    while exc is not None and id(exc) not in seen:
-        if isinstance(exc, KeyboardInterrupt):
-            return True
-        seen.add(id(exc))
-        exc = exc.__cause__ or exc.__context__
-    return False
-
-
 if __name__ == "__main__":
     signal.signal(signal.SIGINT, _stop)
     try:
         code = main()
     except BaseException as exc:  # Ctrl-C: one line, the shell's code; what compiled so far is in the cache
-        if not _interrupted(exc):
+        from analytic.validation import in_chain
+
+        # Python 3.11 wraps a KeyboardInterrupt raised in a class body's __set_name__ (functools' cached_property,
+        # imported by numba) in a RuntimeError
+        if in_chain(exc, KeyboardInterrupt) is None:
             raise
         print("analytic.warm: stopped by SIGINT", file=sys.stderr, flush=True)
         # os._exit: the interpreter, having seen a KeyboardInterrupt, may kill itself with SIGINT at its exit.

@@ -445,15 +445,10 @@ def _exit_now(code: int) -> None:
 def _interruption(exc: BaseException | None):
     """The Interrupted behind ``exc``, if any: a signal inside a C extension's import or callback comes back
     wrapped (e.g. as an ImportError caused by it)."""
+    from analytic.validation import in_chain
     from snake_mj.studies.executor import Interrupted
 
-    seen = set()
-    while exc is not None and id(exc) not in seen:
-        if isinstance(exc, Interrupted):
-            return exc
-        seen.add(id(exc))
-        exc = exc.__cause__ or exc.__context__
-    return None
+    return in_chain(exc, Interrupted)
 
 
 def _run(argv: list[str] | None) -> int:
