@@ -234,7 +234,7 @@ def predict(history: History, value) -> Start | None:
     jac = history[-1][3] if len(history[-1]) > 3 else None  # its dP: Newton's Jacobian at the guess (a chord)
     same = [h for h in history[-3:] if h[2] == m1]
     two = [h for h in same[-2:] if len(h) > 3 and h[3] is not None]
-    if len(two) == 2 and jac is not None:  # dP along the branch, extrapolated as the state is (to first order)
+    if len(two) == 2:  # dP along the branch (the last point's among them), extrapolated to first order
         pos = _along([h[0] for h in two] + [value])
         if pos is not None and pos[1] != pos[0]:
             jac = two[1][3] + (two[1][3] - two[0][3]) * ((pos[2] - pos[1]) / (pos[1] - pos[0]))
