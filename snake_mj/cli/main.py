@@ -281,9 +281,9 @@ class OneLineParser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     p = OneLineParser(prog="snake", description="Wheeled three-link snake with Coulomb stick-slip "
                                 "(Yona & Or): the paper's hybrid model and a MuJoCo physics model.")
-    from snake_mj import __version__
+    import snake_mj
 
-    p.add_argument("--version", action="version", version=f"snake {__version__}")
+    p.add_argument("--version", action="version", version=f"snake {snake_mj.__version__}")
     sub = p.add_subparsers(dest="cmd", required=True)
 
     sp = sub.add_parser("periodic", help="periodic steady state of one gait and its metrics")

@@ -21,8 +21,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from analytic.gaits import FourierGait, preset_gait, wave_gait
-from analytic.robot import ChainParams, LinkParams, RobotParams, robot_identity
+from analytic.gaits import AnyGait, FourierGait, preset_gait, wave_gait
+from analytic.robot import ChainParams, LinkParams, Robot, RobotParams, robot_identity
 from snake_mj.studies.engines import PeriodicPoint
 from snake_mj.studies.executor import PointPool, cap_jobs
 from snake_mj.studies.frequencies import FREQUENCY_KEYS, characteristic_frequencies, frequency_xtol
@@ -377,34 +377,55 @@ def engine_options(engine: str) -> tuple:
     return ()
 
 
-def compare(gait: str, out: Path, *, robot: RobotParams | None = None, values: Sequence[float] | None = None,
+#: The omega grids [rad/s] of a comparison of a gait given as an object (a gait file, overrides of a preset): the
+#: shifted circle's for the three-link robot, the chain plans' for longer and shorter chains.
+CUSTOM_PLANS = {3: PLANS["shifted-circle"], "chain": SweepPlan("omega", _CHAIN_OMEGAS["default"], _CHAIN_OMEGAS["full"],
+                                                                 tiny=_CHAIN_OMEGAS["tiny"])}
+
+
+def compare(gait: str | AnyGait, out: Path, *, robot: Robot | None = None, values: Sequence[float] | None = None,
             full: bool = False, jobs: int = 2, xtol: float | None = None, engines: tuple[str, str] = ENGINE_PAIR,
             progress: bool = True, grid: str | None = None, scheduler: str | None = None) -> dict:
     """Run ``gait`` through both engines over its sweep plan; write and return OUT/agreement.json.
 
-    ``engines``: the hybrid model and the engine held against it ("mujoco", or "smooth" for the smooth-friction
-    engine at its default slip velocity); agreement.json keeps the keys "analytic" and "mujoco" for the two
-    sides and names the engines in "engines".
+    ``gait``: a preset's name (``PLANS``: its own grid, omega or the amplitude beta) or a gait object (Gait,
+    FourierGait: a gait file, a preset with overrides, any chain's gait), swept over omega on ``CUSTOM_PLANS``'
+    grid (its own omega is ignored). ``engines``: the hybrid model and the engine held against it ("mujoco", or
+    "smooth" for the smooth-friction engine at its default slip velocity); agreement.json keeps the keys
+    "analytic" and "mujoco" for the two sides and names the engines in "engines". A chain (N != 3) is run as
+    :func:`compare_chain` runs one (the hybrid model's transient method, MuJoCo from the paper's start) and has
+    no characteristic frequencies (three-link notions).
 
     ``grid``: "tiny" / "default" / "full" (None: "full" if ``full`` else "default"); ``values`` overrides it.
     """
-    if gait not in PLANS:
-        raise ValueError(f"no comparison plan for gait {gait!r}; choose one of {', '.join(PLANS)}")
-    plan = PLANS[gait]
     robot = robot or RobotParams()
-    xs = list(values) if values is not None else plan.grid(grid or ("full" if full else "default"))
-    if plan.param == "omega":
-        base = preset_gait(gait, xs[0])
+    custom = not isinstance(gait, str)
+    if custom:
+        chain = robot.n_links != 3
+        plan = CUSTOM_PLANS["chain" if chain else 3]
+    elif gait not in PLANS:
+        raise ValueError(f"no comparison plan for gait {gait!r}; choose one of {', '.join(PLANS)}")
     else:
-        base = preset_gait(gait, plan.omega, beta=xs[0])
+        chain, plan = False, PLANS[gait]
+    xs = list(values) if values is not None else plan.grid(grid or ("full" if full else "default"))
+    if not xs:
+        raise ValueError("empty grid: no values to compare at")
+    if custom:
+        base, name = gait.with_omega(xs[0]), gait.name
+    elif plan.param == "omega":
+        base, name = preset_gait(gait, xs[0]), gait
+    else:
+        base, name = preset_gait(gait, plan.omega, beta=xs[0]), gait
     out = check_output_dir(out)
-    fns = {label: PeriodicPoint(eng, robot, base, param=plan.param, options=engine_options(eng))
+    fns = {label: PeriodicPoint(eng, robot, base, param=plan.param,
+                                method="transient" if chain and eng == "analytic" else "fixed-point",
+                                options=() if chain and eng == "mujoco" else engine_options(eng))
            for label, eng in zip(("analytic", "mujoco"), engines)}
-    points, rows = compare_points(fns, xs, out, key=plan.param, label=gait, jobs=jobs, progress=progress,
+    points, rows = compare_points(fns, xs, out, key=plan.param, label=name, jobs=jobs, progress=progress,
                                   scheduler=scheduler)
     frequencies = None
     frequency_failures: dict[str, dict[str, str]] = {}
-    if plan.param == "omega":
+    if plan.param == "omega" and not chain:
         frequencies = {}
         for label, fn in fns.items():
             pts = [dict(r, omega=r["omega"]) for r in rows[label]]
@@ -414,10 +435,13 @@ def compare(gait: str, out: Path, *, robot: RobotParams | None = None, values: S
             frequencies[label] = refined_frequencies(fn, pts, out / f"{fn.engine}_refine.jsonl", jobs, scheduler,
                                                      xtol or frequency_xtol(fn.engine), frequency_failures[label],
                                                      progress)
-    result = {"gait": gait, "param": plan.param, "omega": plan.omega, "robot": robot_identity(robot),
+    result = {"gait": gait.identity() if custom else gait, "param": plan.param, "omega": plan.omega,
+              "robot": robot_identity(robot),
               "engines": list(engines), "points": points, "frequencies": frequencies,
               "frequency_failures": frequency_failures,
               "summary": summarize(points, frequencies)}
+    if chain:
+        result["summary"]["n_links"] = robot.n_links
     _atomic_json(out / "agreement.json", result)
     return result
 

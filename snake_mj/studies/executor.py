@@ -39,6 +39,8 @@ from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from contextvars import ContextVar
 
+from snake_mj.studies.main_guard import threads_for_unguarded_script
+
 
 class Interrupted(BaseException):
     """SIGINT or SIGTERM arrived; a BaseException so that no ``except Exception`` swallows it."""
@@ -633,7 +635,9 @@ class PointPool:
             self.scheduler, self.client = shared
             self._shared = True
         elif self.jobs > 1:
-            self._threads = use_threads(self.fn)
+            # worker processes would import an unguarded script again and never start (main_guard)
+            self._threads = use_threads(self.fn) or threads_for_unguarded_script(
+                os.environ.get(WORKERS_ENV, "").strip().lower() == "processes")
             warm = getattr(self.fn, "warm", None)
             if warm is not None:  # compile here once, so that each worker process loads the on-disk cache (~1 s)
                 warm()
