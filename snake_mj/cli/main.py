@@ -484,6 +484,7 @@ def _failure(exc: Exception) -> int:
     from analytic.hybrid import HybridSimulationError
     from analytic.kinematics import KinematicSingularityError
     from snake_mj.studies.executor import ClusterError
+    from snake_mj.studies.store import ResultsWriteError
 
     if isinstance(exc, np.linalg.LinAlgError):  # a ValueError subclass, but a numerical failure, not bad input
         print(f"snake: simulation failed: LinAlgError: {_one_line(exc)}", file=sys.stderr)
@@ -504,6 +505,9 @@ def _failure(exc: Exception) -> int:
         return EXIT_SIMULATION_FAILED
     if isinstance(exc, ClusterError):
         print(f"snake: the dask cluster failed: {_one_line(exc)}", file=sys.stderr)
+        return EXIT_SIMULATION_FAILED
+    if isinstance(exc, ResultsWriteError):  # the disk failed mid-run: the message names the file and what it kept
+        print(f"snake: run failed: {_one_line(exc)}", file=sys.stderr)
         return EXIT_SIMULATION_FAILED
     if isinstance(exc, (HybridSimulationError, DynamicsSingularError, ArithmeticError, RuntimeError)):
         print(f"snake: simulation failed: {type(exc).__name__}: {_one_line(exc)}", file=sys.stderr)

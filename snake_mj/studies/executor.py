@@ -118,12 +118,32 @@ def cap_jobs(jobs: int, tasks: int, quiet: bool = False) -> int:
     return max(1, min(jobs, cores, tasks))
 
 
+def point_error(exc: Exception) -> str:
+    """The reason a point failed with ``exc``, as its row records it; or, where a signal caused the failure, the
+    stop it is: :class:`Interrupted` (KeyboardInterrupt without :func:`stop_on_signals`) raised from ``exc``.
+
+    Why: a signal's exception raised inside numba's compiled driver comes back as ``SystemError: CPUDispatcher(...)
+    returned a result with an exception set``, caused by it; recorded as the point's error, every rerun reused that
+    failed row (issue 30). A failure caused by a signal is no result: nothing is recorded for the point, and the
+    next run computes it. Where a signal arrived but its exception was swallowed (``_pending``), a failure that
+    follows it is counted as the signal's too."""
+    from analytic.validation import in_chain
+
+    stop = in_chain(exc, Interrupted)
+    if stop is not None or _pending is not None:
+        raise Interrupted(stop.signum if stop is not None else _pending) from exc
+    if in_chain(exc, KeyboardInterrupt) is not None:
+        raise KeyboardInterrupt from exc
+    return f"{type(exc).__name__}: {exc}".replace("\n", " ")[:500]
+
+
 def safe_call(fn: Callable[[float], dict], p: float) -> tuple[float, dict | None, str]:
-    """(p, fn(p), "") or (p, None, reason): a failed point is recorded with its reason, never dropped."""
+    """(p, fn(p), "") or (p, None, reason): a failed point is recorded with its reason, never dropped; a failure
+    caused by a signal is a stop, not a failed point (:func:`point_error`)."""
     try:
         return p, fn(p), ""
     except Exception as exc:
-        return p, None, f"{type(exc).__name__}: {exc}".replace("\n", " ")[:500]
+        return p, None, point_error(exc)
 
 
 #: dask's cost of one task in core-seconds, scheduler, client and worker together (~5 ms on 2 cores, where they share
@@ -282,7 +302,7 @@ def continued_calls(fn: Callable, run: tuple) -> list[tuple[tuple, float]]:
             res, nxt = fn.continue_from(p, start)
             out = (p, res, "")
         except Exception as exc:
-            out, nxt = (p, None, f"{type(exc).__name__}: {exc}".replace("\n", " ")[:500]), None
+            out, nxt = (p, None, point_error(exc)), None
         return out, nxt, time.perf_counter() - t
 
     done, start, continued = [], None, []

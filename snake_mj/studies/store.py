@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import contextvars
 import csv
+import errno
 import fcntl
 import hashlib
 import json
@@ -37,6 +38,8 @@ import re
 import stat
 import sys
 import tempfile
+import threading
+import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -54,6 +57,20 @@ SLIP_LISTS = ("slip_percent_common", "slip_percent_force")
 
 class ResultsFileError(ValueError):
     """A results file (or its identity file) cannot be trusted or written; the message names it and says what to do."""
+
+
+class ResultsWriteError(RuntimeError):
+    """A write of a results file failed mid-run for want of room (disk full, quota, file too large) or an I/O
+    error: a run failure (the CLI's exit 4), not bad input. The message names the file; the file itself is left
+    as it was before the write (atomic writes), so it stays valid and a rerun resumes from it."""
+
+    def __init__(self, message: str, errno: int | None = None) -> None:
+        super().__init__(message)
+        self.errno = errno
+
+
+#: errno values of a write that failed for want of room or an I/O error (not for a bad path): ResultsWriteError.
+DISK_ERRNOS = frozenset(getattr(errno, n) for n in ("ENOSPC", "EDQUOT", "EFBIG", "EIO") if hasattr(errno, n))
 
 
 # -- output paths -----------------------------------------------------------------------------------
@@ -157,14 +174,19 @@ def atomic_output(path: str | Path) -> Iterator[Path]:
     On any exception (a signal included) the temp file is removed and ``path`` is left as it was.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    clean_stale_temps(path)
     try:
-        mode = stat.S_IMODE(path.stat().st_mode)
-    except FileNotFoundError:
-        mode = 0o666 & ~_umask()  # what open() would give; mkstemp's 0600 is for secrets
-    fd, name = tempfile.mkstemp(dir=path.parent, prefix=f"{path.name}.{os.getpid()}-", suffix=".tmp")
-    os.close(fd)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        clean_stale_temps(path)
+        try:
+            mode = stat.S_IMODE(path.stat().st_mode)
+        except FileNotFoundError:
+            mode = 0o666 & ~_umask()  # what open() would give; mkstemp's 0600 is for secrets
+        fd, name = tempfile.mkstemp(dir=path.parent, prefix=f"{path.name}.{os.getpid()}-", suffix=".tmp")
+        os.close(fd)
+    except OSError as exc:
+        if exc.errno in DISK_ERRNOS:
+            raise _write_error(path, exc) from exc
+        raise
     tmp = Path(name)
     try:
         yield tmp
@@ -172,10 +194,19 @@ def atomic_output(path: str | Path) -> Iterator[Path]:
         with tmp.open("rb+") as f:
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         tmp.unlink(missing_ok=True)
+        if isinstance(exc, OSError) and exc.errno in DISK_ERRNOS:
+            raise _write_error(path, exc) from exc
         raise
     _fsync_dir(path.parent)
+
+
+def _write_error(path: Path, exc: OSError) -> ResultsWriteError:
+    """A write of ``path`` that the disk failed (``exc.errno`` in DISK_ERRNOS), naming ``path``: the OSError names
+    the temp file, or no file at all. A bad path stays the OSError it is."""
+    return ResultsWriteError(f"cannot write {path}: {exc.strerror or exc}; {path.name} is left as it was before "
+                             "this write", exc.errno)
 
 
 def atomic_write_text(path: str | Path, text: str) -> None:
@@ -264,6 +295,86 @@ def read_row_sums(path: Path) -> set[str] | None:
     return {x for x in text.split("\n") if _SHA.fullmatch(x)}
 
 
+class TimedWriter:
+    """Keeps ``path`` up to date with ``render()`` (the file's whole text) while a job runs: written at most
+    ``every`` seconds after a change (:meth:`changed`) from a thread of its own, whether or not a further change
+    comes, and whenever :meth:`flush` is called. Why a thread: written only as results arrived, a job whose
+    workers stalled kept hundreds of finished points in memory, on no disk (issue 30).
+
+    ``lock`` guards the state ``render()`` reads: hold it while changing that state (``with w.lock: ...;
+    w.changed()``). Writes never overlap and each writes the latest state. A write that fails in the thread is
+    raised again by the next :meth:`check` or :meth:`flush`. Use as a context manager: leaving it stops the thread
+    (after its write in progress, if any), without a final write: call :meth:`flush` for that.
+    """
+
+    #: Seconds between the thread's looks at the state (how late past ``every`` a write may start).
+    TICK_S = 0.05
+
+    def __init__(self, path: Path, render: Callable[[], str], every: float = 1.0) -> None:
+        self.path, self.render, self.every = Path(path), render, every
+        self.lock = threading.Lock()
+        self._writing = threading.Lock()
+        self._since: float | None = None  # when the first change not yet on disk was made
+        self._error: BaseException | None = None
+        #: The text of the last write that succeeded (None before one).
+        self.written: str | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=f"snake-writer {self.path.name}", daemon=True)
+
+    def changed(self) -> None:
+        """The state changed (call with ``lock`` held)."""
+        if self._since is None:
+            self._since = time.monotonic()
+
+    @property
+    def failed(self) -> bool:
+        """Whether a write failed in the thread (:meth:`check` and :meth:`flush` raise its error)."""
+        return self._error is not None
+
+    def check(self) -> None:
+        """Raise the error of a write that failed in the thread, if one did."""
+        if self._error is not None:
+            raise self._error
+
+    def flush(self) -> bool:
+        """Write the latest state now if it is not on disk; whether a write was made."""
+        self.check()
+        with self._writing:
+            with self.lock:
+                if self._since is None:
+                    return False
+                since = self._since
+                text = self.render()
+                self._since = None  # after render(): a signal inside it leaves the change to the next flush
+            try:
+                atomic_write_text(self.path, text)
+                self.written = text
+            except BaseException:
+                with self.lock:  # not on disk after all
+                    self._since = since if self._since is None else min(since, self._since)
+                raise
+        return True
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.TICK_S):
+            since = self._since
+            if since is None or time.monotonic() - since < self.every:
+                continue
+            try:
+                self.flush()
+            except BaseException as exc:  # noqa: BLE001 - the job's thread raises it (check / flush)
+                self._error = exc
+                return
+
+    def __enter__(self) -> TimedWriter:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
 # -- one writer per file ----------------------------------------------------------------------------
 
 
@@ -287,11 +398,52 @@ class FileLock:
             return ""
         return f" (pid {pid})" if pid.isdigit() else ""
 
+    def _open(self) -> int | None:
+        """A descriptor of the lock file: made afresh (O_EXCL), or the one another job holds, opened without
+        following a symlink (O_NOFOLLOW) and only where it is a plain file of one link; None where it vanished
+        between the two opens. Why: a symlink (or hard link) planted at PATH.lock had its target truncated and
+        overwritten with the pid (issue 30); such a path is refused, naming it."""
+        flags = os.O_RDWR | os.O_NOFOLLOW | getattr(os, "O_CLOEXEC", 0)
+        try:
+            return os.open(self.path, flags | os.O_CREAT | os.O_EXCL, 0o666)
+        except FileExistsError:
+            pass
+        except OSError as exc:
+            raise self._refused(exc) from None
+        try:
+            fd = os.open(self.path, flags)
+        except FileNotFoundError:
+            return None
+        except OSError as exc:
+            raise self._refused(exc) from None
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode) or st.st_nlink != 1:
+            os.close(fd)
+            what = "not a regular file" if not stat.S_ISREG(st.st_mode) else f"a file with {st.st_nlink} hard links"
+            raise ResultsFileError(f"lock file {self.path} is {what}: a snake lock file is a plain file that snake "
+                                   "makes and removes; remove it (no snake job is using it) and rerun")
+        return fd
+
+    def _refused(self, exc: OSError) -> ResultsFileError:
+        if exc.errno == errno.ELOOP or self.path.is_symlink():
+            try:
+                to = f" (to {os.readlink(self.path)!r})"
+            except OSError:
+                to = ""
+            why = f"a symbolic link{to}, which snake never follows"
+        elif self.path.is_dir():
+            why = "a directory"
+        else:
+            why = f"not usable ({exc.strerror or exc})"
+        return ResultsFileError(f"lock file {self.path} is {why}: remove it and rerun")
+
     def acquire(self) -> None:
         told = False
         self.path.parent.mkdir(parents=True, exist_ok=True)
         while True:
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o666)
+            fd = self._open()
+            if fd is None:  # the previous owner removed its lock file between our two opens: try again
+                continue
             try:
                 try:
                     fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -323,6 +475,27 @@ class FileLock:
 
     def __exit__(self, *exc) -> None:
         self.release()
+
+
+def check_side_files(out: Path, meta: Path | None = None) -> None:
+    """Refuse, naming it, a side file of the results file ``out`` that its writes could not replace (a directory
+    at FILE.rows.sha256, the identity file, FILE.rejected or FILE.lock): checked before any point is computed. Why:
+    with FILE.rows.sha256 a directory, a job computed every point and then dropped them all at its first write,
+    naming a temp file (issue 30). A symlink is no obstacle (a write replaces the link, never its target)."""
+    out = Path(out)
+    sides = {sums_path(out): "row checksums", Path(meta) if meta is not None else meta_path(out): "identity file",
+             out.with_name(out.name + ".rejected"): "set-aside rows", Path(str(out) + ".lock"): "lock file"}
+    for side, what in sides.items():
+        try:
+            st = os.lstat(side)
+        except FileNotFoundError:
+            continue
+        except OSError as exc:
+            raise ResultsFileError(f"{side} (the {what} of {out.name}) cannot be checked ({exc.strerror or exc}); "
+                                   "fix its directory or use another --out") from None
+        if stat.S_ISDIR(st.st_mode):
+            raise ResultsFileError(f"{side} is a directory; it should be the {what} of {out.name}, which snake writes "
+                                   "there: remove it or use another --out")
 
 
 # -- identity (meta) files --------------------------------------------------------------------------
@@ -449,11 +622,17 @@ class Loaded:
     unsigned: int = 0
 
 
+#: Digits after the point to which a results file keys its points (:func:`grid_key`): values closer than
+#: KEY_RESOLUTION are one point, one row.
+KEY_DIGITS = 9
+KEY_RESOLUTION = 10.0 ** -KEY_DIGITS
+
+
 def grid_key(x):
-    """Parameter values equal to 1e-9 are one point: a float, or a tuple of them (a map's (x, y))."""
+    """Parameter values equal to KEY_DIGITS (9) digits are one point: a float, or a tuple of them (a map's (x, y))."""
     if isinstance(x, tuple):
-        return tuple(round(float(v), 9) for v in x)
-    return round(x, 9)
+        return tuple(round(float(v), KEY_DIGITS) for v in x)
+    return round(x, KEY_DIGITS)
 
 
 def key_columns(key) -> tuple[str, ...]:

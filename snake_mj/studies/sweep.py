@@ -5,17 +5,20 @@ from __future__ import annotations
 import json
 import math
 import sys
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 from snake_mj.studies.executor import ClusterError, Interrupted, PointPool, cap_jobs
 from snake_mj.studies.store import (
+    KEY_RESOLUTION,
     FileLock,
+    ResultsWriteError,
+    TimedWriter,
     atomic_write_text,
     check_identity,
     check_output_file,
+    check_side_files,
     csv_text,
     grid_key,
     key_columns,
@@ -126,6 +129,17 @@ def _check_identity(out: Path, fn: Callable, meta: Path | None = None) -> None:
         check_identity(Path(out), ident, meta)
 
 
+def check_resolution(params: Sequence) -> None:
+    """ValueError unless distinct points of ``params`` have distinct keys in the results file (:func:`grid_key`):
+    points closer than its resolution would be merged into one row, silently (issue 30)."""
+    seen: dict = {}
+    for p in params:
+        q = seen.setdefault(grid_key(p), p)
+        if q != p:
+            raise ValueError(f"the points {q!r} and {p!r} are closer than the results file's resolution, "
+                             f"{KEY_RESOLUTION:g}: they would be one row; space the points wider")
+
+
 @dataclass
 class SweepOutcome:
     """A finished sweep: its rows in the order asked, how many points its file holds, how many were computed."""
@@ -164,9 +178,11 @@ def sweep(fn: Callable, params: Sequence, out: Path, *, key="omega", jobs: int =
     for p in params:
         if not all(math.isfinite(v) for v in (p if isinstance(p, tuple) else (p,))):
             raise ValueError(f"sweep parameter {p!r} is not finite")
+    check_resolution(params)
     n_links = getattr(getattr(fn, "robot", None), "n_links", 3)
     columns = tuple(columns or columns_for(n_links, key))
     extra = tuple(c for c in columns if c not in columns_for(n_links, key))
+    check_side_files(out, meta)
     with FileLock(out, quiet=not progress):
         _check_identity(out, fn, meta)
         loaded = load_csv_rows(out, columns, key)
@@ -175,33 +191,40 @@ def sweep(fn: Callable, params: Sequence, out: Path, *, key="omega", jobs: int =
             report_rejected(out, loaded)
             atomic_write_text(out, csv_text([rows[k] for k in sorted(rows)], columns))
         todo = list(dict.fromkeys(p for p in params if grid_key(p) not in rows))
-        last_flush, dirty, computed = time.perf_counter(), False, 0
+        computed, held = 0, len(rows)
+        writer = TimedWriter(out, lambda: csv_text([rows[k] for k in sorted(rows)], columns), FLUSH_EVERY_S)
 
         def flush() -> None:
-            nonlocal last_flush, dirty
-            if dirty:
-                atomic_write_text(out, csv_text([rows[k] for k in sorted(rows)], columns))
-                last_flush, dirty = time.perf_counter(), False
+            try:
+                writer.flush()
+            except ResultsWriteError as exc:  # the file keeps what it held before: say what, and how to go on
+                kept = held if writer.written is None else len(writer.written.shas)
+                raise ResultsWriteError(f"{exc}: {out} holds {kept} valid points, and {len(rows) - kept} finished "
+                                        "in memory are lost; make room and rerun to resume", exc.errno) from exc
 
         workers = jobs if scheduler else cap_jobs(jobs, len(todo), quiet=not progress)
         bar = progress_bar(len(params), len(params) - len(todo), label, quiet=not progress)
         try:
-            with bar, PointPool(fn, workers, scheduler, quiet=not progress) as pool:
+            with writer, bar, PointPool(fn, workers, scheduler, quiet=not progress) as pool:
                 for p, res, err in pool.results(todo):
-                    rows[grid_key(p)] = result_row(p, res, err, key, n_links, extra)
-                    dirty, computed = True, computed + 1
+                    row = result_row(p, res, err, key, n_links, extra)
+                    with writer.lock:
+                        rows[grid_key(p)] = row
+                        writer.changed()
+                    computed += 1
                     bar.update(1)
-                    if time.perf_counter() - last_flush >= FLUSH_EVERY_S:
+                    if writer.failed:  # the disk failed a write: stop computing what cannot be kept
                         flush()
-        except Interrupted as exc:
             flush()
-            exc.kept = f"{computed} points finished by this run are kept in {out} ({len(rows)} in all)"
+        except (Interrupted, KeyboardInterrupt) as exc:  # KeyboardInterrupt: a caller without stop_on_signals
+            flush()
+            if isinstance(exc, Interrupted):
+                exc.kept = f"{computed} points finished by this run are kept in {out} ({len(rows)} in all)"
             raise
         except ClusterError as exc:
             flush()
             raise ClusterError(f"{exc}; {computed} points finished by this run are kept in {out} "
                                f"({len(rows)} in all): rerun to resume") from exc
-        flush()
     return SweepOutcome(rows=[rows[grid_key(p)] for p in params], held=len(rows), computed=computed,
                         reused=len(params) - len(todo), path=out)
 
@@ -239,4 +262,14 @@ def frange(lo: float, hi: float, step: float, step_flag: str = "--omega-step",
     if count > max_points:
         raise ValueError(f"{step_flag} {step:g} from {lo:g} to {hi:g} gives {count:,} points; the limit is "
                          f"{max_points:,} points per sweep: use a larger {step_flag} or a narrower range")
-    return [round(lo + k * step, 10) for k in range(count)]
+    if step < KEY_RESOLUTION:  # checked before the grid is built
+        raise ValueError(f"{step_flag} {step:g} is finer than the results file's resolution, {KEY_RESOLUTION:g} "
+                         f"(points closer than that are one row): use a {step_flag} of at least {KEY_RESOLUTION:g}")
+    grid = [round(lo + k * step, 10) for k in range(count)]
+    keys = [grid_key(v) for v in grid]
+    if len(set(keys)) < len(keys):  # float resolution at large values, or a step just above the key's
+        i = next(i for i in range(1, len(keys)) if keys[i] == keys[i - 1])
+        raise ValueError(f"{step_flag} {step:g} from {lo!r} to {hi!r} gives points closer than the results file's "
+                         f"resolution, {KEY_RESOLUTION:g} ({grid[i - 1]!r} and {grid[i]!r} would be one row): use a "
+                         "larger step")
+    return grid
