@@ -228,6 +228,19 @@ def gait_from_file(path: str | Path, omega: float | None = None) -> FourierGait:
 
     A joint's series are padded with zeros to the longest one. Errors name the file and the field.
     """
+    gait, file_omega = read_gait_file(path)
+    w = omega if omega is not None else file_omega
+    if w is None:
+        raise ValueError(f"--gait-file {path}: no 'omega' in the file and none given (give --omega)")
+    try:
+        return gait.with_omega(w)
+    except ValueError as exc:
+        raise ValueError(f"--gait-file {path}: {exc}") from None
+
+
+def read_gait_file(path: str | Path) -> tuple[FourierGait, float | None]:
+    """(the gait of the file at omega = 1 rad/s, the file's own "omega" [rad/s] or None): :func:`gait_from_file`'s
+    reading, for a caller that takes omega from the file only where it is not given otherwise."""
     path = Path(path)
     try:
         # A bounded read of a regular file: /dev/zero or a huge file is refused, not read until memory runs out.
@@ -263,11 +276,14 @@ def gait_from_file(path: str | Path, omega: float | None = None) -> FourierGait:
     unknown = set(data) - {"omega", "joints"}
     if unknown:  # a misspelled "omgea" was ignored, and the gait ran at the command's omega
         raise ValueError(f"--gait-file {path}: unknown field(s) {sorted(unknown)} (a gait file has omega and joints)")
-    w = omega if omega is not None else data.get("omega")
-    if w is None:
-        raise ValueError(f"--gait-file {path}: no 'omega' in the file and none given")
-    if not _is_number(w):  # a list or true went through float() (or raised a bare TypeError)
+    w = data.get("omega")
+    if w is not None and not _is_number(w):  # a list or true went through float() (or raised a bare TypeError)
         raise ValueError(f"--gait-file {path}: omega must be a number, got {w!r}")
+    if w is not None:
+        try:
+            w = require_positive("omega", float(w))
+        except (ValueError, OverflowError) as exc:
+            raise ValueError(f"--gait-file {path}: {exc}") from None
     offs, sins, coss = [], [], []
     for j, jt in enumerate(data["joints"]):
         where = f"--gait-file {path}: joints[{j}]"
@@ -300,6 +316,6 @@ def gait_from_file(path: str | Path, omega: float | None = None) -> FourierGait:
         return tuple(tuple(r) + (0.0,) * (K - len(r)) for r in rows)
 
     try:
-        return FourierGait(tuple(offs), padded(sins), padded(coss), float(w), name=f"file:{path.name}")
+        return FourierGait(tuple(offs), padded(sins), padded(coss), 1.0, name=f"file:{path.name}"), w
     except ValueError as exc:
         raise ValueError(f"--gait-file {path}: {exc}") from None

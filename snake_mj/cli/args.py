@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import argparse
 
-from analytic.gaits import AnyGait, gait_from_file
+from analytic.gaits import AnyGait, gait_from_file, read_gait_file
 from analytic.robot import MAX_LINKS, ChainParams, LinkParams, Robot, RobotParams
 from analytic.validation import require_positive
 from snake_mj.studies.engines import ENGINES, METHODS
@@ -20,8 +20,8 @@ from snake_mj.studies.params import GAITS, WAVE_BETA, GaitSpec
 
 __all__ = ["ENGINES", "METHODS", "GAITS", "add_robot_args", "add_gait_args", "add_method_arg", "robot_from_args",
            "gait_from_args", "gait_spec_from_args", "add_smooth_args", "smooth_options_from_args", "add_timestep_args",
-           "timestep_options_from_args", "engine_options_from_args", "add_mujoco_start_arg",
-           "mujoco_options_from_args", "MUJOCO_STARTS", "EXIT_BAD_INPUT",
+           "timestep_options_from_args", "engine_options_from_args", "omega_from_args", "file_omega",
+           "add_mujoco_start_arg", "mujoco_options_from_args", "MUJOCO_STARTS", "EXIT_BAD_INPUT",
            "EXIT_NOT_CONVERGED", "EXIT_SIMULATION_FAILED", "add_model_args", "prototype_from_args", "model_from_args"]
 
 #: Exit codes: 2 bad input, 3 ran but did not converge / some points failed, 4 a simulation failed.
@@ -59,7 +59,28 @@ def add_gait_args(p: argparse.ArgumentParser, omega: bool = True) -> None:
                    help=f"amplitude of the amplitude-* presets and of the wave gait (default {WAVE_BETA:.4f})")
     g.add_argument("--lag", type=float, default=None, help="wave gait: phase lag between joints (default pi/2)")
     if omega:
-        g.add_argument("--omega", type=float, required=True)
+        g.add_argument("--omega", type=float, default=None,
+                       help="gait frequency [rad/s] (default: the --gait-file's omega; needed otherwise)")
+        p.set_defaults(omega_from_gait=True)  # main resolves --omega (omega_from_args) before the command runs
+
+
+def file_omega(a: argparse.Namespace) -> float | None:
+    """The omega [rad/s] the --gait-file gives, or None (no file, or none in it)."""
+    if getattr(a, "gait_file", None) is None:
+        return None
+    return read_gait_file(a.gait_file)[1]
+
+
+def omega_from_args(a: argparse.Namespace) -> float:
+    """--omega, else the --gait-file's omega; ValueError (exit 2) where neither gives one."""
+    if a.omega is not None:
+        return a.omega
+    w = file_omega(a)
+    if w is not None:
+        return w
+    if a.gait_file is not None:
+        raise ValueError(f"--omega is needed: the gait file {a.gait_file} gives no omega")
+    raise ValueError("--omega is needed: the gait frequency [rad/s] (a --gait-file may give it instead)")
 
 
 def add_method_arg(p: argparse.ArgumentParser) -> None:

@@ -23,9 +23,11 @@ from snake_mj.cli.args import (
     add_smooth_args,
     add_timestep_args,
     engine_options_from_args,
+    file_omega,
     gait_from_args,
     gait_spec_from_args,
     model_from_args,
+    omega_from_args,
     robot_from_args,
 )
 from snake_mj.cli.figures import FigureError, drawing
@@ -156,7 +158,9 @@ def cmd_map(a: argparse.Namespace) -> int:
 
     x, y = Axis.parse(a.x, "--x"), Axis.parse(a.y, "--y")
     if a.omega is None and "omega" not in (x.name, y.name):
-        raise ValueError("--omega is needed unless omega is one of the map's axes")
+        a.omega = file_omega(a)
+    if a.omega is None and "omega" not in (x.name, y.name):
+        raise ValueError("--omega is needed unless omega is one of the map's axes or the --gait-file gives it")
     if a.omega is not None and "omega" in (x.name, y.name):
         raise ValueError(f"--omega {a.omega:g} would be ignored: omega is an axis of the map; drop --omega")
     if a.omega is not None and not (a.omega > 0 and a.omega != float("inf")):  # also refuses nan
@@ -342,7 +346,8 @@ def build_parser() -> argparse.ArgumentParser:
     mp.add_argument("--y", required=True, help="the second axis, same form")
     mp.add_argument("--engine", choices=ENGINES, default="analytic")
     add_gait_args(mp, omega=False)
-    mp.add_argument("--omega", type=float, default=None, help="the gait frequency where omega is not an axis")
+    mp.add_argument("--omega", type=float, default=None,
+                    help="the gait frequency [rad/s] where omega is not an axis (default: the --gait-file's omega)")
     add_robot_args(mp)
     add_method_arg(mp)
     mp.add_argument("--jobs", type=int, default=None, help="local dask workers (default: one per core)")
@@ -468,6 +473,8 @@ def _run(argv: list[str] | None) -> int:
             from snake_mj.studies.executor import probe
 
             probe(args.scheduler)
+        if getattr(args, "omega_from_gait", False):  # --omega, else the gait file's (add_gait_args)
+            args.omega = omega_from_args(args)
         return int(args.fn(args) or 0)
     except Exception as exc:
         if _interruption(exc) is not None:  # a signal that came back wrapped: stop, do not report a failure

@@ -33,7 +33,10 @@ def cmd_compare(a: argparse.Namespace) -> int:
     if a.engines is not None and a.against is not None:
         raise ValueError("give --engines or --against, not both (--against X is --engines analytic,X)")
     engines = parse_engines(a.engines) if a.engines is not None else ("analytic", a.against or "mujoco")
-    if a.gait != "wave":
+    gait = _custom_gait(a)
+    if gait is not None:
+        pass  # any chain, swept over omega (the gait's own checks: gait_from_args)
+    elif a.gait != "wave":
         if getattr(a, "links", 3) != 3:
             raise ValueError(f"--gait {a.gait} is a gait of the paper's three-link robot; with --links {a.links} "
                              "use --gait wave")
@@ -55,9 +58,10 @@ def cmd_compare(a: argparse.Namespace) -> int:
         where = Path(a.out) if len(pairs) == 1 else Path(a.out) / f"{pair[0]}-{pair[1]}"
         # The sweeps show their own bars; the characteristic frequencies after them (root finding on both engines,
         # up to a minute with MuJoCo) report nothing: a line that ticks over the whole pair.
-        stages = "sweeps" if a.gait == "wave" else "sweeps, then characteristic frequencies by root finding"
-        with ticking(f"compare {a.gait}: {pair[0]} vs {pair[1]} ({stages})"):
-            res = _compare_pair(a, pair, where, values)
+        three = robot_from_args(a).n_links == 3 and a.gait != "wave"
+        stages = "sweeps, then characteristic frequencies by root finding" if three else "sweeps"
+        with ticking(f"compare {a.gait_file or a.gait}: {pair[0]} vs {pair[1]} ({stages})"):
+            res = _compare_pair(a, pair, where, values, gait)
         summaries[f"{pair[0]}-{pair[1]}"] = res["summary"]
         failed += res["summary"]["failed"]
         print(f"wrote {where / 'agreement.json'}", file=sys.stderr)
@@ -73,9 +77,31 @@ def cmd_compare(a: argparse.Namespace) -> int:
     return 0 if failed == 0 else 3
 
 
-def _compare_pair(a: argparse.Namespace, pair: tuple[str, str], out: Path, values) -> dict:
+#: The gait options that make `snake compare`'s gait one of the user's own (a file, or a preset with overrides).
+OVERRIDES = ("alpha1", "alpha2", "beta1", "beta2")
+
+
+def _custom_gait(a: argparse.Namespace):
+    """The gait `snake compare` sweeps over omega where it is the user's own - a --gait-file, or a preset / the wave
+    with --alpha1 .. --beta2 overrides (gait_from_args, as every command builds it) - else None (a plan's gait)."""
+    from analytic.robot import MAX_LINKS
+
+    overridden = [f"--{k}" for k in OVERRIDES + tuple(f"alpha{j}" for j in range(3, MAX_LINKS))
+                  if getattr(a, k, None) is not None]
+    if a.gait_file is None and not overridden:
+        return None
+    if a.gait_file is None and a.gait.startswith("amplitude-"):
+        raise ValueError(f"{', '.join(overridden)}: --gait {a.gait} sweeps the amplitude beta of its own gait; "
+                         "overrides apply to the omega sweeps (shifted-circle, ellipse, circle, wave) and gait files")
+    return gait_from_args(a, 1.0)  # 1 rad/s: a placeholder, the sweep sets omega
+
+
+def _compare_pair(a: argparse.Namespace, pair: tuple[str, str], out: Path, values, gait=None) -> dict:
     from snake_mj.studies.compare import compare, compare_chain
 
+    if gait is not None:
+        return compare(gait, out, robot=robot_from_args(a), values=values, full=a.full, jobs=a.jobs, engines=pair,
+                       scheduler=a.scheduler)
     if a.gait == "wave":
         return compare_chain(_chain_plan(a), out, values=values, grid="full" if a.full else "default", jobs=a.jobs,
                              scheduler=a.scheduler, engines=pair)
@@ -125,16 +151,18 @@ def add_commands(sub) -> None:
     """Register compare, report, reproduce, render and ladder on the `snake` subparsers."""
     from snake_mj.cli import ladder
 
-    c = sub.add_parser("compare", help="both engines on one gait's sweep -> DIR/agreement.json")
-    c.add_argument("--gait", required=True, choices=["shifted-circle", "ellipse", "circle",
-                                                     "amplitude-shifted-circle", "amplitude-ellipse", "wave"],
-                   help="a preset of the paper (three links), or wave: a chain of --links N on phi_j = beta "
-                        "sin(omega t - (j - 1) lag), omega 3 .. 6 by default")
-    c.add_argument("--beta", type=float, default=None, help="wave gait: amplitude [rad] (default 0.8, 0.5 for N = 5)")
-    c.add_argument("--lag", type=float, default=None, help="wave gait: phase lag between joints (default pi/2)")
-    c.add_argument("--omega-min", type=float, default=None)
-    c.add_argument("--omega-max", type=float, default=None)
-    c.add_argument("--omega-step", type=float, default=0.1)
+    c = sub.add_parser("compare", help="two engines on one gait's sweep -> DIR/agreement.json (resumes)",
+                       description="Two engines on one gait's sweep: a preset's plan (omega 2 .. 10 rad/s for the "
+                                   "shifted circle; the amplitude-* presets sweep beta at omega 0.3 rad/s), the "
+                                   "wave on a chain of --links N (omega 3 .. 6 rad/s), or your own gait "
+                                   "(--gait-file, or --alpha1 .. --beta2 overrides) over omega (three links: "
+                                   "2 .. 10 rad/s; chains: 3 .. 6 rad/s) unless --omega-min/--omega-max give the "
+                                   "grid. The wave's --beta defaults to 0.8 rad (0.5 for N = 5) here.")
+    add_gait_args(c, omega=False)
+    c.add_argument("--omega-min", type=float, default=None, help="first omega of the grid [rad/s] (default: the "
+                                                                    "plan's)")
+    c.add_argument("--omega-max", type=float, default=None, help="last omega of the grid [rad/s], included")
+    c.add_argument("--omega-step", type=float, default=0.1, help="grid step [rad/s] with --omega-min/--omega-max")
     c.add_argument("--full", action="store_true", help="the dense grid")
     c.add_argument("--against", choices=("mujoco", "smooth", "timestep"), default=None,
                    help="the engine held against the hybrid model: MuJoCo (default), the smooth-friction engine "
