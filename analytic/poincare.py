@@ -300,13 +300,21 @@ def _fixed_point(robot: Robot, gait, tol: float = 1e-8,
       * otherwise Newton on the admissible coordinates z of the section mode, with dP by forward
         differences, halving steps that do not lower the residual ("fixed-point-newton");
       * if Newton fails (the section mode keeps changing, P not smooth, no progress), plain
-        iteration of P from the best point ("fixed-point-iteration"), up to ``max_periods``.
-    Convergence: max |P(xi) - xi| < tol with the same section mode (periodic.py's criterion).
+        iteration of P from the best point ("fixed-point-iteration"), up to ``max_periods``, then Newton once
+        more from where the iteration ended (a multiplier near 1 contracts slowly, but brings Newton within reach).
+    Convergence: max |P(xi) - xi| < tol with the same section mode (periodic.py's criterion), and, where a
+    Jacobian of P is known there (the Floquet one, else Newton's), the error bound that residual implies,
+    ||(I - dP)^-1|| max |P(xi) - xi| (``fixed_point_conditioning``), below tol as well. Near a multiplier 1 (large
+    omega^2 l / (mu g): friction acts ~1 / that per period, P is nearly the identity) a residual below tol holds
+    far from the orbit: such a point gets up to 4 chord steps on the tighter maps (info["refined_steps"]), and
+    where the bound stays above tol it is reported not converged, info["reason"] naming the bound.
     The metrics are those of the period from the fixed point, recorded once more.
 
     info: method, residual, tol, newton_iterations, branch ("periodic" from the paper's initial condition,
     "start" from xi0), section_mode, section_state, map_evaluations,
-    kernel, floquet (JSON list: reals or [re, im]), stable (max |multiplier| < 1).
+    kernel, floquet (JSON list: reals or [re, im]), stable (max |multiplier| < 1), conditioning
+    (``Conditioning.as_json``; None where not judged: a forced state, no fixed point found, a P with no smooth
+    side), reason (where not converged).
     ``periods`` counts every period integrated (transient, Newton, differences, recording).
     """
     if not (math.isfinite(tol) and tol > 0):
@@ -331,6 +339,8 @@ def _fixed_point(robot: Robot, gait, tol: float = 1e-8,
             break
     method, fixed, run, residual, newton_iterations, plain_steps = "", None, None, math.inf, 0, 0
     at_fixed: MapValue | None = None  # the recorded period from the fixed point
+    newton_jac: np.ndarray | None = None  # Newton's last dP (admissible coordinates of the section mode), if any
+    failure: str | None = None  # why no fixed point was found
     if _forced(P, mode):
         xi_k = P.section(mode)[0]  # the kinematic state (Eq. 6 for N = 3)
         f = P(xi_k, mode, record=True)
@@ -356,7 +366,7 @@ def _fixed_point(robot: Robot, gait, tol: float = 1e-8,
             f = best if best.run.trajectory is not None else _recorded_check(P, xi, mode, tol)
         if f is not None:
             method, fixed, run, residual = "fixed-point-newton", xi, f.run, float(np.max(np.abs(f.xi - xi)))
-            at_fixed = f
+            at_fixed, newton_jac = f, out["jacobian"]
     converged = fixed is not None
     if not converged:
         method = "fixed-point-iteration"
@@ -372,8 +382,43 @@ def _fixed_point(robot: Robot, gait, tol: float = 1e-8,
                     break
             last = (xi, mode)
             xi, mode = f.xi, f.mode
+        if fixed is None:
+            # The iteration contracts slowly where a multiplier nears 1, but it ends near the orbit: Newton from there.
+            out = _newton(P, xi, mode, tol, max_newton, fd_step)
+            newton_iterations, plain_steps = newton_iterations + out["iterations"], plain_steps + out["plain_steps"]
+            if out["converged"]:
+                g = out["f"] if out["f"].run.trajectory is not None else _recorded_check(P, out["xi"], out["mode"], tol)
+                if g is not None:
+                    xi, mode, newton_jac = out["xi"], out["mode"], out["jacobian"]
+                    fixed, run, converged, residual = xi, g.run, True, float(np.max(np.abs(g.xi - xi)))
+                    at_fixed = g
         if fixed is None:  # the metrics are those of the last period iterated, recorded
             fixed, run = xi, P(last[0], last[1], record=True).run
+            failure = (f"no fixed point to tol {tol:g}: Newton, {max_periods} periods of iteration and Newton again "
+                       f"ended at residual {residual:.1e}")
+    mu, one_sided, J = None, False, None
+    Pt = _Counter(robot, gait, _tight(opts), kernel)
+    Pt._sections = P._sections  # the admissible sections depend on (robot, gait) only, not on the tolerances
+    if converged and floquet:
+        mu, one_sided, J = _floquet(Pt, fixed, mode, 1e-5, hint=at_fixed)
+    conditioning, reason, refined_steps = None, failure, 0
+    if converged and method in ("fixed-point-newton", "fixed-point-iteration"):
+        # A small residual is a fixed point only where I - dP is well conditioned (see fixed_point_conditioning).
+        N = P.section(mode)[1]
+        Jc = J if J is not None else _check_jacobian(P, newton_jac, at_fixed, fixed, mode, N, fd_step)
+        if Jc is not None:
+            conditioning = fixed_point_conditioning(Jc, N, residual, fixed)
+            if conditioning.error_bound >= tol:  # try harder: chord steps on the tight maps, then judge again
+                refined = _refine(Pt, fixed, mode, Jc, N, conditioning, tol)
+                if refined is not None and refined.res < residual:
+                    fixed, at_fixed, residual = refined.xi, refined.f, refined.res
+                    run, refined_steps = refined.f.run, refined.steps
+                    if floquet:
+                        mu, one_sided, J = _floquet(Pt, fixed, mode, 1e-5, hint=at_fixed)
+                    conditioning = fixed_point_conditioning(J if J is not None else Jc, N, residual, fixed)
+            if conditioning.error_bound >= tol:
+                converged, reason = False, conditioning.reason(tol)
+                mu, one_sided, J = None, False, None
     traj = run.trajectory
     metrics = cycle_metrics(traj, 0.0, robot.l)
     # "periodic": the orbit reached from the paper's initial condition (the one `snake periodic` reports);
@@ -385,11 +430,12 @@ def _fixed_point(robot: Robot, gait, tol: float = 1e-8,
             "section_mode": list(mode), "section_state": [float(c) for c in fixed],
             "kernel": P.kernel, "events_last_period": len(run.events),
             "normal_force_ratio": normal_force_ratio(traj, robot)}
+    info["conditioning"] = None if conditioning is None else conditioning.as_json()
+    info["refined_steps"] = refined_steps
+    if reason is not None:
+        info["reason"] = reason
+    P.calls += Pt.calls
     if floquet:
-        Pt = _Counter(robot, gait, _tight(opts), kernel)
-        Pt._sections = P._sections  # the admissible sections depend on (robot, gait) only, not on the tolerances
-        mu, one_sided, J = _floquet(Pt, fixed, mode, 1e-5, hint=at_fixed) if converged else (None, False, None)
-        P.calls += Pt.calls
         if J is not None and not one_sided:  # dP in xi's coordinates, for a neighbour's Newton (jac0)
             N = P.section(mode)[1]
             info["section_jacobian"] = (N @ J @ N.T).tolist()
@@ -399,6 +445,109 @@ def _fixed_point(robot: Robot, gait, tol: float = 1e-8,
     info["map_evaluations"] = P.calls
     return PeriodicResult(metrics=metrics, periods=P.calls, converged=converged, trajectory=traj,
                           engine="analytic", omega=gait.omega, wall_s=time.perf_counter() - start, info=info)
+
+
+#: The residual's floor, relative to max(1, |xi|): P(xi) - xi is not known below the rounding of xi and of the
+#: period's last steps, so a smaller residual (0 included) does not bound the error any better.
+RESIDUAL_FLOOR = 16 * np.finfo(float).eps
+
+
+class Conditioning(NamedTuple):
+    """How well a residual |P(xi) - xi| pins the fixed point xi* (``fixed_point_conditioning``).
+
+    sigma_min: the smallest singular value of I - dP on the admissible directions (0: dP has a multiplier 1).
+    inverse_norm: ||N (I - dP)^-1 N^T||_inf, the factor from the residual to the distance to xi* (first order).
+    error_bound: inverse_norm * max(residual, RESIDUAL_FLOOR max(1, |xi|)): the bound on max |xi - xi*|.
+    closest: the smallest |1 - multiplier| (of dP on the admissible directions).
+    """
+
+    sigma_min: float
+    inverse_norm: float
+    error_bound: float
+    closest: float
+
+    def reason(self, tol: float) -> str:
+        """Why a point whose error bound is not below ``tol`` is no converged fixed point (one line)."""
+        return (f"ill-conditioned fixed point: the residual is small but ||(I - dP)^-1|| = {self.inverse_norm:.1e} "
+                f"bounds the section state's error only by {self.error_bound:.1e} (tol {tol:g}); a Floquet "
+                f"multiplier lies within {self.closest:.1e} of 1, so the period map is nearly the identity there "
+                "and the orbit is not determined")
+
+    def as_json(self) -> dict:
+        return {k: (float(v) if math.isfinite(v) else None) for k, v in self._asdict().items()}
+
+
+def fixed_point_conditioning(J: np.ndarray, N: np.ndarray, residual: float, xi: np.ndarray) -> Conditioning:
+    """The error bound that the residual r = P(xi) - xi implies for a fixed point of P, from its Jacobian.
+
+    J = N^T dP N on the admissible directions (columns of N, orthonormal). To first order
+    xi - xi* = -N (I - J)^-1 N^T r, so max |xi - xi*| <= ||N (I - J)^-1 N^T||_inf max |r|. Near a multiplier 1
+    (a map that is nearly the identity, or a neutral direction) the factor is large, and a residual below tol
+    says nothing about the distance to the orbit. The residual is floored at the rounding of xi: an exact 0
+    bounds nothing better.
+    """
+    n = J.shape[0]
+    if n == 0:
+        return Conditioning(math.inf, 0.0, 0.0, math.inf)
+    A = np.eye(n) - np.asarray(J, dtype=float)
+    sigma_min = float(np.linalg.svd(A, compute_uv=False).min())
+    closest = float(np.min(np.abs(1.0 - np.linalg.eigvals(J))))
+    r = max(float(residual), RESIDUAL_FLOOR * max(1.0, float(np.max(np.abs(xi)))))
+    try:
+        inverse_norm = float(np.linalg.norm(N @ np.linalg.solve(A, N.T), np.inf))
+    except np.linalg.LinAlgError:
+        inverse_norm = math.inf
+    if not math.isfinite(inverse_norm):
+        inverse_norm = math.inf
+    return Conditioning(sigma_min, inverse_norm, inverse_norm * r, closest)
+
+
+def _check_jacobian(P: _Counter, newton_jac: np.ndarray | None, at_fixed: MapValue | None, xi: np.ndarray,
+                    mode: Mode, N: np.ndarray, step: float) -> np.ndarray | None:
+    """The dP that judges a fixed point's conditioning where no Floquet multipliers were taken: Newton's last one
+    (taken one step before the point), else forward differences from the fixed point's period (N columns' maps)."""
+    if newton_jac is not None and newton_jac.shape == (N.shape[1], N.shape[1]):
+        return newton_jac
+    if at_fixed is None or N.shape[1] == 0:
+        return None
+    return _jacobian(P, at_fixed, xi, mode, N, step, central=False)[0]
+
+
+class _Refined(NamedTuple):
+    xi: np.ndarray
+    f: MapValue
+    res: float
+    steps: int
+
+
+def _refine(P: _Counter, xi: np.ndarray, mode: Mode, J: np.ndarray, N: np.ndarray, cond: Conditioning,
+            tol: float, max_steps: int = 4) -> _Refined | None:
+    """Chord steps xi <- xi + N (I - J)^-1 N^T (P(xi) - xi) on P's maps (the tight ones: their residual goes
+    lower), each kept only where it lowers the residual and keeps the mode, until the error bound
+    cond.inverse_norm * residual is below tol. The best point and its recorded period, or None if no step gained."""
+    if not math.isfinite(cond.inverse_norm):
+        return None
+    xi_p = P.section(mode)[0]
+    A = np.eye(N.shape[1]) - J
+    f = P(xi, mode, record=True)
+    if f.mode != mode:
+        return None
+    res = float(np.max(np.abs(f.xi - xi)))
+    best = _Refined(xi, f, res, 0)
+    floor = RESIDUAL_FLOOR * max(1.0, float(np.max(np.abs(xi))))
+    for _ in range(max_steps):
+        if cond.inverse_norm * max(best.res, floor) < tol:
+            break
+        cand = best.xi + N @ np.linalg.solve(A, N.T @ (best.f.xi - best.xi))
+        cand = xi_p + N @ (N.T @ (cand - xi_p))
+        if not _section_ok(P, cand, mode):
+            break
+        fc = P(cand, mode, record=True)
+        rc = float(np.max(np.abs(fc.xi - cand)))
+        if fc.mode != mode or rc >= best.res:
+            break
+        best = _Refined(cand, fc, rc, best.steps + 1)
+    return best
 
 
 def _recorded_check(P: _Counter, xi: np.ndarray, mode: Mode, tol: float) -> MapValue | None:
@@ -444,6 +593,7 @@ def _newton(P: _Counter, xi: np.ndarray, mode: Mode, tol: float, max_iter: int, 
     prev_res = math.inf
     f = None
     chord, chord_step = (None if jac0 is None else np.asarray(jac0, dtype=float)), False
+    last_jac: tuple[Mode, np.ndarray] | None = None  # the last dP taken (its mode's admissible coordinates)
     while it < max_iter:
         xi_p, N = P.section(mode)
         xi = xi_p + N @ (N.T @ (xi - xi_p))
@@ -471,6 +621,8 @@ def _newton(P: _Counter, xi: np.ndarray, mode: Mode, tol: float, max_iter: int, 
         it += 1
         chord_step = chord is not None
         J = N.T @ chord @ N if chord_step else _jacobian(P, f, xi, mode, N, step, central=False)[0]
+        if J is not None:
+            last_jac = (mode, J)
         cands: list[tuple[str, np.ndarray]] = []
         if J is not None:
             try:
@@ -502,7 +654,11 @@ def _newton(P: _Counter, xi: np.ndarray, mode: Mode, tol: float, max_iter: int, 
             switches += 1
             plain += 1
             xi, mode, f = plain_eval.xi, plain_eval.mode, None
-    best.update(iterations=it, plain_steps=plain, converged=best["res"] < tol)
+    if last_jac is None and chord is not None:  # met the target at the neighbour's start: its dP is the one known
+        Nb = P.section(best["mode"])[1]
+        last_jac = (best["mode"], Nb.T @ chord @ Nb)
+    jac = last_jac[1] if last_jac is not None and last_jac[0] == best["mode"] else None
+    best.update(iterations=it, plain_steps=plain, converged=best["res"] < tol, jacobian=jac)
     return best
 
 
