@@ -105,44 +105,55 @@ def test_an_interrupted_sweep_records_no_failure_and_a_rerun_completes_it(tmp_pa
     assert values(out) == values(clean)
 
 
-SLOW_SWEEP = ["sweep", "--gait", "shifted-circle", "--omega-min", "2", "--omega-max", "10", "--omega-step", "0.01"]
+SLOW_SWEEP = ["sweep", "--gait", "shifted-circle", "--omega-min", "2", "--omega-max", "5", "--omega-step", "0.01"]
+
+
+def snake(args: list[str], cwd: Path) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "snake_mj.cli.main", *args], cwd=cwd, env=ENV, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
 
 
 @pytest.mark.slow
 def test_signals_at_a_spread_of_moments_never_leave_a_failed_row(tmp_path):
-    """`snake sweep` (801 fixed points, one job: each point's compiled driver runs in the main process) signalled
-    with SIGINT or SIGTERM at 10 moments spread over its computing (0 .. 0.9 s after its first write): each run
-    exits 130 / 143 and its file never holds a failed row; a rerun then exits 0 with the values of a clean run
-    (Delta d / l and Delta theta to 1e-9, slip % to 1e-7: continuation's accuracy, tests/test_continuation.py)."""
-    out = tmp_path / "x.csv"
-    for i, delay in enumerate(0.1 * k for k in range(10)):
-        sig = (signal.SIGINT, signal.SIGTERM)[i % 2]
-        p = subprocess.Popen([sys.executable, "-m", "snake_mj.cli.main", *SLOW_SWEEP, "--out", str(out)],
-                             cwd=tmp_path, env=ENV, text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    """`snake sweep` (301 fixed points, one job: each point's compiled driver runs in the main process), with
+    continuation (x.csv) and --cold-starts (y.csv: one call per point, where a signal's SystemError became the
+    point's failed row 4 times in 5), signalled with SIGINT or SIGTERM at 8 moments spread over its computing
+    (0 .. 1.05 s after its first write): each run exits 130 / 143 and its file never holds a failed row; reruns then
+    exit 0 with the values of a clean run (Delta d / l and Delta theta to 1e-9, slip % to 1e-7: continuation's
+    accuracy, tests/test_continuation.py)."""
+    files = {False: tmp_path / "x.csv", True: tmp_path / "y.csv"}
+    for i in range(8):
+        cold, sig = i % 2 == 1, (signal.SIGINT, signal.SIGTERM, signal.SIGTERM, signal.SIGINT)[i % 4]
+        out = files[cold]
         before = out.stat().st_mtime_ns if out.exists() else 0
+        p = snake([*SLOW_SWEEP, "--out", str(out), *(["--cold-starts"] if cold else [])], tmp_path)
         end = time.monotonic() + 120
         while (not out.exists() or out.stat().st_mtime_ns == before) and p.poll() is None and time.monotonic() < end:
             time.sleep(0.005)
-        time.sleep(delay)
+        time.sleep(0.15 * i)
         p.send_signal(sig)
         _, err = p.communicate(timeout=60)
-        assert p.returncode in (0, 128 + sig), (delay, p.returncode, err)
+        assert p.returncode in (0, 128 + sig), (i, p.returncode, err)
         failed = [r for r in csv.DictReader(out.open()) if r["converged"] != "True"]
-        assert not failed, (delay, sig, failed[:2], err)
-    done = subprocess.run([sys.executable, "-m", "snake_mj.cli.main", *SLOW_SWEEP, "--out", str(out)],
-                          cwd=tmp_path, env=ENV, capture_output=True, text=True, timeout=300)
-    clean = subprocess.run([sys.executable, "-m", "snake_mj.cli.main", *SLOW_SWEEP, "--out", str(tmp_path / "c.csv")],
-                           cwd=tmp_path, env=ENV, capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0 and clean.returncode == 0, (done.stderr, clean.stderr)
-    got, ref = read_rows(out), read_rows(tmp_path / "c.csv")
-    assert got.keys() == ref.keys() and len(got) == 801
-    for k in ref:
-        a, b = got[k], ref[k]
-        assert a["converged"] == b["converged"] == "True", (k, a["error"])
-        assert abs(float(a["delta_d_over_l"]) - float(b["delta_d_over_l"])) <= 1e-9, k
-        assert abs(float(a["delta_theta"]) - float(b["delta_theta"])) <= 1e-9, k
-        for i in range(3):
-            assert abs(float(a[f"slip_percent_{i}"]) - float(b[f"slip_percent_{i}"])) <= 1e-7, k
+        assert not failed, (i, sig, cold, failed[:1], err)
+    runs = [snake([*SLOW_SWEEP, "--out", str(files[False])], tmp_path),
+            snake([*SLOW_SWEEP, "--out", str(files[True]), "--cold-starts"], tmp_path),
+            snake([*SLOW_SWEEP, "--out", str(tmp_path / "clean.csv")], tmp_path)]
+    for p in runs:
+        _, err = p.communicate(timeout=300)
+        assert p.returncode == 0, err
+    ref = read_rows(tmp_path / "clean.csv")
+    assert len(ref) == 301
+    for out in files.values():
+        got = read_rows(out)
+        assert got.keys() == ref.keys()
+        for k, b in ref.items():
+            a = got[k]
+            assert a["converged"] == b["converged"] == "True", (out.name, k, a["error"])
+            assert abs(float(a["delta_d_over_l"]) - float(b["delta_d_over_l"])) <= 1e-9, (out.name, k)
+            assert abs(float(a["delta_theta"]) - float(b["delta_theta"])) <= 1e-9, (out.name, k)
+            for c in ("slip_percent_0", "slip_percent_1", "slip_percent_2"):
+                assert abs(float(a[c]) - float(b[c])) <= 1e-7, (out.name, k, c)
 
 
 # -- 2. lock files: never followed, never another file ----------------------------------------------------------------
@@ -344,3 +355,40 @@ def test_a_checksum_directory_exits_2_naming_it(tmp_path, capsys):
                  "--out", str(tmp_path / "x.csv")])
     err = capsys.readouterr().err
     assert code == 2 and "x.csv.rows.sha256 is a directory" in err and not (tmp_path / "x.csv").exists()
+
+
+def test_a_signal_inside_numbas_compiled_driver_is_a_stop_not_a_failed_point():
+    """The real thing, in this process: SIGINT (raised from a SIGALRM timer, so that it lands at 20 moments spread
+    over 0.5 .. 4.3 ms inside repeated calls of the compiled driver, simulate_kernel) during a point run by safe_call
+    under the CLI's handlers (stop_on_signals). Each time the point stops with Interrupted and safe_call records no
+    failed point; numba returned most of them as 'SystemError: CPUDispatcher(...) returned a result with an
+    exception set' (counted: at least one, else this test would not test the wrapping)."""
+    from analytic.fast_kernel import simulate_fast
+    from analytic.gaits import preset_gait
+    from analytic.hybrid import initial_state
+    from analytic.robot import RobotParams
+    from snake_mj.studies.executor import stop_on_signals
+
+    robot, gait = RobotParams(), preset_gait("shifted-circle", 8.0)
+    y0 = initial_state(robot, gait)
+
+    def point(w: float) -> dict:
+        end = time.monotonic() + 5
+        while time.monotonic() < end:
+            simulate_fast(robot, gait, 0.0, gait.period, y0, None, None, record=False)
+        return {}
+
+    simulate_fast(robot, gait, 0.0, gait.period, y0, None, None, record=False)  # loaded before the timer starts
+    recorded, wrapped = [], 0
+    old = signal.signal(signal.SIGALRM, lambda signum, frame: signal.raise_signal(signal.SIGINT))
+    try:
+        for k in range(20):
+            with pytest.raises(Interrupted) as info:
+                with stop_on_signals():
+                    signal.setitimer(signal.ITIMER_REAL, 0.0005 + 0.0002 * k)
+                    recorded.append(safe_call(point, 1.0))
+            wrapped += isinstance(info.value.__cause__, SystemError)
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
+    assert recorded == [] and wrapped >= 1, (recorded[:2], wrapped)
