@@ -1,0 +1,185 @@
+"""The findings in README.md and the docs, written from a report's data: one value per quantity.
+
+    python scripts/write_findings.py --report DIR   # read a built report (snake report --out DIR), write
+                                                    # docs/findings.json and docs/img/headline.png, then the pages
+    python scripts/write_findings.py                # rewrite the pages' blocks from docs/findings.json
+    python scripts/write_findings.py --check        # exit 1 if a page's block is not what docs/findings.json gives
+
+docs/findings.json holds what the pages print, taken from the report's own files (summary.json, paper/
+paper_table.json, circle/circle.json, arbiter/arbiter.json) with the report's identity: the commit, grid, date,
+machine and wall time of the build. The pages hold generated blocks between ``<!-- findings:NAME:begin -->`` and
+``<!-- findings:NAME:end -->``; nothing between the markers is written by hand. The headline rows and sentence are
+the report's own (snake_mj.report.headline_section), and numbers are printed as the report prints them
+(snake_mj.report.document.number_text). tests/test_findings.py checks the blocks against the source and the
+source against the engines.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from snake_mj.report.document import number_text  # noqa: E402
+
+SOURCE = ROOT / "docs" / "findings.json"
+HEADLINE_IMAGE = ROOT / "docs" / "img" / "headline.png"
+#: Which blocks each page holds.
+PAGES = {"README.md": ("headline", "timing", "paper"), "docs/index.md": ("headline",),
+         "docs/findings.md": ("headline", "paper"), "docs/performance.md": ("timing",)}
+#: The paper table's columns the pages print.
+PAPER_KEYS = ("quantity", "paper", "ours", "ours_g10", "status")
+#: The report's headline figure (snake_mj.report.comparison_section) and the longest side of its copy [px].
+HEADLINE_FIGURE, HEADLINE_PX = "figures/agreement_difference.png", 1100
+
+
+def _git(*args: str) -> str:
+    return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True, check=True).stdout.strip()
+
+
+def _machine() -> str:
+    model = ""
+    try:
+        model = next(ln.split(":", 1)[1].strip() for ln in Path("/proc/cpuinfo").read_text().splitlines()
+                     if ln.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    return f"{os.cpu_count()} cores" + (f" ({model})" if model else "") + f", {platform.system()} {platform.machine()}"
+
+
+def extract(report: Path) -> dict:
+    """What the pages print, from the report in ``report``, with the report's identity."""
+    from snake_mj.report.headline_section import headline_rows, verdict_sentence
+    from snake_mj.studies.compare import CHAIN_PLANS
+
+    summary = json.loads((report / "summary.json").read_text())
+    paper = json.loads((report / "paper" / "paper_table.json").read_text())
+    circle = json.loads((report / "circle" / "circle.json").read_text())
+    arbiter = json.loads((report / "arbiter" / "arbiter.json").read_text())["study"]
+    cmps = {g: {"summary": s} for g, s in summary.items() if isinstance(s, dict) and "points" in s
+            and not g.startswith("wave ")}
+    chains = {n: {"summary": summary[f"wave {plan.name}"]} for n, plan in CHAIN_PLANS.items()
+              if f"wave {plan.name}" in summary}
+    rows = headline_rows(cmps, chains, circle.get("study", circle))
+    stat = (report / "summary.json").stat()
+    return {
+        "report": {"grid": summary["grid"], "commit": _git("rev-parse", "--short", "HEAD"),
+                   "dirty": bool(_git("status", "--porcelain", "--untracked-files=no")),
+                   "built": datetime.datetime.fromtimestamp(stat.st_mtime, datetime.timezone.utc).strftime(
+                       "%Y-%m-%d %H:%M UTC"),
+                   "machine": _machine(), "wall_s": round(summary["wall_s"], 1), "phase_s": summary["phase_s"],
+                   "command": "snake report --out DIR --no-videos" if not (report / "videos").exists()
+                   else "snake report --out DIR"},
+        "headline": {"sentence": verdict_sentence(rows, arbiter),
+                     "rows": [dict(zip(("sweep", "points", "failed", "delta_d_rel_max", "delta_d_rel_median",
+                                        "slip_abs_max", "reversal_difference"), r.cells())) for r in rows]},
+        "paper": [{k: row[k] for k in PAPER_KEYS} for row in paper["rows"]],
+    }
+
+
+def _num(v) -> str:
+    return "-" if v is None else (number_text(v) if isinstance(v, float) else str(v))
+
+
+def _table(header: list[str], rows: list[list]) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)] + [
+        "| " + " | ".join(_num(c).replace("|", "\\|") for c in r) + " |" for r in rows]
+
+
+def render(src: dict) -> dict[str, str]:
+    """Each block's Markdown, from the source."""
+    rep = src["report"]
+    ident = (f"{rep['grid']} report of commit {rep['commit']}" + (" with local changes" if rep["dirty"] else "")
+             + f", built {rep['built']}")
+    head = src["headline"]
+    headline = [f"**{head['sentence']}**", "",
+                *_table(["sweep", "points", "failed", "max \\|Delta d\\| diff [%]", "median \\|Delta d\\| diff [%]",
+                         "max slip diff [points]", "reversal diff [rad/s]"],
+                        [[r[k] for k in ("sweep", "points", "failed", "delta_d_rel_max", "delta_d_rel_median",
+                                         "slip_abs_max", "reversal_difference")] for r in head["rows"]]),
+                "", f"MuJoCo against the hybrid model, worst sweep first; Delta d differences relative to the hybrid "
+                    f"model's, slip % at the common floor ({ident}; generated by scripts/write_findings.py)."]
+    paper = [*_table(["quantity", "paper", "ours, g = 9.81", "ours, g = 10", "status"],
+                     [[r[k] for k in PAPER_KEYS] for r in src["paper"]]),
+             "", f"The hybrid model ({ident}; generated by scripts/write_findings.py)."]
+    phases = ", ".join(f"{k.replace('_', ' ')} {v:.0f} s" for k, v in rep["phase_s"].items())
+    timing = [f"`{rep['command']}` (the {rep['grid']} grid, numba kernels already compiled, every result computed "
+              f"afresh) took **{rep['wall_s'] / 60:.1f} min** on {rep['machine']}, commit {rep['commit']}, "
+              f"{rep['built']} ({phases}; from the report's summary.json)."]
+    return {"headline": "\n".join(headline), "paper": "\n".join(paper), "timing": "\n".join(timing)}
+
+
+def _block(name: str) -> re.Pattern:
+    return re.compile(rf"(<!-- findings:{name}:begin -->\n)(.*?)(<!-- findings:{name}:end -->)", flags=re.S)
+
+
+def blocks_of(text: str) -> dict[str, str]:
+    """The generated blocks a page holds, by name (without the markers' newlines)."""
+    return {m.group(1): m.group(2).strip("\n") for m in
+            re.finditer(r"<!-- findings:(\w+):begin -->\n(.*?)<!-- findings:\1:end -->", text, flags=re.S)}
+
+
+def write_pages(src: dict, check: bool = False) -> list[str]:
+    """Write (or, with ``check``, compare) every page's blocks; the pages whose blocks differ."""
+    out = render(src)
+    stale = []
+    for rel, names in PAGES.items():
+        path = ROOT / rel
+        text = path.read_text()
+        new = text
+        for name in names:
+            if not _block(name).search(new):
+                raise SystemExit(f"{rel}: no <!-- findings:{name}:begin/end --> markers")
+            new = _block(name).sub(lambda m, name=name: m.group(1) + out[name] + "\n" + m.group(3), new)
+        if new != text:
+            stale.append(rel)
+            if not check:
+                path.write_text(new)
+    return stale
+
+
+def headline_image(report: Path) -> None:
+    """docs/img/headline.png: the report's headline figure, resampled to HEADLINE_PX on its longest side."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    img = plt.imread(report / HEADLINE_FIGURE)
+    h, w = img.shape[:2]
+    scale = HEADLINE_PX / max(h, w)
+    fig = plt.figure(figsize=(w * scale / 100, h * scale / 100), dpi=100)
+    fig.figimage(img, resize=True)  # resize: the canvas takes the image's size, then savefig scales it
+    fig.savefig(HEADLINE_IMAGE, dpi=100 * scale)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--report", type=Path, help="a built report's directory: extract docs/findings.json from it")
+    ap.add_argument("--check", action="store_true", help="change nothing; exit 1 if a page's block is stale")
+    a = ap.parse_args(argv)
+    if a.report is not None:
+        src = extract(a.report)
+        SOURCE.write_text(json.dumps(src, indent=1, ensure_ascii=False) + "\n")
+        headline_image(a.report)
+    src = json.loads(SOURCE.read_text())
+    stale = write_pages(src, check=a.check)
+    if a.check and stale:
+        print("stale findings in " + ", ".join(stale) + ": run python scripts/write_findings.py", file=sys.stderr)
+        return 1
+    print(("up to date: " if a.check or not stale else "wrote: ") + ", ".join(stale or PAGES))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
