@@ -130,8 +130,9 @@ def point_error(exc: Exception) -> str:
     from analytic.validation import in_chain
 
     stop = in_chain(exc, Interrupted)
-    if stop is not None or _pending is not None:
-        raise Interrupted(stop.signum if stop is not None else _pending) from exc
+    pending = _pending if threading.current_thread() is threading.main_thread() else None  # where handlers run
+    if stop is not None or pending is not None:
+        raise Interrupted(stop.signum if stop is not None else pending) from exc
     if in_chain(exc, KeyboardInterrupt) is not None:
         raise KeyboardInterrupt from exc
     return f"{type(exc).__name__}: {exc}".replace("\n", " ")[:500]

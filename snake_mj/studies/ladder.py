@@ -45,6 +45,7 @@ from snake_mj.studies.compare import (
     row_to_result,
 )
 from snake_mj.studies.engines import PeriodicPoint, engine_identity
+from snake_mj.studies.executor import point_error
 from snake_mj.studies.frequencies import frequency_xtol, onset_slip
 from snake_mj.studies.store import atomic_write_text, check_output_dir, is_number, number_list
 from snake_mj.studies.sweep import columns_for, frange, read_rows, run_sweep, slip_columns
@@ -263,8 +264,8 @@ class NormalForceTrace:
             step = max(1, len(tr.t) // 400)
             rec["mujoco"] = {"t_over_T": ((tr.t[::step] - tr.t[0]) / tr.period).tolist(),
                              "ratio": (tr.normal[::step] / weight).tolist(), "converged": res.converged}
-        except Exception as exc:  # a rung that tips over or fails: kept with its reason
-            rec["mujoco"] = {"error": f"{type(exc).__name__}: {exc}"}
+        except Exception as exc:  # a rung that tips over or fails: kept with its reason (a signal's: a stop)
+            rec["mujoco"] = {"error": point_error(exc)}
         load = rung.prototype.load_geometry()
         if load is not None and rung.prototype.com_height > 0:
             try:
@@ -273,7 +274,7 @@ class NormalForceTrace:
                 rec["hybrid_coupled"] = {"t_over_T": ((tr.t - tr.t[0]) / tr.period).tolist(),
                                          "ratio": (tr.normal / weight).tolist(), "converged": res.converged}
             except Exception as exc:
-                rec["hybrid_coupled"] = {"error": f"{type(exc).__name__}: {exc}"}
+                rec["hybrid_coupled"] = {"error": point_error(exc)}
         return json_safe(rec)
 
 

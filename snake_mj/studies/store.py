@@ -4,8 +4,12 @@ after every record has been checked.
 - Writes go to ``NAME.<pid>-<random>.tmp`` beside the target, are fsynced and renamed over it, with
   the permissions a plain ``open`` would give (the user's umask) or those of the file replaced.
   Temp files left by killed writers (dead pid) are removed by the next write of the same file.
-- :class:`FileLock` (``fcntl.flock`` on ``NAME.lock``): a second job on the same file *waits* for
-  the first and then reuses what it finished - never two writers, never a silent loss.
+- :class:`FileLock` (``fcntl.flock`` on ``NAME.lock``, made with O_EXCL or opened with O_NOFOLLOW: a
+  symlink or other file planted there is refused, never written): a second job on the same file *waits*
+  for the first and then reuses what it finished - never two writers, never a silent loss.
+- :class:`TimedWriter`: a running job's file is rewritten about a second after each result, whether or
+  not another comes. A write the disk fails (full, quota, too large) is :class:`ResultsWriteError`
+  naming the file, which is left as it was.
 - :func:`load_csv_rows` checks the header and every row; a row that is not a complete, well-formed
   record is not a result: it is set aside in ``NAME.rejected`` and reported once. Every field is
   checked by type and range (:func:`check_row`): finite numbers, slip percentages in [0, 100],

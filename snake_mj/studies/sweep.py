@@ -111,8 +111,9 @@ def progress_bar(total: int, done: int, label: str, quiet: bool = False):
 
 
 CACHE_VERSION = 3  # bump when engine results change (3: slip % as motion in MuJoCo), so old caches are not reused
-#: Seconds between rewrites of a sweep file while points finish (and always at the end or on a signal):
-#: one rewrite per point would make a long sweep quadratic in its size.
+#: Seconds from a finished point to the rewrite of the sweep file that holds it (store.TimedWriter, whether or not
+#: another point finishes; and always at the end or on a signal): one rewrite per point would make a long sweep
+#: quadratic in its size.
 FLUSH_EVERY_S = 1.0
 
 
