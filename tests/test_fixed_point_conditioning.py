@@ -26,11 +26,12 @@ def solve(route: tuple[float, float, float]):
     return periodic_fixed_point(RobotParams.with_mu(mu, g=g), preset_gait("shifted-circle", omega))
 
 
-@pytest.mark.parametrize("pi", [0.01, 1.0, 10.0, 100.0])
-def test_invariance_where_the_orbit_is_well_conditioned(pi):
-    """Where the multipliers are well inside the unit circle (0.01: all wheels stick; 1: all stick at the section;
-    10: one wheel slips there; 100: all slip, slowest multiplier 0.944), every route converges, to the same
-    Delta d / l and slip % (to the solver's accuracy), with an error bound below tol."""
+@pytest.mark.parametrize("pi", [0.01, 1.0, 10.0, 100.0, 300.0, 3000.0])
+def test_invariance_where_the_orbit_is_determined(pi):
+    """Where the multipliers stay clear of 1 (0.01: all wheels stick; 1: all stick at the section; 10: one wheel
+    slips there; 100, 300, 3000: all slip, slowest multiplier 0.944, 0.981, 0.998, the factor from residual to
+    error up to ~5e3), every route converges, to the same Delta d / l and slip % (to the solver's accuracy),
+    with an error bound below tol."""
     res = {name: solve(r) for name, r in routes(pi).items()}
     for name, r in res.items():
         assert r.converged, (name, r.info.get("reason"))
