@@ -82,6 +82,17 @@ def test_ill_conditioned_point_names_the_conditioning():
     assert c["inverse_norm"] > 1e8 and c["error_bound"] > r.info["tol"]
 
 
+def test_conditioning_without_floquet_multipliers():
+    """floquet=False (the optimiser's and MuJoCo's start) judges the point with Newton's own Jacobian: the defect's
+    case is not converged there either, and a well-conditioned point gets the Floquet Jacobian's factor (3.3)."""
+    omega, mu, g = routes(1e9)["omega"]
+    r = periodic_fixed_point(RobotParams.with_mu(mu, g=g), preset_gait("shifted-circle", omega), floquet=False)
+    assert not r.converged and "ill-conditioned" in r.info["reason"]
+    omega, mu, g = routes(10.0)["omega"]
+    r = periodic_fixed_point(RobotParams.with_mu(mu, g=g), preset_gait("shifted-circle", omega), floquet=False)
+    assert r.converged and r.info["conditioning"]["inverse_norm"] == pytest.approx(3.3, abs=0.05)
+
+
 def test_bound_covers_the_distance_to_a_linear_maps_fixed_point():
     """For an affine map P(x) = x* + J (x - x*) the first-order bound is exact to within the norm: the distance
     max |x - x*| never exceeds error_bound, and the bound scales as 1 / (1 - rho) as a multiplier rho nears 1."""
