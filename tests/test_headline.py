@@ -2,7 +2,7 @@
 gaits, the circle gait and the chains - worst agreement first, each number from the studies passed in."""
 
 from snake_mj.report.document import Document
-from snake_mj.report.headline_section import headline_rows, headline_section, verdict_sentence
+from snake_mj.report.headline_section import headline_rows, headline_section, summary_section, verdict_sentence
 
 
 def _summary(rel_max, rel_med=0.001, slip=0.1, rev=None, points=5, failed=0):
@@ -41,13 +41,19 @@ def test_verdict_sentence_names_the_worst_case_and_the_arbiters_count():
     assert verdict_sentence([], None) == "No sweep could be compared in this run."
 
 
-def test_section_puts_the_verdict_before_the_table(tmp_path):
-    """In the document the bold verdict comes right under the heading, before the table."""
+def test_summary_puts_the_verdict_first_and_the_headline_section_the_table(tmp_path):
+    """In the document the bold verdict comes right under the summary's heading, before what the paper got wrong
+    (issue 29: a one-screen summary up front); the headline section below holds the table of every sweep."""
     doc = Document("t")
     fig = tmp_path / "f.png"
     fig.write_bytes(b"")
-    headline_section(doc, headline_rows(CMPS, CHAINS, CIRCLE), ARBITER, fig)
+    rows = headline_rows(CMPS, CHAINS, CIRCLE)
+    summary_section(doc, rows, None, [{"quantity": "q", "paper": "1", "ours": 2.0, "status": "differs",
+                                       "note": "why"}])
+    headline_section(doc, rows, fig)
     md = doc.markdown(tmp_path)
+    summ = md.index("## Summary")
+    assert md[summ:].split("\n\n")[1].startswith("**Over 21 compared points")
+    assert md.index("**Over 21") < md.index("What the paper got wrong") < md.index("- **q**: the paper says 1; ours 2")
     head = md.index("## Headline agreement")
-    table = md.index("| sweep |")
-    assert head < md.index("**Over 21 compared points") < table < md.index("| circle gait (the circle study) |")
+    assert summ < head < md.index("| sweep |") < md.index("| circle gait (the circle study) |")

@@ -11,6 +11,7 @@ import base64
 import html
 import json
 import os
+import re
 import shutil
 import socket
 import struct
@@ -20,6 +21,8 @@ import urllib.request
 from pathlib import Path
 
 import pytest
+
+from snake_mj.report.document import number_text
 
 SECTIONS = ("Headline agreement", "The paper's numbers, reproduced", "Hybrid model vs MuJoCo, gait by gait",
             "Longer chains", "Parameter map and optimal gait", "Which predictions survive real physics",
@@ -37,11 +40,14 @@ def test_tiny_report_has_every_section(tiny_report):
     md, page = (out / "report.md").read_text(), (out / "index.html").read_text()
     for title in SECTIONS:
         assert f"## {title}" in md, title
-        assert f"<h2>{html.escape(title)}" in page, title
+        assert re.search(f"<h2 id='[^']+'>{re.escape(html.escape(title))}", page), title
     assert "tiny (--grid tiny)" in md and summary["grid"] == "tiny"
-    # the headline (issue 20): a bold verdict first, then every sweep, the circle gait and the chains included
+    # the headline (issue 20): a bold verdict first (in the summary, issue 29), then every sweep, the circle gait and
+    # the chains included
+    assert md.index("## Summary") < md.index("## Contents") < md.index("## Headline agreement")
+    assert md[md.index("## Summary"):].split("\n\n")[1].startswith("**Over ")
     head = md[md.index("## Headline agreement"):md.index("## The paper's numbers")]
-    assert head.split("\n\n")[1].startswith("**Over ") and "| circle gait (the circle study) |" in head
+    assert "| circle gait (the circle study) |" in head
     assert all(f"| wave, N = {n} (longer chains) |" in head for n in (2, 4, 5))
     for n in (2, 4, 5):
         assert f"### N = {n}: point by point" in md and f"wave N{n}" in summary
@@ -60,7 +66,6 @@ def test_report_says_its_units_once_and_prints_no_fraction_where_it_prints_perce
     print as fractions beside the same kind in % (a search's basin "0.17", Appendix C's friction usage "3.61" where
     the circle section said "89.4 %", MuJoCo's creep "|lambda_i| / mu_i N_i is 0.5532", the torque table's relative
     difference "1.182e-05", the arbiter's "1e-5 relative") are printed in % (or not at all on the tiny grid)."""
-    import re
 
     from snake_mj.report.headline_section import UNITS_SENTENCE
 
@@ -118,11 +123,114 @@ def test_report_tables_render_in_a_markdown_viewer(tiny_report):
 
 
 @pytest.mark.slow
+def test_report_reads_contents_summary_folds_one_verdicts_table(tiny_report):
+    """Issue 29, item 5: a table of contents links every section's anchor (GitHub's slug in report.md, the id of its
+    <h2> in index.html); the summary up front holds the headline sentence, the three-method verdicts as one table
+    (a row per case, no verdict bullets) and what the paper got wrong; long explanations fold behind <details> in
+    both documents; the time stepper's error bar is printed once per case, in the verdicts table, in % as the gap
+    beside it (it was "+- 2.8e-03" in one table and "bar 1.9e-03" in the verdict beside it). Fails on a section
+    missing from the contents, a broken anchor, verdicts as bullets or an error bar stated twice."""
+    from test_report_document import HtmlDoc, markdown_tables
+
+    from snake_mj.report.arbiter_section import OUTCOME, RULE
+    from snake_mj.studies.arbiter import verdict_numbers
+
+    out, _, _ = tiny_report
+    md, page = (out / "report.md").read_text(), (out / "index.html").read_text()
+    h2 = re.findall(r"^## (.+)$", md, re.M)
+    toc = md[md.index("## Contents"):md.index("## Headline agreement")]
+    links = re.findall(r"^- \[(.+?)\]\(#([\w-]+)\)$", toc, re.M)
+    assert [t.replace("\\", "") for t, _ in links] == [t for t in h2 if t != "Contents"]
+    ids = set(re.findall(r"<h[1-6] id='([^']+)'>", page))
+    assert all(a in ids for _, a in links) and all(f"href='#{a}'" in page for _, a in links)
+    # the summary: headline sentence, the verdicts table, the paper's errors, before any other section
+    summ = md[md.index("## Summary"):md.index("## Contents")]
+    arb = json.loads((out / "arbiter" / "arbiter.json").read_text())
+    study = arb.get("study", arb)
+    (verdicts,) = [t for t in markdown_tables(summ)]
+    assert verdicts["header"][:3] == ["case", "in question", "verdict"]
+    assert [r[0] for r in verdicts["rows"]] == [c["case"] for c in study["cases"]]
+    k = verdicts["header"].index("time stepper error bar [%]")
+    for c, row in zip(study["cases"], verdicts["rows"]):
+        v = verdict_numbers(c)
+        assert row[2].startswith(OUTCOME[v["outcome"]]) and c["verdict"].startswith(row[2].split(" (")[0][:20])
+        assert row[k] == number_text(100 * v["error_bar"])
+    assert "What the paper got wrong" in summ and md.count(RULE) == summ.count(RULE) == 1
+    section = md[md.index("## Three methods"):md.index("## The geometric view")]
+    assert "+- " not in section and not re.search(r"\bbar \d", section) and not re.search(r"^- \*\*", section, re.M)
+    # folds
+    assert md.count("<details><summary>") == page.count("<details><summary>") >= 8
+    assert md.count("</details>") == page.count("</details>") == md.count("<details><summary>")
+    assert len(HtmlDoc(page).tables) == len(markdown_tables(md))
+
+
+#: A failed point's error as an edited cache could hold it: raw HTML and Markdown-active text, within the 60
+#: characters the agreement table prints.
+HOSTILE_ERROR = "<script>alert(1)</script> **b** [l](javascript:x) _i_ `c` &amp;"
+
+
+@pytest.mark.slow
+def test_a_cached_error_string_reaches_both_documents_as_text(tiny_report, tmp_path):
+    """Issue 30, item 8: a cache file's text enters report.md and index.html escaped. A copy of the tiny report has
+    one MuJoCo point of the shifted circle turned into a failed row whose error holds <script> and Markdown markup
+    (written through the store, so its row checksum matches, as an edited cache can re-sign itself); the rebuild
+    reuses it, and both documents show the error as text: no <script> element, no bold, link or code span from
+    it, the agreement table's cell and the disagreement bullet reading the error itself. Fails on a writer that
+    copies a result string's markup through (report.md held `failed: <script>...`)."""
+    import csv
+    import io
+
+    from test_report_document import _rendered_html, markdown_tables
+
+    from snake_mj.report.build import build_report
+    from snake_mj.studies.store import atomic_write_text, csv_text
+
+    src, _, _ = tiny_report
+    out = tmp_path / "report"
+    shutil.copytree(src, out)
+    path = out / "shifted-circle" / "mujoco.csv"
+    rows = list(csv.DictReader(io.StringIO(path.read_text())))
+    columns = list(rows[0])
+    rows[0] = dict.fromkeys(columns, "") | {"omega": rows[0]["omega"], "converged": "False", "error": HOSTILE_ERROR}
+    atomic_write_text(path, csv_text(rows, columns))
+    build_report(out, grid="tiny", jobs=1, videos=False)
+    md, page = (out / "report.md").read_text(), (out / "index.html").read_text()
+    shown = "failed: " + HOSTILE_ERROR[:60]
+    for rendered in (_rendered_html(md), page):
+        low = rendered.lower()
+        assert "<script" not in low and "<a href=\"javascript" not in low and "<strong>b</strong>" not in low
+        assert "<b>b</b>" not in low and "<code>c</code>" not in low
+        text = html.unescape(re.sub(r"<[^>]+>", "", rendered))
+        assert shown in text and HOSTILE_ERROR in text  # the table's cell, and the bullet's 80 characters
+    section = md[md.index("### shifted-circle"):md.index("### ellipse")]
+    (_, agreement) = markdown_tables(section)
+    assert agreement["rows"][0][3] == shown
+
+
+@pytest.mark.slow
+def test_ladder_resolution_is_one_value_with_one_definition(tiny_report):
+    """Issue 29: the ladder's resolution was "+- 0.5" in the table (one estimate's) and "+- 1.00 rad/s" in the
+    bullets (a shift's). Every resolution the ladder section prints is now a shift's (the two estimates' half
+    grid steps added, :func:`ladder_section.shift_resolution`), printed alike, and the section defines it once."""
+    from snake_mj.report.ladder_section import RESOLUTION_TEXT, shift_resolution
+
+    out, _, _ = tiny_report
+    md = (out / "report.md").read_text()
+    section = md[md.index("## Which predictions survive real physics"):md.index("## The circle gait")]
+    lad = json.loads((out / "ladder" / "ladder.json").read_text())
+    lad = lad.get("ladder", lad)
+    allowed = {f"{r:.2f}" for g in lad["gaits"].values() for e in g["rungs"].values()
+               for k in ("slip_onset", "reversal", "max_delta_d") if (r := shift_resolution(e, k)) is not None}
+    printed = re.findall(r"(?:\+- |R = )(\d+\.\d+)", section)
+    assert set(printed) <= allowed, (printed, allowed)
+    assert section.count(RESOLUTION_TEXT) == 1 and md.count(RESOLUTION_TEXT) == 1
+
+
+@pytest.mark.slow
 def test_report_images_have_alt_text_and_no_negative_zero(tiny_report):
     """Every <img> of index.html has non-empty alt text, the alt texts are report.md's image captions in order
     and each report.md image links a file of the report; no number in either document is printed as a negative
     zero ("-0.000"). Fails on an image without a caption, a broken image link or a signed zero."""
-    import re
     import urllib.parse
 
     from test_report_document import HtmlDoc, markdown_images

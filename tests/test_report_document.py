@@ -9,6 +9,7 @@ stdlib html.parser. The helpers here are also used on the built report (tests/te
 
 from __future__ import annotations
 
+import html
 import math
 import re
 from html.parser import HTMLParser
@@ -17,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from snake_mj.report.document import Document
+from snake_mj.report.document import Document, Markup
 
 markdown_it = pytest.importorskip("markdown_it", reason="markdown-it-py is a test dependency (pip install .[test])")
 
@@ -120,7 +121,7 @@ class HtmlDoc(HTMLParser):
 
 HEADER = ["max |Delta d| diff [%]", "note", "value"]
 ROWS = [["a|b", "Fig. 4: max |lambda_i|", None],
-        ["`x | y`", "back\\|slash", math.nan],
+        [Markup("`x | y`"), "back\\|slash", math.nan],
         ["line\nbreak", "two\r\nlines", -0.0]]
 
 
@@ -131,8 +132,8 @@ def _doc(tmp_path: Path) -> Document:
 
 
 def test_pipes_in_headers_and_cells_do_not_split_a_table(tmp_path):
-    """A "|" in a header or a cell (in text, in a code span, after a backslash) is escaped: the table renders
-    with three columns on every line and each cell shows its text. Fails with unescaped pipes (the header then
+    """A "|" in a header or a cell (in text, in a Markup cell's code span, after a backslash) is escaped: the table
+    renders with three columns on every line and each cell shows its text. Fails with unescaped pipes (the header then
     has more cells than the delimiter row and no table renders at all)."""
     md = _doc(tmp_path).markdown(tmp_path)
     assert table_problems(md) == []
@@ -207,3 +208,76 @@ def test_the_checks_catch_a_broken_table():
     assert any("3 cells, the header 2" in p for p in table_problems(bad_row))
     bad_header = "| max |Delta d| | b |\n|---|---|\n| 1 | 2 |\n"
     assert markdown_tables(bad_header) == [] and table_problems(bad_header)
+
+
+# -- strings from result files are text, never markup -------------------------------------------------
+
+HOSTILE = "<script>alert(1)</script> **b** _i_ [l](javascript:x) `c` | &amp; ~~s~~ $x$ \\ # h"
+
+
+def _rendered_html(md: str) -> str:
+    """report.md as a Markdown viewer renders it (CommonMark with raw HTML allowed, GFM tables)."""
+    return markdown_it.MarkdownIt("commonmark", {"html": True}).enable(["table", "strikethrough"]).render(md)
+
+
+def test_a_result_string_is_text_in_both_documents(tmp_path):
+    """A string from a result file, passed through esc() into a paragraph, a list item, a caption and (as any
+    string cell is) a table cell, shows as exactly that text in report.md rendered and in index.html: no raw HTML
+    (<script>), no bold, italic, link, code, strike-through or math from its Markdown-active characters, and a
+    list item or paragraph that starts like a list or heading stays text. Fails if a writer copies the string's
+    markup through (the Markdown writer did: report.md held `failed: <script>...`)."""
+    from snake_mj.report.document import esc
+
+    fig = tmp_path / "f.png"
+    fig.write_bytes(b"\x89PNG\r\n\x1a\n")
+    doc = Document("t")
+    doc.para("failed: " + esc(HOSTILE))
+    doc.para(esc("1. not a list"))
+    doc.bullets([esc(HOSTILE), esc("# not a heading"), esc("- not a sublist")])
+    doc.image(fig, "caption " + esc(HOSTILE))
+    doc.table(["h"], [["failed: " + HOSTILE]])
+    md, page = doc.markdown(tmp_path), doc.html()
+    # report.md sets a caption in italics as a whole (index.html: <figcaption>): the writer's, not the string's
+    for rendered in (re.sub(r"<p><em>(caption .*?)</em></p>", r"<p>\1</p>", _rendered_html(md)), page):
+        low = rendered.lower()
+        assert "<script" not in low and "javascript:" not in low.replace("[l](javascript:x)", "")
+        for tag in ("<strong>", "<b>", "<em>", "<i>", "<a ", "<code>", "<s>", "<del>", "<ol", "<h2", "<h1>h"):
+            assert tag not in low.replace("<h1>t</h1>", ""), (tag, rendered)
+    # the visible text is the string, in both documents
+    (t,) = markdown_tables(md)
+    (h,) = HtmlDoc(page).tables
+    assert t["rows"] == [["failed: " + HOSTILE]] and h[1] == ["failed: " + HOSTILE]
+    for rendered in (_rendered_html(md), page):
+        text = html.unescape(re.sub(r"<[^>]+>", "", rendered))
+        assert text.count(HOSTILE) == 4  # the paragraph, the list item, the caption and the cell
+        assert "1. not a list" in text and "# not a heading" in text and "- not a sublist" in text
+    (img,) = HtmlDoc(page).images
+    assert img["alt"] == "caption " + HOSTILE
+    (im,) = markdown_images(md)
+    assert im["alt"] == "caption " + HOSTILE
+
+
+def test_text_written_by_the_report_keeps_its_markup_and_never_passes_html(tmp_path):
+    """The report's own text keeps its markup (**bold**, *italic*, `code`) in both documents, while a "<" or "&" in it
+    is text (no raw HTML from any text); headings get GitHub's anchors, the table of contents links them and
+    details blocks fold their content, in both documents. Fails if the markup is escaped away, or if an anchor or
+    a fold is missing from either document."""
+    doc = Document("t")
+    doc.heading("Contents")
+    doc.toc(2)
+    doc.heading("The paper's numbers, reproduced")
+    doc.para("**bold** and *it* and `--engine timestep`; |v_i| < 1e-3 & more <b>raw</b>")
+    with doc.details("More about it"):
+        doc.para("folded text")
+    doc.heading("The paper's numbers, reproduced")
+    md, page = doc.markdown(tmp_path), doc.html()
+    r = _rendered_html(md)
+    for rendered in (r, page):
+        assert re.search(r"<(strong|b)>bold</(strong|b)>", rendered) and re.search(r"<(em|i)>it</(em|i)>", rendered)
+        assert "<code>--engine timestep</code>" in rendered
+        assert "&lt;b&gt;raw&lt;/b&gt;" in rendered and "|v_i| &lt; 1e-3 &amp; more" in rendered
+        assert re.search(r"<details><summary>More about it</summary>\s*<p>folded text</p>\s*</details>", rendered)
+    assert "[The paper's numbers, reproduced](#the-papers-numbers-reproduced)" in md
+    assert "[The paper's numbers, reproduced](#the-papers-numbers-reproduced-1)" in md
+    assert "<h2 id='the-papers-numbers-reproduced'>" in page and "<h2 id='the-papers-numbers-reproduced-1'>" in page
+    assert "href='#the-papers-numbers-reproduced-1'" in page and "href='#contents'" not in page  # not its own heading

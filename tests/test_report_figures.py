@@ -180,25 +180,82 @@ def test_ladder_normal_forces_mujoco_solid_hybrid_dashed(keep, tmp_path):
     assert all("hybrid, coupled" in ln.get_label() for ln in fig.axes[0].get_lines() if ln.get_linestyle() == DASHED)
 
 
-def test_difference_figure_one_percent_lines_dotted(keep, tmp_path):
-    """The headline figure's caption: inside the dotted lines (+-1 %) the engines agree to 1 %."""
-    import snake_mj.report.comparison_section as cmp_sec
-    from snake_mj.report.document import Document
-    from snake_mj.report.headline_section import headline_section
+def _legends_off_the_data(fig) -> None:
+    """Every legend of ``fig`` lies outside every axes' plotting area (no overlap of their window extents)."""
+    fig.canvas.draw()
+    r = fig.canvas.get_renderer()
+    boxes = [ax.get_window_extent(r) for ax in fig.axes]
+    legends = [lg for lg in (ax.get_legend() for ax in fig.axes) if lg is not None] + list(fig.legends)
+    assert legends
+    for lg in legends:
+        lb = lg.get_window_extent(r)
+        assert not any(lb.overlaps(b) for b in boxes), "a legend covers an axes"
 
-    figs = keep(cmp_sec)
+
+def test_headline_figure_has_every_sweep_of_the_headline_few_curves_a_panel_legends_outside(keep, tmp_path):
+    """The headline figure draws every sweep the headline table counts (the paper's gaits, the circle study and the
+    longer chains; issue 29: the circle gait that set the headline's worst value was missing), each curve the
+    sweep's MuJoCo - hybrid Delta d in %, at most five curves a panel, legends outside the axes, the +-1 % lines
+    dotted as the caption says."""
+    import snake_mj.report.headline_section as hs
+    from snake_mj.report.document import Document
+
+    figs = keep(hs)
     pts = [{"omega": w, "difference": {"delta_d_rel": 0.002 * w}} for w in (2.0, 4.0)]
     bpts = [{"beta": b, "difference": {"delta_d_rel": -0.001}} for b in (0.1, 0.3)]
-    cmp_sec.difference_figure({"shifted-circle": {"param": "omega", "points": pts},
-                               "amplitude-ellipse": {"param": "beta", "points": bpts}}, tmp_path / "d.png")
+    cmps = {"shifted-circle": {"param": "omega", "points": pts, "summary": {"points": 2, "failed": 0}},
+            "ellipse": {"param": "omega", "points": pts, "summary": {"points": 2, "failed": 0}},
+            "amplitude-ellipse": {"param": "beta", "points": bpts, "summary": {"points": 2, "failed": 0}}}
+    chains = {n: {"points": pts, "summary": {"points": 2, "failed": 0}} for n in (2, 4, 5)}
+    circle = {"mujoco_match": [{"omega": 4.0, "delta_d_rel": -0.0166, "slip_diff": [0.0]},
+                               {"omega": 6.0, "delta_d_rel": 0.01, "slip_diff": [0.0]}]}
+    sweeps = hs.headline_sweeps(cmps, chains, circle)
+    assert {s[0] for s in sweeps} == {r.sweep for r in hs.headline_rows(cmps, chains, circle)}
+    hs.headline_figure(sweeps, tmp_path / "d.png")
     (fig,) = figs
+    drawn = {}
     for ax in fig.axes:
         assert "[%]" in ax.get_ylabel()
         assert _styles(_horizontal(ax, 1.0)) == {DOTTED} and _styles(_horizontal(ax, -1.0)) == {DOTTED}
+        curves = [ln for ln in ax.get_lines() if not str(ln.get_label()).startswith("_")]
+        assert len(curves) <= 5
+        drawn.update({ln.get_label(): ln for ln in curves})
+    assert set(drawn) == {s[0] for s in sweeps}
+    assert np.allclose(drawn["circle gait (the circle study)"].get_ydata(), [-1.66, 1.0])
+    _legends_off_the_data(fig)
     doc = Document("t")
-    headline_section(doc, [], None, tmp_path / "d.png")
+    hs.headline_section(doc, [], tmp_path / "d.png")
     cap = next(b[2] for b in doc.blocks if b[0] == "img")
     assert "inside the dotted lines the engines agree to 1 %" in cap
+
+
+def test_ladder_figure_small_multiples_of_distinguishable_curves(keep, tmp_path):
+    """Issue 29: the ladder figure drew nine near-identical colour curves a panel. Now a row per group of rungs,
+    at most five curves a panel, every curve of a panel a different colour and marker, every rung drawn, legends
+    outside the axes."""
+    import snake_mj.report.ladder_section as ls
+
+    figs = keep(ls)
+    names = ["ideal", "a", "b0.05", "b0.1", "b0.2", "b0.4", "c", "d", "e"]
+
+    def entry(k):
+        return {"points": [{"omega": w, "converged": True, "error": "", "delta_d_over_l": 0.5 + 0.01 * k,
+                            "d_p_over_l": 0.1 * k, "slip_percent": [10.0, 1.0, 1.0],
+                            "slip_percent_common": [9.0, 0.5, 0.5]} for w in (2.0, 6.0)]}
+
+    ladder = {"gaits": {"shifted-circle": {"hybrid": {"paper": entry(-1)},
+                                           "rungs": {n: entry(k) for k, n in enumerate(names)}}}}
+    ls.ladder_figure(ladder, "shifted-circle", tmp_path / "l.png")
+    (fig,) = figs
+    seen = set()
+    for ax in fig.axes:
+        curves = [ln for ln in ax.get_lines() if not str(ln.get_label()).startswith("_")]
+        assert 2 <= len(curves) <= 5
+        looks = {(ln.get_color(), ln.get_marker(), ln.get_linestyle()) for ln in curves}
+        assert len(looks) == len(curves)
+        seen |= {str(ln.get_label()).removeprefix("MuJoCo ") for ln in curves}
+    assert set(names) <= seen
+    _legends_off_the_data(fig)
 
 
 def test_smooth_convergence_one_percent_line_dashed_on_a_percent_axis(keep, tmp_path):

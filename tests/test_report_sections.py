@@ -31,22 +31,18 @@ def test_torque_prose_follows_each_engines_run():
 
 
 def test_the_report_says_its_units_once_and_prints_fractions_in_percent(tmp_path):
-    """Issue 20, item 6 ("fractions in JSON but percentages in the report"): the headline section states the
-    convention in one sentence, and the sections that printed a JSON fraction as it stands now print it in %:
+    """Issue 20, item 6 ("fractions in JSON but percentages in the report"): the report states the convention in one
+    sentence, and the sections that printed a JSON fraction as it stands now print it in %:
     the torque table's t_singular relative difference (1.182e-05 before, beside %-columns), Appendix C's friction
     usage (3.61 before, where the circle section printed the same max |lambda_i| / (mu_i N_i) as 89.4 %), the
     arbiter's verdict floor (from its constant, not '1e-5 relative'), a wheel's spin inertia as a share of a link's
     mass (2.4e-05 before)."""
     from analytic.robot import RobotParams
-    from snake_mj.report.arbiter_section import arbiter_section
     from snake_mj.report.comparison_section import _spin_inertia_ratio
-    from snake_mj.report.headline_section import UNITS_SENTENCE, headline_section
+    from snake_mj.report.headline_section import UNITS_SENTENCE
     from snake_mj.studies.arbiter import AGREE_REL_FLOOR
 
-    doc = Document("t")
-    headline_section(doc, [], None, tmp_path / "d.png")
-    md = doc.markdown(tmp_path)
-    assert md.count(UNITS_SENTENCE) == 1
+    # said once, at the report's top (build._write_doc; tests/test_report_build.py counts it in the built report)
     assert "fractions in the JSON and printed in % in this report" in UNITS_SENTENCE
     st = {"mu_no_slip": 10.0, "runs": {
         "paper mu": {"t_singular": {"analytic": 0.4925, "mujoco": 0.4922}, "mu": [0.2] * 3,
@@ -63,10 +59,10 @@ def test_the_report_says_its_units_once_and_prints_fractions_in_percent(tmp_path
     doc = Document("t")
     torque_section(doc, st)
     assert "max |lambda_i| / (mu_i N_i) = 89, 97, 97 % along its own run" in " ".join(map(str, doc.blocks))
-    doc = Document("t")
-    arbiter_section(doc, {"cases": [], "questions": {}, "wall_s": 0.0}, tmp_path / "a.png")
-    text = doc.markdown(tmp_path)
-    assert f"(at least {100 * AGREE_REL_FLOOR:g} % of it)" in text and "1e-5 relative" not in text
+    from snake_mj.report.arbiter_section import RULE
+
+    text = RULE  # the verdicts' rule, said once (in the summary, above the verdicts table)
+    assert f"(at least {100 * AGREE_REL_FLOOR:g} %)" in text and "1e-5 relative" not in text
     assert _spin_inertia_ratio(RobotParams()).endswith(" %")
 
 

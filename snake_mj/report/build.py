@@ -20,9 +20,16 @@ from snake_mj.report.arbiter_section import arbiter_section, run_arbiter_stage
 from snake_mj.report.chains_section import chain_evidence, chain_figure, chain_section
 from snake_mj.report.circle_section import circle_section, run_circle_stage
 from snake_mj.report.comparison_section import comparison_figures, creep_evidence, gait_by_gait_section, why_section
-from snake_mj.report.document import Document
+from snake_mj.report.document import Document, esc
 from snake_mj.report.geometry_section import engine_sweeps, geometry_section
-from snake_mj.report.headline_section import headline_rows, headline_section
+from snake_mj.report.headline_section import (
+    UNITS_SENTENCE,
+    headline_figure,
+    headline_rows,
+    headline_section,
+    headline_sweeps,
+    summary_section,
+)
 from snake_mj.report.ladder_section import ladder_section, run_ladder_stage
 from snake_mj.report.smooth_section import smooth_paragraph
 from snake_mj.report.studies_section import run_studies, studies_section
@@ -132,6 +139,8 @@ def _build_report(out: Path, *, full: bool, jobs: int, videos: bool, robot: Robo
     with ReportVideos(out, robot, grid, jobs, wanted=videos) as rendering:  # on the workers while figures are drawn
         figs = comparison_figures(out, cmps)
         figs["chains"] = chain_figure(chains, out / "figures" / "chains_delta_d.png")
+        figs["difference"] = headline_figure(headline_sweeps(cmps, chains, physics["circle"][0]),
+                                             out / "figures" / "delta_d_difference.png")
         vids, vid_problems = rendering.result()
     t = lap("figures_videos", t)
     print("writing the report", file=sys.stderr)
@@ -178,8 +187,12 @@ def _write_doc(doc, out, paper, cmps, figs, vids, vid_problems, creep, grid, rob
              "physics model with soft frictional contacts and position servos following the same gait "
              f"(models/README.md). Robot: {_robot_text(robot)}"
              + (" (the paper's)" if robot == RobotParams() else "") + f". Grid: {_grid_text(grid)}.")
-    headline_section(doc, headline_rows(cmps, chains, physics["circle"][0]), physics["arbiter"][0],
-                     figs["difference"])
+    doc.para(UNITS_SENTENCE)
+    rows = headline_rows(cmps, chains, physics["circle"][0])
+    summary_section(doc, rows, physics["arbiter"][0], paper["rows"])
+    doc.heading("Contents")
+    doc.toc(2)
+    headline_section(doc, rows, figs["difference"])
     doc.heading("The paper's numbers, reproduced (hybrid model)")
     prow = [[r["quantity"], r["paper"], r["ours"], r["ours_g10"], r["status"], r["note"]] for r in paper["rows"]]
     doc.table(["quantity", "paper", "ours (g = 9.81)", "ours (g = 10)", "status", "note"], prow)
@@ -208,7 +221,7 @@ def _write_doc(doc, out, paper, cmps, figs, vids, vid_problems, creep, grid, rob
     for p, cap in vids:
         doc.video(p, cap)
     for msg in vid_problems:
-        doc.para(msg)
+        doc.para(esc(msg))
     why_section(doc, out, cmps, creep, robot)
 
 

@@ -11,7 +11,7 @@ import numpy as np
 from analytic.metrics import COMMON_SLIP_FLOOR
 from analytic.robot import ChainParams
 from snake_mj.report.comparison_section import agreement_table
-from snake_mj.report.document import Document
+from snake_mj.report.document import Document, esc
 from snake_mj.report.plotting import save, subplots
 from snake_mj.studies.compare import CHAIN_PLANS, row_to_result
 from snake_mj.studies.store import keyed_result
@@ -182,13 +182,13 @@ def chain_section(doc: Document, chains: dict[int, dict], notes: dict, fig: Path
         failed = [p for p in c["points"] if "error" in p["difference"]]
         if failed:
             bullets.append(f"**N = {n}**: {len(failed)} point(s) failed: " + "; ".join(
-                f"omega = {p['omega']:g}: {p['difference']['error'][:200]}" for p in failed))
+                f"omega = {p['omega']:g}: {esc(p['difference']['error'][:200])}" for p in failed))
     doc.bullets(bullets)
     u = notes.get("uniform2")
     if u:
         if u["delta_d_abs_max"] is None:
             doc.para("**N = 2, uniform chain**: the hybrid model failed at every omega: "
-                     + "; ".join(f"{r['omega']:g}: {r['error'][:80]}" for r in u["failed"]))
+                     + "; ".join(f"{r['omega']:g}: {esc(r['error'][:80])}" for r in u["failed"]))
         else:
             doc.para(f"**Why N = 2 uses an uneven chain.** A uniform two-link chain (equal links, wheels at their "
                      f"centres) on the same gait does not move in the hybrid model: |Delta d| <= "
@@ -210,24 +210,26 @@ def chain_section(doc: Document, chains: dict[int, dict], notes: dict, fig: Path
             parts.append(f"N = {n}, omega = {_range([v['omega'] for v in ok], 'g')}: at most {fa['analytic']:.1f} % "
                          f"of the period in the hybrid model (omega = {fa['omega']:g}), {fm['mujoco']:.1f} % in "
                          f"MuJoCo (omega = {fm['omega']:g})")
-        parts += [f"N = {n}, omega = {v['omega']:g}: not measured ({v['error'][:80]})" for v in bad]
+        parts += [f"N = {n}, omega = {v['omega']:g}: not measured ({esc(v['error'][:80])})" for v in bad]
     measured = "; ".join(parts) if parts else "(not measured in this run)"
-    doc.para("**Why slip % is secondary for N >= 4.** (1) Three sticking wheels already fix the body velocity (the "
-             "shape is prescribed). When more than three stick at once, the lateral forces are statically "
-             "indeterminate and each engine picks its own split (the hybrid model a solution of its constraint "
-             "equations, MuJoCo whatever its soft contacts settle to): the motion is the same, but which wheel "
-             "reaches its Coulomb bound first, and so the slip time per wheel, is not (models/README.md has a "
-             "uniform 4-chain with lag 2 pi / 3 where Delta d agrees and slip % does not). (2) Slip % is motion: "
-             "MuJoCo sees a wheel move only above its contacts' creep (the common floor, "
-             f"{COMMON_SLIP_FLOOR:g} l omega), and a "
-             "chain's wheels often slide slower than that, so the tables hold MuJoCo's slip % against the hybrid "
-             "model's at the same floor; slip slower than the floor is invisible to MuJoCo (the three-method section "
-             "measures it). Delta d integrates the motion and has no floor. Measured here, more than three wheels "
-             "stick together for " + measured + ". "
-             + (("On this gait that is a small part of the period. " if parts and worst_frac < 5.0 else "")
-                + (f"For the three-link robot, where (1) cannot occur, slip time differs by up to "
-                   f"{three_link_slip:.1f} points (headline table), from (2) and soft contacts alone."
-                   if three_link_slip is not None else "")))
+    with doc.details("Why slip % is secondary for N >= 4"):
+        doc.para("(1) Three sticking wheels already fix the body velocity (the shape is prescribed). When more than "
+                 "three stick at once, the lateral forces are statically indeterminate and each engine picks its own "
+                 "split (the hybrid model a solution of its constraint equations, MuJoCo whatever its soft contacts "
+                 "settle to): the motion is the same, but which wheel reaches its Coulomb bound first, and so the "
+                 "slip time per wheel, is not (models/README.md has a uniform 4-chain with lag 2 pi / 3 where Delta d "
+                 "agrees and slip % does not).")
+        doc.para("(2) Slip % is motion: MuJoCo sees a wheel move only above its contacts' creep (the common floor, "
+                 f"{COMMON_SLIP_FLOOR:g} l omega), and a chain's wheels often slide slower than that, so the tables "
+                 "hold MuJoCo's slip % against the hybrid model's at the same floor; slip slower than the floor is "
+                 "invisible to MuJoCo (the three-method section measures it). Delta d integrates the motion and has "
+                 "no floor.")
+        doc.para("Measured here, more than three wheels stick together for " + measured + ". "
+                 + (("On this gait that is a small part of the period. " if parts and worst_frac < 5.0 else "")
+                    + (f"For the three-link robot, where (1) cannot occur, slip time differs by up to "
+                       f"{three_link_slip:.1f} points (headline table), from (2) and soft contacts alone."
+                       if three_link_slip is not None else "")))
     for n, c in chains.items():
         doc.heading(f"N = {n}: point by point", 3)
-        doc.table(*agreement_table(c))
+        with doc.details(f"N = {n}: every point's values"):
+            doc.table(*agreement_table(c))

@@ -9,7 +9,7 @@ import statistics
 from pathlib import Path
 
 from analytic.metrics import COMMON_SLIP_FLOOR
-from snake_mj.report.document import Document
+from snake_mj.report.document import Document, esc
 from snake_mj.report.plotting import WHEEL_COLORS, save, subplots
 from snake_mj.studies.circle import max_multiplier
 
@@ -108,8 +108,8 @@ def branch_bullets(study: dict) -> list[str]:
     bad = [p for p in hyb if not _ok(p)]
     head = (f"**The periodic branch** (`snake periodic`, {len(hyb)} frequencies "
             f"{_range([p['omega'] for p in hyb], 'g')} rad/s): {len(ok)} converged")
-    out.append(head + (f"; {len(bad)} did not: " + "; ".join(f"omega = {p['omega']:g}: {p['error'] or 'not converged'}"
-                                                            for p in bad) if bad else "") + ".")
+    out.append(head + (f"; {len(bad)} did not: " + "; ".join(
+        f"omega = {p['omega']:g}: {esc(p['error'] or 'not converged')}" for p in bad) if bad else "") + ".")
     if not ok:
         return out
     on = study.get("onset") or {}
@@ -134,10 +134,10 @@ def branch_bullets(study: dict) -> list[str]:
                                                           " (NOT as predicted).") )
         else:
             text += "The check at omega* (1 -+ 1e-3) did not converge: " + "; ".join(
-                str(x.get("reason")) for x in (b, a) if not x.get("converged")) + "."
+                esc(x.get("reason")) for x in (b, a) if not x.get("converged")) + "."
         out.append(text)
     elif on:
-        out.append(f"**Slip onset** not located: {on.get('reason')}.")
+        out.append(f"**Slip onset** not located: {esc(on.get('reason'))}.")
     if slip:
         hi = max(slip, key=lambda p: p["delta_d_over_l"])
         lo = min(slip, key=lambda p: p["delta_d_over_l"])
@@ -174,11 +174,12 @@ def search_bullets(study: dict) -> list[str]:
     for s in study["searches"]:
         others = [o for o in s["orbits"] if o["branch"] != "periodic"]
         n_other += len(others)
-        per_o = "; ".join(f"{o['branch']}: Delta d / l = {o['delta_d_over_l']:.6f}, basin {100 * o['basin']:.0f} %, "
+        per_o = "; ".join(f"{esc(o['branch'])}: Delta d / l = {o['delta_d_over_l']:.6f}, "
+                          f"basin {100 * o['basin']:.0f} %, "
                           f"{'S-symmetric' if o.get('symmetric') else 'not S-symmetric'}, "
                           f"{'stable' if o.get('stable') else 'not stable'}" for o in s["orbits"])
         per.append(f"omega = {s['omega']:g}: {len(s['orbits'])} orbit(s) from {s['starts']} starts ({per_o})"
-                   + (f", {len(s['unresolved'])} start(s) unresolved ({s['unresolved'][0][:80]})"
+                   + (f", {len(s['unresolved'])} start(s) unresolved ({esc(s['unresolved'][0][:80])})"
                       if s["unresolved"] else ""))
     if study["searches"]:
         verdict = ("a single orbit at every frequency searched: the periodic branch is the only one found"
@@ -192,17 +193,17 @@ def search_bullets(study: dict) -> list[str]:
         parts = []
         for p in c["passes"]:
             if not p["steps"]:
-                parts.append(f"{p['name']} from omega = {p['from_omega']:g}: no start ({p.get('reason')})")
+                parts.append(f"{esc(p['name'])} from omega = {p['from_omega']:g}: no start ({esc(p.get('reason'))})")
                 continue
             conv = [s for s in p["steps"] if s.get("converged")]
             off = p.get("off_periodic") or []
-            txt = (f"swept {p['name']} from omega = {p['from_omega']:g} ({len(p['steps'])} steps, each from the "
+            txt = (f"swept {esc(p['name'])} from omega = {p['from_omega']:g} ({len(p['steps'])} steps, each from the "
                    f"previous orbit): {len(conv)} converged, ")
             txt += ("every one the periodic branch (no fold, no hysteresis)" if not off else
                     f"off the periodic branch at omega = {', '.join(f'{w:g}' for w in off)} (a coexisting branch)")
             fails = p.get("failed") or []
             if fails:
-                txt += f"; it ends at omega = {fails[0]['omega']:g}: {fails[0]['reason']}"
+                txt += f"; it ends at omega = {fails[0]['omega']:g}: {esc(fails[0]['reason'])}"
             parts.append(txt)
         for e in c.get("other_orbits", []):
             for d in ("up", "down"):
@@ -210,9 +211,9 @@ def search_bullets(study: dict) -> list[str]:
                 end = st[-1] if st else None
                 fate = ("no grid point beyond" if end is None else
                         f"joins the periodic branch at omega = {end['omega']:g}" if end.get("on_periodic") else
-                        f"ends at omega = {end['omega']:g} ({end.get('reason')})" if not end.get("converged") else
+                        f"ends at omega = {end['omega']:g} ({esc(end.get('reason'))})" if not end.get("converged") else
                         f"still off the periodic branch at the grid's end (omega = {end['omega']:g})")
-                parts.append(f"orbit {e['branch']} of omega = {e['omega']:g} (Delta d / l = "
+                parts.append(f"orbit {esc(e['branch'])} of omega = {e['omega']:g} (Delta d / l = "
                              f"{e['delta_d_over_l']:.6f}) followed {d}: {fate}")
         out.append("**Continuation in omega** (where orbits are born and die): " + "; ".join(parts) + ".")
     return out
@@ -247,7 +248,7 @@ def engine_bullets(study: dict) -> list[str]:
         rel = [abs(m["delta_d_rel"]) * 100 for m in good]
         worst = max(good, key=lambda m: abs(m["delta_d_rel"]))
         text = (f"MuJoCo at {len(good)} frequencies ({_range([m['omega'] for m in good], 'g')} rad/s) picks "
-                f"{' / '.join(repr(b) for b in picks)} (the branch of the nearest hybrid orbit; at most "
+                f"{' / '.join(esc(repr(b)) for b in picks)} (the branch of the nearest hybrid orbit; at most "
                 f"{max(m['candidates'] for m in good)} "
                 f"orbit(s) to choose from at any of them). Delta d differs by median {statistics.median(rel):.2f} %, "
                 f"at most {max(rel):.2f} % (omega = {worst['omega']:g}: hybrid {worst['hybrid_delta_d_over_l']:.4f} l, "
@@ -286,7 +287,7 @@ def engine_bullets(study: dict) -> list[str]:
     if bad:
         def why(m: dict) -> str:
             if m["error"] or not m["mujoco_converged"]:
-                return m["error"] or "MuJoCo did not converge"
+                return esc(m["error"] or "MuJoCo did not converge")
             return "no hybrid orbit there"
 
         out.append(f"MuJoCo points without a comparison ({len(bad)}): "
@@ -300,16 +301,16 @@ def other_gait_bullets(study: dict) -> list[str]:
     for s in study["others"]:
         n = len(s["orbits"])
         p = next((o for o in s["orbits"] if o["branch"] == "periodic"), None)
-        txt = f"**{s['gait']}, omega = {s['omega']:g}** ({s['starts']} starts): "
+        txt = f"**{esc(s['gait'])}, omega = {s['omega']:g}** ({s['starts']} starts): "
         txt += ("a single orbit (confirmed)" if n == 1 else f"{n} orbits" if n else "no orbit")
         if p is not None:
             txt += (f"; the periodic branch has Delta d / l = {p['delta_d_over_l']:.6f}, "
                     f"basin {100 * p['basin']:.0f} %, slip {_slips(p['slip_percent'])} %")
         for o in s["orbits"]:
             if o["branch"] != "periodic":
-                txt += f"; {o['branch']}: Delta d / l = {o['delta_d_over_l']:.6f}, basin {100 * o['basin']:.0f} %"
+                txt += f"; {esc(o['branch'])}: Delta d / l = {o['delta_d_over_l']:.6f}, basin {100 * o['basin']:.0f} %"
         if s["unresolved"]:
-            txt += f"; {len(s['unresolved'])} start(s) unresolved ({s['unresolved'][0][:80]})"
+            txt += f"; {len(s['unresolved'])} start(s) unresolved ({esc(s['unresolved'][0][:80])})"
         out.append(txt + ".")
     return out
 
@@ -329,14 +330,16 @@ def circle_section(doc: Document, study: dict, fig: Path | None = None) -> None:
                        f"dotted: the hybrid model's slip % above the common floor {COMMON_SLIP_FLOOR:g} l omega (what "
                        "MuJoCo's circles are held against, middle) and |mu| = 1 (right)")
     doc.bullets(branch_bullets(study))
-    doc.bullets(search_bullets(study))
     doc.bullets(engine_bullets(study))
-    oth = other_gait_bullets(study)
-    if oth:
-        doc.para("The same search for the other gaits of the report (the single-orbit check):")
-        doc.bullets(oth)
+    with doc.details("Coexisting orbits: the multi-start search and the continuation in omega"):
+        doc.bullets(search_bullets(study))
+        oth = other_gait_bullets(study)
+        if oth:
+            doc.para("The same search for the other gaits of the report (the single-orbit check):")
+            doc.bullets(oth)
     doc.para(f"Points that failed or did not converge: {len(study['failed'])}"
-             + (" (" + "; ".join(f"{f['engine']} omega = {f['omega']:g}: {f['reason']}" for f in study["failed"])
+             + (" (" + "; ".join(f"{esc(f['engine'])} omega = {f['omega']:g}: {esc(f['reason'])}"
+                                 for f in study["failed"])
                 + ")" if study["failed"] else "")
              + f". Study time {study['wall_s']:.1f} s ({study['computed']} searches and passes computed by this run, "
              "the rest reused from circle/orbits.json and the sweep files).")

@@ -12,7 +12,7 @@ import numpy as np
 
 from analytic.metrics import COMMON_SLIP_FLOOR
 from analytic.robot import RobotParams
-from snake_mj.report.document import Document
+from snake_mj.report.document import Document, esc
 from snake_mj.report.plotting import WHEEL_COLORS, save, subplots
 from snake_mj.studies.compare import row_to_result
 from snake_mj.studies.frequencies import FREQUENCY_KEYS, FREQUENCY_LABELS, frequency_xtol
@@ -47,7 +47,7 @@ def overlay_figure(cmp: dict, dense: list[dict], path: Path) -> Path:
     amplitude = param == "beta"
     cols = [("slip", "slip time [%]"), ("delta_d_over_l", "Delta d / l"), ("mean_speed", "mean speed [m/s]"),
             ("kappa", "kappa"), ("d_p_over_l", "d_p / l"), ("delta_theta", "Delta theta [rad]")]
-    fig, axs = subplots(2, 3, figsize=(14, 7.5))
+    fig, axs = subplots(2, 3, figsize=(14, 8.3), layout="constrained")
     axs = axs.ravel()
     pts = cmp["points"]
     for ax, (col, label) in zip(axs, cols):
@@ -64,7 +64,6 @@ def overlay_figure(cmp: dict, dense: list[dict], path: Path) -> Path:
                 ax.plot([p[param] for p in pts if not p["mujoco"]["error"]],
                         [p["mujoco"]["slip_percent"][i] for p in pts if not p["mujoco"]["error"]], "o",
                         mfc="none", color=WHEEL_COLORS[i], label=f"MuJoCo wheel {i}")
-            ax.legend(fontsize=7)
         elif col in ("kappa", "delta_theta") and _zero_by_symmetry(dense or [p["analytic"] for p in pts], col):
             # a symmetric gait turns by nothing: plotting 1e-14 round-off would make MuJoCo's 1e-6 look like outliers
             mj = [abs(p["mujoco"][col]) for p in pts if not p["mujoco"]["error"] and p["mujoco"].get(col) is not None]
@@ -78,7 +77,6 @@ def overlay_figure(cmp: dict, dense: list[dict], path: Path) -> Path:
             ax.plot([p[param] for p in pts if not p["mujoco"]["error"]],
                     [p["mujoco"][col] for p in pts if not p["mujoco"]["error"]], "o", mfc="none",
                     color="tab:orange", label="MuJoCo")
-            ax.legend(fontsize=7)
         ax.set(xlabel=param + (" [rad]" if amplitude else " [rad/s]"), ylabel=label)
         if amplitude:  # every panel of an amplitude sweep on one (log) beta axis, as Fig. 12
             ax.set_xscale("log")
@@ -90,26 +88,14 @@ def overlay_figure(cmp: dict, dense: list[dict], path: Path) -> Path:
             if rev:
                 axs[4].axvline(rev, ls=ls, color="gray", label=f"reversal ({name}) {rev:.3f} rad/s")
         axs[4].axhline(0, color="k", lw=0.5)
-        axs[4].legend(fontsize=7)
+        revs = [ln for ln in axs[4].get_lines() if str(ln.get_label()).startswith("reversal")]
+        if revs:  # the reversal lines' key only (the engines' is below the panels)
+            axs[4].legend(handles=revs, fontsize=7)
+    # one key below the panels (off the data): the slip panel's per wheel, then the other panels' two engines
+    handles, labels = axs[0].get_legend_handles_labels()
+    other = next((a.get_legend_handles_labels() for a in axs[1:] if a.get_legend_handles_labels()[0]), ([], []))
+    fig.legend(handles + other[0][:2], labels + other[1][:2], loc="outside lower center", ncol=4, fontsize=8)
     fig.suptitle(f"{cmp['gait']}: hybrid model (lines; crosses: its slip % at MuJoCo's floor) vs MuJoCo (circles)")
-    return save(fig, path)
-
-
-def difference_figure(cmps: dict[str, dict], path: Path) -> Path:
-    fig, axs = subplots(1, 2, figsize=(12, 4))
-    for gait, cmp in cmps.items():
-        param = cmp["param"]
-        pts = [p for p in cmp["points"] if p["difference"].get("delta_d_rel") is not None]
-        x = [p[param] for p in pts]
-        axs[0 if param == "omega" else 1].plot(x, [100 * p["difference"]["delta_d_rel"] for p in pts], "o-",
-                                               label=gait)
-    for ax, xl in zip(axs, ("omega [rad/s]", "beta [rad] (omega = 0.3)")):
-        ax.axhline(0, color="k", lw=0.5)
-        for lim in (-1, 1):
-            ax.axhline(lim, color="gray", ls=":", lw=0.8)
-        ax.set(xlabel=xl, ylabel="MuJoCo - hybrid model, Delta d [%]")
-        ax.legend(fontsize=8)
-    axs[1].set_xscale("log")
     return save(fig, path)
 
 
@@ -212,7 +198,7 @@ def disagreement_section(doc: Document, cmps: dict[str, dict],
         failed = [p for p in cmp["points"] if "error" in p["difference"]]
         if failed:
             notes.append(f"**{gait}**: {len(failed)} point(s) failed in one engine: "
-                         + "; ".join(f"{p[param]:g}: {p['difference']['error'][:80]}" for p in failed))
+                         + "; ".join(f"{p[param]:g}: {esc(p['difference']['error'][:80])}" for p in failed))
         if cmp.get("frequencies"):
             fd = cmp["summary"]["frequency_difference"]
             parts = [f"{k} {v:+.3f}" for k, v in fd.items() if v is not None]
@@ -274,12 +260,10 @@ WHY_TEXT = (
 
 
 def comparison_figures(out: Path, cmps: dict[str, dict]) -> dict[str, Path]:
-    """Each gait's overlay figure (its dense hybrid curve from the paper reproduction under OUT/paper) and the
-    difference figure, under OUT/figures."""
-    figs = {g: overlay_figure(c, _dense(out / "paper", g, c["param"]), out / "figures" / f"compare_{g}.png")
+    """Each gait's overlay figure (its dense hybrid curve from the paper reproduction under OUT/paper), under
+    OUT/figures (the headline's difference figure is headline_section.headline_figure)."""
+    return {g: overlay_figure(c, _dense(out / "paper", g, c["param"]), out / "figures" / f"compare_{g}.png")
             for g, c in cmps.items()}
-    figs["difference"] = difference_figure(cmps, out / "figures" / "delta_d_difference.png")
-    return figs
 
 
 def gait_by_gait_section(doc: Document, cmps: dict[str, dict], figs: dict[str, Path]) -> None:
@@ -290,9 +274,10 @@ def gait_by_gait_section(doc: Document, cmps: dict[str, dict], figs: dict[str, P
         doc.image(figs[g], f"{g}: slip time per wheel, Delta d / l, mean speed, kappa, d_p / l and Delta theta "
                            f"against {c['param']} [{'rad' if c['param'] == 'beta' else 'rad/s'}]; lines: the hybrid "
                            "model, circles: MuJoCo; a circle off its line is a disagreement (table below)")
-        if c.get("frequencies"):
-            doc.table(*frequency_table(c))
-        doc.table(*agreement_table(c))
+        with doc.details(f"{g}: the characteristic frequencies and every point's values"):
+            if c.get("frequencies"):
+                doc.table(*frequency_table(c))
+            doc.table(*agreement_table(c))
 
 
 def why_section(doc: Document, out: Path, cmps: dict[str, dict], creep: list[str], robot: RobotParams) -> None:
@@ -301,6 +286,7 @@ def why_section(doc: Document, out: Path, cmps: dict[str, dict], creep: list[str
     doc.heading("Where the engines disagree and why")
     dense = {g: _dense(out / "paper", g, c["param"]) for g, c in cmps.items()}
     doc.bullets(disagreement_section(doc, cmps, dense))
-    doc.para("Evidence from the MuJoCo runs (soft contacts never hold a wheel exactly still):")
-    doc.bullets(creep)
-    doc.para(WHY_TEXT.format(spin=_spin_inertia_ratio(robot), floor=COMMON_SLIP_FLOOR))
+    with doc.details("Why: what differs between the two models by construction, and MuJoCo's measured creep"):
+        doc.para("Evidence from the MuJoCo runs (soft contacts never hold a wheel exactly still):")
+        doc.bullets(creep)
+        doc.para(WHY_TEXT.format(spin=_spin_inertia_ratio(robot), floor=COMMON_SLIP_FLOOR))

@@ -10,7 +10,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from analytic.metrics import COMMON_SLIP_FLOOR
-from snake_mj.report.document import Document
+from snake_mj.report.document import Document, cell_text, esc
+from snake_mj.report.plotting import CURVE_STYLES, save, subplots
 
 
 @dataclass(frozen=True)
@@ -95,15 +96,95 @@ def verdict_sentence(rows: list[HeadlineRow], arbiter: dict | None) -> str:
     return text + "."
 
 
-def headline_section(doc: Document, rows: list[HeadlineRow], arbiter: dict | None, figure: Path) -> None:
-    doc.heading("Headline agreement")
+def headline_sweeps(cmps: dict[str, dict], chains: dict[int, dict],
+                    circle: dict | None) -> list[tuple[str, str, list[float], list[float]]]:
+    """Every sweep :func:`headline_rows` counts, as (its name in the headline table, its parameter, the parameter's
+    values, MuJoCo minus the hybrid model's Delta d [% of the hybrid model's]) at its compared points."""
+    out = []
+
+    def add(name: str, param: str, pts: list[tuple[float, float | None]]) -> None:
+        pts = [(x, 100 * r) for x, r in pts if r is not None]
+        out.append((name, param, [x for x, _ in pts], [y for _, y in pts]))
+
+    for g, c in cmps.items():
+        add(g, c["param"], [(p[c["param"]], p["difference"].get("delta_d_rel")) for p in c["points"]])
+    for n, c in chains.items():
+        add(f"wave, N = {n} (longer chains)", "omega",
+            [(p["omega"], p["difference"].get("delta_d_rel")) for p in c["points"]])
+    if circle and circle.get("mujoco_match"):
+        add("circle gait (the circle study)", "omega",
+            [(m["omega"], m.get("delta_d_rel")) for m in circle["mujoco_match"]])
+    return out
+
+
+#: The headline figure's panels: (title, which sweeps, x label, log x axis).
+HEADLINE_PANELS = (("the paper's gaits and the circle gait", lambda name, param: param == "omega" and "N =" not in name,
+                    "omega [rad/s]", False),
+                   ("longer chains (wave gait)", lambda name, param: "N =" in name, "omega [rad/s]", False),
+                   ("amplitude sweeps (omega = 0.3)", lambda name, param: param == "beta", "beta [rad]", True))
+
+
+def headline_figure(sweeps: list[tuple[str, str, list[float], list[float]]], path: Path) -> Path:
+    """MuJoCo minus the hybrid model, Delta d in %, for every sweep of the headline (:func:`headline_sweeps`), in
+    small multiples (:data:`HEADLINE_PANELS`, at most five curves each), the +-1 % lines dotted, a legend below each
+    panel (off the data)."""
+    fig, axs = subplots(1, len(HEADLINE_PANELS), figsize=(15, 4.8), squeeze=False)
+    for ax, (title, pick, xlabel, logx) in zip(axs[0], HEADLINE_PANELS):
+        mine = [s for s in sweeps if pick(s[0], s[1])]
+        for (color, marker), (name, _, xs, ys) in zip(CURVE_STYLES, mine):
+            ax.plot(xs, ys, "-", marker=marker, ms=4, color=color, label=name)
+        ax.axhline(0, color="k", lw=0.5)
+        for lim in (-1, 1):
+            ax.axhline(lim, color="gray", ls=":", lw=0.8)
+        ax.set(xlabel=xlabel, ylabel="MuJoCo - hybrid model, Delta d [%]", title=title)
+        if logx:
+            ax.set_xscale("log")
+        if mine:
+            ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=1, frameon=False)
+    return save(fig, path)
+
+
+#: The headline figure's caption (the test of its line styles reads it).
+HEADLINE_CAPTION = ("MuJoCo minus the hybrid model: relative Delta d difference in % for every sweep of the table "
+                    "above, against omega [rad/s] (left: the paper's gaits and the circle gait; middle: the longer "
+                    "chains) and against the amplitude beta [rad] at omega = 0.3 (right, log axis); inside the dotted "
+                    "lines the engines agree to 1 %")
+
+
+def paper_findings(rows: list[dict]) -> list[str]:
+    """What the paper got wrong, from the reproduction's rows (snake_mj.paper.reproduce): each number that differs
+    beyond its last printed digit, and the numbers that match only with g = 10 rather than the stated 9.81."""
+    out = []
+    for r in rows:
+        if r["status"] == "differs":
+            ours = "" if r.get("ours") is None else f"; ours {cell_text(r['ours'])} (g = 9.81)"
+            out.append(f"**{esc(r['quantity'])}**: the paper says {esc(r['paper'])}{ours}. {esc(r['note'])}")
+    g10 = [r for r in rows if r["status"] == "match (g=10)"]
+    if g10:
+        out.append(f"**g = 10, not 9.81**: {len(g10)} of the paper's numbers ("
+                   + "; ".join(esc(r["quantity"]) for r in g10) + ") match our g = 10 values, not the stated "
+                   "g = 9.81 ones (the table below has both).")
+    return out or ["Every number of the paper that we reproduce agrees to its last printed digit."]
+
+
+def summary_section(doc: Document, rows: list[HeadlineRow], arbiter: dict | None, paper_rows: list[dict]) -> None:
+    """The one-screen summary: the headline sentence, the three-method verdicts table, what the paper got wrong."""
+    from snake_mj.report.arbiter_section import RULE, verdicts_table
+
+    doc.heading("Summary")
     doc.para("**" + verdict_sentence(rows, arbiter) + "**")
-    doc.para(UNITS_SENTENCE)
+    if arbiter and (arbiter.get("cases") or arbiter.get("failed")):
+        doc.para("Where the engines disagree, the rigid time stepper decides (\"Three methods\", below). " + RULE)
+        doc.table(*verdicts_table(arbiter))
+    doc.para("What the paper got wrong (\"The paper's numbers, reproduced\", below):")
+    doc.bullets(paper_findings(paper_rows))
+
+
+def headline_section(doc: Document, rows: list[HeadlineRow], figure: Path) -> None:
+    """The headline table (every compared sweep, worst first) and its figure."""
+    doc.heading("Headline agreement")
     doc.table(HEADER, [r.cells() for r in rows])
     doc.para("Worst agreement first. Delta d differences are MuJoCo's relative to the hybrid model's; slip % is "
              f"compared at the common floor (|v_i| > {COMMON_SLIP_FLOOR:g} l omega in both engines: MuJoCo cannot see "
-             "slower slip); "
-             "the circle gait's points are held against the nearest hybrid orbit at their frequency.")
-    doc.image(figure, "MuJoCo minus the hybrid model: relative Delta d difference in % against omega [rad/s] (left) "
-                      "and against the amplitude beta [rad] at omega = 0.3 (right, log axis); inside the dotted "
-                      "lines the engines agree to 1 %")
+             "slower slip); the circle gait's points are held against the nearest hybrid orbit at their frequency.")
+    doc.image(figure, HEADLINE_CAPTION)

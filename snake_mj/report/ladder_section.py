@@ -6,8 +6,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from analytic.metrics import COMMON_SLIP_FLOOR
-from snake_mj.report.document import Document
-from snake_mj.report.plotting import save, subplots
+from snake_mj.report.document import Document, esc
+from snake_mj.report.plotting import CURVE_STYLES, save, subplots
 from snake_mj.studies.compare import compared_slip
 
 #: A prediction "survives" a rung when its shift from the ideal rung is within these bounds.
@@ -38,27 +38,47 @@ def _curve(entry: dict, key: str):
 SLIP_AS_MOTION = f"as motion above the common floor {COMMON_SLIP_FLOOR:g} l omega"
 
 
+def rung_groups(names: list[str]) -> list[tuple[str, list[str]]]:
+    """The ladder's rungs in small-multiple rows of at most four: the ideal model and rung a; the raised centres
+    of mass (b...); the other relaxations (c, d, e...). Rows after the first are drawn against rung a."""
+    first = [n for n in names if n in ("ideal", "a")]
+    bs = [n for n in names if n.startswith("b")]
+    rest = [n for n in names if n not in first and n not in bs]
+    groups = [("the ideal model and rung a (free chain on wheel pairs)", first),
+              ("rung b: centres of mass raised, against rung a", bs), ("rungs c, d, e, against rung a", rest)]
+    return [(title, g) for title, g in groups if g]
+
+
 def ladder_figure(ladder: dict, gait: str, path: Path) -> Path:
-    """Fig. 9's panels (Delta d / l, d_p / l, slip % of wheel 0 and of the side wheels) with one curve per rung,
-    the hybrid model (paper's N_i = m_i g) in black; slip in every curve as motion above the common floor."""
+    """Fig. 9's quantities (Delta d / l, d_p / l, slip % of wheel 0 and of the side wheels) in small multiples: a
+    row per group of rungs (:func:`rung_groups`), a column per quantity. The first row draws the hybrid model
+    (paper's N_i = m_i g) in black with the ideal rung and rung a; the others rung a as a dashed black reference
+    with at most four rungs. Slip in every curve as motion above the common floor; a legend per row, outside."""
     per = ladder["gaits"][gait]
     panels = (("delta_d_over_l", "Delta d / l"), ("d_p_over_l", "d_p / l"),
-              ("slip0", f"slip % wheel 0\n(motion > {COMMON_SLIP_FLOOR:g} l omega)"),
-              ("slip_side", f"slip % side wheels (max)\n(motion > {COMMON_SLIP_FLOOR:g} l omega)"))
-    fig, axs = subplots(2, 2, figsize=(11, 7.5))
-    cmap = __import__("matplotlib").colormaps["viridis"]
-    names = list(per["rungs"])
-    for ax, (key, label) in zip(axs.flat, panels):
-        xs, ys = _curve(per["hybrid"]["paper"], key)
-        ax.plot(xs, ys, "k-", lw=2.2, label="hybrid model")
-        for k, name in enumerate(names):
-            xs, ys = _curve(per["rungs"][name], key)
-            ax.plot(xs, ys, "o-", ms=3, lw=1.1, color=cmap(k / max(1, len(names) - 1)), label=f"MuJoCo {name}")
-        ax.set_xlabel("omega [rad/s]")
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
-    axs[0, 0].legend(fontsize=7, ncol=2)
-    fig.suptitle(f"The assumption ladder, {gait}: one curve per rung; slip {SLIP_AS_MOTION}", fontsize=10)
+              ("slip0", "slip % wheel 0"), ("slip_side", "slip % side wheels (max)"))
+    groups = rung_groups(list(per["rungs"]))
+    fig, axs = subplots(len(groups), len(panels), figsize=(15, 3.1 * len(groups) + 0.6), squeeze=False,
+                        sharex=True)
+    for r, (title, names) in enumerate(groups):
+        for c, (key, label) in enumerate(panels):
+            ax = axs[r, c]
+            if r == 0:
+                xs, ys = _curve(per["hybrid"]["paper"], key)
+                ax.plot(xs, ys, "k-", lw=2.0, label="hybrid model")
+            elif "a" in per["rungs"]:
+                xs, ys = _curve(per["rungs"]["a"], key)
+                ax.plot(xs, ys, "k--", lw=1.4, label="MuJoCo rung a (reference)")
+            for (color, marker), name in zip(CURVE_STYLES, names):
+                xs, ys = _curve(per["rungs"][name], key)
+                ax.plot(xs, ys, "-", marker=marker, ms=4, lw=1.1, color=color, label=f"MuJoCo {name}")
+            ax.set_ylabel(label)
+            ax.grid(alpha=0.3)
+            if r == len(groups) - 1:
+                ax.set_xlabel("omega [rad/s]")
+        axs[r, 0].set_title(title, loc="left", fontsize=9)
+        axs[r, -1].legend(fontsize=8, loc="center left", bbox_to_anchor=(1.02, 0.5))
+    fig.suptitle(f"The assumption ladder, {gait}: a row per group of rungs; slip {SLIP_AS_MOTION}", fontsize=10)
     return save(fig, path)
 
 
@@ -92,7 +112,7 @@ def normal_force_figure(ladder: dict, path: Path) -> Path | None:
             axs[i, c].grid(alpha=0.3)
         axs[0, c].set_title(f"omega = {w:g} rad/s")
         axs[-1, c].set_xlabel("t / T")
-    axs[0, 0].legend(fontsize=6, ncol=2)
+    axs[0, -1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))
     fig.suptitle("N_i(t) over one period, shifted circle", fontsize=10)
     return save(fig, path)
 
@@ -113,13 +133,27 @@ def _val(x: float | None, fmt: str = ".3f") -> str:
     return "-" if x is None else format(x, fmt)
 
 
+def shift_resolution(entry: dict, key: str) -> float | None:
+    """The resolution of a rung's frequency shift from the ideal rung [rad/s]: its two grid estimates' half-steps
+    added (snake_mj.studies.ladder), the one resolution the report states (table and verdicts alike)."""
+    return (entry["shift"].get("frequency_resolution") or {}).get(key)
+
+
+#: The sentence that defines the resolution where the report first states one.
+RESOLUTION_TEXT = ("A frequency is read off the sweep's grid, each estimate good to half the local grid step; a shift "
+                   "between two rungs adds the two, and that sum is the resolution stated with every shift (+- R "
+                   "rad/s): a shift smaller than it is not resolved by the grid.")
+
+
 def prediction_table(ladder: dict) -> tuple[list[str], list[list]]:
-    """One row per rung: each prediction's value with its shift from the ideal rung."""
+    """One row per rung: each prediction's value with its shift from the ideal rung (a frequency's shift with its
+    resolution, :func:`shift_resolution`)."""
     sc = ladder["gaits"].get("shifted-circle")
     el = ladder["gaits"].get("ellipse")
     header = ["rung", "relaxation"]
     if sc:
-        header += ["slip onset [rad/s]", "reversal [rad/s]", "largest Delta d at [rad/s]",
+        header += ["slip onset [rad/s] (shift +- R)", "reversal [rad/s] (shift +- R)",
+                   "largest Delta d at [rad/s] (shift +- R)",
                    "Delta d / l (shifted circle, mean shift)"]
     if el:
         header += ["Delta d / l (ellipse, mean shift)", "ellipse slip % (max shift)"]
@@ -135,8 +169,9 @@ def prediction_table(ladder: dict) -> tuple[list[str], list[list]]:
             if kind == "sc":
                 for k in ("slip_onset", "reversal", "max_delta_d"):
                     v, s = e["frequencies"].get(k), e["shift"]["frequencies"].get(k)
-                    r = (e.get("frequency_resolution") or {}).get(k)
-                    row.append((f"{_val(v, '.2f')}" + (f" +- {r:.2g}" if r is not None else "") + f" ({_hz(s)})")
+                    r = shift_resolution(e, k)
+                    row.append((f"{_val(v, '.2f')}" + ("" if name == "ideal" else
+                                                       f" ({_hz(s)}" + (f" +- {r:.2f})" if r is not None else ")")))
                                if v is not None else "none in range")
             rel = [p["delta_d_rel"] for p in e["shift"]["points"] if p["delta_d_rel"] is not None]
             row.append(f"{_pct(sum(rel) / len(rel))} (max {_pct(max(rel, key=abs))})" if rel else "-")
@@ -174,29 +209,29 @@ def survival_bullets(ladder: dict) -> list[str]:
                                  ("max_delta_d", "the frequency of largest Delta d")):
                     s = e["shift"]["frequencies"].get(k)
                     ref = g["rungs"]["ideal"]["frequencies"].get(k)
-                    res = (e["shift"].get("frequency_resolution") or {}).get(k) or 0.0
+                    res = shift_resolution(e, k) or 0.0
                     if s is not None and abs(s) > max(SURVIVES_FREQUENCY, res):
-                        broke.append(f"{label} shifts by {s:+.2f} rad/s (resolution +- {res:.2g})")
+                        broke.append(f"{label} shifts by {s:+.2f} +- {res:.2f} rad/s")
                     elif s is not None and res > SURVIVES_FREQUENCY:
-                        unresolved.setdefault((gname, label, round(res, 2)), []).append(f"{name} ({s:+.2f})")
+                        unresolved.setdefault((gname, label, round(res, 2)), []).append(f"{esc(name)} ({s:+.2f})")
                     elif ref is not None and e["frequencies"].get(k) is None:
                         broke.append(f"{label} is no longer found in the range")
             fails = len(e["failed"])
             if fails:
                 broke.append(f"{fails} point(s) failed or did not converge ("
-                             + "; ".join(f"omega {f['omega']:g}: {f['reason']}" for f in e["failed"][:2]) + ")")
+                             + "; ".join(f"omega {f['omega']:g}: {esc(f['reason'])}" for f in e["failed"][:2]) + ")")
             if broke:
-                out.append(f"**{gname}, rung {name}** ({e['relaxation']}): " + "; ".join(broke) + ".")
+                out.append(f"**{esc(gname)}, rung {esc(name)}** ({esc(e['relaxation'])}): " + "; ".join(broke) + ".")
             else:
-                survive.append(f"{gname} rung {name}")
+                survive.append(f"{esc(gname)} rung {esc(name)}")
     if survive:
         out.insert(0, f"**Every prediction survives** (Delta d within {100 * SURVIVES_DELTA_D_REL:.0f} %, slip % "
                       f"within {SURVIVES_SLIP:g} points, frequencies within {SURVIVES_FREQUENCY} rad/s or their grid "
                       "resolution) on: " + ", ".join(survive) + ".")
     if unresolved:
-        out.append("**Not resolved by the grid** (a shift smaller than the estimate's resolution, which exceeds "
+        out.append("**Not resolved by the grid** (a shift smaller than its resolution R, which exceeds "
                    f"{SURVIVES_FREQUENCY} rad/s; `snake ladder --grid full` refines them on the engine): "
-                   + "; ".join(f"{g}, {label} (+- {res:.2f} rad/s): rungs {', '.join(r)}"
+                   + "; ".join(f"{esc(g)}, {label} (R = {res:.2f} rad/s): rungs {', '.join(r)}"
                                for (g, label, res), r in unresolved.items()) + ".")
     return out
 
@@ -228,29 +263,37 @@ def ladder_section(doc: Document, ladder: dict, figs: dict[str, Path]) -> None:
     """Write the section; every number comes from ``ladder`` (this run's snake_mj.studies.ladder result)."""
     doc.heading("Which predictions survive real physics")
     doc.para("The validation model above shares the paper's idealisations. The assumption ladder removes them one "
-             "at a time on a prototype model (models/README.md, 'The prototype model'): rung a stands the chain "
-             "on a wheel pair per link, free to roll and pitch as one rigid body; rungs b raise the centres of mass "
-             "above the axles; c gives the wheels mass and spin inertia; d gives the servos a torque limit and a "
-             "finite bandwidth; e is the whole prototype. Each rung after a adds one relaxation to rung a. "
-             f"Characteristic frequencies are {ladder['frequency_method']}.")
+             "at a time on a prototype model (models/README.md, 'The prototype model'); each rung after a adds one "
+             "relaxation to rung a.")
+    with doc.details("The rungs"):
+        doc.para("Rung a stands the chain on a wheel pair per link, free to roll and pitch as one rigid body; rungs b "
+                 "raise the centres of mass above the axles; c gives the wheels mass and spin inertia; d gives the "
+                 "servos a torque limit and a finite bandwidth; e is the whole prototype. Characteristic frequencies "
+                 f"are {esc(ladder['frequency_method'])}.")
     doc.table(*prediction_table(ladder))
+    doc.para("Each rung's value, with its shift from the ideal rung in parentheses. " + RESOLUTION_TEXT)
+    doc.bullets(survival_bullets(ladder))
     for g, p in figs.items():
         if g.startswith("ladder_"):
             doc.image(p, f"The assumption ladder, {g.removeprefix('ladder_')}: Delta d / l, d_p / l and the slip "
                          f"time of wheel 0 and of the side wheels [% of the period; in every curve {SLIP_AS_MOTION}, "
-                         "the hybrid model's slip counted there too: like with like] against omega [rad/s], one "
-                         "MuJoCo curve per rung, the hybrid model in black; a rung's shift from rung a is what its "
-                         "one relaxation changes")
-    doc.bullets(survival_bullets(ladder))
-    if figs.get("normal_forces"):
-        doc.image(figs["normal_forces"], "N_i(t) / (m_i g) over one period of the shifted circle: MuJoCo solid, the "
-                                         "hybrid model with normal forces coupled to the accelerations dashed")
+                         "the hybrid model's slip counted there too: like with like] against omega [rad/s]. A row per "
+                         "group of rungs: the hybrid model (black) with the ideal rung and rung a, then each group "
+                         "against rung a (dashed black); a rung's shift from rung a is what its one relaxation "
+                         "changes")
     cb = coupling_bullets(ladder)
-    if cb:
-        doc.para("The hybrid model with normal forces coupled to the centre-of-mass accelerations (docs/design.md, "
-                 "'Normal forces coupled to the accelerations') against rung b, each engine's Delta d shift from its "
-                 "own reference (the hybrid model with N_i = m_i g; MuJoCo's ideal rung):")
-        doc.bullets(cb)
+    if figs.get("normal_forces") or cb:
+        with doc.details("Normal forces: MuJoCo against the hybrid model with coupled normal forces"):
+            if figs.get("normal_forces"):
+                doc.image(figs["normal_forces"], "N_i(t) / (m_i g) over one period of the shifted circle: MuJoCo "
+                                                 "solid, the hybrid model with normal forces coupled to the "
+                                                 "accelerations dashed")
+            if cb:
+                doc.para("The hybrid model with normal forces coupled to the centre-of-mass accelerations "
+                         "(docs/design.md, 'Normal forces coupled to the accelerations') against rung b, each "
+                         "engine's Delta d shift from its own reference (the hybrid model with N_i = m_i g; MuJoCo's "
+                         "ideal rung):")
+                doc.bullets(cb)
     n_fail = ladder.get("failed_points", 0)
     doc.para(f"Points that failed or did not converge on the ladder: {n_fail}; each is listed in ladder.json with "
              "its reason, none is dropped.")

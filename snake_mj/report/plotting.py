@@ -14,6 +14,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 from snake_mj.studies.store import atomic_output  # noqa: E402
 
 WHEEL_COLORS = ("tab:red", "tab:blue", "tab:green")
+#: Styles that tell the (at most five) curves of one panel apart: colour and marker both differ.
+CURVE_STYLES = (("tab:blue", "o"), ("tab:orange", "s"), ("tab:green", "^"), ("tab:red", "D"), ("tab:purple", "v"))
 
 
 def save(fig, path: Path) -> Path:
@@ -21,7 +23,8 @@ def save(fig, path: Path) -> Path:
     a killed or failed save leaves the old figure (or none), never a truncated one; the figure is closed."""
     path = Path(path)
     try:
-        fig.tight_layout()
+        if fig.get_layout_engine() is None:  # a figure made with layout="constrained" (a legend outside) keeps it
+            fig.tight_layout()
         with atomic_output(path) as tmp:
             fig.savefig(tmp, dpi=110, format=path.suffix.lstrip(".").lower() or "png")
     finally:

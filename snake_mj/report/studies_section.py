@@ -13,7 +13,7 @@ import numpy as np
 
 from analytic.gaits import preset_gait
 from analytic.robot import Robot, robot_identity
-from snake_mj.report.document import Document
+from snake_mj.report.document import Document, esc
 from snake_mj.report.maps import map_fields, map_figures
 from snake_mj.studies.engines import ENGINE_PROSE
 from snake_mj.studies.gait_optimize import DEFAULT_BOUNDS, OVER, optimal_gait
@@ -91,9 +91,9 @@ def studies_section(doc: Document, st: dict) -> None:
                   f"{k.get('value'):.4g}, which is not an optimum") if unbounded else "no friction limit"])
     doc.table(["case", "gait (angles [rad], omega [rad/s])", "Delta d / l", "slip % per wheel / note"], rows)
     if edge:
-        doc.para("**The optimum sits on the search box's edge** (" + "; ".join(edge) + "): a larger box could "
-                 "give more, so it is the best gait of this box, not an interior optimum of the gait.")
-    doc.para(f"Search over {', '.join(o['over'])} (`snake optimize --over`): {o['evaluations']} evaluations, "
+        doc.para("**The optimum sits on the search box's edge** (" + "; ".join(map(esc, edge)) + "): a larger box "
+                 "could give more, so it is the best gait of this box, not an interior optimum of the gait.")
+    doc.para(f"Search over {', '.join(map(esc, o['over']))} (`snake optimize --over`): {o['evaluations']} evaluations, "
              f"{o['failed']} failed, {o['infeasible']} outside the joint limit |alpha_j| + beta_j <= 0.6 pi; "
              f"converged: {o['converged']}. The no-slip optimum lies where the kinematic velocity of Eq. 6 is "
              "largest, near the singular shapes (det W_b -> 0); friction is what keeps the real optimum finite.")

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from analytic.torque_hybrid import TorqueTrajectory
+from snake_mj.report.document import esc
 from snake_mj.studies.engines import ENGINE_PROSE
 
 
@@ -84,7 +85,7 @@ def torque_section(doc, st: dict) -> None:
                                for eng, x in e.items())])
     doc.table(["run", "mu", "t_singular hybrid [s]", "t_singular MuJoCo [s]", "t_singular rel. difference [%]",
                "slip % hybrid", "MuJoCo friction at the cone [% of the run]", "links apart (|phi_j| < pi)"], rows)
-    flagged = [f"{label}, {'the hybrid model' if eng == 'analytic' else 'MuJoCo'}: {x['validity']}"
+    flagged = [f"{esc(label)}, {'the hybrid model' if eng == 'analytic' else 'MuJoCo'}: {esc(x['validity'])}"
                for label, r in st["runs"].items() for eng, x in r["engines"].items() if not x.get("physical", True)]
     if flagged:
         doc.para("**Outside the model's physical range** (these runs are shown for what the equations do, not as "
@@ -105,9 +106,9 @@ def torque_section(doc, st: dict) -> None:
         for eng, e in r["engines"].items():
             name = "the torque-input hybrid model" if eng == "analytic" else "MuJoCo (motors instead of servos)"
             if e["t_singular"] is None:
-                bits.append(f"{label}: {name} does not reach phi1 = phi2 within {r['t_end']:g} s")
+                bits.append(f"{esc(label)}: {name} does not reach phi1 = phi2 within {r['t_end']:g} s")
             else:
-                bits.append(f"{label}: {name} reaches phi1 = phi2 at {e['t_singular']:.5g} s with "
+                bits.append(f"{esc(label)}: {name} reaches phi1 = phi2 at {e['t_singular']:.5g} s with "
                             + ("bounded" if e["bounded"] else "UNBOUNDED") + " velocities and forces ("
                             + (f"body speed up to {e['max_body_speed']:.3g} m/s, joint rates up to "
                                f"{e['max_joint_rate']:.3g} rad/s" if "max_body_speed" in e else
@@ -115,7 +116,8 @@ def torque_section(doc, st: dict) -> None:
                             + f", max |lambda| {e['max_abs_lambda']:.3g} N)")
     doc.bullets(bits)
     for label, r in st["runs"].items():
-        doc.image(Path(r["figure"]), f"Torque input, {label}, against t [s] (hybrid model solid, MuJoCo dashed): (a) "
+        doc.image(Path(r["figure"]), f"Torque input, {esc(label)}, against t [s] (hybrid model solid, MuJoCo dashed): "
+                                     "(a) "
                                      "joint angles, (b) body velocities, (c) joint rates, (d) wheel forces within "
                                      "+-mu_i N_i, (e) |qdot|, (f) which wheels slip; vertical lines: phi1 = phi2 "
                                      "reached (dotted: hybrid model, dash-dot: MuJoCo)")

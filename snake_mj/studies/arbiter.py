@@ -149,39 +149,61 @@ def compliance_runs(robot, gait) -> list[dict]:
     return rows
 
 
-def verdict(case: dict) -> str:
-    """One line from the numbers: whether the rigid methods agree within the time stepper's error bar, and what
-    that makes of MuJoCo (module docstring)."""
+def verdict_numbers(case: dict) -> dict:
+    """What ``verdict`` reads, each Delta d gap relative to the hybrid model's Delta d: ``outcome`` ("agree",
+    "disagree" or "undecided"), ``delta_d_gap`` (time stepper - hybrid), ``error_bar`` (the time stepper's error
+    estimate), ``tolerance`` (max(AGREE_SIGMAS error bars, AGREE_REL_FLOOR): the bar the gap is held against),
+    ``slip_gap`` (time stepper - hybrid, the largest over the wheels [points]), MuJoCo's ``mujoco_delta_d_gap``
+    (MuJoCo - hybrid), ``mujoco_slip_gap`` (against the time stepper at the common floor) and ``mujoco_force_gap``
+    (its friction-at-the-cone count against the rigid slip), and ``drivers`` (which hybrid driver is nearer the
+    time stepper where the two differ, else "")."""
     h, t, m = case["hybrid"]["compiled"], case["timestep"], case["mujoco"]
-    d_ht = t["delta_d_over_l"] - h["delta_d_over_l"]
+    ref_d = h["delta_d_over_l"]
+
+    def rel(x: float) -> float:
+        return x / ref_d if ref_d else math.nan
+
+    d_ht = t["delta_d_over_l"] - ref_d
     err = t.get("delta_d_error")
-    bar = max(AGREE_SIGMAS * err if err is not None else 0.0, AGREE_REL_FLOOR * abs(h["delta_d_over_l"]))
+    bar = max(AGREE_SIGMAS * err if err is not None else 0.0, AGREE_REL_FLOOR * abs(ref_d))
     slip_ht = max(abs(a - b) for a, b in zip(t["slip_percent"], h["slip_percent"]))
     # MuJoCo's slip % against the time stepper's at the same (common) floor; its force count against the rigid slip
     slip_mt = max(abs(a - b) for a, b in zip(m["slip_percent"], t["slip_percent_common"]))
     force_mt = max(abs(a - b) for a, b in zip(m["slip_percent_force"], t["slip_percent"]))
-    # MuJoCo's Delta d relative to the hybrid model's, as every comparison of the report states it
-    d_mt = (m["delta_d_over_l"] - h["delta_d_over_l"]) / h["delta_d_over_l"] if h["delta_d_over_l"] else math.nan
-    if not t["converged"] and err is None:
-        return f"undecided: the time stepper did not converge ({t.get('reason')})"
-    agree = abs(d_ht) <= bar and slip_ht <= AGREE_SLIP
     ref = case["hybrid"].get("reference")
     drivers = ""
     if ref is not None:
         dr = max(abs(a - b) for a, b in zip(ref["slip_percent"], t["slip_percent"]))
         dc = slip_ht
         if abs(dr - dc) > AGREE_SLIP:
-            drivers = (f"; of the hybrid drivers the {'reference' if dr < dc else 'compiled'} one is nearer "
+            drivers = (f"of the hybrid drivers the {'reference' if dr < dc else 'compiled'} one is nearer "
                        f"(slip within {min(dr, dc):.2f} points of the time stepper, the other {max(dr, dc):.2f})")
-    if agree:
-        return (f"the hybrid model is right: the time stepper agrees ({d_ht / h['delta_d_over_l']:+.1e} in Delta d, "
-                f"bar {bar / h['delta_d_over_l']:.1e}; slip within {slip_ht:.2f} points); MuJoCo differs from it by "
-                f"{100 * d_mt:+.2f} % in Delta d and {slip_mt:.1f} slip points at the common floor (|v_i| > "
-                f"{m['common_floor']:g} l omega in both), {force_mt:.1f} as its friction-at-the-cone count: its "
-                "compliance and step"
-                + drivers)
-    return (f"the rigid methods disagree beyond the bar: Delta d {d_ht / h['delta_d_over_l']:+.1e} (bar "
-            f"{bar / h['delta_d_over_l']:.1e}), slip {slip_ht:.2f} points" + (" (time stepper not settled: "
+    if not t["converged"] and err is None:
+        outcome = "undecided"
+    else:
+        outcome = "agree" if abs(d_ht) <= bar and slip_ht <= AGREE_SLIP else "disagree"
+    return {"outcome": outcome, "delta_d_gap": rel(d_ht), "error_bar": None if err is None else rel(err),
+            "tolerance": rel(bar), "slip_gap": slip_ht, "mujoco_delta_d_gap": rel(m["delta_d_over_l"] - ref_d),
+            "mujoco_slip_gap": slip_mt, "mujoco_force_gap": force_mt, "common_floor": m["common_floor"],
+            "drivers": drivers}
+
+
+def verdict(case: dict) -> str:
+    """One line from the numbers (:func:`verdict_numbers`): whether the rigid methods agree within the time
+    stepper's error bar, and what that makes of MuJoCo (module docstring)."""
+    t = case["timestep"]
+    v = verdict_numbers(case)
+    if v["outcome"] == "undecided":
+        return f"undecided: the time stepper did not converge ({t.get('reason')})"
+    drivers = "; " + v["drivers"] if v["drivers"] else ""
+    if v["outcome"] == "agree":
+        return (f"the hybrid model is right: the time stepper agrees ({v['delta_d_gap']:+.1e} in Delta d, "
+                f"bar {v['tolerance']:.1e}; slip within {v['slip_gap']:.2f} points); MuJoCo differs from it by "
+                f"{100 * v['mujoco_delta_d_gap']:+.2f} % in Delta d and {v['mujoco_slip_gap']:.1f} slip points at the "
+                f"common floor (|v_i| > {v['common_floor']:g} l omega in both), {v['mujoco_force_gap']:.1f} as its "
+                "friction-at-the-cone count: its compliance and step" + drivers)
+    return (f"the rigid methods disagree beyond the bar: Delta d {v['delta_d_gap']:+.1e} (bar "
+            f"{v['tolerance']:.1e}), slip {v['slip_gap']:.2f} points" + (" (time stepper not settled: "
             f"{t.get('reason')})" if not t["converged"] else "") + drivers)
 
 
