@@ -440,7 +440,8 @@ def geometry_section(out_dir: Path, robot, omegas=(1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
     blocks: list[tuple] = [("h", "The geometric view")]
     blocks.append(("p", "With all three wheels sticking the snake is a kinematic system (Eq. 6): its body velocity "
                    "in its own frame is xi = -A(phi) phidot, with the local connection A = W_b^-1 W_s of the no-slip "
-                   "constraints (Eq. 4-5) at theta = 0 (Hatton & Choset 2011). The net motion of a gait is then "
+                   "constraints (Eq. 4-5) at theta = 0 (Hatton & Choset 2011)."))
+    blocks.append(("p", "The net motion of a gait is then "
                    "geometric - independent of omega - and, to second order in the gait's size, the integral over "
                    "the enclosed area of the constraint curvature D = -dA + [A_1, A_2] (Stokes' theorem plus the "
                    "Lie bracket of SE(2)); the rotation is exact. Both diverge on the singular curves of Eq. 7, "
@@ -453,10 +454,12 @@ def geometry_section(out_dir: Path, robot, omegas=(1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
                    "motion. D_x and D_y are symmetric and D_theta antisymmetric about the line phi2 = -phi1 (the "
                    "front-back reversal of the chain), so a loop centred on that line, like the shifted circle, "
                    "does not turn."))
+    blocks.append(("details", "The same in the minimum-perturbation frame"))
     blocks.append(("img", figs["connection_min"], "Local connection in the minimum-perturbation frame around the "
                    f"shifted circle: the integral of |A|^2 over the square falls from {frame.cost_body:.3g} to "
                    f"{frame.cost_new:.3g} (translations in units of l)."))
     blocks.append(("img", figs["curvature_min"], "Constraint curvature in the minimum-perturbation frame."))
+    blocks.append(("/details",))
     l_rows = []
     for r in rows:
         st, ns = r["stokes"], r["no_slip"]
@@ -549,6 +552,8 @@ def geometry_section(out_dir: Path, robot, omegas=(1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
                 doc.table(b[1], b[2])
             elif b[0] == "img":
                 doc.image(b[1], b[2])
+            elif b[0] in ("details", "/details"):
+                doc.blocks.append(b)  # the Document's own fold: <details> in both of its writers
     return md
 
 
@@ -569,4 +574,8 @@ def _markdown(blocks: list[tuple], base: Path) -> str:
         elif b[0] == "img":
             rel = Path(b[1]).resolve().relative_to(base.resolve()).as_posix()
             out += [f"![{b[2]}]({rel})", "", f"*{b[2]}*", ""]
+        elif b[0] == "details":
+            out += [f"<details><summary>{b[1]}</summary>", ""]
+        elif b[0] == "/details":
+            out += ["</details>", ""]
     return "\n".join(out)
