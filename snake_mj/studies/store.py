@@ -421,6 +421,9 @@ class FileLock:
         except OSError as exc:
             raise self._refused(exc) from None
         st = os.fstat(fd)
+        if stat.S_ISREG(st.st_mode) and st.st_nlink == 0:  # its owner removed it between our open and now
+            os.close(fd)
+            return None
         if not stat.S_ISREG(st.st_mode) or st.st_nlink != 1:
             os.close(fd)
             what = "not a regular file" if not stat.S_ISREG(st.st_mode) else f"a file with {st.st_nlink} hard links"
@@ -437,6 +440,8 @@ class FileLock:
             why = f"a symbolic link{to}, which snake never follows"
         elif self.path.is_dir():
             why = "a directory"
+        elif not os.path.lexists(self.path):
+            return ResultsFileError(f"lock file {self.path} cannot be made ({exc.strerror or exc})")
         else:
             why = f"not usable ({exc.strerror or exc})"
         return ResultsFileError(f"lock file {self.path} is {why}: remove it and rerun")
