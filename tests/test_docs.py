@@ -24,7 +24,7 @@ BLOCK = re.compile(r"^```(bash|python)[ \t]*\n(.*?)^```[ \t]*$", flags=re.M | re
 #: `snake` is this checkout's command, whatever else is installed.
 SNAKE = 'snake() { "$SNAKE_PYTHON" -m snake_mj.cli.main "$@"; }\n'
 #: The tutorials and the pages with runnable examples (docs/api.md has its own test below).
-PAGES = ["getting-started.md", "gaits.md", "tutorials/reproduce-paper.md", "tutorials/own-gait.md",
+PAGES = ["getting-started.md", "gaits.md", "reference.md", "tutorials/reproduce-paper.md", "tutorials/own-gait.md",
          "tutorials/chains.md", "tutorials/dask-map.md"]
 
 

@@ -49,7 +49,7 @@ def _option(action: argparse.Action) -> str:
 
 def command_section(name: str, parser: argparse.ArgumentParser, summary: str) -> list[str]:
     """One command: what it does, its usage line and a table of its options per argument group."""
-    lines = [f"## `snake {name}`", "", _cell(summary) + ".", ""]
+    lines = [f"### `snake {name}`", "", _cell(summary) + ".", ""]
     if parser.description and parser.description.strip() != summary.strip():
         lines += [" ".join(parser.description.split()), ""]
     old = os.environ.get("COLUMNS")
