@@ -34,7 +34,7 @@ class Gait:
     def __post_init__(self) -> None:
         for n in ("alpha1", "alpha2", "beta1", "beta2"):
             object.__setattr__(self, n, require_finite(n, getattr(self, n)))
-        object.__setattr__(self, "omega", require_positive("omega", self.omega))
+        object.__setattr__(self, "omega", require_omega(self.omega))
 
     @property
     def period(self) -> float:
@@ -77,6 +77,18 @@ class Gait:
 
 
 PI = math.pi
+#: Bounds on a gait's omega [rad/s] that keep its period 2 pi / omega and omega^2 finite (--omega 5e-324 made the
+#: period inf; the engines then named an internal field).
+OMEGA_BOUNDS = (1e-100, 1e100)
+
+
+def require_omega(omega: float) -> float:
+    """``omega`` as float; ValueError unless it is finite and within OMEGA_BOUNDS [rad/s]."""
+    w = require_positive("omega", omega)
+    if not OMEGA_BOUNDS[0] <= w <= OMEGA_BOUNDS[1]:
+        raise ValueError(f"omega must be within {OMEGA_BOUNDS[0]:g} .. {OMEGA_BOUNDS[1]:g} rad/s (its period "
+                         f"2 pi / omega and omega^2 finite), got {omega!r}")
+    return w
 
 #: Named presets (docs/design.md). The two amplitude families of Section 5.3 take beta.
 PRESETS = ("shifted-circle", "ellipse", "circle", "amplitude-shifted-circle", "amplitude-ellipse")
@@ -142,7 +154,7 @@ class FourierGait:
         object.__setattr__(self, "offsets", offsets)
         object.__setattr__(self, "sin", rows[0])
         object.__setattr__(self, "cos", rows[1])
-        object.__setattr__(self, "omega", require_positive("omega", self.omega))
+        object.__setattr__(self, "omega", require_omega(self.omega))
 
     @classmethod
     def from_harmonics(cls, offsets, amplitudes, phases, omega: float, name: str = "fourier") -> FourierGait:

@@ -181,6 +181,7 @@ class RobotParams(_ChainProperties):
             if f.name != "load":
                 object.__setattr__(self, f.name, require_positive(f.name, getattr(self, f.name)))
         _check_load(self.load)
+        _check_scales(self.links, self.g, ("m0", "m1", "m2"))
 
     @property
     def links(self) -> tuple[LinkParams, ...]:
@@ -223,6 +224,7 @@ class ChainParams(_ChainProperties):
             raise TypeError("links must be LinkParams")
         object.__setattr__(self, "links", links)
         object.__setattr__(self, "g", require_positive("g", self.g))
+        _check_scales(links, self.g, tuple(f"links[{i}].mass" for i in range(len(links))))
 
     @property
     def h(self) -> float:
@@ -253,6 +255,22 @@ class ChainParams(_ChainProperties):
 
 
 Robot = RobotParams | ChainParams
+
+
+#: Bounds on a link's weight m g [N], friction bound mu m g [N] and inertia m L^2 [kg m^2]: far beyond any robot, and
+#: so that the dynamics' products of them (squares in the mass matrix's solves) stay finite. --m0 1e308 made m g inf,
+#: and the run still "converged" (issue 30).
+SCALE_BOUNDS = (1e-100, 1e100)
+
+
+def _check_scales(links: tuple[LinkParams, ...], g: float, names: tuple[str, ...]) -> None:
+    """ValueError naming the link's mass where m g, mu m g or m L^2 leaves SCALE_BOUNDS (overflow or underflow)."""
+    lo, hi = SCALE_BOUNDS
+    for name, k in zip(names, links):
+        for what, v in (("m g", k.mass * g), ("mu m g", k.mu * k.mass * g), ("m L^2", k.mass * k.half_length ** 2)):
+            if not lo <= v <= hi:
+                raise ValueError(f"{name} = {k.mass!r} kg gives {what} = {v:g}, outside {lo:g} .. {hi:g} (SI): the "
+                                 "dynamics would overflow or underflow")
 
 
 def _check_load(load) -> None:

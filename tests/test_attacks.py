@@ -98,11 +98,15 @@ ATTACKS = [
      2, "--scheduler", 3),
     ("torque --dt 1 (was: Delta d / l 27.1 against 1.39, exit 0)", ["torque", "--engine", "mujoco", "--dt", "1"], 2,
      "--dt", 5),
+    # beyond the options' ranges (snake_mj.cli.ranges) the parser refuses them; at the range's end the engine's
+    # own guard still stops the run
     ("torque --engine mujoco --tau1 1e6 (was: ran on without end, MuJoCo's NaN reset and stepped on)",
-     ["torque", "--engine", "mujoco", "--tau1", "1e6", "--tau2", "0"], 4, "unstable", 20),
+     ["torque", "--engine", "mujoco", "--tau1", "1e6", "--tau2", "0"], 2, "argument --tau1: must be in", 5),
+    ("torque --engine mujoco --tau1 10 (the range's end)",
+     ["torque", "--engine", "mujoco", "--tau1", "10", "--tau2", "0"], 4, "lost contact", 20),
     ("periodic --engine mujoco --com-height 1e6 (was: converged, a NaN normal force, 2,505 MuJoCo lines)",
      ["periodic", "--engine", "mujoco", "--model", "prototype", "--gait", "shifted-circle", "--omega", "3.6",
-      "--com-height", "1e6", "--json"], 4, "unstable", 30),
+      "--com-height", "1e6", "--json"], 2, "argument --com-height: must be in", 5),
     ("periodic --gait-file non-UTF-8", ["periodic", "--gait-file", "GAIT:non-utf8", "--omega", "2"], 2,
      "--gait-file", 5),
     ("periodic --gait-file empty", ["periodic", "--gait-file", "GAIT:empty", "--omega", "2"], 2, "--gait-file", 5),
@@ -119,8 +123,8 @@ ATTACKS = [
      ["periodic", "--engine", "mujoco", "--servo-bandwidth", "4142.2", "--servo-torque-limit", "0.18",
       "--omega", "3.6"], 2, "4142 rad/s", 5),
     # the servos then cannot move the joints: the run is not of the gait (sim.SHAPE_ERROR_LIMIT), a failed simulation
-    ("periodic --servo-torque-limit 1e-12 (was: 200 periods, 25 s, a motion reported)",
-     ["periodic", "--engine", "mujoco", "--servo-bandwidth", "30", "--servo-torque-limit", "1e-12", "--omega", "3.6"],
+    ("periodic --servo-torque-limit 1e-6 (was, at 1e-12: 200 periods, 25 s, a motion reported)",
+     ["periodic", "--engine", "mujoco", "--servo-bandwidth", "30", "--servo-torque-limit", "1e-6", "--omega", "3.6"],
      4, "the servos do not follow the gait", 10),
 ] + [  # snake orbits
     (f"orbits --omega {w} (was: 'omega must be ...', no flag named)", ["orbits", "--omega", w], 2, "--omega", 5)
@@ -136,7 +140,8 @@ ATTACKS = [
                                                           "4"], 2, "--starts", 5),
     ("orbits --engine timestep --seed 4 (was: ignored)", ["orbits", "--engine", "timestep", "--omega", "3", "--seed",
                                                           "4"], 2, "--seed", 5),
-    ("orbits --engine mujoco --omega 1e5", ["orbits", "--engine", "mujoco", "--omega", "1e5"], 2, "1571 rad/s", 5),
+    ("orbits --engine mujoco --omega 1e5", ["orbits", "--engine", "mujoco", "--omega", "1e5"], 2,
+     "argument --omega: must be in", 5),
     ("orbits --mu nan", ["orbits", "--omega", "3", "--mu", "nan"], 2, "--mu", 5),
 ] + [  # snake render: every number named by its flag (render_video's own checks named its parameters)
     (f"render {flag} {v}", ["render", "--omega", "3", flag, v, "--out", "v.mp4"], 2, flag, 5)
@@ -145,7 +150,8 @@ ATTACKS = [
                          ("--height", ("0", "15", "100000")), ("--speed", ("nan", "0", "-1", "inf", "1e9")))
     for v in values
 ] + [
-    ("render --omega 1e5 (MuJoCo's frequency limit)", ["render", "--omega", "1e5", "--out", "v.mp4"], 2, "1571", 5),
+    ("render --omega 1e5 (beyond MuJoCo's frequency limit and --omega's range)",
+     ["render", "--omega", "1e5", "--out", "v.mp4"], 2, "argument --omega: must be in", 5),
 ] + [
     (f"render --out {what}", ["render", "--omega", "3", "--out", out], 2, "--out", 5)
     for what, out in (("''", ""), ("' '", " "), (".", "."), ("a.txt", "a.txt"), ("/dev/null", "/dev/null"),

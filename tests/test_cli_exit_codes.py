@@ -14,6 +14,7 @@ import csv
 import json
 import math
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -144,7 +145,8 @@ def assert_bad_input(argv: list[str], name: str, workdir: Path, capsys) -> None:
     capsys.readouterr()
     assert main(argv) == 2
     err = err_lines(capsys.readouterr().err)
-    assert len(err) == 1 and err[0].startswith("snake: error:"), err
+    # "snake: error:" from a command's checks, "snake CMD: error: argument --X:" from the parser's (a range)
+    assert len(err) == 1 and re.match(r"snake( [a-z]+)?: error:", err[0]), err
     assert name in err[0], err
     assert written(workdir) == [], "bad input must be refused before anything is written"
 
@@ -209,7 +211,7 @@ def test_bad_input_processes_print_one_line_and_no_traceback(workdir):
             out, err = p.communicate(timeout=60)
             assert p.returncode == 2, (cmd, err)
             assert "Traceback" not in err and len(err_lines(err)) == 1, (cmd, err)
-            assert err.startswith("snake: error:") and out == "", (cmd, err)
+            assert re.match(r"snake( [a-z]+)?: error:", err) and out == "", (cmd, err)
     finally:
         for p in procs.values():
             if p.poll() is None:

@@ -81,8 +81,9 @@ def test_a_trajectory_out_of_time_order_or_too_short_is_refused():
 
 
 @pytest.mark.parametrize("omega, words", [
-    ("5000", r"omega = 5000 rad/s is beyond what the MuJoCo step resolves: a period must span at least 20 steps"),
-    ("1e-4", r"omega = 0.0001 rad/s needs 314,159,266 MuJoCo steps per period .* raise omega"),
+    # beyond the step's 1571 rad/s and --omega's range (snake_mj.cli.ranges): the parser refuses it first
+    ("5000", r"argument --omega: must be in 0.01 .. 1000 rad/s"),
+    ("0.012", r"omega = 0.012 rad/s needs 2,617,994 MuJoCo steps per period .* raise omega"),
 ])
 def test_mujoco_refuses_a_frequency_its_step_cannot_resolve(omega, words, capsys):
     """The MuJoCo runner checks the gait against its step before simulating (issue 19, item 3): a period shorter

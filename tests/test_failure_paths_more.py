@@ -67,19 +67,24 @@ def test_torque_hybrid_integration_failure_is_a_runtime_error_not_a_nan_trajecto
 
 def test_kinematic_period_motion_reports_an_integration_failure():
     """kinematic_period_motion's "kinematic integration failed" stop: the paper's shifted circle (Eq. 9) at
-    omega = 1.7e308 rad/s (a valid FourierGait: finite, > 0) has a period of ~4e-308 s and shape velocities near
-    the float limit, so DOP853 cannot take a step; the function must raise a RuntimeError with scipy's reason
-    rather than return a meaningless q_b(T). The same gait at omega = 1 integrates (sanity)."""
+    omega = 1.7e308 rad/s has a period of ~4e-308 s and shape velocities near the float limit, so DOP853 cannot
+    take a step; the function must raise a RuntimeError with scipy's reason rather than return a meaningless
+    q_b(T). The gait itself refuses such an omega now (analytic.gaits.require_omega), so the guard behind it is
+    reached by setting omega past that check. The same gait at omega = 1 integrates (sanity)."""
     from analytic.gaits import FourierGait
     from analytic.kinematics import kinematic_period_motion
 
     robot = RobotParams()
-    sc = FourierGait((-0.2 * PI, 0.2 * PI), ((0.1 * PI,), (0.0,)), ((0.0,), (0.1 * PI,)), 1.7e308)
+    sc = FourierGait((-0.2 * PI, 0.2 * PI), ((0.1 * PI,), (0.0,)), ((0.0,), (0.1 * PI,)), 1.0)
+    with pytest.raises(ValueError, match="omega must be within"):
+        sc.with_omega(1.7e308)
+    object.__setattr__(sc, "omega", 1.7e308)  # past the gait's own check
     with warnings.catch_warnings(), np.errstate(all="ignore"):
         warnings.simplefilter("ignore", RuntimeWarning)
         with pytest.raises(RuntimeError, match="kinematic integration failed: Required step size"):
             kinematic_period_motion(robot, sc)
-    assert np.all(np.isfinite(kinematic_period_motion(robot, sc.with_omega(1.0))))
+    object.__setattr__(sc, "omega", 1.0)
+    assert np.all(np.isfinite(kinematic_period_motion(robot, sc)))
 
 
 # -- reference hybrid driver (analytic/hybrid.py) ---------------------------------------------------------------

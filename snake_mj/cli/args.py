@@ -30,16 +30,17 @@ EXIT_BAD_INPUT, EXIT_NOT_CONVERGED, EXIT_SIMULATION_FAILED = 2, 3, 4
 
 def add_robot_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("robot (SI units; defaults: the paper's robot, and its side link for longer chains)")
-    g.add_argument("--links", type=int, default=3, help=f"number of links N, 2 .. {MAX_LINKS} (3: the paper's robot)")
+    g.add_argument("--links", type=int, default=3, help="number of links N (3: the paper's robot)")
     g.add_argument("--h", type=float, default=0.1, help="half-length of the body link (link 0) [m]")
     g.add_argument("--l", type=float, default=0.1, help="half-length of every other link [m]")
-    g.add_argument("--g", type=float, default=9.81)
-    g.add_argument("--mu", type=float, default=0.2, help="friction coefficient of every wheel")
+    g.add_argument("--g", type=float, default=9.81, help="gravitational acceleration [m/s^2]")
+    g.add_argument("--mu", type=float, default=0.2, help="friction coefficient of every wheel (unitless)")
     for i in range(MAX_LINKS):
-        g.add_argument(f"--m{i}", type=float, default=None, help=f"mass of link {i} [kg] (default 0.17)"
-                       if i < 3 else argparse.SUPPRESS)
-        g.add_argument(f"--mu{i}", type=float, default=None, help=f"friction coefficient of wheel {i}"
-                       if i < 3 else argparse.SUPPRESS)
+        chain = "" if i < 3 else f"; chains of --links {i + 1} or more"
+        g.add_argument(f"--m{i}", type=float, default=None, metavar="KG",
+                       help=f"mass of link {i} [kg] (default 0.17{chain})")
+        g.add_argument(f"--mu{i}", type=float, default=None, metavar="MU",
+                       help=f"friction coefficient of wheel {i} (default --mu{chain})")
 
 
 def add_gait_args(p: argparse.ArgumentParser, omega: bool = True) -> None:
@@ -49,15 +50,18 @@ def add_gait_args(p: argparse.ArgumentParser, omega: bool = True) -> None:
                         "(j - 1) lag), any number of links")
     g.add_argument("--gait-file", default=None, metavar="F",
                    help="a Fourier gait from a JSON/TOML file (analytic.gaits.gait_from_file); overrides --gait")
-    for name in ("alpha1", "alpha2", "beta1", "beta2"):
-        g.add_argument(f"--{name}", type=float, default=None,
-                       help="overrides the preset (Eq. 9)" if name != "alpha1" else
-                       "overrides the preset (Eq. 9); the wave gait's offsets are --alpha1 .. --alphaJ")
+    for name, what in (("alpha1", "offset of joint 1"), ("alpha2", "offset of joint 2"),
+                       ("beta1", "amplitude of joint 1"), ("beta2", "amplitude of joint 2")):
+        g.add_argument(f"--{name}", type=float, default=None, metavar="RAD",
+                       help=f"{what} [rad], overriding the preset's (Eq. 9)" +
+                       ("; also the wave gait's offsets" if name.startswith("alpha") else ""))
     for j in range(3, MAX_LINKS):
-        g.add_argument(f"--alpha{j}", type=float, default=None, help=argparse.SUPPRESS)
-    g.add_argument("--beta", type=float, default=None,
-                   help=f"amplitude of the amplitude-* presets and of the wave gait (default {WAVE_BETA:.4f})")
-    g.add_argument("--lag", type=float, default=None, help="wave gait: phase lag between joints (default pi/2)")
+        g.add_argument(f"--alpha{j}", type=float, default=None, metavar="RAD",
+                       help=f"wave gait: offset of joint {j} [rad] (chains of --links {j + 1} or more)")
+    g.add_argument("--beta", type=float, default=None, metavar="RAD",
+                   help=f"amplitude [rad] of the amplitude-* presets and of the wave gait (default {WAVE_BETA:.4f})")
+    g.add_argument("--lag", type=float, default=None, metavar="RAD",
+                   help="wave gait: phase lag between neighbouring joints [rad] (default pi/2)")
     if omega:
         g.add_argument("--omega", type=float, default=None,
                        help="gait frequency [rad/s] (default: the --gait-file's omega; needed otherwise)")

@@ -108,8 +108,9 @@ def cmd_periodic(a: argparse.Namespace) -> int:
     if a.json:
         print(json.dumps(out, allow_nan=False))
     else:
-        for k, v in out.items():
-            print(f"{k:>16}: {v}")
+        from snake_mj.cli.tables import plain_table
+
+        print(plain_table(out))
     if not res.converged:
         why = res.info.get("reason") or f"residual {res.info.get('residual')}"
         print(f"not converged after {res.periods} periods: {why}", file=sys.stderr)
@@ -269,10 +270,48 @@ def add_cold_starts_arg(p: argparse.ArgumentParser) -> None:
                         "points are solved in runs of neighbours, each started from its neighbours' orbits)")
 
 
+class HelpFormatter(argparse.HelpFormatter):
+    """Each option's help ends with its range and unit (snake_mj.cli.ranges) and its default, where it has one."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        extra = []
+        rng = getattr(action.type, "range", None)
+        if rng is not None:
+            extra.append(f"range {rng.text()}")
+        default = action.default
+        if (action.option_strings and default not in (None, False, argparse.SUPPRESS) and "default" not in text
+                and not isinstance(action, (argparse._HelpAction, argparse._VersionAction))):
+            extra.append(f"default: {default:g}" if isinstance(default, float) else f"default: {default}")
+        return f"{text} ({'; '.join(extra)})" if extra else text
+
+
+def apply_ranges(parser: argparse.ArgumentParser) -> None:
+    """Every numeric option of ``parser`` and its subcommands gets its range's type function (snake_mj.cli.ranges:
+    the one table); a numeric option without a range keeps its plain type (tests/test_cli_inputs.py finds it)."""
+    from snake_mj.cli.ranges import RANGES, ranged
+
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in dict.fromkeys(action.choices.values()):
+                apply_ranges(sub)
+            continue
+        flag = next((o for o in action.option_strings if o.startswith("--")), None)
+        if flag in RANGES and action.type in (float, int):
+            if (action.type is int) != RANGES[flag].integer:
+                raise TypeError(f"{flag}: the range table says {'integer' if RANGES[flag].integer else 'number'}")
+            action.type = ranged(flag)
+
+
 class OneLineParser(argparse.ArgumentParser):
     """argparse with its errors on one line, like every other refusal of the command (issue 19: argparse printed
     the whole usage, several lines, before its error): "snake periodic: error: ... (see snake periodic --help)",
-    exit 2. The subcommands' parsers are of this class too (add_subparsers takes the parent's class)."""
+    exit 2. The subcommands' parsers are of this class too (add_subparsers takes the parent's class), and show
+    each option's range and default (HelpFormatter)."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str) -> None:  # type: ignore[override]
         text = " ".join(message.split())
@@ -280,6 +319,11 @@ class OneLineParser(argparse.ArgumentParser):
         if commands and text.endswith(f"required: {commands[0].dest}"):  # `snake` alone: say what it takes
             text = "give a command: " + ", ".join(commands[0].choices)
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {text} (see {self.prog} --help)\n")
+
+
+#: --engine's help: the four engines (docs/design.md, "Engines").
+ENGINE_HELP = ("analytic: the paper's hybrid model (Coulomb stick-slip); mujoco: the MuJoCo physics model; smooth: "
+               "regularised Coulomb friction; timestep: a Moreau-Jean time stepper")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -291,7 +335,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="cmd", required=True)
 
     sp = sub.add_parser("periodic", help="periodic steady state of one gait and its metrics")
-    sp.add_argument("--engine", choices=ENGINES, default="analytic")
+    sp.add_argument("--engine", choices=ENGINES, default="analytic", help=ENGINE_HELP)
     add_gait_args(sp)
     add_robot_args(sp)
     sp.add_argument("--json", action="store_true", help="print one JSON object")
@@ -303,12 +347,12 @@ def build_parser() -> argparse.ArgumentParser:
     sp.set_defaults(fn=cmd_periodic)
 
     sw = sub.add_parser("sweep", help="frequency sweep to CSV (written as it goes; resumes)")
-    sw.add_argument("--engine", choices=ENGINES, default="analytic")
+    sw.add_argument("--engine", choices=ENGINES, default="analytic", help=ENGINE_HELP)
     add_gait_args(sw, omega=False)
     add_robot_args(sw)
-    sw.add_argument("--omega-min", type=float, default=2.0)
-    sw.add_argument("--omega-max", type=float, default=10.0)
-    sw.add_argument("--omega-step", type=float, default=0.1)
+    sw.add_argument("--omega-min", type=float, default=2.0, help="first gait frequency of the grid [rad/s]")
+    sw.add_argument("--omega-max", type=float, default=10.0, help="last gait frequency of the grid [rad/s], included")
+    sw.add_argument("--omega-step", type=float, default=0.1, help="grid step [rad/s]")
     sw.add_argument("--jobs", type=int, default=1, help="local dask workers (1: in this process)")
     sw.add_argument("--scheduler", default=None, metavar="ADDRESS",
                     help="run on this dask scheduler (tcp://host:8786; workers started there with `dask worker`)")
@@ -318,13 +362,15 @@ def build_parser() -> argparse.ArgumentParser:
     add_model_args(sw)
     add_mujoco_start_arg(sw)
     add_cold_starts_arg(sw)
-    sw.add_argument("--out", required=True)
+    sw.add_argument("--out", required=True, metavar="FILE.csv",
+                    help="the sweep's CSV (written as it goes; a rerun reuses its finished points)")
     sw.set_defaults(fn=cmd_sweep)
 
     op = sub.add_parser("optimize", help="the gait (or only the frequency) maximising Delta d or mean speed")
     add_gait_args(op, omega=False)
     add_robot_args(op)
-    op.add_argument("--objective", choices=("delta_d", "mean_speed"), default="delta_d")
+    op.add_argument("--objective", choices=("delta_d", "mean_speed"), default="delta_d",
+                    help="maximise the net displacement per period Delta d / l, or the mean speed [m/s]")
     op.add_argument("--over", default="omega",
                     help="what to optimise: omega (default: the frequency of the given gait), or a comma-separated "
                          "subset of alpha1,alpha2,beta1,beta2,omega (global search + polish)")
@@ -335,16 +381,16 @@ def build_parser() -> argparse.ArgumentParser:
     add_method_arg(op)
     op.add_argument("--jobs", type=int, default=None, help="local dask workers (default: one per core)")
     op.add_argument("--scheduler", default=None, metavar="ADDRESS", help="a dask scheduler to evaluate on")
-    op.add_argument("--omega-min", type=float, default=2.0)
-    op.add_argument("--omega-max", type=float, default=10.0)
-    op.add_argument("--json", action="store_true")
+    op.add_argument("--omega-min", type=float, default=2.0, help="lower end of the frequency search [rad/s]")
+    op.add_argument("--omega-max", type=float, default=10.0, help="upper end of the frequency search [rad/s]")
+    op.add_argument("--json", action="store_true", help="print one JSON object")
     op.set_defaults(fn=cmd_optimize)
 
     mp = sub.add_parser("map", help="a two-parameter map (x, y) to DIR/map.csv + heat maps, on dask (resumes)")
     mp.add_argument("--x", required=True, help="NAME=START:STOP:STEP, NAME one of omega, beta, alpha1, alpha2, "
                                               "beta1, beta2, mu, eta, lag (stop included)")
     mp.add_argument("--y", required=True, help="the second axis, same form")
-    mp.add_argument("--engine", choices=ENGINES, default="analytic")
+    mp.add_argument("--engine", choices=ENGINES, default="analytic", help=ENGINE_HELP)
     add_gait_args(mp, omega=False)
     mp.add_argument("--omega", type=float, default=None,
                     help="the gait frequency [rad/s] where omega is not an axis (default: the --gait-file's omega)")
@@ -377,6 +423,7 @@ def build_parser() -> argparse.ArgumentParser:
     torque.add_parser(sub)
     from snake_mj.cli import geometry  # `snake geometry`: local connection, curvature, Stokes (Hatton & Choset)
     geometry.add_parser(sub)
+    apply_ranges(p)
     return p
 
 

@@ -170,31 +170,32 @@ def add_commands(sub) -> None:
     c.add_argument("--engines", default=None, metavar="A,B[,C]",
                    help="two or three of analytic, mujoco, smooth, timestep: every pair compared (three: "
                         "OUT/A-B/agreement.json per pair and OUT/agreement.json with their summaries)")
-    c.add_argument("--jobs", type=int, default=2)
+    c.add_argument("--jobs", type=int, default=2, help="points at once (local dask workers)")
     c.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="run both sweeps on this dask scheduler (tcp://host:8786; workers started with `dask worker`)")
-    c.add_argument("--out", required=True)
+    c.add_argument("--out", required=True, metavar="DIR",
+                   help="output directory: one CSV per engine (resumable) and agreement.json")
     add_robot_args(c)
     c.set_defaults(fn=cmd_compare)
 
     r = sub.add_parser("report", help="the main job: paper reproduction + model-vs-physics report")
-    r.add_argument("--out", default="report")
+    r.add_argument("--out", default="report", metavar="DIR", help="output directory (index.html, report.md)")
     r.add_argument("--full", action="store_true", help="dense grids (slower); same as --grid full")
     r.add_argument("--grid", choices=("tiny", "default", "full"), default=None,
                    help="tiny: two points a sweep and one short video, to test the whole build in well under a "
                         "minute (its numbers are not the report's)")
-    r.add_argument("--jobs", type=int, default=2)
+    r.add_argument("--jobs", type=int, default=2, help="points at once (local dask workers)")
     r.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="run every stage's points on this dask scheduler (tcp://host:8786; workers started with "
                         "`dask worker`, each with this package installed); default: --jobs workers on this machine")
-    r.add_argument("--no-videos", action="store_true")
+    r.add_argument("--no-videos", action="store_true", help="leave out the MuJoCo videos (faster)")
     add_robot_args(r)
     r.set_defaults(fn=cmd_report)
 
     p = sub.add_parser("reproduce", help="the paper's figures and table of numbers, from the hybrid model (analytic)")
-    p.add_argument("--out", default="results/paper")
-    p.add_argument("--jobs", type=int, default=2)
-    p.add_argument("--step", type=float, default=0.1)
+    p.add_argument("--out", default="results/paper", metavar="DIR", help="output directory")
+    p.add_argument("--jobs", type=int, default=2, help="points at once (local dask workers)")
+    p.add_argument("--step", type=float, default=0.1, help="step of the 2 .. 10 rad/s frequency grids [rad/s]")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS", help="run the sweeps on this dask scheduler")
     p.set_defaults(fn=cmd_reproduce)
 
@@ -217,12 +218,13 @@ def add_render_command(subparsers) -> argparse.ArgumentParser:
     add_robot_args(p)
     p.add_argument("--periods", type=float, default=3.0, help="gait periods to show (from t = 0)")
     p.add_argument("--out", required=True, help="output file, .mp4")
-    p.add_argument("--fps", type=float, default=30.0)
+    p.add_argument("--fps", type=float, default=30.0, help="frames per second of the video")
     p.add_argument("--speed", type=float, default=1.0,
                    help="playback speed in times real time (0.25: four times slower; default 1)")
     p.add_argument("--width", type=int, default=640, help="width of one pane [px], even")
     p.add_argument("--height", type=int, default=480, help="height [px], even")
-    p.add_argument("--camera", choices=("fit", "follow"), default="fit")
+    p.add_argument("--camera", choices=("fit", "follow"), default="fit",
+                   help="fit: a fixed view of the whole run; follow: the camera tracks the body link")
     p.add_argument("--shadows", action="store_true", help="draw shadows (about 5x slower without a GPU)")
     p.set_defaults(fn=cmd_render)
     return p

@@ -31,7 +31,8 @@ MAX_T_END = 600.0
 def add_parser(subparsers) -> None:
     """Register `snake torque` on the `snake` command's subparsers."""
     p = subparsers.add_parser("torque", help="joint-torque input (Appendix C, Fig. 13) in both engines, with slip")
-    p.add_argument("--engine", choices=TORQUE_ENGINES, default="both")
+    p.add_argument("--engine", choices=TORQUE_ENGINES, default="both",
+                   help="the torque-input hybrid model (analytic), MuJoCo's motors, or both side by side")
     g = p.add_argument_group("torques [N m] (default: Appendix C's tau1 = tau2 = 0.05)")
     g.add_argument("--tau1", type=float, default=None, help="constant torque on joint 1 (with --omega: its mean, "
                                                              "default 0)")
