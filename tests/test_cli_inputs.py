@@ -119,3 +119,14 @@ def test_plain_output_is_a_table_with_units(capsys):
     assert digits and max(digits) <= 6, out
     assert main(["periodic", "--omega", "4", "--json"]) == 0
     assert re.search(r"\d\.\d{10,}", capsys.readouterr().out)
+
+
+def test_optimize_plain_output_is_a_table_with_units(capsys):
+    """`snake optimize` without --json prints the optimum as a table with units (it printed indented JSON)."""
+    capsys.readouterr()
+    assert main(["optimize", "--omega-min", "3", "--omega-max", "4"]) == 0
+    out = capsys.readouterr().out
+    assert not out.lstrip().startswith("{")
+    rows = {line.split()[0]: line for line in out.splitlines()}
+    assert rows["omega"].endswith("rad/s") and rows["value"].endswith("l (per period)")
+    assert rows["bracket"].endswith("rad/s")

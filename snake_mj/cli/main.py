@@ -65,8 +65,14 @@ def cmd_optimize(a: argparse.Namespace) -> int:
         print(f"snake: not converged: {exc}", file=sys.stderr)
         return EXIT_NOT_CONVERGED
     res = {"engine": "analytic", **res}  # the key every other optimum and result carries
-    print(json.dumps(res if a.json else {k: res[k] for k in ("objective", "omega", "value", "at_boundary",
-                                                             "bracket", "evaluations")}, indent=None if a.json else 1))
+    if a.json:
+        print(json.dumps(res))
+    else:
+        from snake_mj.cli.tables import plain_table
+
+        print(plain_table({k: res[k] for k in ("objective", "omega", "value", "at_boundary", "bracket", "evaluations")},
+                          {"value": "l (per period)" if a.objective == "delta_d" else "m/s", "bracket": "rad/s",
+                           "evaluations": "periodic orbits"}))
     return 0
 
 

@@ -31,9 +31,11 @@ def _fmt(v, digits: int = 6) -> str:
     return str(v)
 
 
-def plain_table(out: dict) -> str:
-    """``out`` (a `snake periodic --json` object) as lines "key  value  unit", aligned."""
-    rows = [(k, _fmt(v), UNITS.get(k, "")) for k, v in out.items()]
+def plain_table(out: dict, units: dict[str, str] | None = None) -> str:
+    """``out`` (e.g. a `snake periodic --json` object) as lines "key  value  unit", aligned; ``units`` adds to or
+    overrides UNITS."""
+    units = {**UNITS, **(units or {})}
+    rows = [(k, _fmt(v), units.get(k, "")) for k, v in out.items()]
     wk = max(len(r[0]) for r in rows)
     wv = min(max(len(r[1]) for r in rows), 40)
     return "\n".join(f"{k:<{wk}}  {v:<{wv}}  {u}".rstrip() for k, v, u in rows)
