@@ -130,3 +130,18 @@ def test_optimize_plain_output_is_a_table_with_units(capsys):
     rows = {line.split()[0]: line for line in out.splitlines()}
     assert rows["omega"].endswith("rad/s") and rows["value"].endswith("l (per period)")
     assert rows["bracket"].endswith("rad/s")
+
+
+@pytest.mark.parametrize("axis, words", [
+    ("omega=1e-300:2:0.5", "--x omega=1e-300:2:...: 1e-300 is outside --omega's range"),
+    ("mu=0.1:1e308:1e307", "outside --mu's range"),
+    ("alpha1=-10:0:1", "outside --alpha1's range"),
+])
+def test_map_axes_keep_their_options_ranges(axis, words, capsys, tmp_path):
+    """A map axis over a parameter with an option keeps that option's range: exit 2 naming the axis, nothing
+    written."""
+    capsys.readouterr()
+    assert main(["map", "--x", axis, "--y", "eta=1:1:1", "--omega", "3", "--out", str(tmp_path / "m")]) == 2
+    err = capsys.readouterr().err
+    assert words in err, err
+    assert not (tmp_path / "m").exists()

@@ -127,3 +127,15 @@ def test_a_workers_reimport_stops_at_once(monkeypatch):
     monkeypatch.setitem(sys.modules, "__main__", types.ModuleType("__mp_main__"))
     with pytest.raises(RuntimeError, match='if __name__ == "__main__":'):
         snake_mj.sweep(snake_mj.RobotParams(), snake_mj.preset_gait("shifted-circle", 3.0), [3.0], "never.csv")
+
+
+def test_compare_takes_a_gait_object(tmp_path):
+    """snake_mj.compare on a gait object (here a gait file's) over two omegas: both engines ran, and the hybrid
+    model's side is snake_mj.run_periodic's."""
+    path = tmp_path / "g.json"
+    path.write_text('{"joints": [{"offset": -0.6283, "sin": [0.3142]}, {"offset": 0.6283, "cos": [0.3142]}]}')
+    gait = snake_mj.load_gait(path, omega=1.0)
+    res = snake_mj.compare(gait, tmp_path / "cmp", omegas=[4.0, 4.5], jobs=1, progress=False)
+    assert res["summary"]["compared"] == 2 and res["engines"] == ["analytic", "mujoco"]
+    ref = snake_mj.run_periodic(snake_mj.RobotParams(), gait.with_omega(4.0))
+    assert res["points"][0]["analytic"]["delta_d_over_l"] == pytest.approx(ref.metrics.delta_d_over_l, rel=1e-6)

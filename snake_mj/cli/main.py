@@ -164,6 +164,10 @@ def cmd_map(a: argparse.Namespace) -> int:
     from snake_mj.studies.store import check_output_dir
 
     x, y = Axis.parse(a.x, "--x"), Axis.parse(a.y, "--y")
+    from snake_mj.cli.ranges import check_axis
+
+    for flag, ax in (("--x", x), ("--y", y)):
+        check_axis(flag, ax.name, ax.start, ax.stop)
     if a.omega is None and "omega" not in (x.name, y.name):
         a.omega = file_omega(a)
     if a.omega is None and "omega" not in (x.name, y.name):

@@ -128,6 +128,24 @@ def ranged(flag: str) -> RangedType:
     return RangedType(flag)
 
 
+#: A map axis (snake map --x NAME=START:STOP:STEP) -> the option whose range its values keep (eta = h / l has none:
+#: RobotParams refuses what would overflow).
+AXIS_OPTIONS = {"omega": "--omega", "mu": "--mu", "beta": "--beta", "beta1": "--beta1", "beta2": "--beta2",
+                "lag": "--lag", **{f"alpha{j}": f"--alpha{j}" for j in range(1, MAX_LINKS)}}
+
+
+def check_axis(flag: str, name: str, start: float, stop: float) -> None:
+    """ValueError naming ``flag`` where a map axis' start or stop leaves its option's range."""
+    option = AXIS_OPTIONS.get(name)
+    if option is None:
+        return
+    r = RANGES[option]
+    for v in (start, stop):
+        if not (math.isfinite(v) and r.lo <= v <= r.hi):
+            raise ValueError(f"{flag} {name}={start:g}:{stop:g}:...: {v:g} is outside {option}'s range {r.text()} "
+                             f"({r.why})")
+
+
 def markdown() -> str:
     """docs/schema.md's "Input ranges" table: one row per range (the per-link and per-joint options in one)."""
     rows, seen = [], set()
