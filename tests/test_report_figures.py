@@ -27,7 +27,9 @@ def keep(monkeypatch):
 
     def patch(module, name: str = "save") -> list:
         def capture(fig, path):
-            fig.canvas.draw()  # what saving does: the text and lines as they would be written
+            if fig.get_layout_engine() is None:  # what plotting.save does: its layout, then the text and lines
+                fig.tight_layout()
+            fig.canvas.draw()
             figs.append(fig)
             return Path(path)
 
@@ -87,7 +89,8 @@ def test_map_boundaries_are_the_styles_the_captions_name(keep, tmp_path):
 
 
 def test_circle_bifurcation_figure_draws_the_onset_dashed_and_the_common_floor_dotted(keep, tmp_path):
-    """The circle gait's caption: dashed slip onset, dotted hybrid slip % above the common floor and |mu| = 1."""
+    """The circle gait's caption: dashed slip onset, dotted hybrid slip % above the common floor and |mu| = 1; the
+    legends off the data."""
     import snake_mj.report.circle_section as cs
     from snake_mj.report.document import Document
 
@@ -112,6 +115,7 @@ def test_circle_bifurcation_figure_draws_the_onset_dashed_and_the_common_floor_d
     common = _lines(fig.axes[1], "l omega")
     assert len(common) == 3 and _styles(common) == {DOTTED}
     assert _styles(_lines(fig.axes[2], "|mu| = 1")) == {DOTTED}
+    _legends_off_the_data(fig)  # issue 29: the slip panel's legend covered its curves
     doc = Document("t")
     cs.circle_section(doc, study, fig_path)
     cap = next(b[2] for b in doc.blocks if b[0] == "img")
@@ -133,7 +137,7 @@ def _torque_trajectory(engine: str, t_singular: float):
 
 def test_torque_figure_hybrid_solid_mujoco_dashed_bounds_and_crossings_as_captioned(keep, tmp_path):
     """The torque caption and panel titles: the hybrid model solid, MuJoCo dashed, +-mu_i N_i dotted, the crossing
-    phi1 = phi2 dotted for the hybrid model and dash-dot for MuJoCo."""
+    phi1 = phi2 dotted for the hybrid model and dash-dot for MuJoCo; the legends off the data."""
     import snake_mj.report.plotting as plotting
     from snake_mj.report.document import Document
     from snake_mj.report.torque_section import torque_figure, torque_section
@@ -153,6 +157,7 @@ def test_torque_figure_hybrid_solid_mujoco_dashed_bounds_and_crossings_as_captio
     assert "(dotted: +-mu_i N_i)" in axs[3].get_title()
     bound = 0.2 * 1.0
     assert _styles(_horizontal(axs[3], bound)) == {DOTTED} and _styles(_horizontal(axs[3], -bound)) == {DOTTED}
+    _legends_off_the_data(fig)
     engine = {"t_singular": 0.3, "bounded": True, "max_qdot": 1.0, "max_abs_lambda": 0.01,
               "slip_percent": [0.0] * 3}
     doc = Document("t")

@@ -12,7 +12,7 @@ from analytic.metrics import COMMON_SLIP_FLOOR
 from analytic.robot import ChainParams
 from snake_mj.report.comparison_section import agreement_table
 from snake_mj.report.document import Document, esc
-from snake_mj.report.plotting import save, subplots
+from snake_mj.report.plotting import legend_below, save, subplots
 from snake_mj.studies.compare import CHAIN_PLANS, row_to_result
 from snake_mj.studies.store import keyed_result
 from snake_mj.studies.sweep import run_sweep
@@ -34,7 +34,7 @@ def chain_figure(chains: dict[int, dict], path: Path) -> Path:
         g = c["gait"]
         title = f"N = {n}: beta = {g['beta']:g}, lag = {g['lag']:.4g}" + (f" ({failed} failed)" if failed else "")
         top.set(xlabel="omega [rad/s]", ylabel="Delta d / l", title=title)
-        top.legend(fontsize=7)
+        legend_below(top, ncol=2)
         rel = [p for p in ok if p["difference"]["delta_d_rel"] is not None]  # undefined where Delta d = 0
         bot.plot([p["omega"] for p in rel], [100 * p["difference"]["delta_d_rel"] for p in rel], "o-",
                  color="tab:blue")

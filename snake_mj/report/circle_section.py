@@ -10,7 +10,7 @@ from pathlib import Path
 
 from analytic.metrics import COMMON_SLIP_FLOOR
 from snake_mj.report.document import Document, esc
-from snake_mj.report.plotting import WHEEL_COLORS, save, subplots
+from snake_mj.report.plotting import WHEEL_COLORS, legend_below, save, subplots
 from snake_mj.studies.circle import max_multiplier
 
 
@@ -83,9 +83,9 @@ def bifurcation_figure(study: dict, path: Path) -> Path:
     a0.set_ylabel("Delta d / l")
     a1.set_ylabel("slip time [% of the period]")
     a2.set_ylabel("max |Floquet multiplier|")
-    a0.legend(fontsize=7)
-    a1.legend(fontsize=6, ncol=2)
-    a2.legend(fontsize=7)
+    legend_below(a0)
+    legend_below(a1, ncol=2)
+    legend_below(a2)
     fig.suptitle("The circle gait: every orbit found against omega" + (f" (slip onset {on:.4f} rad/s dashed)"
                                                                         if on else ""))
     return save(fig, Path(path))

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from analytic.metrics import COMMON_SLIP_FLOOR
 from snake_mj.report.document import Document, cell_text, esc
-from snake_mj.report.plotting import CURVE_STYLES, save, subplots
+from snake_mj.report.plotting import CURVE_STYLES, legend_below, save, subplots
 
 
 @dataclass(frozen=True)
@@ -139,8 +139,7 @@ def headline_figure(sweeps: list[tuple[str, str, list[float], list[float]]], pat
         ax.set(xlabel=xlabel, ylabel="MuJoCo - hybrid model, Delta d [%]", title=title)
         if logx:
             ax.set_xscale("log")
-        if mine:
-            ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=1, frameon=False)
+        legend_below(ax, fontsize=8, bbox_to_anchor=(0.5, -0.18))
     return save(fig, path)
 
 

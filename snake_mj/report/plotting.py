@@ -32,6 +32,12 @@ def save(fig, path: Path) -> Path:
     return path
 
 
+def legend_below(ax, **kw) -> None:
+    """The axes' legend under it, outside the plotting area (off the data; save's tight layout makes room)."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(**{"fontsize": 7, "loc": "upper center", "bbox_to_anchor": (0.5, -0.16), "frameon": False, **kw})
+
+
 def subplots(*args, **kw):
     return plt.subplots(*args, **kw)
 

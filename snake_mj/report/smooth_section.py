@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from snake_mj.report.plotting import save, subplots
+from snake_mj.report.plotting import legend_below, save, subplots
 
 
 def _as_dict(study) -> dict:
@@ -47,7 +47,7 @@ def convergence_figure(study, path: Path) -> Path:
     a1.set_title("slip % against the hybrid model")
     for ax in (a0, a1):
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=7)
+        legend_below(ax)
     return save(fig, Path(path))
 
 

@@ -14,9 +14,9 @@ from snake_mj.studies.engines import ENGINE_PROSE
 def torque_figure(trajs: dict[str, TorqueTrajectory], out: Path) -> Path:
     """Fig. 13's panels for each engine (hybrid solid, MuJoCo dashed): phi1, phi2; body velocities; joint rates
     phi1dot, -phi2dot; wheel forces lambda_i with +-mu_i N_i; |qdot|; the crossing phi1 = phi2 marked."""
-    from snake_mj.report.plotting import WHEEL_COLORS, save, subplots
+    from snake_mj.report.plotting import WHEEL_COLORS, legend_below, save, subplots
 
-    fig, axs = subplots(2, 3, figsize=(15, 7.5))
+    fig, axs = subplots(2, 3, figsize=(15, 9.5))
     axs = axs.ravel()
     style = {"analytic": "-", "mujoco": "--"}
     for eng, tr in trajs.items():
@@ -46,7 +46,7 @@ def torque_figure(trajs: dict[str, TorqueTrajectory], out: Path) -> Path:
             if tr.t_singular is not None:
                 ax.axvline(tr.t_singular, ls=":" if eng == "analytic" else "-.", color="gray", lw=0.8)
         ax.set(xlabel="t [s]", title=title)
-        ax.legend(fontsize=6)
+        legend_below(ax, fontsize=6, ncol=2, bbox_to_anchor=(0.5, -0.2))
     return save(fig, out / "torque_input.png")
 
 
