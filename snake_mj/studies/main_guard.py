@@ -90,6 +90,10 @@ def unguarded_script() -> str | None:
     return None  # not while the script's top level runs (e.g. an atexit hook, a thread started later)
 
 
+#: The scripts whose note was printed.
+_NOTED: set[str] = set()
+
+
 def threads_for_unguarded_script(processes_asked: bool = False) -> bool:
     """True where the embedded cluster must take threads instead of worker processes: the call comes from a
     script's top level without the guard (the processes would run the script again and never start). Says so on
@@ -102,6 +106,9 @@ def threads_for_unguarded_script(processes_asked: bool = False) -> bool:
         return False
     if processes_asked:
         raise RuntimeError(f"SNAKE_DASK_WORKERS=processes, but {path} starts the study at its top level: {ADVICE}")
+    if path in _NOTED:  # once per script, not once per sweep of a study
+        return True
+    _NOTED.add(path)
     print(f"snake: note: {path} runs this study at its top level, without `if __name__ == \"__main__\":`; its "
           "points run on worker threads of this process (worker processes would import the script again); "
           "add the guard for worker processes", file=sys.stderr)
