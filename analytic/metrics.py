@@ -30,9 +30,9 @@ def _time_share(t: np.ndarray, flags: np.ndarray) -> np.ndarray:
 
 #: The common slip floor, relative to l omega: every engine resolves a wheel's lateral motion above it. MuJoCo's
 #: soft contacts let a wheel held inside its friction cone creep at up to 1.3e-3 l omega (the ellipse at 4.8 rad/s;
-#: measured on the shifted circle 3.6 and 10, the ellipse 4.8, the circle gait 4 and 6, a four-link wave), so its
-#: slip % counts motion above 2.3x that. ``slip_percent_common`` is every engine's count at this floor: what
-#: MuJoCo's slip % is compared with (docs/design.md, "Slip %: one meaning").
+#: measured on the shifted circle 3.6 and 10, the ellipse 4.8, the circle gait 4 and 6, a four-link wave), 2.3x
+#: under this floor. ``slip_percent_common`` is every engine's motion count at it (biased low by each slip's slow
+#: start and end); MuJoCo's slip % is analytic.slip_estimate's (docs/design.md, "Slip %: one meaning").
 COMMON_SLIP_FLOOR = 3e-3
 
 
@@ -59,7 +59,7 @@ def moving_percent(traj: Trajectory, floor: float) -> list[float]:
 
 def common_slip_percent(res: PeriodicResult, length_scale: float) -> list[float]:
     """Slip % per wheel of ``res``'s measured (last) period at the common floor, COMMON_SLIP_FLOOR l omega
-    (``slip_percent_common``): the count every engine resolves, what MuJoCo's slip % is compared with."""
+    (``slip_percent_common``): the motion count every engine resolves."""
     tr = res.trajectory
     last = tr.window(tr.t[-1] - tr.period, tr.t[-1])
     return moving_percent(last, COMMON_SLIP_FLOOR * length_scale * res.omega)

@@ -81,7 +81,8 @@ class CycleMetrics:
 
     delta_d_over_l: |Delta r0| / l, net displacement of the body link's centre per period.
     delta_theta: theta(t0+T) - theta(t0) [rad], counter-clockwise positive.
-    slip_percent: percentage of the period each wheel (0 .. N-1) spends slipping (Fig. 9a).
+    slip_percent: percentage of the period each wheel (0 .. N-1) spends slipping (Fig. 9a); None for a wheel a
+        soft engine cannot resolve (analytic.slip_estimate; the reason in info["slip_unresolved"]).
     d_p_over_l: Delta r0 . e_bar / l, signed projection on the mean heading (Eq. 21).
     gamma: angle between Delta r0 and e_bar [rad], in [0, pi] (Eq. 21).
     kappa: normalized curvature l Delta theta / Delta d (Fig. 9d).
@@ -90,7 +91,7 @@ class CycleMetrics:
 
     delta_d_over_l: float
     delta_theta: float
-    slip_percent: tuple[float, ...]
+    slip_percent: tuple[float | None, ...]
     d_p_over_l: float
     gamma: float
     kappa: float
@@ -133,9 +134,10 @@ class PeriodicResult:
         for k in ("method", "floquet", "stable", "normal_force_ratio", "friction_usage", "branch", "section_mode",
                   # the time-stepping engine (analytic.timestep): its grid and, with --converge, the error bars
                   "steps_per_period", "delta_d_error", "observed_order", "slip_percent_error", "levels",
-                  # slip % as motion at the engine's own floor (slip_floor, l omega) and at the common floor
-                  # every engine resolves; MuJoCo's friction-at-the-cone count (docs/design.md, "Slip %")
-                  "slip_floor", "slip_percent_common", "slip_percent_force",
+                  # the engine's slip floor (l omega) and, for a soft engine, why a wheel's slip % is null and
+                  # the creep it was read against (analytic.slip_estimate); slip % as motion at the common floor
+                  # every engine resolves; the friction-at-the-cone count (docs/design.md, "Slip %")
+                  "slip_floor", "slip_unresolved", "slip_creep", "slip_percent_common", "slip_percent_force",
                   # MuJoCo: where its run started (snake_mj.mujoco_engine.sim.start_state), how far its servos
                   # missed the gait in the measured period [rad] (sim.shape_error)
                   "start", "shape_error"):

@@ -239,9 +239,10 @@ def test_circle_gait_cross_validates_against_mujoco(omega):
     """Both engines on the circle gait, below its slip onset (2 rad/s: the exact no-slip orbit, which MuJoCo's
     soft contacts follow with some slip near the singular crossing - issue 12, item 3) and above it (7, 8, and 9,
     where a fast-sliding wheel used to lift off through the main solver's normal-force inflation at impratio
-    1e-4): Delta d within 0.3 % (the agreement of the other gaits); above onset also slip % within 1.5 points, MuJoCo's
-    against the hybrid model's at the same (common) floor (measured <= 0.77) and MuJoCo's friction-at-the-cone
-    count against the exact slip % (measured <= 0.50)."""
+    1e-4): Delta d within 0.3 % (the agreement of the other gaits); above onset also each wheel's slip % within 1.5
+    points of the hybrid model's exact slip % or null with slip_unresolved's reason, MuJoCo's motion count against
+    the hybrid model's at the same (common) floor (measured <= 0.77) and its friction-at-the-cone count against the
+    exact slip % (measured <= 0.50)."""
     from snake_mj.studies.engines import run_periodic
 
     a = run_periodic("analytic", RobotParams(), preset_gait("circle", omega))
@@ -249,7 +250,9 @@ def test_circle_gait_cross_validates_against_mujoco(omega):
     assert a.converged and m.converged
     assert m.metrics.delta_d_over_l == pytest.approx(a.metrics.delta_d_over_l, rel=3e-3)
     if omega > 5.6:
-        assert max(abs(x - y) for x, y in zip(a.info["slip_percent_common"], m.metrics.slip_percent)) < 1.5
+        for x, y, why in zip(a.metrics.slip_percent, m.metrics.slip_percent, m.info["slip_unresolved"]):
+            assert (y is None and why) or abs(x - y) < 1.5
+        assert max(abs(x - y) for x, y in zip(a.info["slip_percent_common"], m.info["slip_percent_common"])) < 1.5
         assert max(abs(x - y) for x, y in zip(a.metrics.slip_percent, m.info["slip_percent_force"])) < 1.5
     else:
         assert max(a.metrics.slip_percent) == 0.0

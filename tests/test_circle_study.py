@@ -110,7 +110,7 @@ def test_section_prose_is_the_studys_numbers(tmp_path):
     assert "every one the periodic branch (no fold, no hysteresis)" in md
     assert "picks 'periodic' / 'start-1'" in md
     assert f"at most {100 * (3.62 - 3.6) / 3.6:.2f} %" in md or f"at most {100 * 0.01 / 5.2:.2f} %" in md
-    assert "MuJoCo's wheels move for up to 4.2 % of the period (omega = 3" in md
+    assert "MuJoCo's wheels slip for up to 4.2 % of the period (omega = 3" in md
     assert "at omega = 7 (41 periods)" in md
     assert "**ellipse, omega = 4.8** (5 starts): a single orbit (confirmed)" in md
     assert "Points that failed or did not converge: 1 (analytic omega = 9: boom 9)" in md

@@ -4,9 +4,8 @@ Tolerances are the agreement measured with mujoco 4.0.1 (snake report, default g
 margin of a few times the measured gap, not the issue's targets:
   Delta d: measured |diff| <= 0.23% at omega = 2, 3.6, 10 and ellipse 4.8 -> tolerance 0.5%;
   Delta theta: measured <= 1.1e-4 rad over the shifted-circle sweep -> 3e-4 rad;
-  slip %: MuJoCo's (motion above the common floor 3e-3 l omega) against the hybrid model's at the same floor:
-    measured <= 0.063 points (shifted circle), 0.58 (ellipse) -> 0.3 / 1.5; MuJoCo's friction-at-the-cone count
-    against the hybrid model's exact slip %: measured <= 0.06 / 0.16 -> 0.3 / 0.5;
+  slip %: MuJoCo's (analytic.slip_estimate) against the hybrid model's exact slip %: measured <= 0.06 points
+    (shifted circle), 0.16 (ellipse) -> 0.3 / 0.5; its friction-at-the-cone count likewise: 0.06 / 0.16 -> 0.3 / 0.5;
   reversal frequency: measured -0.0004 rad/s (light wheels; -0.0085 with 1 g wheels) -> 0.03 rad/s.
 """
 
@@ -17,7 +16,6 @@ import pytest
 from scipy.optimize import brentq
 
 from analytic import RobotParams, preset_gait
-from analytic.metrics import common_slip_percent
 from analytic.periodic import periodic_solution
 from snake_mj.mujoco_engine.sim import periodic
 from snake_mj.studies.compare import compare
@@ -44,7 +42,7 @@ def test_engines_agree(gait, omega, regime):
     assert m.delta_theta == pytest.approx(a.delta_theta, abs=3e-4), regime
     assert m.d_p_over_l == pytest.approx(a.d_p_over_l, rel=5e-3, abs=1e-3), regime
     ell = gait == "ellipse"
-    np.testing.assert_allclose(m.slip_percent, common_slip_percent(ra, ROBOT.length_scale), atol=1.5 if ell else 0.3)
+    np.testing.assert_allclose(m.slip_percent, a.slip_percent, atol=0.5 if ell else 0.3)
     np.testing.assert_allclose(rm.info["slip_percent_force"], a.slip_percent, atol=0.5 if ell else 0.3)
 
 
@@ -64,7 +62,10 @@ def test_mujoco_golden_values():
     m = res.metrics
     assert m.delta_d_over_l == pytest.approx(0.5358394, rel=1e-6)
     assert m.delta_theta == pytest.approx(0.0285578, rel=1e-5)
-    assert m.slip_percent[0] == pytest.approx(61.063367, rel=1e-6)  # slip as motion
+    # slip keys (issue 32): slip % is analytic.slip_estimate's (was the motion count, 61.063367, now in
+    # slip_percent_common); nothing else changed
+    assert m.slip_percent[0] == pytest.approx(65.589550, rel=1e-6)
+    assert res.info["slip_percent_common"][0] == pytest.approx(61.063367, rel=1e-6)
     assert res.info["slip_percent_force"][0] == pytest.approx(65.54371, rel=1e-6)
 
 

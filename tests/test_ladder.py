@@ -258,12 +258,10 @@ def test_coupling_bullets_compare_the_engines_shifts_on_rung_b_only():
 
 
 def test_ladder_figure_holds_slip_like_with_like(monkeypatch, tmp_path):
-    """The ladder's slip panels count slip alike in every curve (docs/design.md, "Slip %: one meaning"): MuJoCo's
-    rungs as motion above the common floor, so the hybrid model's curve is its count at that floor
-    (slip_percent_common, through compare.compared_slip), not its exact slip_percent; a MuJoCo row keeps its own
-    count. The panels and the caption say so."""
+    """The ladder's slip panels draw each engine's own slip % (docs/design.md, "Slip %: one meaning"): the hybrid
+    model's exact slip_percent, not its count at the common floor (slip_percent_common); a MuJoCo wheel it cannot
+    resolve (null) is a gap (NaN), never 0. The caption says so."""
     import snake_mj.report.ladder_section as ls
-    from analytic.metrics import COMMON_SLIP_FLOOR
     from snake_mj.report.document import Document
 
     lad = _ladder(1.0)
@@ -271,26 +269,25 @@ def test_ladder_figure_holds_slip_like_with_like(monkeypatch, tmp_path):
     hyb_pts = [dict(p, slip_percent=[s + 7.0 for s in p["slip_percent"]], slip_percent_common=list(p["slip_percent"]))
                for p in g["hybrid"]["paper"]["points"]]
     g["hybrid"] = {"paper": {"points": hyb_pts, "failed": []}}
-    for e in g["rungs"].values():  # MuJoCo rows: their own count is at the common floor
-        e["points"] = [dict(p, slip_percent_force=list(p["slip_percent"]), slip_percent_common=list(p["slip_percent"]))
-                       for p in e["points"]]
+    ideal_pts = g["rungs"]["ideal"]["points"]
+    ideal_pts[0] = dict(ideal_pts[0], slip_percent=[None] + list(ideal_pts[0]["slip_percent"][1:]))
     figs = []
     monkeypatch.setattr(ls, "save", lambda fig, path: figs.append(fig) or Path(path))
     path = ls.ladder_figure(lad, "shifted-circle", tmp_path / "ladder.png")
     (fig,) = figs
     slip0, side = fig.axes[2], fig.axes[3]
-    for ax, want in ((slip0, [p["slip_percent_common"][0] for p in hyb_pts]),
-                     (side, [max(p["slip_percent_common"][1:]) for p in hyb_pts])):
+    for ax, want in ((slip0, [p["slip_percent"][0] for p in hyb_pts]),
+                     (side, [max(p["slip_percent"][1:]) for p in hyb_pts])):
         (hyb,) = [ln for ln in ax.get_lines() if ln.get_label() == "hybrid model"]
-        assert list(hyb.get_ydata()) == want  # the old figure drew slip_percent: 7 points higher
-        assert f"{COMMON_SLIP_FLOOR:g} l omega" in ax.get_ylabel()
+        assert list(hyb.get_ydata()) == want  # the old figure drew slip_percent_common: 7 points lower
     (ideal,) = [ln for ln in slip0.get_lines() if ln.get_label() == "MuJoCo ideal"]
-    assert list(ideal.get_ydata()) == [p["slip_percent"][0] for p in g["rungs"]["ideal"]["points"]]
-    assert f"slip as motion above the common floor {COMMON_SLIP_FLOOR:g} l omega" in fig._suptitle.get_text()
+    y = list(ideal.get_ydata())
+    assert math.isnan(y[0]) and y[1:] == [p["slip_percent"][0] for p in ideal_pts[1:]]
+    assert "each engine's own slip %" in fig._suptitle.get_text()
     import matplotlib.pyplot as plt
 
     plt.close(fig)
     doc = Document("t")
     ls.ladder_section(doc, lad, {"ladder_shifted-circle": path})
     cap = next(b[2] for b in doc.blocks if b[0] == "img")
-    assert f"in every curve as motion above the common floor {COMMON_SLIP_FLOOR:g} l omega" in cap
+    assert ls.SLIP_AS_MOTION in cap

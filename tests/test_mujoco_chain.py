@@ -267,7 +267,8 @@ AGREEMENT = {
 @pytest.mark.parametrize("case", AGREEMENT)
 def test_chain_agrees_with_hybrid_model(case):
     """Wave gaits (lag pi/2) with stick-slip on chains of 2, 4, 5 links: Delta d / l within 0.5 % and Delta
-    theta within 1e-3 rad of run_periodic("analytic", ...); slip % (motion above the common floor) within 5
+    theta within 1e-3 rad of run_periodic("analytic", ...); each wheel's slip % within 3 points of the hybrid
+    model's exact slip % or null with slip_unresolved's reason, its motion count (slip_percent_common) within 5
     points of the hybrid model's at the same floor, and MuJoCo's friction-at-the-cone count within 5 points of the
     hybrid model's exact slip % (measured <= 0.16 %, 0 rad, 3.75 points (N4 at 6 rad/s), 2.4 points)."""
     from snake_mj.studies.engines import run_periodic
@@ -279,5 +280,7 @@ def test_chain_agrees_with_hybrid_model(case):
     a, m = an.metrics, mj.metrics
     assert m.delta_d_over_l == pytest.approx(a.delta_d_over_l, rel=5e-3)
     assert m.delta_theta == pytest.approx(a.delta_theta, abs=1e-3)
-    np.testing.assert_allclose(m.slip_percent, an.info["slip_percent_common"], atol=5.0)
+    for x, y, why in zip(a.slip_percent, m.slip_percent, mj.info["slip_unresolved"]):
+        assert (y is None and why) or abs(x - y) <= 3.0
+    np.testing.assert_allclose(mj.info["slip_percent_common"], an.info["slip_percent_common"], atol=5.0)
     np.testing.assert_allclose(mj.info["slip_percent_force"], a.slip_percent, atol=5.0)

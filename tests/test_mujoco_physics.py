@@ -4,6 +4,7 @@ servo tracking, the initial condition, and agreement with the analytic engine.""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import mujoco
@@ -164,14 +165,17 @@ def test_initial_condition_matches_analytic():
 
 
 def test_periodic_result_contract():
-    """periodic() measures exactly one period [kT, (k+1)T]; cycle_metrics reproduces its metrics."""
+    """periodic() measures exactly one period [kT, (k+1)T]; cycle_metrics reproduces its metrics but slip % (its
+    flags give the motion count, slip_percent_common; the result's slip % is analytic.slip_estimate's)."""
     gait = preset_gait("shifted-circle", 6.0)
     res = periodic(ROBOT, gait)
     traj = res.trajectory
     assert res.engine == traj.engine == "mujoco" and res.converged
     assert traj.t[0] == pytest.approx((res.periods - 1) * gait.period, rel=1e-14)
     assert traj.t[-1] - traj.t[0] == pytest.approx(gait.period, rel=1e-12)
-    assert cycle_metrics(traj, traj.t[0], ROBOT.l) == res.metrics
+    m = cycle_metrics(traj, traj.t[0], ROBOT.l)
+    assert dataclasses.replace(m, slip_percent=res.metrics.slip_percent) == res.metrics
+    assert list(m.slip_percent) == res.info["slip_percent_common"]
     assert res.info["residual"] < res.info["tol"]
     assert len(res.info["history"]) == res.periods
     assert traj.tau.shape == (len(traj.t), 2)
@@ -187,9 +191,9 @@ def test_low_frequency_matches_kinematic_motion():
 
 
 def test_agrees_with_analytic_where_wheel_0_slips():
-    """omega = 3.6: Delta d within 1%, Delta theta within 3%; slip % (motion above the common floor) within 0.1
-    point of the hybrid model's at the same floor (measured 6e-5), and MuJoCo's friction-at-the-cone count within
-    0.3 point of the hybrid model's exact slip % (measured 0.06)."""
+    """omega = 3.6: Delta d within 1%, Delta theta within 3%; slip % within 0.1 point of the hybrid model's exact
+    slip % (measured 0.01), its motion count (slip_percent_common) within 0.1 point of the hybrid model's at the
+    same floor (measured 6e-5) and its friction-at-the-cone count within 0.3 point of the exact one (0.06)."""
     from analytic.metrics import common_slip_percent
     from analytic.periodic import periodic_solution
 
@@ -198,7 +202,8 @@ def test_agrees_with_analytic_where_wheel_0_slips():
     mj, an = rm.metrics, ra.metrics
     assert mj.delta_d_over_l == pytest.approx(an.delta_d_over_l, rel=0.01)
     assert mj.delta_theta == pytest.approx(an.delta_theta, rel=0.03)
-    np.testing.assert_allclose(mj.slip_percent, common_slip_percent(ra, ROBOT.length_scale), atol=0.1)
+    np.testing.assert_allclose(mj.slip_percent, an.slip_percent, atol=0.1)
+    np.testing.assert_allclose(rm.info["slip_percent_common"], common_slip_percent(ra, ROBOT.length_scale), atol=0.1)
     np.testing.assert_allclose(rm.info["slip_percent_force"], an.slip_percent, atol=0.3)
 
 
@@ -206,9 +211,8 @@ def test_agrees_with_analytic_where_wheel_0_slips():
 @pytest.mark.parametrize("name,omega", [("shifted-circle", 2.0), ("shifted-circle", 6.0),
                                         ("shifted-circle", 10.0), ("ellipse", 4.8)])
 def test_agrees_with_analytic(name, omega):
-    """Delta d within 1% (no slip) / 3% (slip) and slip % within 1 point of the hybrid model's at the same
-    (common) floor (measured <= 0.58, the ellipse)."""
-    from analytic.metrics import common_slip_percent
+    """Delta d within 1% (no slip) / 3% (slip) and slip % within 0.5 point of the hybrid model's exact slip %
+    (measured <= 0.16, the ellipse)."""
     from analytic.periodic import periodic_solution
 
     gait = preset_gait(name, omega)
@@ -216,7 +220,7 @@ def test_agrees_with_analytic(name, omega):
     mj, an = periodic(ROBOT, gait).metrics, ra.metrics
     rel = 0.01 if max(an.slip_percent) == 0 else 0.03
     assert mj.delta_d_over_l == pytest.approx(an.delta_d_over_l, rel=rel)
-    np.testing.assert_allclose(mj.slip_percent, common_slip_percent(ra, ROBOT.length_scale), atol=1.0)
+    np.testing.assert_allclose(mj.slip_percent, an.slip_percent, atol=0.5)
 
 
 def test_wheel_names_cover_all_contacts():

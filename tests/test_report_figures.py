@@ -88,9 +88,9 @@ def test_map_boundaries_are_the_styles_the_captions_name(keep, tmp_path):
             assert matplotlib.colors.same_color(c.get_edgecolor()[0], colour), label
 
 
-def test_circle_bifurcation_figure_draws_the_onset_dashed_and_the_common_floor_dotted(keep, tmp_path):
-    """The circle gait's caption: dashed slip onset, dotted hybrid slip % above the common floor and |mu| = 1; the
-    legends off the data."""
+def test_circle_bifurcation_figure_draws_the_onset_dashed_and_unresolved_wheels_as_gaps(keep, tmp_path):
+    """The circle gait's caption: dashed slip onset and dotted |mu| = 1; MuJoCo's circles are its own slip %, none
+    (NaN) for a wheel it cannot resolve, never 0; the legends off the data."""
     import snake_mj.report.circle_section as cs
     from snake_mj.report.document import Document
 
@@ -102,7 +102,8 @@ def test_circle_bifurcation_figure_draws_the_onset_dashed_and_the_common_floor_d
 
     hybrid = [pt(3.0, 5.2, [0.0] * 3, [0.0] * 3), pt(6.0, 4.0, [30.0, 90.0, 5.0], [0.7, 0, 0]),
               pt(8.0, 2.5, [100.0, 100.0, 20.0], [0.3, 0, 0])]
-    study = {"hybrid": hybrid, "mujoco": [dict(hybrid[1], delta_d_over_l=3.9)], "searches": [], "others": [],
+    mj = [dict(hybrid[1], delta_d_over_l=3.9), dict(hybrid[0], slip_percent=[None, 0.0, 0.0])]
+    study = {"hybrid": hybrid, "mujoco": mj, "searches": [], "others": [],
              "onset": {"omega": 5.5, "from_omega": 3.0, "friction_usage": [0.3, 0.29, 0.29], "wheels": [0],
                        "check": {}},
              "continuation": None, "mujoco_match": [], "failed": [], "wall_s": 1.0,
@@ -112,15 +113,15 @@ def test_circle_bifurcation_figure_draws_the_onset_dashed_and_the_common_floor_d
     assert "(slip onset 5.5000 rad/s dashed)" in fig._suptitle.get_text()
     for ax in fig.axes:
         assert _styles(_vertical(ax, 5.5)) == {DASHED}
-    common = _lines(fig.axes[1], "l omega")
-    assert len(common) == 3 and _styles(common) == {DOTTED}
+    (w0,) = _lines(fig.axes[1], "MuJoCo wheel 0")
+    y = list(w0.get_ydata())
+    assert y[0] == 30.0 and np.isnan(y[1])
     assert _styles(_lines(fig.axes[2], "|mu| = 1")) == {DOTTED}
     _legends_off_the_data(fig)  # issue 29: the slip panel's legend covered its curves
     doc = Document("t")
     cs.circle_section(doc, study, fig_path)
     cap = next(b[2] for b in doc.blocks if b[0] == "img")
-    assert "dashed: slip onset" in cap and "dotted: the hybrid model's slip % above the common floor" in cap
-    assert "and |mu| = 1 (right)" in cap
+    assert "dashed: slip onset" in cap and "dotted: |mu| = 1 (right)" in cap
 
 
 def _torque_trajectory(engine: str, t_singular: float):

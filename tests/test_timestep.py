@@ -307,15 +307,16 @@ def test_a_point_that_does_not_converge_is_reported_not_converged():
     assert res.as_json()["delta_d_error"] is None
 
 
-def test_mujoco_slip_percent_is_motion_and_its_force_count_is_named():
-    """MuJoCo's slip % is slip as motion (|v_i| above the common floor, its slip_floor), its force count is
-    slip_percent_force; on the circle gait below its onset the force count shows slip where the wheels do not move
-    (the rigid answer: no slip), so slip % must be the motion count there."""
+def test_mujoco_slip_floor_is_measured_and_its_force_count_is_named():
+    """MuJoCo's slip floor is twice the creep measured on its sticking wheels in the run (slip_creep), not a
+    constant; its force count is slip_percent_force and its motion count slip_percent_common. On the circle gait
+    below its onset the force count shows slip where no wheel moves (the rigid answer: no slip): slip % reports no
+    wheel slipping (each 0 or null with slip_unresolved's reason)."""
     from analytic.metrics import COMMON_SLIP_FLOOR
-    from snake_mj.mujoco_engine.sim import MOVING_FLOOR
 
-    assert MOVING_FLOOR == COMMON_SLIP_FLOOR
     out = run_periodic("mujoco", RobotParams(), preset_gait("circle", 4.0), start="hybrid").as_json()
-    assert out["slip_floor"] == MOVING_FLOOR and len(out["slip_percent_force"]) == 3
-    assert out["slip_percent_force"][0] > 5.0 and out["slip_percent"] == [0.0, 0.0, 0.0]
-    assert out["slip_percent_common"] == out["slip_percent"]  # MuJoCo's own floor is the common one
+    assert out["slip_floor"] == pytest.approx(2 * out["slip_creep"], rel=1e-12)
+    assert out["slip_floor"] != COMMON_SLIP_FLOOR and len(out["slip_percent_force"]) == 3
+    assert out["slip_percent_force"][0] > 5.0 and out["slip_percent_common"] == [0.0, 0.0, 0.0]
+    assert all(s is None and why or s == 0.0 and why is None
+               for s, why in zip(out["slip_percent"], out["slip_unresolved"]))

@@ -10,10 +10,10 @@ Quantities recorded, in the paper's coordinates and sign conventions (Section 2,
   lam_i = F_i . u_i: the ground's horizontal force on wheel i (contact sensor, world frame)
           projected on the lateral direction u_i of Eq. 2.
   v_i = w_i(q) . qd (Eq. 3): the lateral velocity of wheel i.
-  slipping_i: slip as motion, |v_i| > COMMON_SLIP_FLOOR l omega (above the contacts' creep; the one meaning of
-          slip % in every engine, docs/design.md "Slip %: one meaning").
+  slipping_i: motion above the common floor, |v_i| > COMMON_SLIP_FLOOR l omega (``slip_percent_common``).
   friction_at_bound_i: the friction force has reached the Coulomb cone (see :func:`slip_flags`): MuJoCo's
           force count, ``slip_percent_force``.
+The result's slip % is analytic.slip_estimate's, from both signals (docs/design.md, "Slip %: one meaning").
   tau = (tau_1 .. tau_{N-1}): the servos' total joint torques (Eq. 13) applied over each step.
   normal: N_i, the ground's vertical force on wheel i (m_i g up to solver noise on the ideal model).
 On a prototype (SimOptions.prototype, snake_mj.mujoco_engine.prototype) with wheel pairs, lam_i, N_i and
@@ -41,6 +41,7 @@ from analytic.gaits import AnyGait, FourierGait, Gait
 from analytic.kinematics import initial_body_velocity, lateral_directions, lateral_velocities
 from analytic.metrics import COMMON_SLIP_FLOOR, cycle_metrics, force_percent, normal_force_ratio
 from analytic.robot import Robot, as_chain
+from analytic.slip_estimate import trajectory_slip
 from analytic.trajectory import CycleMetrics, PeriodicResult, Trajectory
 from analytic.validation import require_positive
 from snake_mj.mujoco_engine.model import ModelOptions, steps_per_period
@@ -515,6 +516,7 @@ class Runner:
                   "force_rule": "|F_t,i| >= (1 - slip_eps) mu_i N_i",
                   "prototype": self.options.prototype.identity(),
                   "contact_timeconst": float(self.model.pair_solref[:, 0].min()),
+                  "friction_timeconst": float(self.model.pair_solreffriction[:, 0].min()),
                   "wheel_hops": {self.ix.wheels[w]: int(c) for w, c in enumerate((raw.found < 1).sum(axis=0)) if c}},
             normal=normal.copy(), friction_at_bound=slip_flags(friction, normal, self.robot.mus, eps),
         )
@@ -734,26 +736,31 @@ def check_periodic(tol: float, max_periods: int, min_periods: int | None, start:
     return tol, min_periods
 
 
-#: Slip as motion in MuJoCo: |v_i| above MOVING_FLOOR l omega, the common floor (analytic.metrics.COMMON_SLIP_FLOOR,
-#: 2.3x the largest creep of a wheel MuJoCo holds inside its friction cone). The friction-at-the-cone count is
+#: The motion count's floor (Trajectory.slipping, ``slip_percent_common``, the convergence test's slip %): |v_i|
+#: above the common floor (analytic.metrics.COMMON_SLIP_FLOOR). The result's slip % is analytic.slip_estimate's,
+#: whose floor follows the run's measured creep (``slip_floor``); the friction-at-the-cone count is
 #: ``slip_percent_force``.
 MOVING_FLOOR = COMMON_SLIP_FLOOR
 
 
 def periodic_result(runner: Runner, loop: PeriodLoop, started: str, wall_s: float) -> PeriodicResult:
-    """:func:`periodic`'s result after ``loop.periods`` periods (the last one ``loop.traj``)."""
+    """:func:`periodic`'s result after ``loop.periods`` periods (the last one ``loop.traj``). Its slip % is
+    analytic.slip_estimate's (None where unresolved, with slip_unresolved's reason); the convergence test ran on the
+    motion count (slip_percent_common), so the periods, and every other result, do not depend on the estimate."""
     traj, tol = loop.traj, loop.tol
     robot, gait = runner.robot, runner.gait
     traj.info["warnings"] = runner.warnings()
+    est, slip_keys = trajectory_slip(traj, robot.mus, robot.length_scale, gait.omega)
     return PeriodicResult(
-        metrics=loop.cur, periods=loop.periods, converged=loop.converged, trajectory=traj, engine="mujoco",
+        metrics=replace(loop.cur, slip_percent=tuple(est.percent)), periods=loop.periods, converged=loop.converged,
+        trajectory=traj, engine="mujoco",
         omega=gait.omega, wall_s=wall_s,
         info={"residual": loop.residual, "tol": tol, "method": "transient",
               "criterion": "max(|d(delta_d/l)|, |d(delta_theta)|, |d(slip %)|/100) between periods",
               "dt": runner.dt, "steps_per_period": runner.n, "slip_eps": runner.options.slip_eps,
               "history": loop.history, "warnings": runner.warnings(), "start": started,
               "normal_force_ratio": normal_force_ratio(traj, robot),
-              "slip_floor": MOVING_FLOOR, "slip_percent_common": list(loop.cur.slip_percent),
+              **slip_keys, "slip_percent_common": list(loop.cur.slip_percent),
               "slip_percent_force": force_percent(traj), "shape_error": loop.shape_error,
               "prototype": runner.options.prototype.identity()},
     )

@@ -48,7 +48,12 @@ def convergence_figure(study: dict, path: Path) -> Path:
 
 
 def _fmt_slip(s) -> str:
-    return "-" if s is None else " / ".join(f"{x:.1f}" for x in s)
+    return "-" if s is None else " / ".join("unresolved" if x is None else f"{x:.1f}" for x in s)
+
+
+def _motion(r: dict) -> float:
+    """The largest motion count (slip_percent_common) of a MuJoCo run: how far its wheels move, resolved or not."""
+    return max(r.get("slip_percent_common") or [x for x in r["slip_percent"] if x is not None] or [0.0])
 
 
 #: A verdict's outcome (snake_mj.studies.arbiter.verdict_numbers) as the verdicts table says it.
@@ -82,7 +87,7 @@ def verdicts_table(study: dict) -> tuple[list[str], list[list]]:
         rows.append([name, study["questions"].get(name, ""), f"the study's run failed: {err}"] + [None] * 5 + ["-"])
     return (["case", "in question", "verdict", "time stepper - hybrid, Delta d [%]", "time stepper error bar [%]",
              "time stepper - hybrid, slip [points]", "MuJoCo - hybrid, Delta d [%]",
-             "MuJoCo - time stepper, slip at the common floor [points]", "hybrid drivers"], rows)
+             "MuJoCo - time stepper, slip [points] (wheels it cannot resolve left out)", "hybrid drivers"], rows)
 
 
 def arbiter_section(doc: Document, study: dict, figure: Path) -> None:
@@ -123,25 +128,26 @@ def arbiter_section(doc: Document, study: dict, figure: Path) -> None:
                "MuJoCo slip %", "MuJoCo friction at the cone [% of T]"], rows)
     floor = cases[0]["mujoco"].get("common_floor") if cases else None
     with doc.details("How each method counts slip %"):
-        doc.para("Slip % is the share of the period in which a wheel's lateral velocity is nonzero, in every "
-                 "engine, each above its own floor: exactly so in the hybrid model (v_i = 0 while sticking), above "
-                 "1e-9 l omega in the time stepper (u+_i = 0 to round-off on its free set), and above the common "
-                 "floor " + (f"{floor:g} l omega" if floor is not None else "") + " in MuJoCo, whose soft contacts "
-                 "let a sticking wheel creep (at most 1.3e-3 l omega measured).")
-        doc.para("MuJoCo's slip % is held against the rigid engines' at the same floor (like with like: a slip's "
-                 "slow start and end are below it). Beside it, MuJoCo's friction-at-the-cone count (friction within "
-                 "0.1 % of the Coulomb bound): a separate measure, which for chains with more than three wheels "
-                 "near rest measures the statically indeterminate force split, not the motion.")
+        doc.para("Slip % is the share of the period a wheel slips (Eq. 18-20): exactly so in the hybrid model "
+                 "(v_i = 0 while sticking), above 1e-9 l omega in the time stepper (u+_i = 0 to round-off on its "
+                 "free set), and in MuJoCo, whose soft contacts let a sticking wheel creep, the time its friction "
+                 "sits at the cone where the wheel is seen to move faster than twice that creep; a MuJoCo wheel at "
+                 "the cone that never does is unresolved (docs/design.md, \"Slip %: one meaning\").")
+        doc.para("Each engine's slip % is held against the others' as it counts it, unresolved wheels left out. "
+                 "Beside it, MuJoCo's friction-at-the-cone count (friction within 0.1 % of the Coulomb bound), which "
+                 "for chains with more than three wheels near rest measures the statically indeterminate force "
+                 "split, and its motion count above the common floor "
+                 + (f"{floor:g} l omega" if floor is not None else "") + ".")
         slow = [c for c in cases if any(x > 0 for x in c["hybrid"]["compiled"]["slip_percent"])
                 and c["hybrid"]["compiled"].get("max_lateral_velocity", math.inf) < c["mujoco"].get("common_floor", 0)]
         if slow:
             doc.para("Where the slip is slow: in " + ", ".join(
                 f"{esc(c['case'])} (largest |v_i| {c['hybrid']['compiled']['max_lateral_velocity']:.1e} l omega)"
                 for c in slow)
-                + " the rigid models' slipping wheels slide no faster than MuJoCo's slip floor (the common floor, "
-                  "set above its sticking wheels' creep). MuJoCo tells slip from stick there by neither motion (its "
-                  "slip % sees next to none) nor force (its force count measures the indeterminate force split); "
-                  "the time stepper, rigid, can, and it sides with the hybrid model's slip %.")
+                + " the rigid models' slipping wheels slide no faster than the common floor, near MuJoCo's "
+                  "sticking wheels' creep, so MuJoCo may tell slip from stick there by neither motion nor force (its "
+                  "force count measures the indeterminate force split): such wheels are unresolved; the time "
+                  "stepper, rigid, can tell, and it sides with the hybrid model's slip %.")
     comp = next((c.get("compliance") for c in cases if c.get("compliance")), None)
     if comp:
         low = next(c for c in cases if c.get("compliance"))
@@ -158,13 +164,14 @@ def arbiter_section(doc: Document, study: dict, figure: Path) -> None:
             stiff = next((r for r in comp if r["solref"] is not None and r["dt_max"] is None), None)
             fine = next((r for r in comp if r["solref"] is None and r["dt_max"] is not None), None)
             if shipped and stiff and fine:
-                f0, m0 = max(shipped["slip_percent_force"]), max(shipped["slip_percent"])
-                fs, ms = max(stiff["slip_percent_force"]), max(stiff["slip_percent"])
-                doc.para(f"As shipped its wheels {'do not move' if m0 == 0 else 'move'} (slip % {m0:.1f}) while its "
-                         f"friction sits at the cone {f0:.1f} % of the period. Stiffer contacts "
-                         f"({esc(stiff['setting'])}) {'raise' if fs > f0 else 'lower'} the force count to {fs:.1f} % "
-                         f"and slip % to {ms:.1f}; a smaller step ({esc(fine['setting'])}) gives "
-                         f"{max(fine['slip_percent_force']):.1f} % and {max(fine['slip_percent']):.1f}.")
+                f0, m0 = max(shipped["slip_percent_force"]), _motion(shipped)
+                fs, ms = max(stiff["slip_percent_force"]), _motion(stiff)
+                doc.para(f"As shipped its wheels {'do not move' if m0 == 0 else 'move'} (motion above the common "
+                         f"floor {m0:.1f} % of the period) while its friction sits at the cone {f0:.1f} % of the "
+                         f"period. Stiffer contacts ({esc(stiff['setting'])}) {'raise' if fs > f0 else 'lower'} the "
+                         f"force count to {fs:.1f} % and the motion to {ms:.1f}; a smaller step "
+                         f"({esc(fine['setting'])}) gives {max(fine['slip_percent_force']):.1f} % and "
+                         f"{_motion(fine):.1f}.")
                 doc.para("Neither setting moves MuJoCo towards the rigid answer of no slip: its difference there is "
                          "its contact model near the singular configuration, not its step.")
     mid = next((c for c in cases if c.get("midpoint_constraint")), None)

@@ -129,7 +129,7 @@ def _range(vals: list[float], fmt: str = ".4f") -> str:
 def chain_table(chains: dict[int, dict]) -> tuple[list[str], list[list]]:
     head = ["N", "beta [rad]", "lag [rad]", "omega [rad/s]", "points", "failed", "Delta d/l (hybrid)",
             "max |Delta d| diff [%]", "median |Delta d| diff [%]", "max |Delta theta| diff [rad]",
-            "max slip % diff at the common floor [points]"]
+            "max slip % diff [points]", "wheels unresolved by MuJoCo"]
     rows = []
     for n, c in chains.items():
         s, g = c["summary"], c["gait"]
@@ -138,7 +138,7 @@ def chain_table(chains: dict[int, dict]) -> tuple[list[str], list[list]]:
         rows.append([n, g["beta"], g["lag"], _range(om, "g"), s["points"], s["failed"],
                      _range(dd) if dd else None, 100 * s["delta_d_rel_max"] if "delta_d_rel_max" in s else None,
                      100 * s["delta_d_rel_median"] if "delta_d_rel_median" in s else None,
-                     s.get("delta_theta_abs_max"), s.get("slip_percent_abs_max")])
+                     s.get("delta_theta_abs_max"), s.get("slip_percent_abs_max"), s.get("slip_unresolved")])
     return head, rows
 
 
@@ -167,9 +167,12 @@ def chain_section(doc: Document, chains: dict[int, dict], notes: dict, fig: Path
         else:
             worst = max((p for p in good if p["difference"]["delta_d_rel"] is not None),
                         key=lambda p: abs(p["difference"]["delta_d_rel"]))
-            slip_worst = max(good, key=lambda p: max(abs(x) for x in p["difference"]["slip_percent"]))
-            sd = slip_worst["difference"]["slip_percent"]
-            wheel = max(range(len(sd)), key=lambda i: abs(sd[i]))
+            pairs = [(abs(x), i, p["omega"]) for p in good for i, x in enumerate(p["difference"]["slip_percent"])
+                     if x is not None]  # wheels MuJoCo cannot resolve are left out, and counted
+            lost = sum(x is None for p in good for x in p["difference"]["slip_percent"])
+            slip_text = (f"Slip time differs by at most {max(pairs)[0]:.1f} points (wheel {max(pairs)[1]} at omega = "
+                         f"{max(pairs)[2]:g})" if pairs else "No wheel's slip time could be compared")
+            slip_text += f"; {lost} (point, wheel) pairs MuJoCo cannot resolve are left out." if lost else "."
             th = max(max(abs(p["analytic"]["delta_theta"]), abs(p["mujoco"]["delta_theta"])) for p in good)
             bullets.append(
                 what + f": Delta d / l is {_range([p['analytic']['delta_d_over_l'] for p in good])} in the hybrid "
@@ -177,8 +180,7 @@ def chain_section(doc: Document, chains: dict[int, dict], notes: dict, fig: Path
                 f"{100 * s['delta_d_rel_max']:.3f} % (omega = {worst['omega']:g}: hybrid "
                 f"{worst['analytic']['delta_d_over_l']:.5f} l, MuJoCo {worst['mujoco']['delta_d_over_l']:.5f} l). "
                 f"|Delta theta| is at most {th:.1e} rad in either engine (zero by the gait's symmetry phi(t + T/2) "
-                f"= -phi(t) on a chain whose wheels lie on its axis). Slip time differs by at most "
-                f"{abs(sd[wheel]):.1f} points (wheel {wheel} at omega = {slip_worst['omega']:g}).")
+                f"= -phi(t) on a chain whose wheels lie on its axis). " + slip_text)
         failed = [p for p in c["points"] if "error" in p["difference"]]
         if failed:
             bullets.append(f"**N = {n}**: {len(failed)} point(s) failed: " + "; ".join(

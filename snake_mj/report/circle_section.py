@@ -8,7 +8,6 @@ import math
 import statistics
 from pathlib import Path
 
-from analytic.metrics import COMMON_SLIP_FLOOR
 from snake_mj.report.document import Document, esc
 from snake_mj.report.plotting import WHEEL_COLORS, legend_below, save, subplots
 from snake_mj.studies.circle import max_multiplier
@@ -46,12 +45,9 @@ def bifurcation_figure(study: dict, path: Path) -> Path:
     a0.plot(w, [p["delta_d_over_l"] for p in hyb], "k-", lw=1.6, label="hybrid: snake periodic (branch 'periodic')")
     for i in range(len(hyb[0]["slip_percent"]) if hyb else 0):
         a1.plot(w, [p["slip_percent"][i] for p in hyb], "-", color=WHEEL_COLORS[i], label=f"hybrid wheel {i}")
-        common = [p for p in hyb if p.get("slip_percent_common")]
-        if common:  # like with like: MuJoCo's slip % is motion above the common floor (docs/design.md, "Slip %")
-            a1.plot([p["omega"] for p in common], [p["slip_percent_common"][i] for p in common], ":",
-                    color=WHEEL_COLORS[i], label=f"hybrid wheel {i}, |v| > {COMMON_SLIP_FLOOR:g} l omega")
-        a1.plot([p["omega"] for p in mj], [p["slip_percent"][i] for p in mj], "o", mfc="none", color=WHEEL_COLORS[i],
-                label=f"MuJoCo wheel {i}")
+        a1.plot([p["omega"] for p in mj], [math.nan if p["slip_percent"][i] is None else p["slip_percent"][i]
+                                          for p in mj], "o", mfc="none", color=WHEEL_COLORS[i],
+                label=f"MuJoCo wheel {i}")  # no circle where MuJoCo cannot resolve the wheel (slip_unresolved)
     fl = [(p["omega"], max_multiplier(p.get("floquet"))) for p in hyb]
     fl = [(x, y) for x, y in fl if y is not None]
     a2.plot([x for x, _ in fl], [y for _, y in fl], "k.-", ms=4, label="hybrid periodic branch")
@@ -233,6 +229,17 @@ def _equivalent_shift(m: dict, hybrid: list[dict]) -> float | None:
     return (m["mujoco_delta_d_over_l"] - m["hybrid_delta_d_over_l"]) / slope
 
 
+def _absmax(xs) -> float:
+    """Largest |x| of a slip difference, wheels MuJoCo cannot resolve (None) left out; 0 where none is left."""
+    return max((abs(x) for x in xs if x is not None), default=0.0)
+
+
+def _left_out(ms) -> str:
+    n = sum(x is None for m in ms for x in m["slip_diff"])
+    return (f" ({n} wheel reading(s) MuJoCo cannot resolve left out: friction at the cone, no motion above creep)"
+            if n else "")
+
+
 def engine_bullets(study: dict) -> list[str]:
     """Which orbit each engine picks, and MuJoCo against the hybrid model on the circle."""
     out = ["**Which orbit each engine picks.** The hybrid model's `snake periodic` returns the orbit reached "
@@ -256,17 +263,16 @@ def engine_bullets(study: dict) -> list[str]:
         above = [m for m in good if m["omega"] > on]
         below = [m for m in good if m["omega"] < on]
         if above:
-            sw = max(above, key=lambda m: max(abs(x) for x in m["slip_diff"]))
-            text += (f" Above the onset slip time (MuJoCo's, against the hybrid orbit's at the same floor, |v_i| > "
-                     f"{COMMON_SLIP_FLOOR:g} l omega) differs by at most {max(abs(x) for x in sw['slip_diff']):.1f} "
-                     "points (omega = "
-                     f"{sw['omega']:g}).")
+            sw = max(above, key=lambda m: _absmax(m["slip_diff"]))
+            text += (" Above the onset slip time (each engine's own) differs by at most "
+                     f"{_absmax(sw['slip_diff']):.1f} points (omega = {sw['omega']:g})" + _left_out(above) + ".")
         if below:
-            sw = max(below, key=lambda m: max(abs(x) for x in m["slip_diff"]))
+            sw = max(below, key=lambda m: _absmax(m["slip_diff"]))
             force = max((max(m.get("slip_force") or [0.0]) for m in below), default=0.0)
             text += (" Below it the hybrid orbit does not slip and MuJoCo's wheels "
-                     + ("do not move either" if max(abs(x) for x in sw["slip_diff"]) == 0 else
-                        f"move for up to {max(sw['slip_diff']):.1f} % of the period (omega = {sw['omega']:g})")
+                     + ("are not seen slipping either" if _absmax(sw["slip_diff"]) == 0 else
+                        f"slip for up to {_absmax(sw['slip_diff']):.1f} % of the period (omega = {sw['omega']:g})")
+                     + _left_out(below)
                      + f"; MuJoCo's friction sits at the cone for up to {force:.1f} % of the period there (near the "
                        "singular crossing: its contacts hold the wheels with the friction at its bound, the "
                        "three-method section has the verdict).")
@@ -326,9 +332,8 @@ def circle_section(doc: Document, study: dict, fig: Path | None = None) -> None:
     if fig is not None:
         doc.image(fig, "The circle gait's bifurcation diagram: Delta d / l (left), slip % per wheel (middle) and the "
                        "largest |Floquet multiplier| (right) against omega; line: the hybrid model's periodic branch; "
-                       "squares: orbits of the multi-start search sized by basin; circles: MuJoCo; dashed: slip onset; "
-                       f"dotted: the hybrid model's slip % above the common floor {COMMON_SLIP_FLOOR:g} l omega (what "
-                       "MuJoCo's circles are held against, middle) and |mu| = 1 (right)")
+                       "squares: orbits of the multi-start search sized by basin; circles: MuJoCo (none where it "
+                       "cannot resolve a wheel); dashed: slip onset; dotted: |mu| = 1 (right)")
     doc.bullets(branch_bullets(study))
     doc.bullets(engine_bullets(study))
     with doc.details("Coexisting orbits: the multi-start search and the continuation in omega"):

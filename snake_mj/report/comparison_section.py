@@ -10,7 +10,6 @@ from pathlib import Path
 
 import numpy as np
 
-from analytic.metrics import COMMON_SLIP_FLOOR
 from analytic.robot import RobotParams
 from snake_mj.report.document import Document, esc
 from snake_mj.report.plotting import WHEEL_COLORS, save, subplots
@@ -56,13 +55,8 @@ def overlay_figure(cmp: dict, dense: list[dict], path: Path) -> Path:
                 if dense:
                     ax.plot([r[param] for r in dense], [r["slip_percent"][i] for r in dense], "-",
                             color=WHEEL_COLORS[i], label=f"hybrid wheel {i}")
-                common = [p for p in pts if not p["analytic"]["error"] and p["analytic"].get("slip_percent_common")]
-                if common:  # like with like: the hybrid model at MuJoCo's floor (docs/design.md, "Slip %")
-                    ax.plot([p[param] for p in common], [p["analytic"]["slip_percent_common"][i] for p in common],
-                            "x", ms=4, color=WHEEL_COLORS[i],
-                            label=f"hybrid wheel {i}, |v| > {COMMON_SLIP_FLOOR:g} l omega")
-                ax.plot([p[param] for p in pts if not p["mujoco"]["error"]],
-                        [p["mujoco"]["slip_percent"][i] for p in pts if not p["mujoco"]["error"]], "o",
+                mj = [p for p in pts if not p["mujoco"]["error"]]  # a wheel MuJoCo cannot resolve: no circle
+                ax.plot([p[param] for p in mj], [_nan(p["mujoco"]["slip_percent"][i]) for p in mj], "o",
                         mfc="none", color=WHEEL_COLORS[i], label=f"MuJoCo wheel {i}")
         elif col in ("kappa", "delta_theta") and _zero_by_symmetry(dense or [p["analytic"] for p in pts], col):
             # a symmetric gait turns by nothing: plotting 1e-14 round-off would make MuJoCo's 1e-6 look like outliers
@@ -95,16 +89,25 @@ def overlay_figure(cmp: dict, dense: list[dict], path: Path) -> Path:
     handles, labels = axs[0].get_legend_handles_labels()
     other = next((a.get_legend_handles_labels() for a in axs[1:] if a.get_legend_handles_labels()[0]), ([], []))
     fig.legend(handles + other[0][:2], labels + other[1][:2], loc="outside lower center", ncol=4, fontsize=8)
-    fig.suptitle(f"{cmp['gait']}: hybrid model (lines; crosses: its slip % at MuJoCo's floor) vs MuJoCo (circles)")
+    fig.suptitle(f"{cmp['gait']}: hybrid model (lines) vs MuJoCo (circles; none where it cannot resolve a wheel)")
     return save(fig, path)
+
+
+def _nan(x: float | None) -> float:
+    return float("nan") if x is None else float(x)
+
+
+def slip_cells(slips) -> str:
+    """One table cell of per-wheel slip %: "unresolved" where the engine could not resolve a wheel (null)."""
+    return " / ".join("unresolved" if s is None else f"{s:.1f}" for s in slips)
 
 
 def agreement_table(cmp: dict) -> tuple[list[str], list[list]]:
     param = cmp["param"]
     head = [param + (" [rad]" if param == "beta" else " [rad/s]" if param == "omega" else ""), "Delta d/l hybrid",
             "Delta d/l MuJoCo", "rel. diff [%]", "Delta theta hybrid [rad]", "Delta theta MuJoCo [rad]",
-            "d_p/l hybrid", "d_p/l MuJoCo", "slip % hybrid (per wheel)",
-            "slip % hybrid, at the common floor", "slip % MuJoCo (per wheel)"]
+            "d_p/l hybrid", "d_p/l MuJoCo", "slip % hybrid (per wheel)", "slip % MuJoCo (per wheel)",
+            "MuJoCo friction at the cone [% of the period]"]
     rows = []
     for p in cmp["points"]:
         a, m, d = p["analytic"], p["mujoco"], p["difference"]
@@ -115,9 +118,8 @@ def agreement_table(cmp: dict) -> tuple[list[str], list[list]]:
         rel = None if d["delta_d_rel"] is None else 100 * d["delta_d_rel"]
         rows.append([p[param], a["delta_d_over_l"], m["delta_d_over_l"], rel, a["delta_theta"],
                      m["delta_theta"], a["d_p_over_l"], m["d_p_over_l"],
-                     " / ".join(f"{s:.1f}" for s in a["slip_percent"]),
-                     " / ".join(f"{s:.1f}" for s in a.get("slip_percent_common") or []) or None,
-                     " / ".join(f"{s:.1f}" for s in m["slip_percent"])])
+                     slip_cells(a["slip_percent"]), slip_cells(m["slip_percent"]),
+                     slip_cells(m.get("slip_percent_force") or []) or None])
     return head, rows
 
 
@@ -180,12 +182,15 @@ def disagreement_section(doc: Document, cmps: dict[str, dict],
         for reg, ps in by.items():
             worst = max(ps, key=lambda p: abs(p["difference"]["delta_d_rel"]))
             rel = [abs(p["difference"]["delta_d_rel"]) * 100 for p in ps]
-            slip = max(abs(s) for p in ps for s in p["difference"]["slip_percent"])
+            ds = [abs(s) for p in ps for s in p["difference"]["slip_percent"] if s is not None]
+            lost = sum(s is None for p in ps for s in p["difference"]["slip_percent"])
+            slip = (f"slip time differs by at most {max(ds):.1f} points" if ds else "no wheel's slip time compared")
+            slip += f" ({lost} wheel(s) MuJoCo cannot resolve left out)" if lost else ""
             notes.append(
                 f"**{gait}, {reg}** ({len(ps)} points): |Delta d| differs by median {statistics.median(rel):.2f} %, "
                 f"at most {max(rel):.2f} % (at {param} = {worst[param]:g}: hybrid "
                 f"{worst['analytic']['delta_d_over_l']:.4f} l, MuJoCo {worst['mujoco']['delta_d_over_l']:.4f} l); "
-                f"slip time (at the common floor) differs by at most {slip:.1f} points.")
+                f"{slip}.")
         worst = max(good, key=lambda p: abs(p["difference"]["delta_d_rel"]))
         shift = _equivalent_shift(worst, dense_by_gait.get(gait, []), param)
         if shift is not None:
@@ -247,11 +252,10 @@ WHY_TEXT = (
     "What differs between the two models, by construction: (1) MuJoCo's contacts are soft, so a 'sticking' "
     "wheel creeps laterally by the amounts above; the hybrid model holds v_i = 0 exactly. (2) The servos track "
     "the gait with a small error, so MuJoCo's shape is not exactly Eq. 9. (3) MuJoCo resolves friction once per "
-    "time step, so a stick-slip switch is located to within one step dt = T / n; slip % is motion, and MuJoCo "
-    "sees a wheel move only above its creep (the common floor |v_i| > {floor:g} l omega), so a slip's slow start and "
-    "end are below it: the tables compare MuJoCo's slip % with the hybrid model's at the same floor (like with "
-    "like), and MuJoCo's slip onsets and full slip are read from its friction force at the cone, Coulomb's own "
-    "event (docs/design.md, \"Slip %: one meaning\"). (4) Wheels are "
+    "time step, so a stick-slip switch is located to within one step dt = T / n; MuJoCo's slip % takes each slip "
+    "interval's edges from its friction force at the cone and counts it where the wheel moves faster than its "
+    "sticking wheels creep; a wheel at the cone that never does is unresolved (shown as such, left out of the "
+    "differences), never 0 (docs/design.md, \"Slip %: one meaning\"). (4) Wheels are "
     "light spheres on axles with vertical slides so that N_i = m_i g exactly, as the paper assumes; their "
     "spin inertia (at most {spin} of a link's mass as effective inertia along it, in this model) would lower every "
     "MuJoCo frequency by about half that ratio (models/README.md measures the shift with heavier wheels). Where a "
@@ -289,4 +293,4 @@ def why_section(doc: Document, out: Path, cmps: dict[str, dict], creep: list[str
     with doc.details("Why: what differs between the two models by construction, and MuJoCo's measured creep"):
         doc.para("Evidence from the MuJoCo runs (soft contacts never hold a wheel exactly still):")
         doc.bullets(creep)
-        doc.para(WHY_TEXT.format(spin=_spin_inertia_ratio(robot), floor=COMMON_SLIP_FLOOR))
+        doc.para(WHY_TEXT.format(spin=_spin_inertia_ratio(robot)))

@@ -3,9 +3,9 @@ prediction x rung table, and prose written from the ladder's own numbers (snake_
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
-from analytic.metrics import COMMON_SLIP_FLOOR
 from snake_mj.report.document import Document, esc
 from snake_mj.report.plotting import CURVE_STYLES, save, subplots
 from snake_mj.studies.compare import compared_slip
@@ -21,21 +21,23 @@ def _ok(p: dict) -> bool:
 
 
 def _curve(entry: dict, key: str):
-    """One panel's curve of a sweep: its converged points' omegas and values. Slip is the count a comparison holds
-    against MuJoCo's (compare.compared_slip: motion above the common floor, the hybrid model's slip_percent_common;
-    a MuJoCo row's own count), so that every curve of a slip panel counts slip alike (docs/design.md, "Slip %: one
-    meaning")."""
+    """One panel's curve of a sweep: its converged points' omegas and values. Slip is each engine's own slip %
+    (compare.compared_slip; docs/design.md, "Slip %: one meaning"), NaN (a gap) where MuJoCo cannot resolve it."""
     pts = [p for p in entry["points"] if _ok(p)]
     xs = [p["omega"] for p in pts]
     if key == "slip0":
-        return xs, [compared_slip(p)[0] for p in pts]
-    if key == "slip_side":
-        return xs, [max(compared_slip(p)[1:]) for p in pts]
+        return xs, [_nan(compared_slip(p)[0]) for p in pts]
+    if key == "slip_side":  # a side wheel unresolved: the maximum is unknown (a gap)
+        return xs, [max(map(_nan, compared_slip(p)[1:])) for p in pts]
     return xs, [p[key] for p in pts]
 
 
-#: How the ladder's slip panels count slip (every curve alike: the common floor).
-SLIP_AS_MOTION = f"as motion above the common floor {COMMON_SLIP_FLOOR:g} l omega"
+def _nan(x: float | None) -> float:
+    return math.nan if x is None else float(x)
+
+
+#: How the ladder's slip panels count slip (every engine its own estimate of the paper's slip share).
+SLIP_AS_MOTION = "each engine's own slip % (a gap where MuJoCo cannot resolve it)"
 
 
 def rung_groups(names: list[str]) -> list[tuple[str, list[str]]]:
@@ -53,7 +55,8 @@ def ladder_figure(ladder: dict, gait: str, path: Path) -> Path:
     """Fig. 9's quantities (Delta d / l, d_p / l, slip % of wheel 0 and of the side wheels) in small multiples: a
     row per group of rungs (:func:`rung_groups`), a column per quantity. The first row draws the hybrid model
     (paper's N_i = m_i g) in black with the ideal rung and rung a; the others rung a as a dashed black reference
-    with at most four rungs. Slip in every curve as motion above the common floor; a legend per row, outside."""
+    with at most four rungs. Slip: each engine's own slip %, a gap where MuJoCo cannot resolve it; a legend per row,
+    outside."""
     per = ladder["gaits"][gait]
     panels = (("delta_d_over_l", "Delta d / l"), ("d_p_over_l", "d_p / l"),
               ("slip0", "slip % wheel 0"), ("slip_side", "slip % side wheels (max)"))
@@ -176,7 +179,8 @@ def prediction_table(ladder: dict) -> tuple[list[str], list[list]]:
             rel = [p["delta_d_rel"] for p in e["shift"]["points"] if p["delta_d_rel"] is not None]
             row.append(f"{_pct(sum(rel) / len(rel))} (max {_pct(max(rel, key=abs))})" if rel else "-")
             if kind == "el":
-                ds = [abs(x) for p in e["shift"]["points"] if p["slip_percent"] for x in p["slip_percent"]]
+                ds = [abs(x) for p in e["shift"]["points"] if p["slip_percent"] for x in p["slip_percent"]
+                      if x is not None]
                 row.append(f"{max(ds):.1f}" if ds else "-")
         nr = (sc or el)["rungs"][name].get("normal_force_ratio")
         row.append("-" if not nr else f"{min(a for a, _ in nr):.3f} .. {max(b for _, b in nr):.3f}")
@@ -200,7 +204,8 @@ def survival_bullets(ladder: dict) -> list[str]:
             if rel and max(rel) > SURVIVES_DELTA_D_REL:
                 worst = max(e["shift"]["points"], key=lambda p: abs(p["delta_d_rel"] or 0))
                 broke.append(f"Delta d moves by up to {_pct(worst['delta_d_rel'])} (omega = {worst['omega']:g})")
-            slips = [(abs(x), p["omega"]) for p in e["shift"]["points"] if p["slip_percent"] for x in p["slip_percent"]]
+            slips = [(abs(x), p["omega"]) for p in e["shift"]["points"] if p["slip_percent"]
+                     for x in p["slip_percent"] if x is not None]
             if slips and max(slips)[0] > SURVIVES_SLIP:
                 ds, w = max(slips)
                 broke.append(f"slip % moves by up to {ds:.1f} points (omega = {w:g})")
@@ -276,8 +281,8 @@ def ladder_section(doc: Document, ladder: dict, figs: dict[str, Path]) -> None:
     for g, p in figs.items():
         if g.startswith("ladder_"):
             doc.image(p, f"The assumption ladder, {g.removeprefix('ladder_')}: Delta d / l, d_p / l and the slip "
-                         f"time of wheel 0 and of the side wheels [% of the period; in every curve {SLIP_AS_MOTION}, "
-                         "the hybrid model's slip counted there too: like with like] against omega [rad/s]. A row per "
+                         f"time of wheel 0 and of the side wheels [% of the period; {SLIP_AS_MOTION}] against omega "
+                         "[rad/s]. A row per "
                          "group of rungs: the hybrid model (black) with the ideal rung and rung a, then each group "
                          "against rung a (dashed black); a rung's shift from rung a is what its one relaxation "
                          "changes")

@@ -55,7 +55,8 @@ def map_fields(rows: list[dict], x: str, y: str) -> dict:
             continue
         for k in names:
             f[k][j, i] = _num(r.get(k))
-        f["slipping_wheels"][j, i] = sum(_num(r.get(f"slip_percent_{w}")) > 0 for w in wheels)
+        slips = [_num(r.get(f"slip_percent_{w}")) for w in wheels]  # NaN: a wheel a soft engine cannot resolve
+        f["slipping_wheels"][j, i] = math.nan if any(math.isnan(v) for v in slips) else sum(v > 0 for v in slips)
         f["floquet_max"][j, i] = _dominant_multiplier(r)
     return {"x": np.array(xs), "y": np.array(ys), "fields": f, "failed": failed, "wheels": wheels}
 

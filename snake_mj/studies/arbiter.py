@@ -115,8 +115,8 @@ class ArbiterRun:
 
 
 def _metrics(res, robot) -> dict:
-    """The compared numbers of one engine's result: slip % (motion at the engine's floor), the count at the common
-    floor every engine resolves (like with like against MuJoCo) and MuJoCo's friction-at-the-cone count."""
+    """The compared numbers of one engine's result: slip % (the engine's own; MuJoCo's null where unresolved, with
+    slip_unresolved), the count at the common floor and MuJoCo's friction-at-the-cone count."""
     from analytic.metrics import COMMON_SLIP_FLOOR, common_slip_percent
 
     tr = res.trajectory
@@ -127,6 +127,7 @@ def _metrics(res, robot) -> dict:
     return {"delta_d_over_l": res.metrics.delta_d_over_l, "delta_theta": res.metrics.delta_theta,
             "slip_percent": list(res.metrics.slip_percent), "slip_percent_common": list(common),
             "slip_percent_force": res.info.get("slip_percent_force"), "common_floor": COMMON_SLIP_FLOOR,
+            "slip_unresolved": res.info.get("slip_unresolved"),
             "max_lateral_velocity": float(np.max(np.abs(last.slip_velocity))) / (robot.length_scale * res.omega),
             "converged": bool(res.converged), "periods": res.periods, "wall_s": res.wall_s,
             "reason": res.info.get("reason")}
@@ -154,7 +155,8 @@ def verdict_numbers(case: dict) -> dict:
     "disagree" or "undecided"), ``delta_d_gap`` (time stepper - hybrid), ``error_bar`` (the time stepper's error
     estimate), ``tolerance`` (max(AGREE_SIGMAS error bars, AGREE_REL_FLOOR): the bar the gap is held against),
     ``slip_gap`` (time stepper - hybrid, the largest over the wheels [points]), MuJoCo's ``mujoco_delta_d_gap``
-    (MuJoCo - hybrid), ``mujoco_slip_gap`` (against the time stepper at the common floor) and ``mujoco_force_gap``
+    (MuJoCo - hybrid), ``mujoco_slip_gap`` (its slip % against the time stepper's, wheels it cannot resolve left
+    out and counted in ``mujoco_unresolved``) and ``mujoco_force_gap``
     (its friction-at-the-cone count against the rigid slip), and ``drivers`` (which hybrid driver is nearer the
     time stepper where the two differ, else "")."""
     h, t, m = case["hybrid"]["compiled"], case["timestep"], case["mujoco"]
@@ -167,8 +169,10 @@ def verdict_numbers(case: dict) -> dict:
     err = t.get("delta_d_error")
     bar = max(AGREE_SIGMAS * err if err is not None else 0.0, AGREE_REL_FLOOR * abs(ref_d))
     slip_ht = max(abs(a - b) for a, b in zip(t["slip_percent"], h["slip_percent"]))
-    # MuJoCo's slip % against the time stepper's at the same (common) floor; its force count against the rigid slip
-    slip_mt = max(abs(a - b) for a, b in zip(m["slip_percent"], t["slip_percent_common"]))
+    # MuJoCo's slip % against the time stepper's (wheels MuJoCo cannot resolve skipped); its force count likewise
+    mt = [abs(a - b) for a, b in zip(m["slip_percent"], t["slip_percent"]) if a is not None]
+    slip_mt = max(mt) if mt else None  # None: MuJoCo resolves no wheel of the case
+    unresolved = sum(a is None for a in m["slip_percent"])
     force_mt = max(abs(a - b) for a, b in zip(m["slip_percent_force"], t["slip_percent"]))
     ref = case["hybrid"].get("reference")
     drivers = ""
@@ -184,8 +188,8 @@ def verdict_numbers(case: dict) -> dict:
         outcome = "agree" if abs(d_ht) <= bar and slip_ht <= AGREE_SLIP else "disagree"
     return {"outcome": outcome, "delta_d_gap": rel(d_ht), "error_bar": None if err is None else rel(err),
             "tolerance": rel(bar), "slip_gap": slip_ht, "mujoco_delta_d_gap": rel(m["delta_d_over_l"] - ref_d),
-            "mujoco_slip_gap": slip_mt, "mujoco_force_gap": force_mt, "common_floor": m["common_floor"],
-            "drivers": drivers}
+            "mujoco_slip_gap": slip_mt, "mujoco_unresolved": unresolved, "mujoco_force_gap": force_mt,
+            "common_floor": m["common_floor"], "drivers": drivers}
 
 
 def verdict(case: dict) -> str:
@@ -199,9 +203,13 @@ def verdict(case: dict) -> str:
     if v["outcome"] == "agree":
         return (f"the hybrid model is right: the time stepper agrees ({v['delta_d_gap']:+.1e} in Delta d, "
                 f"bar {v['tolerance']:.1e}; slip within {v['slip_gap']:.2f} points); MuJoCo differs from it by "
-                f"{100 * v['mujoco_delta_d_gap']:+.2f} % in Delta d and {v['mujoco_slip_gap']:.1f} slip points at the "
-                f"common floor (|v_i| > {v['common_floor']:g} l omega in both), {v['mujoco_force_gap']:.1f} as its "
-                "friction-at-the-cone count: its compliance and step" + drivers)
+                f"{100 * v['mujoco_delta_d_gap']:+.2f} % in Delta d and "
+                + ("no wheel's slip compared" if v["mujoco_slip_gap"] is None else
+                   f"{v['mujoco_slip_gap']:.1f} slip points")
+                + (f" ({v['mujoco_unresolved']} wheel(s) MuJoCo cannot resolve left out)"
+                   if v["mujoco_unresolved"] else "")
+                + f", {v['mujoco_force_gap']:.1f} as its friction-at-the-cone count: its compliance and step"
+                + drivers)
     return (f"the rigid methods disagree beyond the bar: Delta d {v['delta_d_gap']:+.1e} (bar "
             f"{v['tolerance']:.1e}), slip {v['slip_gap']:.2f} points" + (" (time stepper not settled: "
             f"{t.get('reason')})" if not t["converged"] else "") + drivers)

@@ -39,7 +39,7 @@ import numpy as np
 
 from analytic.gaits import preset_gait
 from analytic.robot import Robot, RobotParams, robot_identity
-from snake_mj.studies.compare import compared_slip, json_safe, row_to_result
+from snake_mj.studies.compare import json_safe, row_to_result, slip_difference
 from snake_mj.studies.engines import PeriodicPoint
 from snake_mj.studies.store import (
     SLIP_RANGE,
@@ -54,7 +54,7 @@ from snake_mj.studies.sweep import columns_for, frange, run_sweep
 
 GRIDS = ("tiny", "default", "full")
 #: Bump when a search's or a continuation's result would change (the cache keys carry it).
-CACHE_VERSION = 3  # 3: slip % as motion in MuJoCo, slip_percent_common in the orbit records
+CACHE_VERSION = 4  # 4: MuJoCo slip % by analytic.slip_estimate (null where unresolved)
 #: Two orbits at one omega are "the same" when Delta d / l, Delta theta and every slip % agree to this.
 SAME_ORBIT = 1e-6
 #: The section tolerance of every fixed point here (periodic_fixed_point's default).
@@ -425,8 +425,8 @@ def _match_mujoco(mj: Sequence[dict], hybrid: dict[float, dict], searches: list[
             rec.update(branch=best["branch"], hybrid_delta_d_over_l=best["delta_d_over_l"],
                        mujoco_delta_d_over_l=p["delta_d_over_l"],
                        delta_d_rel=(p["delta_d_over_l"] - best["delta_d_over_l"]) / abs(best["delta_d_over_l"]),
-                       # like with like: MuJoCo's slip % against the hybrid orbit's at the same (common) floor
-                       slip_diff=[m - a for m, a in zip(p["slip_percent"], compared_slip(best))],
+                       # each engine's own slip %; None for a wheel MuJoCo cannot resolve (slip_unresolved)
+                       slip_diff=slip_difference(p, best),
                        slip_force=p.get("slip_percent_force"))
         out.append(rec)
     return out

@@ -29,6 +29,7 @@ from snake_mj.studies.frequencies import FREQUENCY_KEYS, characteristic_frequenc
 from snake_mj.studies.store import (
     LIST_FIELDS,
     PAIR_FIELDS,
+    UNRESOLVED_FIELD,
     FileLock,
     Loaded,
     atomic_write_text,
@@ -48,9 +49,10 @@ MUJOCO_START = (("start", "hybrid"), ("min_periods", 2))
 COMPARED = ("delta_d_over_l", "delta_theta", "d_p_over_l")
 #: |Delta d| / l of the hybrid model below which MuJoCo's relative difference from it is undefined (null).
 DELTA_D_REL_FLOOR = 1e-6
-#: The slip counts a comparison's sweeps keep beside slip_percent (docs/design.md, "Slip %: one meaning"): every
-#: engine's count at the common floor, and MuJoCo's friction-at-the-cone count (its onsets are read from it).
-SLIP_COLUMNS = ("slip_percent_common", "slip_percent_force")
+#: The slip keys a comparison's sweeps keep beside slip_percent (docs/design.md, "Slip %: one meaning"): every
+#: engine's count at the common floor, MuJoCo's friction-at-the-cone count (its onsets are read from it) and why a
+#: soft engine's wheel is unresolved (its slip % null).
+SLIP_COLUMNS = ("slip_percent_common", "slip_percent_force", UNRESOLVED_FIELD)
 #: Grid names: "tiny" (two points a sweep: tests of the whole pipeline), "default", "full" (--full).
 GRIDS = ("tiny", "default", "full")
 
@@ -170,15 +172,20 @@ def difference(a: dict, m: dict) -> dict:
     # move: the ratio was 1.8e10); the absolute difference is the measure there
     ref = abs(a["delta_d_over_l"])
     d["delta_d_rel"] = (m["delta_d_over_l"] - a["delta_d_over_l"]) / ref if ref >= DELTA_D_REL_FLOOR else None
-    d["slip_percent"] = [ms - as_ for ms, as_ in zip(*(compared_slip(r) for r in (m, a)))]
+    d["slip_percent"] = slip_difference(m, a)
     return d
 
 
-def compared_slip(r: dict) -> list[float]:
-    """The slip % a comparison holds against the other engine's: the count at the common floor (slip_percent_common,
-    like with like: MuJoCo cannot see slip slower than its contacts' creep), where the row has it."""
-    common = r.get("slip_percent_common")
-    return r["slip_percent"] if common is None else common
+def slip_difference(m: dict, a: dict) -> list[float | None]:
+    """Per wheel, m's slip % - a's: each engine's own (docs/design.md, "Slip %: one meaning"), None where either
+    is null (a wheel a soft engine cannot resolve, slip_unresolved says why): skipped, never compared as 0."""
+    return [None if x is None or y is None else x - y for x, y in zip(compared_slip(m), compared_slip(a))]
+
+
+def compared_slip(r: dict) -> list[float | None]:
+    """The slip % a comparison holds against another engine's: the row's own slip_percent (each engine's estimate of
+    the paper's slip share, docs/design.md "Slip %: one meaning"), None for a wheel it could not resolve."""
+    return list(r["slip_percent"])
 
 
 def json_safe(o):
@@ -212,7 +219,7 @@ def check_result(x: float, res: dict, n_links: int | None = None) -> str:
             return f"{k} is {res[k]!r}, not a number"
     if any(isinstance(s, (bool, str)) for s in slip) or type(res.get("periods")) is not int:
         return f"slip_percent {slip!r} or periods {res.get('periods')!r} is not a number"
-    extra = tuple(k for k in PAIR_FIELDS + LIST_FIELDS if k in res)
+    extra = tuple(k for k in PAIR_FIELDS + LIST_FIELDS + (UNRESOLVED_FIELD,) if k in res)
     try:
         row = result_row(x, res, "", "omega", len(slip), extra)
     except (KeyError, TypeError, ValueError) as exc:  # a key missing, a number that is not one
@@ -327,7 +334,11 @@ def summarize(points: Sequence[dict], frequencies: dict | None) -> dict:
             out["delta_d_rel_median"] = statistics.median(rel)
         out["delta_d_abs_max"] = max(abs(d["delta_d_over_l"]) for d in good)
         out["delta_theta_abs_max"] = max(abs(d["delta_theta"]) for d in good)
-        out["slip_percent_abs_max"] = max(abs(s) for d in good for s in d["slip_percent"])
+        slips = [abs(s) for d in good for s in d["slip_percent"] if s is not None]
+        if slips:
+            out["slip_percent_abs_max"] = max(slips)
+        # wheels left out of the slip comparison: a soft engine could not resolve their slip (slip_unresolved)
+        out["slip_unresolved"] = sum(s is None for d in good for s in d["slip_percent"])
     if frequencies:
         a, m = frequencies.get("analytic", {}), frequencies.get("mujoco", {})
         out["frequency_difference"] = {k: (m[k] - a[k]) if a.get(k) is not None and m.get(k) is not None else None

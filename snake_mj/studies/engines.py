@@ -55,8 +55,8 @@ def run_periodic(engine: str, robot: Robot, gait: AnyGait, method: str = "fixed-
 
 def add_orbit_keys(res: PeriodicResult, engine: str, robot: Robot, kw: dict | None = None) -> PeriodicResult:
     """``res`` with the keys every engine's orbit carries beyond its own (where it lacks them): the friction usage,
-    its slip floor and its slip % at the common floor (docs/design.md, "Slip %: one meaning": slip % is motion in
-    every engine, each at its own floor; slip_percent_common is what MuJoCo's slip % is compared with)."""
+    its slip floor and its motion count at the common floor, slip_percent_common (docs/design.md, "Slip %: one
+    meaning")."""
     from analytic.metrics import common_slip_percent, friction_usage
 
     res.info.setdefault("friction_usage", friction_usage(res.trajectory, robot))
@@ -67,8 +67,9 @@ def add_orbit_keys(res: PeriodicResult, engine: str, robot: Robot, kw: dict | No
 
 def slip_floor(engine: str, kw: dict | None = None) -> float | None:
     """The lateral velocity [l omega] above which ``engine`` counts a wheel as slipping: 0 for the hybrid model
-    (its mode: a slipping wheel moves), the time stepper's creep_floor, MuJoCo's MOVING_FLOOR; None for the
-    smooth engine, whose slip threshold is its own regularised law's (analytic.smooth)."""
+    (its mode: a slipping wheel moves), the time stepper's creep_floor, MuJoCo's MOVING_FLOOR (its own result
+    carries the floor measured in the run, analytic.slip_estimate, and keeps it); None for the smooth engine,
+    whose slip threshold is its own regularised law's (analytic.smooth)."""
     if engine == "analytic":
         return 0.0
     if engine == "timestep":
@@ -304,10 +305,11 @@ def engine_identity(engine: str) -> dict:
     from snake_mj.mujoco_engine.model import MODEL_PATH  # noqa: I001 (first: it imports mujoco with SIGINT blocked)
     import hashlib
     import mujoco
+    from analytic.slip_estimate import SLIP_VERSION
     from snake_mj.mujoco_engine.sim import START_VERSION
 
     return {"mujoco": mujoco.__version__, "model_sha256": hashlib.sha256(MODEL_PATH.read_bytes()).hexdigest()[:16],
-            "start_version": START_VERSION}
+            "start_version": START_VERSION, "slip_version": SLIP_VERSION}
 
 
 def warm_kernel() -> None:

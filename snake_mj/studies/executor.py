@@ -281,8 +281,9 @@ def _same_result(a: dict, b: dict) -> bool:
         va, vb = (va, vb) if isinstance(va, list) else ([va], [vb])
         if not isinstance(vb, list) or len(va) != len(vb):
             return False
-        if any(not (isinstance(x, (int, float)) and isinstance(y, (int, float)))
-               or abs(x - y) > AUDIT_TOL * max(1.0, abs(x)) for x, y in zip(va, vb)):
+        if any(not (x is None and y is None)  # both null: a wheel a soft engine cannot resolve, alike
+               and (not (isinstance(x, (int, float)) and isinstance(y, (int, float)))
+                    or abs(x - y) > AUDIT_TOL * max(1.0, abs(x))) for x, y in zip(va, vb)):
             return False
     return True
 

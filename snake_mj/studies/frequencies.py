@@ -38,8 +38,9 @@ def _ok(r: dict) -> bool:
 
 
 def _num(r: dict, k: str) -> float:
-    if k.startswith("slip_percent_"):
-        return float(r["slip_percent"][int(k[-1])])
+    if k.startswith("slip_percent_"):  # null where a soft engine cannot resolve the wheel's slip
+        x = r["slip_percent"][int(k[len("slip_percent_"):])]
+        return math.nan if x is None else float(x)
     return float(r[k])
 
 

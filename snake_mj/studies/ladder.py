@@ -39,10 +39,10 @@ from analytic.robot import Robot, RobotParams, robot_identity
 from snake_mj.studies.compare import (
     MUJOCO_START,
     SLIP_COLUMNS,
-    compared_slip,
     json_safe,
     refined_frequencies,
     row_to_result,
+    slip_difference,
 )
 from snake_mj.studies.engines import PeriodicPoint, engine_identity
 from snake_mj.studies.executor import point_error
@@ -205,12 +205,6 @@ def _shift(value: float | None, ref: float | None) -> float | None:
     return None if value is None or ref is None else value - ref
 
 
-def _slip_pair(p: dict, r: dict) -> tuple[list, list]:
-    """Two points' slip % as compared: at the common floor where one is MuJoCo's and the other a rigid engine's
-    (like with like, docs/design.md "Slip %: one meaning"), else as each counts it."""
-    if (p.get("slip_percent_force") is None) != (r.get("slip_percent_force") is None):
-        return compared_slip(p), compared_slip(r)
-    return p["slip_percent"], r["slip_percent"]
 
 
 def _shifts(entry: dict, ideal: dict) -> dict:
@@ -225,7 +219,7 @@ def _shifts(entry: dict, ideal: dict) -> dict:
         out.append({"omega": p["omega"],
                     "delta_d_rel": (p["delta_d_over_l"] - r["delta_d_over_l"]) / abs(r["delta_d_over_l"])
                     if ok and r["delta_d_over_l"] else None,
-                    "slip_percent": [a - b for a, b in zip(*_slip_pair(p, r))] if ok else None})
+                    "slip_percent": slip_difference(p, r) if ok else None})
     ra, rb = entry.get("frequency_resolution") or {}, ideal.get("frequency_resolution") or {}
     return {"points": out, "frequencies": {k: _shift(entry["frequencies"].get(k), ideal["frequencies"].get(k))
                                            for k in LADDER_FREQUENCIES},

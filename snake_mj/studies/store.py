@@ -57,6 +57,11 @@ PAIR_FIELDS = ("normal_force_ratio",)
 LIST_FIELDS = ("friction_usage", "slip_percent_common", "slip_percent_force")
 #: The LIST_FIELDS that hold one slip % per wheel (checked against the row's wheels and 0 .. 100).
 SLIP_LISTS = ("slip_percent_common", "slip_percent_force")
+#: Optional column: a JSON list, per wheel null or why a soft engine could not resolve its slip; exactly there
+#: the wheel's slip_percent_i is empty (analytic.slip_estimate).
+UNRESOLVED_FIELD = "slip_unresolved"
+#: Engines whose slip % may be null (soft contacts: analytic.slip_estimate): their sweeps carry UNRESOLVED_FIELD.
+SOFT_ENGINES = ("mujoco",)
 
 
 class ResultsFileError(ValueError):
@@ -719,6 +724,23 @@ def _check_number(k: str, v: str) -> str:
     return "" if lo <= x <= hi else f"{k} {v!r} is outside [{lo:g}, {hi:g}]"
 
 
+def _unresolved(row: dict) -> tuple[set[str], str]:
+    """The slip_percent_i columns ``row``'s slip_unresolved marks unresolved, and why that column is invalid ("" if
+    it is valid: empty, or a JSON list with one entry per wheel, each null or a non-empty reason)."""
+    v = row.get(UNRESOLVED_FIELD) or ""
+    if not v:
+        return set(), ""
+    wheels = sum(1 for c in row if c.startswith("slip_percent_") and c[len("slip_percent_"):].isdigit())
+    try:
+        vals = json.loads(v)
+    except ValueError:
+        vals = None
+    if not (isinstance(vals, list) and len(vals) == wheels and all(x is None or (isinstance(x, str) and x)
+                                                                     for x in vals)):
+        return set(), f"{UNRESOLVED_FIELD} is not a JSON list of {wheels} reasons or nulls"
+    return {f"slip_percent_{i}" for i, x in enumerate(vals) if x is not None}, ""
+
+
 def check_row(row: dict, key) -> str:
     """Why ``row`` (one CSV record as a dict of strings) is not a valid sweep result, or "" if it is.
 
@@ -739,8 +761,15 @@ def check_row(row: dict, key) -> str:
     if (conv == "False") != bool(row["error"]):
         return "converged and error disagree" if row["error"] else "not converged but no error recorded"
     failed = conv == "False"
+    unresolved, why = _unresolved(row)
+    if why:
+        return why
     for k, v in row.items():
-        if k in TEXT_FIELDS or k in keys:
+        if k in TEXT_FIELDS or k in keys or k == UNRESOLVED_FIELD:
+            continue
+        if k in unresolved:  # a wheel the engine could not resolve: its slip % is null with the reason
+            if v != "":
+                return f"{k} is {v!r} where slip_unresolved says it is unresolved"
             continue
         if k in PAIR_FIELDS or k in LIST_FIELDS:
             if v and not _json_list(v, pairs=k in PAIR_FIELDS):

@@ -12,6 +12,8 @@ from pathlib import Path
 from snake_mj.studies.executor import ClusterError, Interrupted, PointPool, cap_jobs
 from snake_mj.studies.store import (
     KEY_RESOLUTION,
+    SOFT_ENGINES,
+    UNRESOLVED_FIELD,
     FileLock,
     ResultsWriteError,
     TimedWriter,
@@ -110,7 +112,7 @@ def progress_bar(total: int, done: int, label: str, quiet: bool = False):
                 dynamic_ncols=True, leave=True)
 
 
-CACHE_VERSION = 3  # bump when engine results change (3: slip % as motion in MuJoCo), so old caches are not reused
+CACHE_VERSION = 4  # bump when engine results change (4: MuJoCo slip % by analytic.slip_estimate): old caches recomputed
 #: Seconds from a finished point to the rewrite of the sweep file that holds it (store.TimedWriter, whether or not
 #: another point finishes; and always at the end or on a signal): one rewrite per point would make a long sweep
 #: quadratic in its size.
@@ -182,6 +184,8 @@ def sweep(fn: Callable, params: Sequence, out: Path, *, key="omega", jobs: int =
     check_resolution(params)
     n_links = getattr(getattr(fn, "robot", None), "n_links", 3)
     columns = tuple(columns or columns_for(n_links, key))
+    if getattr(fn, "engine", None) in SOFT_ENGINES and UNRESOLVED_FIELD not in columns:
+        columns += (UNRESOLVED_FIELD,)  # a soft engine's null slip % carries its reason (analytic.slip_estimate)
     extra = tuple(c for c in columns if c not in columns_for(n_links, key))
     check_side_files(out, meta)
     with FileLock(out, quiet=not progress):
