@@ -79,7 +79,7 @@ class SlipInterval:
 class SlipEstimate:
     """The slip estimate of one period (:func:`estimate_slip`).
 
-    percent: per wheel, the confirmed slip share of the period [%], None where unresolved.
+    percent: per wheel, the slip share of the period [%] (step 5), None where unresolved.
     unresolved: per wheel, None where resolved, else why (the numbers: share at the cone, peak |v|, floor).
     at_cone_percent: per wheel, the share of the period at the cone (the force count).
     intervals: per wheel, its at-cone intervals (reversals bridged).

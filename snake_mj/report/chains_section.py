@@ -8,7 +8,6 @@ from pathlib import Path
 
 import numpy as np
 
-from analytic.metrics import COMMON_SLIP_FLOOR
 from analytic.robot import ChainParams
 from snake_mj.report.comparison_section import agreement_table
 from snake_mj.report.document import Document, esc
@@ -221,11 +220,10 @@ def chain_section(doc: Document, chains: dict[int, dict], notes: dict, fig: Path
                  "settle to): the motion is the same, but which wheel reaches its Coulomb bound first, and so the "
                  "slip time per wheel, is not (models/README.md has a uniform 4-chain with lag 2 pi / 3 where Delta d "
                  "agrees and slip % does not).")
-        doc.para("(2) Slip % is motion: MuJoCo sees a wheel move only above its contacts' creep (the common floor, "
-                 f"{COMMON_SLIP_FLOOR:g} l omega), and a chain's wheels often slide slower than that, so the tables "
-                 "hold MuJoCo's slip % against the hybrid model's at the same floor; slip slower than the floor is "
-                 "invisible to MuJoCo (the three-method section measures it). Delta d integrates the motion and has "
-                 "no floor.")
+        doc.para("(2) MuJoCo sees a wheel slip only where it moves faster than its sticking wheels creep, and a "
+                 "chain's wheels often slide slower than that: such a wheel is unresolved (its slip % null, with the "
+                 "reason) and the tables leave it out; slip slower than the creep is invisible to MuJoCo (the "
+                 "three-method section measures it). Delta d integrates the motion and has no floor.")
         doc.para("Measured here, more than three wheels stick together for " + measured + ". "
                  + (("On this gait that is a small part of the period. " if parts and worst_frac < 5.0 else "")
                     + (f"For the three-link robot, where (1) cannot occur, slip time differs by up to "

@@ -16,8 +16,8 @@ from snake_mj.report.plotting import CURVE_STYLES, legend_below, save, subplots
 
 @dataclass(frozen=True)
 class HeadlineRow:
-    """One sweep's agreement: MuJoCo against the hybrid model (Delta d relative to the hybrid model's; slip % at
-    the common floor, docs/design.md "Slip %: one meaning")."""
+    """One sweep's agreement: MuJoCo against the hybrid model (Delta d relative to the hybrid model's; slip % each
+    engine's own, unresolved wheels left out, docs/design.md "Slip %: one meaning")."""
 
     sweep: str
     points: int
@@ -45,7 +45,7 @@ UNITS_SENTENCE = ("Units: slip is in % of the period everywhere (in the JSON too
 
 
 HEADER = ["sweep", "points", "failed", "max |Delta d| diff [%]", "median |Delta d| diff [%]",
-          "max slip % diff at the common floor [points]", "reversal freq. diff [rad/s]"]
+          "max slip % diff [points]", "reversal freq. diff [rad/s]"]
 
 
 def _from_summary(name: str, s: dict) -> HeadlineRow:
@@ -60,7 +60,7 @@ def circle_row(study: dict) -> HeadlineRow | None:
         return None
     good = [m for m in match if m.get("delta_d_rel") is not None]
     rel = [abs(m["delta_d_rel"]) for m in good]
-    slips = [abs(x) for m in good for x in (m.get("slip_diff") or [])]
+    slips = [abs(x) for m in good for x in (m.get("slip_diff") or []) if x is not None]  # None: unresolved
     return HeadlineRow("circle gait (the circle study)", len(match), len(match) - len(good), max(rel, default=None),
                        statistics.median(rel) if rel else None, max(slips, default=None), None)
 
