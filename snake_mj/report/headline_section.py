@@ -9,7 +9,6 @@ import statistics
 from dataclasses import dataclass
 from pathlib import Path
 
-from analytic.metrics import COMMON_SLIP_FLOOR
 from snake_mj.report.document import Document, cell_text, esc
 from snake_mj.report.plotting import CURVE_STYLES, legend_below, save, subplots
 
@@ -184,6 +183,6 @@ def headline_section(doc: Document, rows: list[HeadlineRow], figure: Path) -> No
     doc.heading("Headline agreement")
     doc.table(HEADER, [r.cells() for r in rows])
     doc.para("Worst agreement first. Delta d differences are MuJoCo's relative to the hybrid model's; slip % is "
-             f"compared at the common floor (|v_i| > {COMMON_SLIP_FLOOR:g} l omega in both engines: MuJoCo cannot see "
-             "slower slip); the circle gait's points are held against the nearest hybrid orbit at their frequency.")
+             "each engine's own, wheels MuJoCo cannot resolve left out (docs/design.md, \"Slip %: one meaning\"); "
+             "the circle gait's points are held against the nearest hybrid orbit at their frequency.")
     doc.image(figure, HEADLINE_CAPTION)
