@@ -46,7 +46,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-#: Bumped when the estimate changes: the soft engines' cache identities carry it, so cached slip % is recomputed.
+#: Bumped when the estimate changes: the soft engines' cache identities carry it (engines.engine_identity: every
+#: MuJoCo sweep, map, ladder and arbiter cache), so cached slip % is recomputed and rigid engines' caches are kept.
 SLIP_VERSION = 1
 #: The floor is this many times the creep of a sticking wheel at the cone: a slip confirmed by motion moves at
 #: least twice as fast as any wheel the contacts hold (circle gait at 5 rad/s, below its onset: at the cone, wheel 1

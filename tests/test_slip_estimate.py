@@ -327,3 +327,15 @@ def test_mujoco_sweeps_carry_the_reason_column(tmp_path):
     assert header[-1] == "slip_unresolved"
     rows = run_sweep(Fake("mujoco"), [1.0], tmp_path / "m.csv", progress=False)  # read back: valid, reused
     assert rows[0]["slip_percent_0"] == "" and "why" in rows[0]["slip_unresolved"]
+
+
+def test_mujoco_cache_identity_carries_the_slip_estimates_version():
+    """Cached MuJoCo results are keyed by the estimate's version (engine_identity, in every MuJoCo sweep's, map's,
+    ladder's and arbiter's identity), so rows cached under another slip definition are recomputed."""
+    import analytic.slip_estimate as se
+    from snake_mj.studies.engines import PeriodicPoint, engine_identity
+
+    assert engine_identity("mujoco")["slip_version"] == se.SLIP_VERSION
+    point = PeriodicPoint("mujoco", RobotParams(), preset_gait("shifted-circle", 3.6))
+    assert point.identity()["slip_version"] == se.SLIP_VERSION
+    assert "slip_version" not in PeriodicPoint("analytic", RobotParams(), preset_gait("shifted-circle", 3.6)).identity()

@@ -54,7 +54,7 @@ from snake_mj.studies.sweep import columns_for, frange, run_sweep
 
 GRIDS = ("tiny", "default", "full")
 #: Bump when a search's or a continuation's result would change (the cache keys carry it).
-CACHE_VERSION = 4  # 4: MuJoCo slip % by analytic.slip_estimate (null where unresolved)
+CACHE_VERSION = 3  # 3: slip % as motion in MuJoCo, slip_percent_common in the orbit records
 #: Two orbits at one omega are "the same" when Delta d / l, Delta theta and every slip % agree to this.
 SAME_ORBIT = 1e-6
 #: The section tolerance of every fixed point here (periodic_fixed_point's default).

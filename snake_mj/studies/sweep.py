@@ -112,7 +112,7 @@ def progress_bar(total: int, done: int, label: str, quiet: bool = False):
                 dynamic_ncols=True, leave=True)
 
 
-CACHE_VERSION = 4  # bump when engine results change (4: MuJoCo slip % by analytic.slip_estimate): old caches recomputed
+CACHE_VERSION = 4  # bump when results or columns change (4: the slip_unresolved column, issue 32): old files set aside
 #: Seconds from a finished point to the rewrite of the sweep file that holds it (store.TimedWriter, whether or not
 #: another point finishes; and always at the end or on a signal): one rewrite per point would make a long sweep
 #: quadratic in its size.
