@@ -108,6 +108,17 @@ def test_site_builds_strict(tmp_path):
     assert "--omega" in cli and "cli-reference" not in cli
 
 
+def test_readme_python_runs(tmp_path):
+    """The README's Python example runs (its shell blocks install and build; the tutorials run those commands)."""
+    code = [c for lang, c in blocks(ROOT / "README.md") if lang == "python"]
+    assert code
+    script = tmp_path / "readme.py"
+    script.write_text("\n".join(code))
+    r = subprocess.run([sys.executable, str(script)], cwd=tmp_path, capture_output=True, text=True, timeout=600,
+                       env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    assert r.returncode == 0, r.stderr[-3000:]
+
+
 def test_readme_is_a_users_readme():
     """README.md: at most 200 lines, the two commands, and no development history."""
     text = (ROOT / "README.md").read_text()
