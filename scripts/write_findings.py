@@ -125,7 +125,7 @@ def render(src: dict) -> dict[str, str]:
     if rep["fresh"]:
         timing = [f"`{rep['command']}` (the {rep['grid']} grid, numba kernels compiled, every result computed afresh) "
                   f"took **{rep['wall_s'] / 60:.1f} min** on {rep['machine']}"
-                  + (f", load {rep['load']}" if rep["load"] else "") + f"; commit {rep['commit']}, {rep['built']} "
+                  + (f", under a load of {rep['load']}" if rep["load"] else "") + f"; commit {rep['commit']}, {rep['built']} "
                   f"({phases}; from the report's summary.json)."]
     else:
         timing = [f"The findings' report (commit {rep['commit']}, {rep['built']}) resumed an interrupted build, so its "
