@@ -50,9 +50,10 @@ def test_a_hand_edit_is_caught(tmp_path, monkeypatch):
 
 def test_source_is_a_default_report():
     """The findings come from a default-grid report of a committed state, with its identity recorded."""
-    rep = source()["report"]
-    assert rep["grid"] == "default" and not rep["dirty"]
-    assert rep["commit"] and rep["built"] and rep["machine"] and rep["wall_s"] > 0
+    src = source()
+    rep, tm = src["report"], src["timing"]
+    assert rep["grid"] == "default" and not rep["dirty"] and rep["commit"] and rep["built"] and rep["machine"]
+    assert tm["grid"] == "default" and not tm["dirty"] and tm["wall_s"] > 0 and tm["load"]
 
 
 def _printed(v) -> str:
@@ -110,5 +111,5 @@ def test_extract_from_a_real_report(tiny_report):
     assert src["report"]["grid"] == "tiny"
     assert len(src["paper"]) == len(source()["paper"])
     assert {r["sweep"] for r in src["headline"]["rows"]} == {r["sweep"] for r in source()["headline"]["rows"]}
-    blocks = wf.render(src)
+    blocks = wf.render(src | {"timing": wf.timing(out)})
     assert set(blocks) == {"headline", "paper", "timing"} and all(blocks.values())
