@@ -73,7 +73,7 @@ def test_verdicts_follow_the_shifts():
     text = survival_bullets(_ladder(0.1))
     moved = next(t for t in text if "rung b0.4**" in t)
     assert "Delta d moves by up to +10.0 %" in moved
-    assert "the reversal shifts by +0.50 rad/s (resolution +- 0.1)" in moved
+    assert "the reversal shifts by +0.50 +- 0.10 rad/s" in moved
     assert text[0].startswith("**Every prediction survives**") and text[0].endswith("on: shifted-circle rung c.")
     assert sum("survives" in t for t in text) == 1  # one bullet, not one per rung
 
@@ -85,7 +85,7 @@ def test_a_shift_below_the_grid_resolution_is_no_verdict():
     text = survival_bullets(_ladder(1.0))
     moved = next(t for t in text if "rung b0.4**" in t)
     assert "reversal" not in moved and "Delta d moves by up to +10.0 %" in moved
-    want = "shifted-circle, the reversal (+- 1.00 rad/s): rungs b0.4 (+0.50)"
+    want = "shifted-circle, the reversal (R = 1.00 rad/s): rungs b0.4 (+0.50)"
     assert any(t.startswith("**Not resolved by the grid**") and want in t
                for t in text)
 

@@ -21,7 +21,14 @@ SAME_ORBIT = 1e-5
 def _same_orbit(a, b):
     assert abs(a.metrics.delta_d_over_l - b.metrics.delta_d_over_l) < SAME_ORBIT
     assert abs(a.metrics.delta_theta - b.metrics.delta_theta) < SAME_ORBIT
-    np.testing.assert_allclose(a.metrics.slip_percent, b.metrics.slip_percent, rtol=0, atol=100 * SAME_ORBIT)
+    # The convergence test's own count (slip_percent_common) is compared; the reported slip % is the estimate, null
+    # on the same wheels of one orbit (MuJoCo cannot resolve them, analytic.slip_estimate) and close elsewhere.
+    np.testing.assert_allclose(a.info["slip_percent_common"], b.info["slip_percent_common"], rtol=0,
+                               atol=100 * SAME_ORBIT)
+    sa, sb = a.metrics.slip_percent, b.metrics.slip_percent
+    assert [x is None for x in sa] == [x is None for x in sb]
+    np.testing.assert_allclose([x for x in sa if x is not None], [x for x in sb if x is not None], rtol=0,
+                               atol=100 * SAME_ORBIT)
 
 
 @pytest.mark.parametrize("gait_name, omega", [("circle", 3.0), ("shifted-circle", 6.0)])

@@ -260,11 +260,17 @@ def test_jobs_are_capped_at_the_cores(tmp_path, capsys):
 
 
 def test_mujoco_frequency_limit_and_no_log_file(tmp_path, monkeypatch, capsys):
-    """A frequency the MuJoCo step cannot resolve exits 2 naming the limit in rad/s, and nothing
-    (MUJOCO_LOG.TXT) is written into the working directory."""
+    """A frequency beyond --omega's physical range exits 2 naming the option; the MuJoCo step's own limit (a
+    period spans 20 steps of dt_max) is named in rad/s by the engine for a caller that bypasses the parser; and
+    nothing (MUJOCO_LOG.TXT) is written into the working directory."""
+    from snake_mj.mujoco_engine.sim import check_resolved
+
     monkeypatch.chdir(tmp_path)
     assert main(["periodic", "--engine", "mujoco", "--omega", "1e6"]) == 2
-    assert "omega <= 1571 rad/s" in capsys.readouterr().err
+    assert "argument --omega: must be in" in capsys.readouterr().err
+    with pytest.raises(ValueError, match=r"omega <= 1571 rad/s"):
+        check_resolved(1e6)
+    check_resolved(1000.0)  # the top of --omega's range is within the step's resolution
     assert main(["sweep", "--engine", "mujoco", "--omega-min", "2", "--omega-max", "2000", "--omega-step", "1000",
                  "--out", "m.csv"]) == 2
     import mujoco
