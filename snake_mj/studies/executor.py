@@ -42,8 +42,15 @@ from contextvars import ContextVar
 from snake_mj.studies.main_guard import threads_for_unguarded_script
 
 
+#: The signals that stop a job as SIGTERM does: its finished points saved, its lock removed, one line, exit 128 + the
+#: signal's number. SIGHUP is a closed terminal or a lost ssh session; SIGQUIT (Ctrl-\) and SIGUSR1 / SIGUSR2 end a
+#: Python program at once by default, losing the points since the last write and leaving the lock behind, which no
+#: operator sending them wants (docs/design.md, "Signals"). snake_mj.cli names the same ones for its start-up.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT, signal.SIGUSR1, signal.SIGUSR2)
+
+
 class Interrupted(BaseException):
-    """SIGINT or SIGTERM arrived; a BaseException so that no ``except Exception`` swallows it."""
+    """A signal of STOP_SIGNALS arrived; a BaseException so that no ``except Exception`` swallows it."""
 
     def __init__(self, signum: int, kept: str = "") -> None:
         super().__init__(signum)
@@ -82,7 +89,7 @@ def check_interrupted() -> None:
 
 @contextmanager
 def stop_on_signals() -> Iterator[None]:
-    """SIGINT and SIGTERM raise :class:`Interrupted` inside the block (main thread only; a no-op elsewhere).
+    """Each of STOP_SIGNALS raises :class:`Interrupted` inside the block (main thread only; a no-op elsewhere).
 
     Only the first signal raises; later ones are ignored while the job saves its finished work and exits.
     """
@@ -91,7 +98,7 @@ def stop_on_signals() -> Iterator[None]:
         return
     global _stopping, _pending
     _stopping, _pending = False, None
-    old = {s: signal.signal(s, _raise_interrupted) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = {s: signal.signal(s, _raise_interrupted) for s in STOP_SIGNALS}
     try:
         yield
         check_interrupted()  # the job's work finished, but a signal's exception was swallowed on the way: stop
@@ -409,6 +416,23 @@ def use_threads(fn: Callable) -> bool:
     return bool(getattr(fn, "releases_gil", False))
 
 
+#: Where every server of the embedded cluster listens (scheduler, workers, nannies, their HTTP servers): this machine
+#: only, on a port the system picks. A cluster others may reach is one started with `dask scheduler` (--scheduler).
+LOOPBACK = "127.0.0.1:0"
+
+
+def dashboard_link(cluster) -> str:
+    """The dashboard's URL at the address its server is bound to (dask's own link names the scheduler's host, which
+    for the threaded cluster's inproc:// address is the machine's external one, where nothing listens)."""
+    from distributed.utils import format_dashboard_link
+
+    server = getattr(cluster.scheduler, "http_server", None)
+    for sock in getattr(server, "_sockets", {}).values():
+        host, port = sock.getsockname()[:2]
+        return format_dashboard_link(host, port)
+    return cluster.dashboard_link
+
+
 class _Cluster:
     """The embedded LocalCluster of this process (one per worker count and kind), started on first use."""
 
@@ -433,9 +457,12 @@ class _Cluster:
                 # scheduler, made here, reads it too). The parent keeps SIGINT throughout: a Ctrl-C while either
                 # kind of cluster starts stops the job (issue 19).
                 if threads:
+                    # The worker's HTTP server (health, metrics) binds the host of the worker's address, which
+                    # inproc:// has none of: it listened on every interface (0.0.0.0 and ::) unless told.
                     with dask.config.set(EMBEDDED_CLUSTER_CONFIG):
                         cluster = LocalCluster(n_workers=1, threads_per_worker=workers, processes=False,
-                                               dashboard_address="127.0.0.1:0", silence_logs=50, memory_limit=0)
+                                               dashboard_address=LOOPBACK, worker_dashboard_address=LOOPBACK,
+                                               silence_logs=50, memory_limit=0)
                 else:
                     _start_forkserver()
                     # for the process's lifetime, not the constructor's: a nanny restarting a dead worker later
@@ -443,11 +470,12 @@ class _Cluster:
                     dask.config.set({FORKSERVER_KEY: "forkserver"})
                     with dask.config.set(PROCESS_CLUSTER_CONFIG):
                         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                               dashboard_address="127.0.0.1:0", silence_logs=50, memory_limit=0)
+                                               host="127.0.0.1", dashboard_address=LOOPBACK, silence_logs=50,
+                                               memory_limit=0)
                 cls.clusters[key] = (cluster, Client(cluster, set_as_default=False))
                 if not quiet:
                     kind = "worker threads in this process" if threads else "worker processes on this machine"
-                    print(f"snake: {workers} dask {kind}; dashboard {cluster.dashboard_link}", file=sys.stderr)
+                    print(f"snake: {workers} dask {kind}; dashboard {dashboard_link(cluster)}", file=sys.stderr)
             return cls.clusters[key][1]
 
     @classmethod
@@ -558,6 +586,38 @@ def probe(address: str) -> None:
         raise ValueError(f"--scheduler {address}: cannot connect ({exc.strerror or exc})") from None
 
 
+def check_scheduler(address: str) -> None:
+    """ClusterError naming ``address`` unless a dask scheduler there answers its identity within CONNECT_TIMEOUT_S.
+
+    Why: a port that accepts but is not dask (an HTTP server, a process that accepts and never answers) left
+    ``Client()`` waiting forever, silently: its timeout covers the connection, not the handshake after it; and
+    ws:// at an HTTP server came back as a tornado traceback."""
+    import asyncio
+
+    if address.startswith("inproc://"):
+        return
+    from distributed.comm import connect as open_comm
+    from distributed.security import Security
+
+    async def identity():
+        comm = await open_comm(address, timeout=CONNECT_TIMEOUT_S, **Security().get_connection_args("client"))
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            return await comm.read()
+        finally:
+            comm.abort()
+
+    try:
+        reply = asyncio.run(asyncio.wait_for(identity(), CONNECT_TIMEOUT_S))
+    except (asyncio.TimeoutError, TimeoutError):
+        raise ClusterError(f"waited {CONNECT_TIMEOUT_S:g} s for the dask scheduler at {address} to answer: it accepts "
+                           f"connections but gives no dask handshake (not a dask scheduler?)") from None
+    except Exception as exc:  # noqa: BLE001 - whatever the peer did, it is not a scheduler's answer
+        raise ClusterError(f"{address} is not a dask scheduler: {_causes(exc)}") from None
+    if not (isinstance(reply, dict) and reply.get("type") == "Scheduler"):
+        raise ClusterError(f"{address} is not a dask scheduler: it answered as {str(reply)[:100]!r}")
+
+
 def connect(address: str, quiet: bool = False):
     """A dask Client of the scheduler at ``address``; ValueError naming --scheduler when it cannot be reached: a
     refused port at once, a host that does not answer within PROBE_TIMEOUT_S (a refused port cost dask's 10 s of
@@ -565,6 +625,7 @@ def connect(address: str, quiet: bool = False):
     from dask.distributed import Client
 
     probe(address)
+    check_scheduler(address)
     try:
         client = Client(address, timeout=f"{CONNECT_TIMEOUT_S}s", set_as_default=False)
     except (OSError, ValueError, TypeError) as exc:  # timed out, or not a dask scheduler
