@@ -116,8 +116,8 @@ def _load_without_refresh(dispatcher) -> None:
     the context itself (numba's CompilerBase), so a cache miss, or any other function compiled later, gets the
     registries as before. Where this numba's cache lacks the private methods used, its own load is left as it is.
 
-    The load runs with SIGINT and SIGTERM held back (:func:`signals_held`): LLVM calls back into Python while it
-    reads the machine code, and an exception raised by a signal handler inside such a callback is ignored by ctypes
+    The load runs with the signals that stop a job held back (:func:`signals_held`): LLVM calls back into Python while
+    it reads the machine code, and an exception raised by a signal handler inside such a callback is ignored by ctypes
     (the Ctrl-C was lost and the job ran on) or left LLVM a half-made buffer (a segfault; measured: 2 of 30 Ctrl-Cs
     during `snake map`'s start on a busy machine lost).
     """
@@ -133,28 +133,59 @@ def _load_without_refresh(dispatcher) -> None:
             # The one registry module that puts symbols into LLVM's table when imported (CPython's hash secret),
             # which a cached function that hashes would need at link time: 30 ms, against the refresh's 0.5 s.
             import numba.cpython.hashing  # noqa: F401
-            with guard():
-                return load(sig, target_context)
+            try:
+                with guard():
+                    return load(sig, target_context)
+            except Exception as exc:  # noqa: BLE001 - whatever a damaged entry raises, it is a cache miss
+                _discard_entry(cache, exc)
         return None  # numba's guard swallowed an I/O error: a cache miss, as in numba's own load_overload
 
     cache.load_overload = load_overload
 
 
+def _discard_entry(cache, exc: Exception) -> None:
+    """Remove the cache entry (index and machine code) of the function whose load raised ``exc``, with a one-line
+    note on stderr (the first such entry of this process; its callers' entries are often damaged alike): the caller
+    compiles it again, and saves a fresh entry.
+
+    Why: a cache file that is garbage or truncated (a full disk, a killed write, a bad copy) raised an
+    UnpicklingError from every command that loaded it, for ever, since nothing ever rewrote it."""
+    import sys
+
+    cache_file = getattr(cache, "_cache_file", None)
+    index = Path(getattr(cache_file, "_index_path", ""))
+    if index.name:
+        for f in [index, *index.parent.glob(f"{index.name.removesuffix('.nbi')}.*.nbc")]:
+            f.unlink(missing_ok=True)
+    global _noted_discard
+    if _noted_discard:
+        return
+    _noted_discard = True
+    fn = getattr(cache, "_py_func", None)
+    name = f"{fn.__module__}.{fn.__qualname__}" if fn is not None else "a compiled function"
+    what = f"{type(exc).__name__}: {' '.join(str(exc).split())}"[:200]
+    print(f"analytic.jit: note: the compiled-code cache of {name} ({index}) could not be read ({what}); removed "
+          f"it (and any other unreadable entry), compiling again (up to a minute)", file=sys.stderr)
+
+
+_noted_discard = False  # whether this process said that it removed an unreadable cache entry
+
+
 @contextmanager
 def signals_held() -> Iterator[None]:
-    """SIGINT and SIGTERM held back while the block runs (in the main thread, where Python runs signal handlers):
-    each one that arrives is recorded and raised again, to the handler of before, once the block is done. Elsewhere
-    (another thread), or for a handler not set from Python, nothing changes: a handler runs in the main thread only,
-    so never inside this thread's block."""
+    """SIGINT and every signal with a handler set from Python (the CLI's SIGTERM, SIGHUP, SIGQUIT, SIGUSR1...) held
+    back while the block runs (in the main thread, where Python runs signal handlers): each one that arrives is
+    recorded and raised again, to the handler of before, once the block is done. Elsewhere (another thread),
+    nothing changes: a handler runs in the main thread only, so never inside this thread's block."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
     got: list[int] = []
     before = {}
     try:  # the swap inside: a signal between the two swaps still finds the first handler restored
-        for sig in (signal.SIGINT, signal.SIGTERM):
+        for sig in signal.valid_signals():
             handler = signal.getsignal(sig)
-            if handler is not None:
+            if sig == signal.SIGINT and handler is not None or callable(handler):
                 before[sig] = signal.signal(sig, lambda signum, frame: got.append(signum))
         yield
     finally:

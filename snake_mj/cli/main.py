@@ -525,6 +525,12 @@ def _run(argv: list[str] | None) -> int:
     if jobs is not None and jobs < 1:
         print(f"snake: error: --jobs must be >= 1, got {args.jobs}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    if args.cmd == "render" or (args.cmd == "report" and not args.no_videos):  # the commands that draw frames
+        from snake_mj.render.gl import user_gl_error
+
+        if user_gl_error():
+            print(f"snake: error: {user_gl_error()}", file=sys.stderr)
+            return EXIT_BAD_INPUT
     try:
         if getattr(args, "scheduler", None) is not None:  # a bad or unreachable address refused before any work
             from snake_mj.studies.executor import probe

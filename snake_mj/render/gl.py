@@ -24,6 +24,32 @@ INSTALL_HINT = ("on Debian/Ubuntu: apt-get install libegl1 libegl-mesa0 libgl1-m
 _PROBE_CODE = ("import mujoco; m = mujoco.MjModel.from_xml_string('<mujoco/>'); "
                "r = mujoco.Renderer(m, 16, 16); r.update_scene(mujoco.MjData(m)); r.render(); r.close()")
 
+#: Where the `snake` program keeps a MUJOCO_GL that names no backend of :data:`_KNOWN_GL` (:func:`set_aside_mujoco_gl`),
+#: for a rendering command to refuse.
+ASIDE_ENV = "SNAKE_REFUSED_MUJOCO_GL"
+
+
+def set_aside_mujoco_gl() -> None:
+    """Take a MUJOCO_GL that names no backend of ours out of the environment (kept in ASIDE_ENV), before mujoco is
+    first imported: ``import mujoco`` raises on a value it does not know (MUJOCO_GL=garbage failed `snake periodic
+    --engine mujoco`, which renders nothing, as "simulation failed"), while only rendering reads it, and rendering
+    here makes its own GL context (:func:`gl_context_class`) and refuses such a value (:func:`user_gl_error`)."""
+    value = os.environ.get("MUJOCO_GL")
+    if value is not None and value.strip().lower() not in _KNOWN_GL:
+        del os.environ["MUJOCO_GL"]
+        if value.strip():
+            os.environ[ASIDE_ENV] = value
+
+
+def user_gl_error() -> str | None:
+    """Why the user's MUJOCO_GL cannot render offscreen frames (it names no backend of ours), or None."""
+    value = os.environ.get(ASIDE_ENV) or os.environ.get("MUJOCO_GL", "")
+    if value.strip() and value.strip().lower() not in _KNOWN_GL:
+        return (f"MUJOCO_GL={value!r} cannot render offscreen frames; use one of {', '.join(_KNOWN_GL)} (or unset "
+                f"it to auto-detect)")
+    return None
+
+
 class RenderBackendError(RuntimeError):
     """No OpenGL backend could be initialised for offscreen rendering."""
 
@@ -54,11 +80,11 @@ def choose_gl_backend(candidates: Sequence[str] = PROBE_ORDER, probe=probe_gl_ba
     variable makes later calls return at once, and child processes inherit the choice.
     Raises RenderBackendError, naming each backend's failure and the packages to install.
     """
+    why = user_gl_error()
+    if why:
+        raise RenderBackendError(why)
     user = os.environ.get("MUJOCO_GL", "").strip().lower()
     if user:
-        if user not in _KNOWN_GL:
-            raise RenderBackendError(f"MUJOCO_GL={user!r} cannot render offscreen frames; "
-                                     f"use one of {', '.join(_KNOWN_GL)} (or unset it to auto-detect)")
         return user
     failures = []
     for backend in candidates:

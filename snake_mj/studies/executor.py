@@ -665,6 +665,61 @@ class ClusterError(RuntimeError):
     """The dask cluster could not run a task (not a point's own failure, which is recorded with its reason)."""
 
 
+#: Seconds without a result after which a job waiting on dask says so on stderr, and again every as many seconds.
+HEARTBEAT_S = 30.0
+#: Seconds a job waits for results while its scheduler has no worker (or does not answer) before it gives up with
+#: a ClusterError (exit 4; every finished point is already with the caller, saved).
+NO_WORKER_S = 60.0
+#: Seconds between two looks at the scheduler's workers while no result arrives (and the most one look waits).
+WORKER_CHECK_S = 5.0
+
+
+class _Heartbeat:
+    """Watches a job's wait for task results: every HEARTBEAT_S without one it says on stderr what it waits for;
+    where the scheduler has had no worker (all died, or it stopped answering) for NO_WORKER_S it raises ClusterError.
+
+    Why: the workers of a remote cluster all dying mid-map left the job waiting forever, silently (dask keeps the
+    tasks until a worker joins)."""
+
+    def __init__(self, where: str, client, quiet: bool, address: str | None) -> None:
+        self.where, self.client, self.quiet, self.address = where, client, quiet, address
+        self.last = self.noted = self.checked = time.monotonic()
+        self.alone_since: float | None = None  # since when the scheduler has had no worker
+
+    def arrived(self) -> None:
+        self.last = self.noted = time.monotonic()
+        self.alone_since = None
+
+    def tick(self, tasks: int) -> None:
+        """Called while ``tasks`` tasks are awaited and none has come back since the last call."""
+        now = time.monotonic()
+        if now - self.checked >= WORKER_CHECK_S and now - self.last >= WORKER_CHECK_S:
+            self.checked = now
+            if self._workers():
+                self.alone_since = None
+            elif self.alone_since is None:
+                self.alone_since = now
+        alone = None if self.alone_since is None else now - self.alone_since
+        if alone is not None and alone >= NO_WORKER_S:
+            start = f": start some with `dask worker {self.address}`" if self.address else ""
+            raise ClusterError(f"{self.where} has had no worker for {NO_WORKER_S:g} s while {tasks} task(s) of "
+                               f"points waited for one{start}, then rerun to resume")
+        if now - self.noted >= HEARTBEAT_S:
+            self.noted = now
+            if not self.quiet:
+                why = (f"it has no worker, giving up in {NO_WORKER_S - alone:.0f} s unless one joins"
+                       if alone is not None else "its workers are computing")
+                print(f"snake: waiting for {tasks} task(s) on {self.where}: no result for {now - self.last:.0f} s; "
+                      f"{why}", file=sys.stderr)
+
+    def _workers(self) -> int:
+        """The scheduler's workers now (0 where it does not answer within WORKER_CHECK_S: no worker to be had)."""
+        try:
+            return len(self.client.nthreads(callback_timeout=WORKER_CHECK_S))
+        except Exception:  # noqa: BLE001 - a scheduler gone or silent has no worker for us
+            return 0
+
+
 def _causes(exc: BaseException) -> str:
     """``exc`` and what caused it, one line: dask wraps a worker's or the scheduler's error in its own."""
     parts, seen = [], set()
@@ -795,7 +850,7 @@ class PointPool:
 
         queue = as_completed(submit([[p] for p in probe]), loop=self.client.loop)
         plan = BatchPlanner(nw)
-        for fu in queue:
+        for fu in self._arrivals(queue):
             batch = held.pop(fu.key)
             try:
                 out, took = fu.result()
@@ -819,6 +874,27 @@ class PointPool:
             for o in out:
                 yield o
                 check_interrupted()
+
+    def _heartbeat(self) -> _Heartbeat:
+        where = f"the dask scheduler {self.scheduler}" if self.scheduler else "the embedded dask cluster"
+        return _Heartbeat(where, self.client, self.quiet, self.scheduler)
+
+    def _arrivals(self, queue) -> Iterator:
+        """The futures of ``queue`` (an as_completed) as they finish, while a :class:`_Heartbeat` watches the wait."""
+        beat = self._heartbeat()
+        cond = getattr(queue, "thread_condition", None)
+        while True:
+            while not queue.has_ready():
+                if queue.is_empty():
+                    return
+                beat.tick(queue.count())
+                if cond is None:  # pragma: no cover - another dask: poll as its own iterator does
+                    time.sleep(0.1)
+                    continue
+                with cond:
+                    cond.wait(timeout=0.1)
+            beat.arrived()
+            yield next(queue)
 
     def _warm_workers(self) -> None:
         """Every worker process loads what the points need (``fn.warm``; worker threads share this process, warmed
@@ -845,8 +921,16 @@ class PointPool:
                 self._warmed = True
             fut = self.client.submit(run_batch, self.fn, [p], pure=False)
             self._futs.append(fut)
+        beat = self._heartbeat()
         try:
-            out, _ = fut.result()
+            while True:
+                try:
+                    out, _ = fut.result(timeout=WORKER_CHECK_S)
+                    break
+                except TimeoutError:  # not done yet (a point's own TimeoutError comes back as its result)
+                    beat.tick(1)
+        except ClusterError:
+            raise
         except Exception as exc:  # noqa: BLE001 - the task failed as a whole (a point's own error is caught)
             if _killed_worker(exc):  # the point kills its workers: a failed point, as in results()
                 return p, None, _killed_reason(exc)
