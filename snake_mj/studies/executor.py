@@ -41,7 +41,6 @@ from contextvars import ContextVar
 
 from snake_mj.studies.main_guard import threads_for_unguarded_script
 
-
 #: The signals that stop a job as SIGTERM does: its finished points saved, its lock removed, one line, exit 128 + the
 #: signal's number. SIGHUP is a closed terminal or a lost ssh session; SIGQUIT (Ctrl-\) and SIGUSR1 / SIGUSR2 end a
 #: Python program at once by default, losing the points since the last write and leaving the lock behind, which no
