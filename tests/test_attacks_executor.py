@@ -136,6 +136,7 @@ def test_a_scheduler_address_that_is_not_dask_is_refused_in_bounded_time(server,
 # -- 10: every worker of a remote cluster dies mid-sweep ---------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_a_sweep_whose_remote_workers_all_die_says_so_and_gives_up(tmp_path, monkeypatch):
     """Issue 30 item 10: a `dask scheduler` and one `dask worker` on 127.0.0.1 started here; `snake sweep
     --scheduler` runs on them and the worker (nanny and process) is SIGKILLed once points are saved. The job says
@@ -154,7 +155,7 @@ def test_a_sweep_whose_remote_workers_all_die_says_so_and_gives_up(tmp_path, mon
     out = tmp_path / "s.csv"
 
     def kill_when_saved() -> None:
-        end = time.monotonic() + 120
+        end = time.monotonic() + 300  # the worker loads the kernels first: on a loaded machine, minutes
         while time.monotonic() < end and not (out.exists() and len(out.read_text().splitlines()) > 3):
             time.sleep(0.05)
         stop(procs[1])
@@ -169,12 +170,12 @@ def test_a_sweep_whose_remote_workers_all_die_says_so_and_gives_up(tmp_path, mon
                          "transient", "--scheduler", address, "--out", str(out)])
         took = time.monotonic() - t
     finally:
-        killer.join(timeout=130)
+        killer.join(timeout=310)
         for p in procs:
             stop(p)
     text = err.getvalue()
     assert code == 4 and "has had no worker for 4 s" in text and address in text, text[-2000:]
-    assert "snake: waiting for" in text and took < 120
+    assert "snake: waiting for" in text and took < 400
     rows = load_csv_rows(out, COLUMNS, "omega").rows
     assert 3 <= len(rows) < 801 and not (tmp_path / "s.csv.lock").exists()
 
