@@ -244,7 +244,7 @@ def test_a_scheduler_with_no_workers_is_reported_and_the_job_stops(tmp_path, mon
     from snake_mj.studies.sweep import sweep
 
     monkeypatch.setattr(executor, "WORKER_WAIT_S", 1.0)
-    with LocalCluster(n_workers=0, processes=False, dashboard_address=None) as cluster:
+    with LocalCluster(n_workers=0, processes=False, dashboard_address="127.0.0.1:0") as cluster:
         fn = PeriodicPoint("analytic", RobotParams(), preset_gait("ellipse", 3.0))
         t = time.perf_counter()
         with pytest.raises(executor.ClusterError, match="no workers"):
