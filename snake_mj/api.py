@@ -25,7 +25,7 @@ if TYPE_CHECKING:
 
 
 def load_gait(path: str | Path, omega: float | None = None) -> AnyGait:
-    """A Fourier gait read from a JSON or TOML file (docs/design.md, "Gait files").
+    """A Fourier gait read from a JSON or TOML file (docs/gaits.md, "Fourier gaits and the gait file").
 
     ``omega`` [rad/s] wins over the file's own "omega"; one of them must be given. The file has one entry per
     joint (N - 1 of them for a chain of N links), each phi_j(t) = offset + sum_k (sin_k sin(k omega t) +

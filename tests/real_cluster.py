@@ -40,7 +40,8 @@ def real_cluster(tmp_path: Path, n_workers: int) -> tuple[list, str]:
         address = json.loads(sched_file.read_text())["address"]
         for k in range(n_workers):
             procs.append(start([sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1",
-                                 "--nworkers", "1", "--no-dashboard", "--host", "127.0.0.1", "--name", f"w{k}"], tmp_path / f"w{k}.log"))
+                                 "--nworkers", "1", "--no-dashboard", "--host", "127.0.0.1", "--name", f"w{k}"],
+                                tmp_path / f"w{k}.log"))
     except BaseException:  # nothing left running if the cluster does not come up
         for p in procs:
             stop(p)

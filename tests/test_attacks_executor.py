@@ -180,6 +180,45 @@ def test_a_sweep_whose_remote_workers_all_die_says_so_and_gives_up(tmp_path, mon
     assert 3 <= len(rows) < 801 and not (tmp_path / "s.csv.lock").exists()
 
 
+
+@pytest.mark.slow
+def test_a_remote_worker_that_stops_answering_before_the_first_point_is_a_bounded_wait(tmp_path, monkeypatch):
+    """Issue 30 item 10, the workers' warm-up: a `dask worker` on 127.0.0.1 stopped (SIGSTOP: alive to the
+    scheduler, answering nothing) before `snake sweep --scheduler` starts. The job's warm-up of the workers (they
+    load the engine before the first point) says what it waits for and gives up after WARM_TIMEOUT_S (shortened
+    here) with exit 4 and one line, no lock left (client.run waited for ever)."""
+    from dask.distributed import Client
+    from real_cluster import real_cluster, stop
+
+    from snake_mj.cli.main import main
+
+    monkeypatch.setattr(executor, "HEARTBEAT_S", 1.0)
+    monkeypatch.setattr(executor, "WARM_TIMEOUT_S", 4.0)
+    monkeypatch.setattr(executor, "WORKER_CHECK_S", 0.5)
+    procs, address = real_cluster(tmp_path, 1)
+    out = tmp_path / "s.csv"
+    err = io.StringIO()
+    try:
+        with Client(address, timeout="30s", set_as_default=False) as client:
+            client.wait_for_workers(1, timeout=180)
+        os.killpg(procs[1].pid, signal.SIGSTOP)  # the nanny and its worker process
+        t = time.monotonic()
+        with redirect_stderr(err):
+            code = main(["sweep", "--omega-min", "2", "--omega-max", "3", "--omega-step", "0.5", "--scheduler",
+                         address, "--out", str(out)])
+        took = time.monotonic() - t
+    finally:
+        try:
+            os.killpg(procs[1].pid, signal.SIGCONT)
+        except ProcessLookupError:
+            pass
+        for p in procs:
+            stop(p)
+    text = err.getvalue()
+    assert code == 4 and "did not load the engine within 4 s" in text, text[-2000:]
+    assert "waiting for the dask workers to load the engine" in text and took < 60
+    assert not (tmp_path / "s.csv.lock").exists()
+
 # -- 16 and SIGHUP / SIGQUIT / SIGUSR1: signals ------------------------------------------------------------------------
 
 
@@ -374,6 +413,6 @@ def test_a_bad_mujoco_gl_breaks_no_command_that_does_not_render_and_is_refused_b
 def test_the_documented_waits_are_the_codes():
     """docs/design.md's operator guarantees name the executor's own bounds (a changed constant fails here)."""
     text = " ".join((ROOT / "docs" / "design.md").read_text().split())
-    for name in ("CONNECT_TIMEOUT_S", "WORKER_WAIT_S", "HEARTBEAT_S", "NO_WORKER_S"):
+    for name in ("CONNECT_TIMEOUT_S", "WORKER_WAIT_S", "HEARTBEAT_S", "NO_WORKER_S", "WARM_TIMEOUT_S"):
         assert f"{getattr(executor, name):g} s (`{name}`" in text, name
     assert f"within {executor.PROBE_TIMEOUT_S:g} s" in text

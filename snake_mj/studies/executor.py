@@ -671,6 +671,9 @@ HEARTBEAT_S = 30.0
 NO_WORKER_S = 60.0
 #: Seconds between two looks at the scheduler's workers while no result arrives (and the most one look waits).
 WORKER_CHECK_S = 5.0
+#: Seconds the workers may take to load the engine before the first point (a worker with a cold kernel cache
+#: compiles it first: 1-3 minutes on 2 cores); the wait says so every HEARTBEAT_S.
+WARM_TIMEOUT_S = 600.0
 
 
 class _Heartbeat:
@@ -899,11 +902,31 @@ class PointPool:
         """Every worker process loads what the points need (``fn.warm``; worker threads share this process, warmed
         in __enter__); ClusterError where they cannot."""
         warm = getattr(self.fn, "warm", None)
-        if warm is not None and not self._threads:
+        if warm is None or self._threads:
+            return
+        import asyncio
+        import concurrent.futures
+
+        # client.run waits without a bound: a worker that stops answering (stopped, or gone without closing its
+        # connection) held the job for ever, silently. Its coroutine on the client's loop is waited for in steps.
+        fut = asyncio.run_coroutine_threadsafe(self.client._run(warm), self.client.loop.asyncio_loop)
+        start = noted = time.monotonic()
+        try:
+            while not concurrent.futures.wait([fut], timeout=WORKER_CHECK_S).done:
+                now = time.monotonic()
+                if now - start >= WARM_TIMEOUT_S:
+                    raise ClusterError(f"the dask workers did not load the engine within {WARM_TIMEOUT_S:g} s (a "
+                                       f"worker stopped or out of reach?); nothing was computed")
+                if now - noted >= HEARTBEAT_S and not self.quiet:
+                    noted = now
+                    print(f"snake: waiting for the dask workers to load the engine: {now - start:.0f} s so far, "
+                          f"giving up at {WARM_TIMEOUT_S:g} s", file=sys.stderr)
             try:
-                self.client.run(warm)
+                fut.result()
             except Exception as exc:  # noqa: BLE001 - e.g. a worker with another version of this package
                 raise ClusterError(f"the dask workers could not load the engine: {_causes(exc)}") from exc
+        finally:
+            fut.cancel()  # a no-op where it finished; else the broadcast is dropped with the job
 
     def call(self, p) -> tuple:
         """``safe_call(fn, p)`` as one task on this pool's cluster (in this thread without one): ``(p, result or
