@@ -145,3 +145,25 @@ def test_map_axes_keep_their_options_ranges(axis, words, capsys, tmp_path):
     err = capsys.readouterr().err
     assert words in err, err
     assert not (tmp_path / "m").exists()
+
+
+def test_orbit_table_prints_an_unresolved_wheel_as_null():
+    """`snake orbits`' plain table: one aligned row an orbit under headings with units; a wheel whose slip % the
+    engine could not resolve (None) prints as null, as in the JSON (the old line rounded None: TypeError)."""
+    from snake_mj.cli.tables import orbit_table
+
+    text = orbit_table([{"branch": "periodic", "delta_d_over_l": 5.147539, "delta_theta": 2.5e-13,
+                         "slip_percent": [None, None, 0.0], "basin": 1.0, "stable": None}])
+    head, row = text.splitlines()
+    assert head.split("  ")[0] == "branch" and "Delta d [l]" in head and "slip [% of period, per wheel]" in head
+    assert row.split()[:3] == ["periodic", "5.14754", "2.5e-13"] and "[null, null, 0]" in row
+    assert head.index("Delta d") == row.index("5.14754")  # aligned columns
+
+
+def test_orbits_plain_output_of_a_mujoco_run_with_unresolved_wheels(capsys):
+    """`snake orbits --engine mujoco` on the circle gait below its onset (MuJoCo's friction at the cone, no wheel
+    moving: slip % null on two wheels) prints its table and exits 0 (it crashed with a traceback on the null)."""
+    assert main(["orbits", "--engine", "mujoco", "--gait", "circle", "--omega", "4"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("1 orbit(s) from 1 start(s)") and out[1].startswith("branch")
+    assert "null" in out[2] and out[2].startswith("periodic")

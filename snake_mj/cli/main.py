@@ -264,11 +264,11 @@ def cmd_orbits(a: argparse.Namespace) -> int:
     if a.json:
         print(json.dumps(out, allow_nan=False))
     else:
+        from snake_mj.cli.tables import orbit_table
+
         print(f"{len(orbits)} orbit(s) from {found['starts']} start(s); {len(found['unresolved'])} unresolved")
-        for o in orbits:
-            print(f"  [{o['branch']}] Delta d / l = {o['delta_d_over_l']:.8g}, Delta theta = {o['delta_theta']:.3g}, "
-                  f"slip % = {[round(x, 3) for x in o['slip_percent']]}, basin = {o['basin']:.3g}, "
-                  f"floquet = {o.get('floquet')}, stable = {o.get('stable')}")
+        if orbits:
+            print(orbit_table(orbits))
         for why in found["unresolved"]:
             print(f"  unresolved start: {_one_line(why)}", file=sys.stderr)  # a reason may hold a state's repr
     return 0 if orbits else EXIT_NOT_CONVERGED

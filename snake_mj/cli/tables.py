@@ -39,3 +39,17 @@ def plain_table(out: dict, units: dict[str, str] | None = None) -> str:
     wk = max(len(r[0]) for r in rows)
     wv = min(max(len(r[1]) for r in rows), 40)
     return "\n".join(f"{k:<{wk}}  {v:<{wv}}  {u}".rstrip() for k, v, u in rows)
+
+
+#: The columns of `snake orbits`' plain table: (key of an orbit's JSON, heading with its unit).
+ORBIT_COLUMNS = (("branch", "branch"), ("delta_d_over_l", "Delta d [l]"), ("delta_theta", "Delta theta [rad]"),
+                 ("slip_percent", "slip [% of period, per wheel]"), ("basin", "basin [share of starts]"),
+                 ("stable", "stable"))
+
+
+def orbit_table(orbits: list[dict]) -> str:
+    """`snake orbits`' orbits (their --json objects) as an aligned table, one row an orbit: a wheel's slip % that the
+    engine could not resolve prints as null, as in the JSON."""
+    rows = [[h for _, h in ORBIT_COLUMNS]] + [[_fmt(o.get(k)) for k, _ in ORBIT_COLUMNS] for o in orbits]
+    widths = [max(len(r[j]) for r in rows) for j in range(len(ORBIT_COLUMNS))]
+    return "\n".join("  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows)
