@@ -21,6 +21,7 @@ from contextlib import redirect_stderr
 from pathlib import Path
 
 import pytest
+from polling import wait_for
 
 from snake_mj.studies import executor
 
@@ -232,15 +233,6 @@ def snake_program(tmp_path: Path) -> Path:
     return exe
 
 
-def wait_until(cond, timeout: float) -> bool:
-    end = time.monotonic() + timeout
-    while not cond():
-        if time.monotonic() > end:
-            return False
-        time.sleep(0.02)
-    return True
-
-
 def started(tmp_path: Path, args: list[str], env: dict) -> tuple[subprocess.Popen, Path]:
     """The `snake` program in a session of its own (its own process group), stderr to a file: (process, file)."""
     err = tmp_path / "stderr.txt"
@@ -267,7 +259,7 @@ def test_sigterm_to_the_process_group_prints_one_line(tmp_path, delay):
     p, err = started(tmp_path, ["sweep", "--omega-min", "2", "--omega-max", "10", "--method", "transient",
                                 "--jobs", "2", "--out", "s.csv"], env)
     try:
-        assert wait_until(lambda: "dashboard" in err.read_text(), 90), err.read_text()
+        assert wait_for(lambda: "dashboard" in err.read_text(), 90), err.read_text()
         time.sleep(delay)
         os.killpg(p.pid, signal.SIGTERM)
     finally:
@@ -288,7 +280,7 @@ def test_a_closed_terminal_and_other_signals_stop_a_job_as_sigterm_does(tmp_path
                                 "--out", "s.csv"], ENV)
     out = tmp_path / "s.csv"
     try:
-        assert wait_until(lambda: out.exists() and len(out.read_text().splitlines()) > 2, 120), err.read_text()
+        assert wait_for(lambda: out.exists() and len(out.read_text().splitlines()) > 2, 120), err.read_text()
         p.send_signal(sig)
     finally:
         code = ended(p)

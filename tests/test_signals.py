@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
+from polling import wait_for
 
 from snake_mj.studies.store import FileLock, load_csv_rows
 from snake_mj.studies.sweep import COLUMNS
@@ -48,15 +49,6 @@ def alive(pid: int) -> bool:
         return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] != "Z"
     except FileNotFoundError:
         return False
-
-
-def wait_for(cond, timeout: float) -> bool:
-    end = time.monotonic() + timeout
-    while not cond():
-        if time.monotonic() > end:
-            return False
-        time.sleep(0.05)
-    return True
 
 
 def lock_waiters(lock_file: Path) -> int:
