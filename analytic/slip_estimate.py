@@ -48,7 +48,7 @@ import numpy as np
 
 #: Bumped when the estimate changes: the soft engines' cache identities carry it (engines.engine_identity: every
 #: MuJoCo sweep, map, ladder and arbiter cache), so cached slip % is recomputed and rigid engines' caches are kept.
-SLIP_VERSION = 1
+SLIP_VERSION = 2
 #: The floor is this many times the creep of a sticking wheel at the cone: a slip confirmed by motion moves at
 #: least twice as fast as any wheel the contacts hold (circle gait at 5 rad/s, below its onset: at the cone, wheel 1
 #: peaks at 1.8x the creep; the slowest resolved slip of the paper's gaits, shifted circle 10, peaks at 15x).
@@ -107,7 +107,9 @@ def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
     f = np.roll(flags, -first_false).astype(np.int8)
     d = np.diff(np.r_[0, f, 0])
     starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
-    return [(int(s) + first_false, int(e) + first_false) for s, e in zip(starts, ends)]
+    # back to the window: a run that began at sample 0 (and does not wrap) starts at 0, not one period late
+    runs = [(int(s) + first_false, int(e) + first_false) for s, e in zip(starts, ends)]
+    return sorted((s - n, e - n) if s >= n else (s, e) for s, e in runs)
 
 
 def creep_speed(v: np.ndarray, usage: np.ndarray, at_cone: np.ndarray, guard: int) -> float | None:
@@ -138,6 +140,8 @@ def _bridge_reversals(runs: list[tuple[int, int]], v: np.ndarray, n: int, revers
     if len(out) > 1 and _is_reversal(v, out[-1][1], out[0][0] + n, reversal_steps):  # across the period's end
         first = out.pop(0)
         out[-1][1], out[-1][2] = first[1] + n, out[-1][2] + first[2] + 1
+    elif len(out) == 1 and out[0][1] - out[0][0] < n and _is_reversal(v, out[0][1], out[0][0] + n, reversal_steps):
+        out[0][1], out[0][2] = out[0][0] + n, out[0][2] + 1  # one group whose only gap, at the period's end, is one
     return out
 
 

@@ -103,3 +103,13 @@ def test_compare_refuses_overrides_of_an_amplitude_sweep(files, capsys):
     assert main(["compare", "--gait", "amplitude-ellipse", "--alpha1", "0.1", "--out", "cmp"]) == 2
     err = capsys.readouterr().err
     assert "--alpha1" in err and "sweeps the amplitude beta" in err
+
+
+def test_a_gait_files_omega_keeps_the_omega_range(tmp_path, capsys):
+    """A --gait-file's omega stands in for --omega and keeps its physical range: 1e6 rad/s in the file exits 2 naming
+    the file and the range, as `--omega 1e6` does (the parser's range saw only the option)."""
+    f = tmp_path / "g.json"
+    f.write_text('{"omega": 1e6, "joints": [{"sin": [0.5], "cos": [0.0]}, {"sin": [0.0], "cos": [0.5]}]}')
+    assert main(["periodic", "--gait-file", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert str(f) in err and "must be in 0.01 .. 1000 rad/s" in err

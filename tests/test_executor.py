@@ -237,3 +237,33 @@ def test_calls_from_several_threads_run_on_the_cluster_as_single_tasks():
     assert got[2][2] == "ValueError: no orbit here"
     with PointPool(point, 1, quiet=True) as pool:
         assert pool.client is None and pool.call(2.0) == (2.0, {"omega": 2.0, "square": 4.0}, "")
+
+
+def test_a_task_that_fails_with_a_timeout_is_no_endless_wait(monkeypatch):
+    """PointPool.call waits for its task in WORKER_CHECK_S steps, a timeout meaning "not done yet"; a task that is
+    done and itself raised TimeoutError (or asyncio's, a separate class on Python 3.10) is a failed task
+    (ClusterError), not a wait that never ends."""
+    import asyncio
+
+    from snake_mj.studies import executor
+
+    class Done:
+        def result(self, timeout=None):
+            raise asyncio.TimeoutError("the task's own")
+
+        def done(self):
+            return True
+
+    class FakeClient:
+        def submit(self, *a, **k):
+            return Done()
+
+    pool = executor.PointPool(lambda p: p, jobs=2)
+    pool.client, pool._warmed, pool._closed = FakeClient(), True, False
+    class Beat:  # a tick is a wait for a task not yet done: this one is done
+        def tick(self, tasks):
+            pytest.fail("waited again for a task that is done")  # BaseException: not caught as the task's failure
+
+    monkeypatch.setattr(pool, "_heartbeat", Beat)
+    with pytest.raises(executor.ClusterError, match="could not run the task"):
+        pool.call(1.0)

@@ -338,3 +338,15 @@ def test_paper_fig9_marks_its_frequencies_with_dotted_verticals(keep, tmp_path):
     cap = dict(PAPER_FIGURES)["fig09_shifted_circle_sweep.png"]
     assert "dotted verticals: the largest Delta d, the largest kappa and the reversal d_p = 0" in cap
     assert "red: failed or not converged points" in cap
+
+
+
+def test_the_ladders_side_wheel_slip_is_a_gap_wherever_a_wheel_is_unresolved():
+    """The ladder's side-wheel slip panel: NaN (a gap) where either side wheel is unresolved, whatever its place
+    (max([5.0, nan]) is 5.0 but max([nan, 5.0]) is nan), else the larger one."""
+    import math
+
+    from snake_mj.report.ladder_section import _max_or_gap
+
+    assert math.isnan(_max_or_gap([None, 5.0])) and math.isnan(_max_or_gap([5.0, None]))
+    assert _max_or_gap([2.0, 5.0]) == 5.0

@@ -92,6 +92,29 @@ def test_interval_across_the_period_boundary_is_one():
     assert e.percent[0] == pytest.approx(20.0, abs=100 * dt)
 
 
+
+def test_interval_from_the_first_sample_starts_at_zero():
+    """A slip on [0, 0.1 T) that does not wrap starts at 0 in the estimate and in exact_intervals (the circular
+    runs rotated it to [T, 1.1 T): one period late, after the later intervals)."""
+    v, c, u = _wheel([(0.0, 0.1), (0.5, 0.6)])
+    e = _estimate((v, c, u))
+    assert [(round(iv.start, 3), round(iv.end, 3)) for iv in e.intervals[0]] == [(0.0, 0.1), (0.5, 0.6)]
+    flags = c[:, None]
+    assert [(round(a, 3), round(b, 3)) for a, b in exact_intervals(t, flags)[0]] == [(0.0, 0.1), (0.5, 0.6)]
+
+
+def test_a_reversal_at_the_periods_end_is_bridged_for_a_wheel_slipping_all_period():
+    """A wheel at the cone all period but for a reversal's 3-step gap at the period's end (v negative before it,
+    positive after it, at the start) slips the whole period: 100 %, one interval with that reversal (the lone group's
+    gap at the end was not bridged: 99.85 %)."""
+    v = np.where(t < 0.5, 0.05, -0.05)
+    c = np.ones(S, bool)
+    c[S - 4:S - 1] = False
+    u = np.where(c, 1.0, 0.5)
+    e = _estimate((v, c, u), default_creep=CREEP)
+    (iv,) = e.intervals[0]
+    assert iv.reversals == 1 and e.percent[0] == pytest.approx(100.0, abs=1e-9)
+
 def test_at_the_cone_without_motion_is_unresolved_with_the_numbers():
     """A wheel at the cone for 10 % of the period whose |v| never clears twice the creep of a sticking wheel: null,
     and the reason gives the share at the cone, the peak speed and the floor; at the cone for less than

@@ -81,6 +81,12 @@ def omega_from_args(a: argparse.Namespace) -> float:
         return a.omega
     w = file_omega(a)
     if w is not None:
+        from snake_mj.cli.ranges import ranged
+
+        try:  # the file's omega keeps --omega's range (the parser checks only the option)
+            ranged("--omega")(repr(w))
+        except argparse.ArgumentTypeError as exc:
+            raise ValueError(f"the omega of the gait file {a.gait_file} (standing in for --omega) {exc}") from None
         return w
     if a.gait_file is not None:
         raise ValueError(f"--omega is needed: the gait file {a.gait_file} gives no omega")

@@ -28,12 +28,17 @@ def _curve(entry: dict, key: str):
     if key == "slip0":
         return xs, [_nan(compared_slip(p)[0]) for p in pts]
     if key == "slip_side":  # a side wheel unresolved: the maximum is unknown (a gap)
-        return xs, [max(map(_nan, compared_slip(p)[1:])) for p in pts]
+        return xs, [_max_or_gap(compared_slip(p)[1:]) for p in pts]
     return xs, [p[key] for p in pts]
 
 
 def _nan(x: float | None) -> float:
     return math.nan if x is None else float(x)
+
+
+def _max_or_gap(xs) -> float:
+    """The largest of ``xs``, NaN (a gap) where any is None: max() with a NaN depends on its place in the list."""
+    return math.nan if any(x is None for x in xs) else max(float(x) for x in xs)
 
 
 #: How the ladder's slip panels count slip (every engine its own estimate of the paper's slip share).

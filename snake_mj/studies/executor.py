@@ -26,6 +26,7 @@ numpy, scipy, numba and load the kernels again, which cost more than the points 
 
 from __future__ import annotations
 
+import asyncio
 import atexit
 import math
 import os
@@ -591,7 +592,6 @@ def check_scheduler(address: str) -> None:
     Why: a port that accepts but is not dask (an HTTP server, a process that accepts and never answers) left
     ``Client()`` waiting forever, silently: its timeout covers the connection, not the handshake after it; and
     ws:// at an HTTP server came back as a tornado traceback."""
-    import asyncio
 
     if address.startswith("inproc://"):
         return
@@ -904,7 +904,6 @@ class PointPool:
         warm = getattr(self.fn, "warm", None)
         if warm is None or self._threads:
             return
-        import asyncio
         import concurrent.futures
 
         # client.run waits without a bound: a worker that stops answering (stopped, or gone without closing its
@@ -949,7 +948,9 @@ class PointPool:
                 try:
                     out, _ = fut.result(timeout=WORKER_CHECK_S)
                     break
-                except TimeoutError:  # not done yet (a point's own TimeoutError comes back as its result)
+                except (asyncio.TimeoutError, TimeoutError):  # two classes on Python 3.10, dask raises asyncio's
+                    if fut.done():  # the task itself failed with one: not a wait (a point's own comes back inside)
+                        raise
                     beat.tick(1)
         except ClusterError:
             raise
